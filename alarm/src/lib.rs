@@ -1,0 +1,1 @@
+//! springwatch-alarm (grows in its own issue).

@@ -1,0 +1,1 @@
+//! springwatch-estimator (grows in its own issue).

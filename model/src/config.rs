@@ -1,0 +1,154 @@
+//! TOML loading and validation shared by every springwatch config file (screen, scenario,
+//! pipeline settings, baselines): one error type that always names the key path, the allowed
+//! range and the offending value, and collects every problem instead of stopping at the first.
+
+use std::fmt;
+use std::path::Path;
+
+use serde::de::DeserializeOwned;
+
+/// One bad value: where it is, what is allowed, what was found.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Problem {
+    /// Key path in the file, e.g. `support[2].stiffness_n_per_m[1]`.
+    pub key: String,
+    /// The allowed range or form, e.g. `a finite number >= 0 (N/m)`.
+    pub allowed: String,
+    /// What the file holds.
+    pub found: String,
+}
+
+impl fmt::Display for Problem {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{} = {}: must be {}", self.key, self.found, self.allowed)
+    }
+}
+
+/// Why a config file was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("cannot read {origin}: {source}")]
+    Io {
+        origin: String,
+        #[source]
+        source: std::io::Error,
+    },
+    /// TOML syntax, a wrong type, a missing or unknown key.
+    #[error("{origin}: at `{key}`: {message}")]
+    Parse {
+        origin: String,
+        key: String,
+        message: String,
+    },
+    /// Well-formed, but values out of range.
+    #[error("{origin}: {} invalid value(s):\n  {}", problems.len(), join(problems))]
+    Invalid { origin: String, problems: Vec<Problem> },
+}
+
+fn join(problems: &[Problem]) -> String {
+    problems.iter().map(|p| p.to_string()).collect::<Vec<_>>().join("\n  ")
+}
+
+impl ConfigError {
+    /// The key paths this error names (for tests and for tools that point at a line).
+    pub fn keys(&self) -> Vec<String> {
+        match self {
+            ConfigError::Io { .. } => Vec::new(),
+            ConfigError::Parse { key, .. } => vec![key.clone()],
+            ConfigError::Invalid { problems, .. } => problems.iter().map(|p| p.key.clone()).collect(),
+        }
+    }
+}
+
+/// Parses `text` as TOML into `T`; a failure names the key path where it happened.
+pub fn parse_toml<T: DeserializeOwned>(text: &str, origin: &str) -> Result<T, ConfigError> {
+    let de = toml::Deserializer::parse(text).map_err(|e| ConfigError::Parse {
+        origin: origin.to_string(),
+        key: "(syntax)".to_string(),
+        message: one_line(&e.to_string()),
+    })?;
+    serde_path_to_error::deserialize(de).map_err(|e| {
+        let key = e.path().to_string();
+        ConfigError::Parse {
+            origin: origin.to_string(),
+            key: if key == "." { "(top level)".to_string() } else { key },
+            message: one_line(&e.into_inner().to_string()),
+        }
+    })
+}
+
+/// Reads and parses a TOML file.
+pub fn load_toml<T: DeserializeOwned>(path: &Path) -> Result<T, ConfigError> {
+    let origin = path.display().to_string();
+    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+        origin: origin.clone(),
+        source,
+    })?;
+    parse_toml(&text, &origin)
+}
+
+fn one_line(s: &str) -> String {
+    s.split_whitespace().collect::<Vec<_>>().join(" ")
+}
+
+/// Collects the problems of one file, then turns them into one error.
+#[derive(Debug, Default)]
+pub struct Checker {
+    problems: Vec<Problem>,
+}
+
+impl Checker {
+    pub fn new() -> Checker {
+        Checker::default()
+    }
+
+    pub fn fail(&mut self, key: impl Into<String>, allowed: impl Into<String>, found: impl fmt::Display) {
+        self.problems.push(Problem {
+            key: key.into(),
+            allowed: allowed.into(),
+            found: found.to_string(),
+        });
+    }
+
+    /// `value` must be finite and > 0.
+    pub fn positive(&mut self, key: impl Into<String>, value: f64, unit: &str) {
+        if !(value.is_finite() && value > 0.0) {
+            self.fail(key, format!("a finite number > 0 ({unit})"), value);
+        }
+    }
+
+    /// `value` must be finite and >= 0.
+    pub fn non_negative(&mut self, key: impl Into<String>, value: f64, unit: &str) {
+        if !(value.is_finite() && value >= 0.0) {
+            self.fail(key, format!("a finite number >= 0 ({unit})"), value);
+        }
+    }
+
+    pub fn finite(&mut self, key: impl Into<String>, value: f64, unit: &str) {
+        if !value.is_finite() {
+            self.fail(key, format!("a finite number ({unit})"), value);
+        }
+    }
+
+    /// `lo <= value <= hi`, finite.
+    pub fn within(&mut self, key: impl Into<String>, value: f64, lo: f64, hi: f64, unit: &str) {
+        if !(value.is_finite() && value >= lo && value <= hi) {
+            self.fail(key, format!("a finite number in [{lo}, {hi}] ({unit})"), value);
+        }
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.problems.is_empty()
+    }
+
+    pub fn finish(self, origin: &str) -> Result<(), ConfigError> {
+        if self.problems.is_empty() {
+            Ok(())
+        } else {
+            Err(ConfigError::Invalid {
+                origin: origin.to_string(),
+                problems: self.problems,
+            })
+        }
+    }
+}

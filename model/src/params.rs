@@ -1,0 +1,268 @@
+//! The screen file: body, supports, exciter, damping (MODEL.md "Parameters").
+//!
+//! `configs/slk3661w.toml` is the paper's Table 1 in this schema. Every value is validated once,
+//! at load; a bad one is an error naming its key path and the allowed range.
+
+use std::path::Path;
+
+use serde::Deserialize;
+
+use crate::config::{self, Checker, ConfigError};
+use crate::springs::{SUPPORTS, SpringId};
+
+/// One elastic support: where it sits and its three spring stiffnesses.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SupportParams {
+    /// Support point in the body frame (origin at the centre of mass), m.
+    pub position_m: [f64; 3],
+    /// Nominal stiffness of the springs along x', y', z', N/m.
+    pub stiffness_n_per_m: [f64; 3],
+}
+
+/// The rigid screen box.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BodyParams {
+    pub mass_kg: f64,
+    /// Jx, Jy, Jz about the body axes through the centre of mass, kg·m².
+    pub inertia_kg_m2: [f64; 3],
+}
+
+/// The pair of counter-rotating exciters (MODEL.md "Excitation").
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExciterParams {
+    /// Force amplitude at the rated speed, N. Scales as Ω² (f = m_e·e·Ω²).
+    pub force_n: f64,
+    /// Rated exciter speed Ω, rad/s.
+    pub speed_rad_s: f64,
+    /// Angles βx, βy, βz of the force line to the body axes x', y', z', degrees. The force is
+    /// `f·(cos βx, cos βy, cos βz)` as MODEL.md writes it (not renormalised).
+    pub direction_deg: [f64; 3],
+    /// Body-frame point the force acts at, m.
+    pub point_m: [f64; 3],
+}
+
+/// Rayleigh damping `C = alpha·M + beta·K`.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DampingParams {
+    /// Mass-proportional coefficient a, 1/s.
+    pub alpha: f64,
+    /// Stiffness-proportional coefficient b, s.
+    pub beta: f64,
+}
+
+/// How well the nominal model is known: a real screen's exciter force, damping, inertia,
+/// sensor gains and tach phase are known only to a tolerance. The estimator uses this to
+/// widen its σ when it runs uncommissioned (no baseline). All 1σ, relative unless stated.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct UncertaintyParams {
+    /// Exciter force amplitude, relative (0.03 = 3 %).
+    pub force_rel: f64,
+    /// Rayleigh damping coefficients a and b, relative.
+    pub damping_rel: f64,
+    /// Jx, Jy, Jz, relative.
+    pub inertia_rel: f64,
+    /// Each accelerometer's gain, relative.
+    pub sensor_gain_rel: f64,
+    /// Tachometer phase, degrees.
+    pub tach_phase_deg: f64,
+}
+
+impl Default for UncertaintyParams {
+    fn default() -> Self {
+        UncertaintyParams {
+            force_rel: 0.03,
+            damping_rel: 0.3,
+            inertia_rel: 0.02,
+            sensor_gain_rel: 0.02,
+            tach_phase_deg: 0.5,
+        }
+    }
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ScreenFile {
+    #[serde(default)]
+    name: Option<String>,
+    body: BodyParams,
+    support: Vec<SupportParams>,
+    exciter: ExciterParams,
+    damping: DampingParams,
+    #[serde(default)]
+    uncertainty: UncertaintyParams,
+}
+
+/// A validated screen description.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ScreenParams {
+    /// Short name used in service names and reports (`name` key, else the file stem).
+    pub name: String,
+    pub body: BodyParams,
+    pub supports: [SupportParams; SUPPORTS],
+    pub exciter: ExciterParams,
+    pub damping: DampingParams,
+    pub uncertainty: UncertaintyParams,
+}
+
+/// The paper's screen (Table 1), the embedded default.
+pub const SLK3661W_TOML: &str = include_str!("../../configs/slk3661w.toml");
+
+impl ScreenParams {
+    /// Loads and validates a screen file.
+    pub fn load(path: &Path) -> Result<ScreenParams, ConfigError> {
+        let origin = path.display().to_string();
+        let file: ScreenFile = config::load_toml(path)?;
+        let stem = path
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_else(|| "screen".to_string());
+        Self::from_file(file, &origin, stem)
+    }
+
+    /// Parses and validates screen TOML held in memory; `origin` names it in errors.
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<ScreenParams, ConfigError> {
+        let file: ScreenFile = config::parse_toml(text, origin)?;
+        Self::from_file(file, origin, "screen".to_string())
+    }
+
+    /// The paper's SLK3661W screen.
+    pub fn slk3661w() -> ScreenParams {
+        match Self::from_toml_str(SLK3661W_TOML, "configs/slk3661w.toml (embedded)") {
+            Ok(p) => p,
+            // The embedded file is checked by a unit test; this cannot happen in a build
+            // that passed its tests.
+            Err(e) => panic!("embedded screen file is invalid: {e}"),
+        }
+    }
+
+    fn from_file(file: ScreenFile, origin: &str, fallback_name: String) -> Result<ScreenParams, ConfigError> {
+        let mut c = Checker::new();
+        let b = &file.body;
+        c.positive("body.mass_kg", b.mass_kg, "kg");
+        for (i, j) in b.inertia_kg_m2.iter().enumerate() {
+            c.positive(format!("body.inertia_kg_m2[{i}]"), *j, "kg·m²");
+        }
+        if file.support.len() != SUPPORTS {
+            c.fail(
+                "support",
+                format!("exactly {SUPPORTS} [[support]] tables, in order 1..4"),
+                format!("{} table(s)", file.support.len()),
+            );
+        }
+        for (i, s) in file.support.iter().enumerate() {
+            for (a, p) in s.position_m.iter().enumerate() {
+                c.finite(format!("support[{i}].position_m[{a}]"), *p, "m");
+            }
+            for (a, k) in s.stiffness_n_per_m.iter().enumerate() {
+                c.non_negative(format!("support[{i}].stiffness_n_per_m[{a}]"), *k, "N/m");
+            }
+        }
+        let e = &file.exciter;
+        c.positive("exciter.force_n", e.force_n, "N");
+        c.positive("exciter.speed_rad_s", e.speed_rad_s, "rad/s");
+        for (a, d) in e.direction_deg.iter().enumerate() {
+            c.within(format!("exciter.direction_deg[{a}]"), *d, 0.0, 180.0, "degrees");
+        }
+        if e.direction_deg.iter().all(|d| d.is_finite()) {
+            let norm: f64 = e
+                .direction_deg
+                .iter()
+                .map(|d| d.to_radians().cos().powi(2))
+                .sum::<f64>()
+                .sqrt();
+            if norm < 1e-6 {
+                c.fail(
+                    "exciter.direction_deg",
+                    "angles whose direction cosines are not all zero (a force line needs a direction)",
+                    format!("{:?}", e.direction_deg),
+                );
+            }
+        }
+        for (a, p) in e.point_m.iter().enumerate() {
+            c.finite(format!("exciter.point_m[{a}]"), *p, "m");
+        }
+        c.non_negative("damping.alpha", file.damping.alpha, "1/s");
+        c.non_negative("damping.beta", file.damping.beta, "s");
+        let u = &file.uncertainty;
+        c.within("uncertainty.force_rel", u.force_rel, 0.0, 1.0, "relative");
+        c.within("uncertainty.damping_rel", u.damping_rel, 0.0, 1.0, "relative");
+        c.within("uncertainty.inertia_rel", u.inertia_rel, 0.0, 1.0, "relative");
+        c.within("uncertainty.sensor_gain_rel", u.sensor_gain_rel, 0.0, 1.0, "relative");
+        c.within("uncertainty.tach_phase_deg", u.tach_phase_deg, 0.0, 90.0, "degrees");
+        let name = file.name.clone().unwrap_or(fallback_name);
+        if name.is_empty()
+            || !name
+                .chars()
+                .all(|ch| ch.is_ascii_alphanumeric() || ch == '-' || ch == '_')
+        {
+            c.fail(
+                "name",
+                "a non-empty name of letters, digits, '-' or '_'",
+                format!("{name:?}"),
+            );
+        }
+        c.finish(origin)?;
+        let supports: [SupportParams; SUPPORTS] = match file.support.try_into() {
+            Ok(s) => s,
+            Err(_) => unreachable!("support count checked above"),
+        };
+        Ok(ScreenParams {
+            name,
+            body: file.body,
+            supports,
+            exciter: file.exciter,
+            damping: file.damping,
+            uncertainty: file.uncertainty,
+        })
+    }
+
+    /// Nominal stiffnesses in spring order (k1x, k1y, k1z, …, k4z), N/m.
+    pub fn stiffness_n_per_m(&self) -> [f64; 12] {
+        let mut k = [0.0; 12];
+        for s in SpringId::all() {
+            k[s.index()] = self.supports[s.support() - 1].stiffness_n_per_m[s.axis().index()];
+        }
+        k
+    }
+
+    /// Nominal stiffness of one spring, N/m.
+    pub fn spring_stiffness(&self, spring: SpringId) -> f64 {
+        self.supports[spring.support() - 1].stiffness_n_per_m[spring.axis().index()]
+    }
+
+    /// The exciters' static moment m_e·e = f / Ω² at the rated point, kg·m.
+    pub fn exciter_static_moment_kg_m(&self) -> f64 {
+        self.exciter.force_n / self.exciter.speed_rad_s.powi(2)
+    }
+
+    /// Direction cosines of the force line, (cos βx, cos βy, cos βz).
+    /// cos(90°) is 6e-17 in floating point; it is snapped to the exact zero it stands for, so
+    /// that decoupled DOFs come out exactly zero rather than as rounding noise.
+    pub fn force_direction(&self) -> [f64; 3] {
+        self.exciter.direction_deg.map(|d| {
+            let c = d.to_radians().cos();
+            if c.abs() < 1e-12 { 0.0 } else { c }
+        })
+    }
+
+    /// A copy with some springs scaled: `factors` are (spring, new stiffness / nominal).
+    pub fn with_spring_factors(&self, factors: &[(SpringId, f64)]) -> ScreenParams {
+        let mut p = self.clone();
+        for (s, f) in factors {
+            p.supports[s.support() - 1].stiffness_n_per_m[s.axis().index()] *= f;
+        }
+        p
+    }
+
+    /// A copy with the exciter's force line at other angles (degrees).
+    pub fn with_direction_deg(&self, direction_deg: [f64; 3]) -> ScreenParams {
+        let mut p = self.clone();
+        p.exciter.direction_deg = direction_deg;
+        p
+    }
+}

@@ -1,0 +1,1 @@
+//! springwatch-producer (grows in its own issue).

@@ -1,0 +1,17 @@
+//! One module per subcommand.
+
+pub mod reproduce;
+pub mod steady;
+
+use std::path::Path;
+
+use anyhow::Context;
+use springwatch_model::ScreenParams;
+
+/// The screen file given, or the embedded paper screen.
+pub fn load_screen(path: Option<&Path>) -> anyhow::Result<ScreenParams> {
+    match path {
+        Some(p) => ScreenParams::load(p).with_context(|| format!("loading screen file {}", p.display())),
+        None => Ok(ScreenParams::slk3661w()),
+    }
+}

@@ -1,0 +1,4 @@
+//! The `springwatch` launcher: one binary for the model tools, the pipeline and the operator
+//! commands. Each subcommand lives in [`commands`]; `main` only parses and dispatches.
+
+pub mod commands;

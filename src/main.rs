@@ -1,0 +1,26 @@
+use clap::{Parser, Subcommand};
+use springwatch::commands;
+
+/// springwatch: spring-failure monitor for mining vibrating screens.
+#[derive(Debug, Parser)]
+#[command(version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Steady-state single amplitudes of a screen at its rated point.
+    Steady(commands::steady::SteadyArgs),
+    /// The paper's published figures beside this model.
+    Reproduce(commands::reproduce::ReproduceArgs),
+}
+
+fn main() -> anyhow::Result<()> {
+    let cli = Cli::parse();
+    match &cli.command {
+        Command::Steady(a) => commands::steady::run(a),
+        Command::Reproduce(a) => commands::reproduce::run(a),
+    }
+}

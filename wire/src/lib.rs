@@ -1,0 +1,1 @@
+//! springwatch-wire (grows in its own issue).
