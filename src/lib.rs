@@ -2,3 +2,4 @@
 //! commands. Each subcommand lives in [`commands`]; `main` only parses and dispatches.
 
 pub mod commands;
+pub mod evaluate;

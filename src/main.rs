@@ -15,6 +15,8 @@ enum Command {
     Steady(commands::steady::SteadyArgs),
     /// The paper's published figures beside this model.
     Reproduce(commands::reproduce::ReproduceArgs),
+    /// Simulation and estimator in one process, scored against the ground truth.
+    Evaluate(commands::evaluate::EvaluateArgs),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -22,5 +24,6 @@ fn main() -> anyhow::Result<()> {
     match &cli.command {
         Command::Steady(a) => commands::steady::run(a),
         Command::Reproduce(a) => commands::reproduce::run(a),
+        Command::Evaluate(a) => commands::evaluate::run(a),
     }
 }

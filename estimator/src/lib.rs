@@ -1,1 +1,21 @@
-//! springwatch-estimator (grows in its own issue).
+//! springwatch-estimator: online stiffness identification from the measured response alone.
+//!
+//! The pure [`EstimatorCore`] turns [`SensorFrame`](springwatch_wire::SensorFrame)s into
+//! [`StiffnessEstimate`](springwatch_wire::estimate::StiffnessEstimate)s; the process shell
+//! (`process`) only moves them over iceoryx2. The method and its identifiability argument are in
+//! `estimator/README.md`.
+
+pub mod config;
+pub mod core;
+pub mod faults;
+pub mod instrument;
+pub mod layout;
+pub mod linalg;
+pub mod phase;
+pub mod rigid;
+pub mod svf;
+pub mod tracker;
+
+pub use config::EstimatorConfig;
+pub use core::{EstimatorCore, EstimatorError};
+pub use layout::ParamLayout;

@@ -271,8 +271,13 @@ fn every_published_figure_that_cannot_match_has_a_note() {
         }
         let got = steady_state(&m, &op).expect("solve").dof_amplitudes();
         for (d, want) in published.as_si().iter().enumerate() {
-            // Three printed digits: a match is within 0.7 % (or both zero).
-            let matches = (got[d] - want).abs() <= 7e-3 * want.abs() + 1e-12;
+            // Three printed significant digits: a match is within half a unit of the last.
+            let tol = if *want == 0.0 {
+                1e-12
+            } else {
+                0.5 * 10f64.powf(want.abs().log10().floor() - 2.0)
+            };
+            let matches = (got[d] - want).abs() <= tol;
             assert_eq!(
                 mismatch_note(failed, d).is_some(),
                 !matches,

@@ -1,1 +1,10 @@
-//! springwatch-wire (grows in its own issue).
+//! springwatch-wire: everything two springwatch processes must agree on. Message types are
+//! plain `#[repr(C)]` data with fixed-size fields, a layout version, `seq` and timestamps.
+
+pub mod clock;
+pub mod estimate;
+pub mod frame;
+#[cfg(feature = "ground-truth")]
+pub mod truth;
+
+pub use frame::{CHANNELS, FrameError, MAX_FRAME_LEN, SENSOR_FRAME_VERSION, SensorFrame};

@@ -1,0 +1,656 @@
+//! The estimator core: frames in, estimates out. No IPC, no clock; the same frames give the same
+//! estimates bit for bit. See estimator/README.md for the method.
+
+use nalgebra::{Complex, Vector6};
+use springwatch_model::{CHANNELS, DOF, ScreenModel, ScreenParams};
+use springwatch_wire::SensorFrame;
+use springwatch_wire::estimate::{
+    MAX_GROUPS, ParamEstimate, STIFFNESS_ESTIMATE_VERSION, StiffnessEstimate, health, param_flags, phase, reason,
+};
+use springwatch_wire::frame::MAX_FRAME_LEN;
+
+use crate::config::EstimatorConfig;
+use crate::faults::{ChannelMonitor, FrameChannelFacts, MonitorConfig};
+use crate::instrument::InstrumentModel;
+use crate::layout::{PMAX, ParamLayout, Rows};
+use crate::linalg::{Mat, Vecp};
+use crate::phase::PhaseDetector;
+use crate::rigid::{ChannelVector, RigidFit};
+use crate::svf::{Decimated, FORCE_LANE, LANES, SvfBank, SvfCoefficients};
+use crate::tracker::{BlockStats, ChangeEvent, Tracker};
+
+/// Why an estimator could not be built.
+#[derive(Debug, thiserror::Error)]
+pub enum EstimatorError {
+    #[error("the screen model cannot be integrated: {0}")]
+    Model(#[from] springwatch_model::NewmarkError),
+    #[error("the screen has {0} spring groups; at most {max} are supported", max = PMAX - 1)]
+    TooManyParameters(usize),
+    #[error("the accelerometer geometry does not determine the six rigid-body DOF")]
+    Geometry,
+}
+
+/// Most regression samples one frame can yield.
+const MAX_LR: usize = MAX_FRAME_LEN + 1;
+
+/// One regression sample of a frame, kept for the second pass.
+#[derive(Debug, Clone, Copy, Default)]
+struct LowRate {
+    dec: Decimated,
+    t_s: f64,
+    psi: f64,
+    speed: f64,
+}
+
+/// Normal equations being summed for the current block.
+#[derive(Debug, Clone)]
+struct BlockAcc {
+    a: [f64; PMAX * PMAX],
+    c: [f64; PMAX],
+    m: [f64; PMAX * PMAX],
+    n: usize,
+    t0_s: f64,
+    t1_s: f64,
+    speed_sum: f64,
+    /// Σ e² per equation row, for the weights.
+    e2: [f64; DOF],
+}
+
+impl BlockAcc {
+    fn new() -> BlockAcc {
+        BlockAcc {
+            a: [0.0; PMAX * PMAX],
+            c: [0.0; PMAX],
+            m: [0.0; PMAX * PMAX],
+            n: 0,
+            t0_s: 0.0,
+            t1_s: 0.0,
+            speed_sum: 0.0,
+            e2: [0.0; DOF],
+        }
+    }
+}
+
+/// The core. Build once per stream; `step` every frame.
+pub struct EstimatorCore {
+    cfg: EstimatorConfig,
+    model: ScreenModel,
+    layout: ParamLayout,
+    fit: RigidFit,
+    svf: Option<SvfBank>,
+    instrument: Option<InstrumentModel>,
+    tracker: Tracker,
+    monitor: ChannelMonitor,
+    phase: PhaseDetector,
+    sample_rate_hz: f64,
+    decimation: usize,
+    block_len: usize,
+    expected_seq: Option<u64>,
+    frames: u64,
+    lost: u64,
+    gap_since_publish: bool,
+    bad_frame_since_publish: bool,
+    settle_until_s: f64,
+    acc: BlockAcc,
+    /// Per-row weights 1/σ² of the equation error, and whether they have been learned.
+    weight: [f64; DOF],
+    weight_known: bool,
+    theta: [f64; PMAX],
+    lr: Vec<LowRate>,
+    raw_scratch: Vec<ChannelVector>,
+    psi_scratch: Vec<f64>,
+    facts: FrameChannelFacts,
+    next_publish_s: f64,
+    out_seq: u64,
+    /// Harmonic of each raw channel over the publish interval (steady only).
+    harmonic: [Complex<f64>; CHANNELS],
+    harmonic_n: usize,
+    harmonic_speed: f64,
+    last_change: Option<ChangeEvent>,
+    t_s: f64,
+}
+
+impl EstimatorCore {
+    pub fn new(screen: &ScreenParams, cfg: EstimatorConfig) -> Result<EstimatorCore, EstimatorError> {
+        let model = ScreenModel::new(screen);
+        let layout = ParamLayout::new(&model);
+        if layout.n > PMAX || layout.groups.len() > MAX_GROUPS {
+            return Err(EstimatorError::TooManyParameters(layout.groups.len()));
+        }
+        let fit = RigidFit::new(&model);
+        if !fit.is_determined() {
+            return Err(EstimatorError::Geometry);
+        }
+        let blocks_per_s = 1.0 / cfg.block_s;
+        let tracker = Tracker::new(
+            layout.n,
+            cfg.prior_sigma_rel,
+            (cfg.confirm_s * blocks_per_s).round() as u64,
+            (cfg.max_window_s * blocks_per_s).round() as u64,
+            cfg.change_p_value,
+        );
+        let monitor = ChannelMonitor::new(MonitorConfig {
+            fault_sigma: cfg.fault_sigma,
+            window_s: cfg.fault_window_s,
+            readmit_s: cfg.readmit_s,
+            settle_s: cfg.settle_s,
+        });
+        let mut theta = [0.0; PMAX];
+        for t in theta.iter_mut().take(layout.n) {
+            *t = 1.0;
+        }
+        Ok(EstimatorCore {
+            phase: PhaseDetector::new(model.rated_speed_rad_s),
+            cfg,
+            model,
+            layout,
+            fit,
+            svf: None,
+            instrument: None,
+            tracker,
+            monitor,
+            sample_rate_hz: 0.0,
+            decimation: 1,
+            block_len: 1,
+            expected_seq: None,
+            frames: 0,
+            lost: 0,
+            gap_since_publish: false,
+            bad_frame_since_publish: false,
+            settle_until_s: 0.0,
+            acc: BlockAcc::new(),
+            weight: [1.0; DOF],
+            weight_known: false,
+            theta,
+            lr: vec![LowRate::default(); MAX_LR],
+            raw_scratch: vec![ChannelVector::zeros(); MAX_LR],
+            psi_scratch: vec![0.0; MAX_LR],
+            facts: FrameChannelFacts::default(),
+            next_publish_s: 0.0,
+            out_seq: 0,
+            harmonic: [Complex::new(0.0, 0.0); CHANNELS],
+            harmonic_n: 0,
+            harmonic_speed: 0.0,
+            last_change: None,
+            t_s: 0.0,
+        })
+    }
+
+    pub fn layout(&self) -> &ParamLayout {
+        &self.layout
+    }
+
+    pub fn frames(&self) -> u64 {
+        self.frames
+    }
+
+    pub fn frames_lost(&self) -> u64 {
+        self.lost
+    }
+
+    pub fn last_change(&self) -> Option<ChangeEvent> {
+        self.last_change
+    }
+
+    /// Sets up the signal chain for the stream's sample rate (first frame, or a rate change).
+    fn start_stream(&mut self, sample_rate_hz: f64) -> Result<(), EstimatorError> {
+        self.sample_rate_hz = sample_rate_hz;
+        self.decimation = ((sample_rate_hz / self.cfg.regression_rate_hz).round() as usize).max(1);
+        let dt = 1.0 / sample_rate_hz;
+        self.svf = Some(SvfBank::new(
+            SvfCoefficients::new(self.cfg.highpass_hz, dt),
+            self.decimation,
+        ));
+        let dt_low = self.decimation as f64 * dt;
+        self.block_len = ((self.cfg.block_s / dt_low).round() as usize).max(1);
+        let mut inst = InstrumentModel::new(&self.model, dt_low)?;
+        inst.set_parameters(&self.layout, &self.theta)?;
+        self.instrument = Some(inst);
+        self.acc = BlockAcc::new();
+        Ok(())
+    }
+
+    /// After a gap: the filters restart, and their first second is not used.
+    fn restart_signals(&mut self, t_s: f64) {
+        if let Some(s) = self.svf.as_mut() {
+            s.reset();
+        }
+        if let Some(i) = self.instrument.as_mut() {
+            let _ = i.reset();
+        }
+        self.acc = BlockAcc::new();
+        self.settle_until_s = t_s + self.cfg.settle_s;
+        self.phase.reset();
+    }
+
+    /// Processes one frame. Returns true when `out` holds a new estimate to publish.
+    /// Allocation-free.
+    pub fn step(&mut self, frame: &SensorFrame, out: &mut StiffnessEstimate) -> bool {
+        if frame.validate().is_err() {
+            self.bad_frame_since_publish = true;
+            return false;
+        }
+        let t0 = frame.t0_s;
+        if self.sample_rate_hz != frame.sample_rate_hz || self.svf.is_none() {
+            if self.start_stream(frame.sample_rate_hz).is_err() {
+                self.bad_frame_since_publish = true;
+                return false;
+            }
+            self.settle_until_s = t0 + self.cfg.settle_s;
+            self.next_publish_s = t0 + self.cfg.publish_interval_s;
+        }
+        match self.expected_seq {
+            Some(e) if frame.seq != e => {
+                if frame.seq > e {
+                    self.lost += frame.seq - e;
+                }
+                self.gap_since_publish = true;
+                self.restart_signals(t0);
+                tracing::warn!(expected = e, got = frame.seq, "frame sequence gap: filters restart");
+            }
+            _ => {}
+        }
+        self.expected_seq = Some(frame.seq + 1);
+        self.frames += 1;
+        let n_lr = self.full_rate_pass(frame);
+        let t_end = frame.t_end_s();
+        self.t_s = t_end;
+        // Channel decisions for this frame, before its data are used.
+        let restart = self.monitor.check_raw(&self.facts, t0);
+        if let Some(svf) = self.svf.as_mut() {
+            for (c, r) in restart.iter().enumerate() {
+                if *r {
+                    svf.reset_lane(c);
+                }
+            }
+        }
+        self.residual_checks(n_lr, t0);
+        if self.monitor.take_changed() {
+            // Data since the fault began may be in the blocks still waiting to join the
+            // estimate, and in the current block: drop them.
+            self.tracker.discard_pending();
+            self.acc = BlockAcc::new();
+        }
+        self.fit.set_in_use(self.monitor.in_use(t0));
+        // Operating phase.
+        let mean_speed = frame.tach_speed_rad_s[..frame.len()]
+            .iter()
+            .map(|&s| s as f64)
+            .sum::<f64>()
+            / frame.len() as f64;
+        let transition = self.phase.update(0.5 * (t0 + t_end), mean_speed);
+        self.regression_pass(n_lr);
+        // One queued detector test per frame.
+        if let Some(ch) = self.tracker.work() {
+            self.on_change(ch);
+        }
+        let ended_transient = matches!(transition, Some(old) if old == phase::RUN_UP || old == phase::COAST_DOWN);
+        let end_of_stream = frame.flags & springwatch_wire::frame::frame_flags::END_OF_STREAM != 0;
+        if t_end + 1e-9 >= self.next_publish_s || ended_transient || end_of_stream {
+            while self.next_publish_s <= t_end + 1e-9 {
+                self.next_publish_s += self.cfg.publish_interval_s;
+            }
+            let why = if end_of_stream {
+                reason::END_OF_STREAM
+            } else if ended_transient {
+                reason::END_OF_TRANSIENT
+            } else {
+                reason::PERIODIC
+            };
+            self.publish(why, frame, out);
+            return true;
+        }
+        false
+    }
+
+    fn on_change(&mut self, ch: ChangeEvent) {
+        let names: String = (0..self.layout.n)
+            .filter(|&i| ch.changed[i])
+            .map(|i| {
+                if i == self.layout.mass_index {
+                    "mass".to_string()
+                } else {
+                    self.layout.groups[i].name.clone()
+                }
+            })
+            .collect::<Vec<_>>()
+            .join(",");
+        tracing::info!(at_s = ch.at_s, changed = %names, statistic = ch.statistic, window_blocks = ch.window_blocks, "parameter change detected");
+        self.last_change = Some(ch);
+    }
+
+    /// Full rate: NaN and flat checks, the exciter force, the filter bank. Stores the frame's
+    /// regression samples; returns how many.
+    fn full_rate_pass(&mut self, frame: &SensorFrame) -> usize {
+        self.facts.reset();
+        let Some(svf) = self.svf.as_mut() else { return 0 };
+        let me = self.model.exciter_static_moment_kg_m;
+        let d = svf.factor();
+        let mut n_lr = 0;
+        let mut u = [0.0f64; LANES];
+        let mut dec = Decimated::default();
+        let fs = frame.sample_rate_hz;
+        let len = frame.len();
+        self.facts.samples = len;
+        for i in 0..len {
+            let s = &frame.accel_m_s2[i];
+            for c in 0..CHANNELS {
+                let x = s[c];
+                self.facts.add(c, x);
+                u[c] = if x.is_finite() { x as f64 } else { 0.0 };
+            }
+            let w = frame.tach_speed_rad_s[i] as f64;
+            let psi = frame.tach_angle_rad[i];
+            let (w, psi) = if w.is_finite() && psi.is_finite() {
+                (w, psi)
+            } else {
+                (0.0, 0.0)
+            };
+            u[FORCE_LANE] = me * w * w * psi.sin();
+            if svf.push(&u, &mut dec) && n_lr < MAX_LR {
+                // The block average is centred (d − 1)/2 samples before the current one.
+                let back = (d as f64 - 1.0) / 2.0;
+                self.lr[n_lr] = LowRate {
+                    dec,
+                    t_s: frame.t0_s + (i as f64 - back) / fs,
+                    psi: psi - w * back / fs,
+                    speed: w,
+                };
+                n_lr += 1;
+            }
+        }
+        n_lr
+    }
+
+    fn residual_checks(&mut self, n_lr: usize, t_s: f64) -> bool {
+        for i in 0..n_lr {
+            self.raw_scratch[i] = ChannelVector::from_column_slice(&self.lr[i].dec.raw[..CHANNELS]);
+            self.psi_scratch[i] = self.lr[i].psi;
+        }
+        let lr = &self.lr;
+        let layout = &self.layout;
+        let theta = self.theta;
+        let model = &self.model;
+        let weight = self.weight;
+        let mut resolve = |candidates: &[bool; CHANNELS], in_use: &[bool; CHANNELS]| -> Option<usize> {
+            // Which exclusion keeps M q̈ + C q̇ + K q = F consistent with the current estimate?
+            let mut best: Option<(usize, f64)> = None;
+            for c in 0..CHANNELS {
+                if !candidates[c] {
+                    continue;
+                }
+                let mut use_c = *in_use;
+                use_c[c] = false;
+                let mut f = RigidFit::new(model);
+                if !f.set_in_use(use_c) {
+                    continue;
+                }
+                let mut err = 0.0;
+                let mut rows: Rows = [[0.0; PMAX]; DOF];
+                for s in &lr[..n_lr] {
+                    let (qd, qv, qa) = dof_signals(&f, &s.dec);
+                    layout.rows(&qd, &qv, &qa, &mut rows);
+                    let force = model.force_shape * s.dec.a[FORCE_LANE];
+                    let y = layout.rhs(&force, &qv, &qa);
+                    for r in 0..DOF {
+                        let pred: f64 = (0..layout.n).map(|j| rows[r][j] * theta[j]).sum();
+                        let e = y[r] - pred;
+                        err += weight[r] * e * e;
+                    }
+                }
+                if best.is_none_or(|(_, b)| err < b) {
+                    best = Some((c, err));
+                }
+            }
+            best.map(|(c, _)| c)
+        };
+        self.monitor.check_residuals(
+            &mut self.fit,
+            &self.raw_scratch[..n_lr],
+            &self.psi_scratch[..n_lr],
+            t_s,
+            &mut resolve,
+        )
+    }
+
+    /// Regression rate: rigid-body fit, regressors, instruments, block sums.
+    fn regression_pass(&mut self, n_lr: usize) {
+        let n = self.layout.n;
+        let mut phi: Rows = [[0.0; PMAX]; DOF];
+        let mut z: Rows = [[0.0; PMAX]; DOF];
+        let steady = self.phase.phase() == phase::STEADY;
+        for k in 0..n_lr {
+            let s = self.lr[k];
+            let (qd, qv, qa) = dof_signals(&self.fit, &s.dec);
+            let force: Vector6<f64> = self.model.force_shape * s.dec.a[FORCE_LANE];
+            let Some(inst) = self.instrument.as_mut() else { return };
+            let (zd, zv, za) = inst.step(&force);
+            if steady {
+                let e = Complex::from_polar(1.0, -s.psi);
+                for c in 0..CHANNELS {
+                    self.harmonic[c] += e * s.dec.raw[c];
+                }
+                self.harmonic_n += 1;
+                self.harmonic_speed += s.speed;
+            }
+            self.layout.rows(&qd, &qv, &qa, &mut phi);
+            self.layout.rows(&zd, &zv, &za, &mut z);
+            let y = self.layout.rhs(&force, &qv, &qa);
+            let acc = &mut self.acc;
+            if acc.n == 0 {
+                acc.t0_s = s.t_s;
+            }
+            acc.t1_s = s.t_s;
+            acc.n += 1;
+            acc.speed_sum += s.speed;
+            for r in 0..DOF {
+                let w = self.weight[r];
+                let pred: f64 = (0..n).map(|j| phi[r][j] * self.theta[j]).sum();
+                let e = y[r] - pred;
+                acc.e2[r] += e * e;
+                for i in 0..n {
+                    let zi = w * z[r][i];
+                    if zi == 0.0 {
+                        continue;
+                    }
+                    acc.c[i] += zi * y[r];
+                    let row = &mut acc.a[i * PMAX..i * PMAX + n];
+                    for j in 0..n {
+                        row[j] += zi * phi[r][j];
+                    }
+                    let mrow = &mut acc.m[i * PMAX..i * PMAX + n];
+                    for j in 0..n {
+                        mrow[j] += zi * z[r][j];
+                    }
+                }
+            }
+            if acc.n >= self.block_len {
+                self.end_block();
+            }
+        }
+    }
+
+    fn end_block(&mut self) {
+        let acc = std::mem::replace(&mut self.acc, BlockAcc::new());
+        let n = self.layout.n;
+        let rated = self.model.rated_speed_rad_s;
+        let mean_speed = acc.speed_sum / acc.n.max(1) as f64;
+        let valid = self.weight_known
+            && acc.n == self.block_len
+            && acc.t0_s >= self.settle_until_s
+            && mean_speed >= self.cfg.min_speed_frac * rated
+            && self.fit.is_determined();
+        let mut b = BlockStats::empty(acc.t0_s);
+        b.t1_s = acc.t1_s;
+        b.valid = valid;
+        if valid {
+            for i in 0..n {
+                b.c[i] = acc.c[i];
+                for j in 0..n {
+                    b.a[(i, j)] = acc.a[i * PMAX + j];
+                    b.m[(i, j)] = acc.m[i * PMAX + j];
+                }
+            }
+        }
+        self.tracker.push_block(b);
+        // Equation-error weights: an exponential average of the rows' mean square error at the
+        // current estimate, robust to a block with a transient mismatch.
+        if acc.n > 0 && mean_speed >= self.cfg.min_speed_frac * rated {
+            for r in 0..DOF {
+                let ms = acc.e2[r] / acc.n as f64;
+                if !(ms.is_finite() && ms > 0.0) {
+                    continue;
+                }
+                let var = 1.0 / self.weight[r];
+                let new = if self.weight_known {
+                    var + 0.1 * (ms.min(25.0 * var) - var)
+                } else {
+                    ms
+                };
+                self.weight[r] = 1.0 / new;
+            }
+            self.weight_known = true;
+        }
+    }
+
+    fn publish(&mut self, why: u32, frame: &SensorFrame, out: &mut StiffnessEstimate) {
+        let post = self.tracker.posterior();
+        let n = self.layout.n;
+        let mut theta = [0.0; PMAX];
+        for i in 0..n {
+            theta[i] = post.theta[i];
+        }
+        // The instruments follow the estimate (refined IV), kept physical.
+        if theta.iter().take(n).all(|t| t.is_finite()) {
+            let moved = (0..n).any(|i| (theta[i] - self.theta[i]).abs() > 1e-3);
+            self.theta = theta;
+            if moved && let Some(inst) = self.instrument.as_mut() {
+                let _ = inst.set_parameters(&self.layout, &theta);
+            }
+        }
+        out.version = STIFFNESS_ESTIMATE_VERSION;
+        out.reason = why;
+        out.seq = self.out_seq;
+        self.out_seq += 1;
+        out.t_s = self.t_s;
+        out.window_end_s = post.end_s;
+        out.phase = self.phase.phase();
+        let floor = self.cfg.sigma_floor_rel;
+        let ident = self.cfg.identifiable_sigma_rel;
+        let changed = self.last_change.map(|c| c.changed).unwrap_or([false; PMAX]);
+        let param = |i: usize, cov: &Mat, th: &Vecp| -> ParamEstimate {
+            let nominal = self.layout.nominal(i);
+            let rel_sigma = (cov[(i, i)].max(0.0) + floor * floor).sqrt();
+            let mut flags = 0;
+            if rel_sigma <= ident {
+                flags |= param_flags::IDENTIFIABLE;
+            }
+            if changed[i] {
+                flags |= param_flags::CHANGED;
+            }
+            ParamEstimate {
+                value: th[i] * nominal,
+                sigma: rel_sigma * nominal,
+                nominal,
+                window_start_s: post.param_start_s[i],
+                change_vs_baseline: 0.0,
+                change_sigma: 0.0,
+                flags,
+                group: i as u32,
+            }
+        };
+        let ng = self.layout.groups.len();
+        out.n_groups = ng as u32;
+        for g in 0..MAX_GROUPS {
+            if g < ng {
+                out.groups[g] = param(g, &post.cov, &post.theta);
+                out.group_members[g] = self.layout.groups[g].members.iter().map(|s| 1u32 << s.index()).sum();
+            } else {
+                out.groups[g] = ParamEstimate::default();
+                out.group_members[g] = 0;
+            }
+        }
+        for j in 0..CHANNELS {
+            out.springs[j] = match self.layout.spring_group[j] {
+                Some(g) => {
+                    let grp = &self.layout.groups[g];
+                    let gp = out.groups[g];
+                    if grp.members.len() == 1 {
+                        gp
+                    } else {
+                        let share = self.model.nominal_stiffness_n_per_m[j] / grp.nominal_n_per_m;
+                        ParamEstimate {
+                            value: gp.value * share,
+                            sigma: gp.sigma * share,
+                            nominal: gp.nominal * share,
+                            flags: (gp.flags & !param_flags::IDENTIFIABLE) | param_flags::GROUPED,
+                            ..gp
+                        }
+                    }
+                }
+                None => ParamEstimate::default(),
+            };
+        }
+        let mi = self.layout.mass_index;
+        let mass = param(mi, &post.cov, &post.theta);
+        out.mass_kg = mass;
+        out.load_mass_kg = ParamEstimate {
+            value: mass.value - mass.nominal,
+            nominal: 0.0,
+            ..mass
+        };
+        out.channels = self.monitor.status();
+        // Support amplitudes from the steady harmonic (acceleration phasor / ω²).
+        if self.harmonic_n > 0 {
+            let w = self.harmonic_speed / self.harmonic_n as f64;
+            let scale = 2.0 / self.harmonic_n as f64 / (w * w).max(1e-9);
+            for c in 0..CHANNELS {
+                out.support_amplitude_m[c] = self.harmonic[c].norm() * scale;
+            }
+        } else {
+            out.support_amplitude_m = [0.0; CHANNELS];
+        }
+        self.harmonic = [Complex::new(0.0, 0.0); CHANNELS];
+        self.harmonic_n = 0;
+        self.harmonic_speed = 0.0;
+        let mut h = 0;
+        if self.gap_since_publish {
+            h |= health::FRAME_GAP;
+        }
+        if self.bad_frame_since_publish {
+            h |= health::BAD_FRAME;
+        }
+        if self.monitor.any_flagged() {
+            h |= health::CHANNEL_FLAGGED;
+        }
+        if !self.fit.is_determined() {
+            h |= health::INSUFFICIENT_CHANNELS;
+        }
+        if frame.tach_speed_rad_s[frame.len().saturating_sub(1)]
+            < (self.cfg.min_speed_frac * self.model.rated_speed_rad_s) as f32
+        {
+            h |= health::NO_EXCITATION;
+        }
+        if self.t_s < self.settle_until_s || !self.weight_known {
+            h |= health::SETTLING;
+        }
+        h |= health::NOT_COMMISSIONED;
+        out.health = h;
+        self.gap_since_publish = false;
+        self.bad_frame_since_publish = false;
+        out.frames_received = self.frames;
+        out.frames_lost = self.lost;
+        out.changes = self.tracker.changes();
+        out.last_frame_seq = frame.seq;
+        out.input_publish_ns = frame.publish_ns;
+    }
+}
+
+/// Rigid-body DOF signals (Λq, Λq̇, Λq̈) of one regression sample.
+#[inline]
+fn dof_signals(fit: &RigidFit, dec: &Decimated) -> (Vector6<f64>, Vector6<f64>, Vector6<f64>) {
+    let d = ChannelVector::from_column_slice(&dec.d[..CHANNELS]);
+    let v = ChannelVector::from_column_slice(&dec.v[..CHANNELS]);
+    let a = ChannelVector::from_column_slice(&dec.a[..CHANNELS]);
+    (fit.dof(&d), fit.dof(&v), fit.dof(&a))
+}

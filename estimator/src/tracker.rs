@@ -1,0 +1,448 @@
+//! Segments of constant parameters, and the change detector that starts a new one
+//! (estimator/README.md "Tracking changes").
+//!
+//! Every block of data (0.5 s) contributes instrumental-variable normal equations A_b θ = c_b and
+//! the model covariance of its score M_b. A segment sums the blocks since the last change; its
+//! estimate is θ = (ΣA + P)⁻¹ (Σc + P θ_p) with P, θ_p the information carried in from before.
+//!
+//! A new block waits `confirm` blocks before it joins the segment. Meanwhile the detector
+//! compares the most recent 1, 2, 4, … blocks against everything older (a Wald test of the
+//! difference). When it fires, it works out which parameters changed (greedy: the fewest whose
+//! change explains the difference) and starts a new segment after the change: the changed
+//! parameters start afresh from the weak prior, the others keep what the old segment knew. A load
+//! change therefore does not erase the spring estimates, and a break of k1y does not erase m.
+
+use crate::layout::PMAX;
+use crate::linalg::{Mat, Vecp, chi2_quantile, inverse, pad_identity, spd_inverse};
+
+/// Normal equations of one block.
+#[derive(Debug, Clone, Copy)]
+pub struct BlockStats {
+    pub t0_s: f64,
+    pub t1_s: f64,
+    /// False for blocks without usable data (gap settling, no excitation, too few channels).
+    pub valid: bool,
+    pub a: Mat,
+    pub c: Vecp,
+    pub m: Mat,
+}
+
+impl BlockStats {
+    pub fn empty(t0_s: f64) -> BlockStats {
+        BlockStats {
+            t0_s,
+            t1_s: t0_s,
+            valid: false,
+            a: Mat::zeros(),
+            c: Vecp::zeros(),
+            m: Mat::zeros(),
+        }
+    }
+}
+
+/// Blocks kept for the detector: the longest test window plus the confirmation wait.
+const RING: usize = 160;
+/// Longest test window, blocks.
+const MAX_TEST_BLOCKS: usize = 128;
+
+#[derive(Debug, Clone)]
+struct Segment {
+    /// First block whose data this segment uses.
+    start_block: u64,
+    /// Blocks [start_block, merged_end) are in the sums.
+    merged_end: u64,
+    a: Mat,
+    c: Vecp,
+    m: Mat,
+    prior_theta: Vecp,
+    prior_prec: Mat,
+    /// Per parameter: the start of the data its value rests on, s.
+    param_start_s: [f64; PMAX],
+    /// End of the last merged block, s.
+    end_s: f64,
+    /// Merged blocks with data.
+    blocks: u32,
+}
+
+/// An estimate with its covariance.
+#[derive(Debug, Clone, Copy)]
+pub struct Posterior {
+    pub theta: Vecp,
+    pub cov: Mat,
+    pub param_start_s: [f64; PMAX],
+    pub end_s: f64,
+    /// Number of merged blocks with data in the segment.
+    pub blocks: u32,
+}
+
+/// A detected change.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ChangeEvent {
+    /// Start of the new segment's data, s.
+    pub at_s: f64,
+    /// Which parameters changed.
+    pub changed: [bool; PMAX],
+    /// The test statistic and its threshold.
+    pub statistic: f64,
+    pub threshold: f64,
+    pub window_blocks: usize,
+}
+
+/// Work queued at a block end, done one item per frame to keep every frame's cost bounded.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Work {
+    /// Test the `len` most recent blocks ending at block `end` (exclusive).
+    Test { end: u64, len: usize },
+}
+
+/// The segment tracker. Allocation-free after construction.
+#[derive(Debug, Clone)]
+pub struct Tracker {
+    n: usize,
+    confirm_blocks: u64,
+    max_window_blocks: u64,
+    prior_var: f64,
+    ring: Vec<BlockStats>,
+    head: u64,
+    seg: Segment,
+    queue: [Option<Work>; 16],
+    threshold: f64,
+    threshold_attribution: f64,
+    changes: u64,
+}
+
+impl Tracker {
+    /// `n` parameters, all with nominal value 1 and prior σ `prior_sigma_rel`.
+    pub fn new(n: usize, prior_sigma_rel: f64, confirm_blocks: u64, max_window_blocks: u64, p_value: f64) -> Tracker {
+        let prior_var = prior_sigma_rel * prior_sigma_rel;
+        let mut prior_prec = Mat::zeros();
+        for i in 0..n {
+            prior_prec[(i, i)] = 1.0 / prior_var;
+        }
+        let mut prior_theta = Vecp::zeros();
+        for i in 0..n {
+            prior_theta[i] = 1.0;
+        }
+        Tracker {
+            n,
+            confirm_blocks,
+            max_window_blocks: max_window_blocks.max(2 * RING as u64),
+            prior_var,
+            ring: vec![BlockStats::empty(0.0); RING],
+            head: 0,
+            seg: Segment {
+                start_block: 0,
+                merged_end: 0,
+                a: Mat::zeros(),
+                c: Vecp::zeros(),
+                m: Mat::zeros(),
+                prior_theta,
+                prior_prec,
+                param_start_s: [0.0; PMAX],
+                end_s: 0.0,
+                blocks: 0,
+            },
+            queue: [None; 16],
+            threshold: chi2_quantile(n, p_value),
+            // The changed set explains the difference when the rest is unremarkable.
+            threshold_attribution: 1e-3,
+            changes: 0,
+        }
+    }
+
+    pub fn changes(&self) -> u64 {
+        self.changes
+    }
+
+    fn block(&self, i: u64) -> &BlockStats {
+        &self.ring[(i % RING as u64) as usize]
+    }
+
+    /// Adds the next block; merges blocks that have waited long enough; queues tests.
+    pub fn push_block(&mut self, b: BlockStats) {
+        let slot = (self.head % RING as u64) as usize;
+        self.ring[slot] = b;
+        self.head += 1;
+        if b.valid {
+            let mut len = 1usize;
+            let mut q = 0;
+            let span = (self.head - self.seg.start_block) as usize;
+            while len <= MAX_TEST_BLOCKS && len < span.max(2) && q < self.queue.len() {
+                if self.queue[q].is_none() {
+                    self.queue[q] = Some(Work::Test { end: self.head, len });
+                    len *= 2;
+                }
+                q += 1;
+            }
+        }
+        while self.head - self.seg.merged_end > self.confirm_blocks {
+            self.merge_next();
+        }
+        if self.seg.merged_end - self.seg.start_block > self.max_window_blocks {
+            self.fold();
+        }
+    }
+
+    fn merge_next(&mut self) {
+        let i = self.seg.merged_end;
+        let b = *self.block(i);
+        if b.valid {
+            self.seg.a += b.a;
+            self.seg.c += b.c;
+            self.seg.m += b.m;
+            self.seg.blocks += 1;
+        }
+        self.seg.end_s = b.t1_s.max(self.seg.end_s);
+        self.seg.merged_end += 1;
+    }
+
+    /// The window grew past its limit: what the segment knows becomes the prior of a new one,
+    /// with its uncertainty doubled so that old data fade.
+    fn fold(&mut self) {
+        let p = self.posterior();
+        let mut cov = p.cov * 4.0;
+        pad_identity(&mut cov, self.n);
+        if let Some(prec) = spd_inverse(&cov, self.n) {
+            self.seg.prior_prec = prec;
+            self.seg.prior_theta = p.theta;
+        }
+        self.seg.a = Mat::zeros();
+        self.seg.c = Vecp::zeros();
+        self.seg.m = Mat::zeros();
+        self.seg.start_block = self.seg.merged_end;
+        self.seg.blocks = 0;
+    }
+
+    /// Sums of blocks [from, to) that are in the ring and valid.
+    fn sum_blocks(&self, from: u64, to: u64) -> (Mat, Vecp, Mat) {
+        let (mut a, mut c, mut m) = (Mat::zeros(), Vecp::zeros(), Mat::zeros());
+        for i in from..to {
+            let b = self.block(i);
+            if b.valid {
+                a += b.a;
+                c += b.c;
+                m += b.m;
+            }
+        }
+        (a, c, m)
+    }
+
+    fn solve(&self, a: &Mat, c: &Vecp, m: &Mat, prior_prec: &Mat, prior_theta: &Vecp) -> Option<(Vecp, Mat)> {
+        let mut ap = a + prior_prec;
+        pad_identity(&mut ap, self.n);
+        let inv = inverse(&ap, self.n)?;
+        let theta = inv * (c + prior_prec * prior_theta);
+        let mut cov = inv * (m + prior_prec) * inv.transpose();
+        cov = (cov + cov.transpose()) * 0.5;
+        Some((theta, cov))
+    }
+
+    fn weak_prior(&self) -> (Mat, Vecp) {
+        let mut p = Mat::zeros();
+        let mut t = Vecp::zeros();
+        for i in 0..self.n {
+            p[(i, i)] = 1.0 / self.prior_var;
+            t[i] = 1.0;
+        }
+        (p, t)
+    }
+
+    /// The current estimate from the merged blocks.
+    pub fn posterior(&self) -> Posterior {
+        let s = &self.seg;
+        let (theta, cov) = self
+            .solve(&s.a, &s.c, &s.m, &s.prior_prec, &s.prior_theta)
+            .unwrap_or_else(|| {
+                (
+                    s.prior_theta,
+                    spd_inverse(&s.prior_prec, self.n).unwrap_or(Mat::identity()),
+                )
+            });
+        Posterior {
+            theta,
+            cov,
+            param_start_s: s.param_start_s,
+            end_s: s.end_s,
+            blocks: s.blocks,
+        }
+    }
+
+    /// Drops the blocks that have not joined the segment yet (their data are suspect: a sensor
+    /// fault was found that may have begun before it was detected).
+    pub fn discard_pending(&mut self) {
+        for i in self.seg.merged_end..self.head {
+            let slot = (i % RING as u64) as usize;
+            self.ring[slot].valid = false;
+        }
+        self.queue = [None; 16];
+    }
+
+    /// Does one queued item of work; returns a change if one was detected.
+    pub fn work(&mut self) -> Option<ChangeEvent> {
+        let q = self.queue.iter().position(|w| w.is_some())?;
+        let w = self.queue[q].take()?;
+        match w {
+            Work::Test { end, len } => self.test(end, len),
+        }
+    }
+
+    fn test(&mut self, end: u64, len: usize) -> Option<ChangeEvent> {
+        let split = end.checked_sub(len as u64)?;
+        if split < self.seg.start_block || self.head - split > RING as u64 || end > self.head {
+            return None;
+        }
+        // Recent: the len blocks before `end`, against a weak prior only.
+        let (ar, cr, mr) = self.sum_blocks(split, end);
+        let (wp, wt) = self.weak_prior();
+        let (theta_r, cov_r) = self.solve(&ar, &cr, &mr, &wp, &wt)?;
+        // Old: the segment's merged sums plus pending blocks before the split.
+        let (ao, co, mo) = self.old_sums(split)?;
+        let s = &self.seg;
+        let (theta_o, cov_o) = self.solve(&ao, &co, &mo, &s.prior_prec, &s.prior_theta)?;
+        let delta = theta_r - theta_o;
+        let vinv = spd_inverse(&(cov_r + cov_o), self.n)?;
+        let u = vinv * delta;
+        let stat = (0..self.n).map(|i| delta[i] * u[i]).sum::<f64>();
+        if !(stat > self.threshold) {
+            return None;
+        }
+        let changed = self.attribute(&delta, &vinv);
+        // The first recent block may straddle the change: the new data start after it.
+        let new_start = (split + 1).min(end);
+        let at_s = self.block(new_start.min(self.head.saturating_sub(1))).t0_s;
+        self.restart(new_start, &theta_o, &cov_o, &changed, at_s);
+        self.changes += 1;
+        Some(ChangeEvent {
+            at_s,
+            changed,
+            statistic: stat,
+            threshold: self.threshold,
+            window_blocks: len,
+        })
+    }
+
+    /// Sums of the data before block `split` that belong to the segment.
+    fn old_sums(&self, split: u64) -> Option<(Mat, Vecp, Mat)> {
+        let s = &self.seg;
+        if split >= s.merged_end {
+            let (a, c, m) = self.sum_blocks(s.merged_end, split);
+            Some((s.a + a, s.c + c, s.m + m))
+        } else {
+            // Part of the merged sums is recent: subtract it (it is still in the ring).
+            if self.head - split > RING as u64 {
+                return None;
+            }
+            let (a, c, m) = self.sum_blocks(split, s.merged_end);
+            Some((s.a - a, s.c - c, s.m - m))
+        }
+    }
+
+    /// Greedy: the smallest set of parameters whose change explains `delta` (the rest of the
+    /// difference has χ² below the attribution threshold).
+    fn attribute(&self, delta: &Vecp, vinv: &Mat) -> [bool; PMAX] {
+        let n = self.n;
+        let mut changed = [false; PMAX];
+        let u = vinv * delta;
+        let total = (0..n).map(|i| delta[i] * u[i]).sum::<f64>();
+        let mut k = 0;
+        while k < n {
+            // Residual χ² if the set S (changed + candidate j) is free:
+            // Δᵀ V⁻¹ Δ − u_Sᵀ (V⁻¹_SS)⁻¹ u_S.
+            let mut best: Option<(usize, f64)> = None;
+            for j in 0..n {
+                if changed[j] {
+                    continue;
+                }
+                let mut set = changed;
+                set[j] = true;
+                let res = total - explained(&u, vinv, &set, n);
+                if best.is_none_or(|(_, r)| res < r) {
+                    best = Some((j, res));
+                }
+            }
+            let Some((j, res)) = best else { break };
+            changed[j] = true;
+            k += 1;
+            let dof = n - k;
+            if dof == 0 || res < chi2_quantile(dof, self.threshold_attribution) {
+                break;
+            }
+        }
+        changed
+    }
+
+    fn restart(&mut self, new_start: u64, theta_o: &Vecp, cov_o: &Mat, changed: &[bool; PMAX], at_s: f64) {
+        let n = self.n;
+        let mut cov = *cov_o;
+        let mut theta = *theta_o;
+        for i in 0..n {
+            if changed[i] {
+                for j in 0..n {
+                    cov[(i, j)] = 0.0;
+                    cov[(j, i)] = 0.0;
+                }
+                cov[(i, i)] = self.prior_var;
+                theta[i] = 1.0;
+            }
+        }
+        let (wp, wt) = self.weak_prior();
+        let (prec, theta) = match spd_inverse(&cov, n) {
+            Some(p) => (p, theta),
+            None => (wp, wt),
+        };
+        let mut param_start_s = self.seg.param_start_s;
+        for i in 0..n {
+            if changed[i] {
+                param_start_s[i] = at_s;
+            }
+        }
+        self.seg = Segment {
+            start_block: new_start,
+            merged_end: new_start,
+            a: Mat::zeros(),
+            c: Vecp::zeros(),
+            m: Mat::zeros(),
+            prior_theta: theta,
+            prior_prec: prec,
+            param_start_s,
+            end_s: at_s,
+            blocks: 0,
+        };
+        // Tests queued for the old segment are void.
+        self.queue = [None; 16];
+        while self.head - self.seg.merged_end > self.confirm_blocks {
+            self.merge_next();
+        }
+    }
+}
+
+/// u_Sᵀ (V⁻¹_SS)⁻¹ u_S: the part of Δᵀ V⁻¹ Δ a free change of the set S explains.
+fn explained(u: &Vecp, vinv: &Mat, set: &[bool; PMAX], n: usize) -> f64 {
+    let mut sub = Mat::zeros();
+    let mut us = Vecp::zeros();
+    let idx: [usize; PMAX] = {
+        let mut idx = [0usize; PMAX];
+        let mut k = 0;
+        for i in 0..n {
+            if set[i] {
+                idx[k] = i;
+                k += 1;
+            }
+        }
+        idx
+    };
+    let k = set[..n].iter().filter(|&&b| b).count();
+    for a in 0..k {
+        us[a] = u[idx[a]];
+        for b in 0..k {
+            sub[(a, b)] = vinv[(idx[a], idx[b])];
+        }
+    }
+    match spd_inverse(&sub, k) {
+        Some(inv) => {
+            let x = inv * us;
+            (0..k).map(|a| us[a] * x[a]).sum()
+        }
+        None => 0.0,
+    }
+}

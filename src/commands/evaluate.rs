@@ -1,0 +1,93 @@
+//! `springwatch evaluate`: the simulation and the estimator core in one process, scored.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use springwatch_producer::Scenario;
+
+use crate::evaluate::{EvalOptions, evaluate};
+
+#[derive(Debug, clap::Args)]
+pub struct EvaluateArgs {
+    /// Screen file; the paper's SLK3661W if omitted.
+    #[arg(long)]
+    pub screen: Option<PathBuf>,
+    /// Scenario file (configs/scenarios/*.toml).
+    #[arg(long)]
+    pub scenario: PathBuf,
+    /// Print one JSON object.
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn run(args: &EvaluateArgs) -> anyhow::Result<()> {
+    let screen = super::load_screen(args.screen.as_deref())?;
+    let scenario =
+        Scenario::load(&args.scenario).with_context(|| format!("loading scenario {}", args.scenario.display()))?;
+    let ev = evaluate(&screen, &scenario, &EvalOptions::default())?;
+    let r = &ev.report;
+    if args.json {
+        println!("{}", serde_json::to_string(r)?);
+        return Ok(());
+    }
+    println!(
+        "scenario {}: {:.1} s simulated in {:.2} s ({:.0}× real time), {} estimates, {} changes detected",
+        r.scenario, r.simulated_s, r.wall_s, r.real_time_factor, r.estimates, r.changes_detected
+    );
+    println!(
+        "  {:<8} {:>14} {:>10} {:>14} {:>8}",
+        "spring", "estimate N/m", "σ N/m", "truth N/m", "error"
+    );
+    for (name, f) in &r.final_ {
+        let flag = if f.identifiable {
+            ""
+        } else {
+            " (not identifiable individually)"
+        };
+        println!(
+            "  {:<8} {:>14.0} {:>10.0} {:>14.0} {:>7.2}%{}",
+            name,
+            f.estimate,
+            f.sigma,
+            f.truth,
+            100.0 * (f.estimate - f.truth) / f.truth,
+            flag
+        );
+    }
+    println!(
+        "  load mass: {:.1} ± {:.1} kg (truth {:.1} kg)",
+        r.load_mass_kg.estimate, r.load_mass_kg.sigma, r.load_mass_kg.truth
+    );
+    for d in &r.detections {
+        match d.detected_at_s {
+            Some(t) => println!(
+                "  {} −{:.0}% injected at {:.1} s: sized within 2 points from {:.1} s ({:.1} s later)",
+                d.spring,
+                100.0 * d.true_loss,
+                d.injected_at_s,
+                t,
+                t - d.injected_at_s
+            ),
+            None => println!(
+                "  {} −{:.0}% injected at {:.1} s: not sized",
+                d.spring,
+                100.0 * d.true_loss,
+                d.injected_at_s
+            ),
+        }
+    }
+    println!(
+        "  max false loss {:.2}%, 3σ coverage {:.3}",
+        100.0 * r.max_false_loss,
+        r.coverage_3sigma
+    );
+    println!(
+        "  flagged channels: {}",
+        if r.flagged_channels.is_empty() {
+            "none".to_string()
+        } else {
+            r.flagged_channels.join(", ")
+        }
+    );
+    Ok(())
+}

@@ -1,0 +1,296 @@
+//! Evaluation: the producer's simulation and the estimator core in one process, as fast as the
+//! CPU allows, scored against the ground truth (only here, never inside the estimator).
+
+use serde::Serialize;
+use springwatch_estimator::{EstimatorConfig, EstimatorCore};
+use springwatch_model::{ChannelId, ScreenParams, SpringId};
+use springwatch_producer::{PlantSim, Scenario};
+use springwatch_wire::SensorFrame;
+use springwatch_wire::estimate::StiffnessEstimate;
+
+/// Truth at one frame end.
+#[derive(Debug, Clone, Copy)]
+struct TruthPoint {
+    t_s: f64,
+    stiffness: [f64; 12],
+    load_kg: f64,
+}
+
+/// One published estimate, kept for scoring.
+#[derive(Debug, Clone)]
+pub struct Published {
+    pub estimate: StiffnessEstimate,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct FinalSpring {
+    pub estimate: f64,
+    pub sigma: f64,
+    pub truth: f64,
+    pub identifiable: bool,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct LoadMass {
+    pub estimate: f64,
+    pub sigma: f64,
+    pub truth: f64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Detection {
+    pub spring: String,
+    pub injected_at_s: f64,
+    pub true_loss: f64,
+    pub detected_at_s: Option<f64>,
+}
+
+/// What `springwatch evaluate --json` prints.
+#[derive(Debug, Clone, Serialize)]
+pub struct Report {
+    pub scenario: String,
+    pub simulated_s: f64,
+    pub wall_s: f64,
+    pub real_time_factor: f64,
+    /// Springs k1x..k4z (a grouped spring: its nominal share of the identified group sum).
+    #[serde(rename = "final")]
+    pub final_: std::collections::BTreeMap<String, FinalSpring>,
+    pub load_mass_kg: LoadMass,
+    pub detections: Vec<Detection>,
+    /// Largest estimated loss of a vertical spring that did not change (identifiable
+    /// estimates after the first one), relative.
+    pub max_false_loss: f64,
+    /// Fraction of published k_iy estimates within 3σ of the truth averaged over the data window
+    /// that estimate used.
+    pub coverage_3sigma: f64,
+    pub estimates: usize,
+    pub flagged_channels: Vec<String>,
+    pub frames: u64,
+    pub frames_lost: u64,
+    pub changes_detected: u64,
+}
+
+/// Options of one evaluation.
+#[derive(Debug, Clone)]
+pub struct EvalOptions {
+    pub estimator: EstimatorConfig,
+    /// Loss tolerance for "detected", points (0.02 = 2 percentage points).
+    pub detect_tolerance: f64,
+}
+
+impl Default for EvalOptions {
+    fn default() -> Self {
+        EvalOptions {
+            estimator: EstimatorConfig::default(),
+            detect_tolerance: 0.02,
+        }
+    }
+}
+
+/// Everything an evaluation produced, for tests that look deeper than the report.
+pub struct Evaluation {
+    pub report: Report,
+    pub published: Vec<StiffnessEstimate>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum EvalError {
+    #[error(transparent)]
+    Sim(#[from] springwatch_producer::SimError),
+    #[error(transparent)]
+    Estimator(#[from] springwatch_estimator::EstimatorError),
+    #[error("simulation step failed: {0}")]
+    Newmark(#[from] springwatch_model::NewmarkError),
+}
+
+const VERTICAL: [usize; 4] = [1, 4, 7, 10];
+
+/// Runs a scenario through the simulation and the estimator core.
+pub fn evaluate(screen: &ScreenParams, scenario: &Scenario, opt: &EvalOptions) -> Result<Evaluation, EvalError> {
+    let wall = std::time::Instant::now();
+    let mut sim = PlantSim::new(screen, scenario)?;
+    let mut core = EstimatorCore::new(screen, opt.estimator)?;
+    let mut frame = SensorFrame::boxed_zeroed();
+    let mut est = StiffnessEstimate::zeroed();
+    let mut truth: Vec<TruthPoint> = Vec::with_capacity(sim.total_frames() as usize);
+    let mut published: Vec<StiffnessEstimate> = Vec::new();
+    while let Some(t) = sim.fill_frame(&mut frame)? {
+        truth.push(TruthPoint {
+            t_s: t.t_end_s,
+            stiffness: t.stiffness_n_per_m,
+            load_kg: t.load_mass_kg,
+        });
+        if core.step(&frame, &mut est) {
+            published.push(est);
+        }
+    }
+    let wall_s = wall.elapsed().as_secs_f64();
+    let report = score(
+        screen,
+        scenario,
+        &truth,
+        &published,
+        core.frames(),
+        core.frames_lost(),
+        wall_s,
+    );
+    Ok(Evaluation { report, published })
+}
+
+fn truth_at(truth: &[TruthPoint], t: f64) -> &TruthPoint {
+    let i = truth.partition_point(|p| p.t_s < t).min(truth.len().saturating_sub(1));
+    &truth[i]
+}
+
+/// Mean truth over [a, b] (frame ends inside it; the nearest frame if none).
+fn truth_mean(truth: &[TruthPoint], a: f64, b: f64, spring: usize) -> f64 {
+    let lo = truth.partition_point(|p| p.t_s < a);
+    let hi = truth.partition_point(|p| p.t_s <= b);
+    if hi > lo {
+        truth[lo..hi].iter().map(|p| p.stiffness[spring]).sum::<f64>() / (hi - lo) as f64
+    } else {
+        truth_at(truth, b).stiffness[spring]
+    }
+}
+
+fn score(
+    screen: &ScreenParams,
+    scenario: &Scenario,
+    truth: &[TruthPoint],
+    published: &[StiffnessEstimate],
+    frames: u64,
+    frames_lost: u64,
+    wall_s: f64,
+) -> Report {
+    let nominal = screen.stiffness_n_per_m();
+    let simulated_s = truth.last().map(|p| p.t_s).unwrap_or(0.0);
+    let mut final_ = std::collections::BTreeMap::new();
+    let last = published.last();
+    let end_truth = truth.last();
+    for s in SpringId::all() {
+        let j = s.index();
+        let (estimate, sigma, identifiable) = match last {
+            Some(e) => (e.springs[j].value, e.springs[j].sigma, e.springs[j].identifiable()),
+            None => (f64::NAN, f64::NAN, false),
+        };
+        final_.insert(
+            s.to_string(),
+            FinalSpring {
+                estimate,
+                sigma,
+                truth: end_truth.map(|p| p.stiffness[j]).unwrap_or(nominal[j]),
+                identifiable,
+            },
+        );
+    }
+    let load_mass_kg = LoadMass {
+        estimate: last.map(|e| e.load_mass_kg.value).unwrap_or(f64::NAN),
+        sigma: last.map(|e| e.load_mass_kg.sigma).unwrap_or(f64::NAN),
+        truth: end_truth.map(|p| p.load_kg).unwrap_or(0.0),
+    };
+    // Which vertical springs ever change.
+    let changed: Vec<usize> = VERTICAL
+        .iter()
+        .copied()
+        .filter(|&j| {
+            truth
+                .iter()
+                .any(|p| (p.stiffness[j] - nominal[j]).abs() > 1e-9 * nominal[j])
+        })
+        .collect();
+    let mut detections = Vec::new();
+    for ch in &scenario.spring_changes {
+        let j = ch.spring.index();
+        let next_change = scenario
+            .spring_changes
+            .iter()
+            .filter(|c| c.spring == ch.spring && c.at_s > ch.at_s)
+            .map(|c| c.at_s)
+            .fold(f64::INFINITY, f64::min);
+        // First estimate after the injection from which every estimate (until this spring's
+        // next change) is within the tolerance of the true loss at its time.
+        let window: Vec<&StiffnessEstimate> = published
+            .iter()
+            .filter(|e| e.t_s >= ch.at_s && e.t_s < next_change)
+            .collect();
+        let ok: Vec<bool> = window
+            .iter()
+            .map(|e| {
+                let t = truth_at(truth, e.t_s);
+                let true_loss = 1.0 - t.stiffness[j] / nominal[j];
+                let est_loss = e.springs[j].loss();
+                (est_loss - true_loss).abs() <= 0.02
+            })
+            .collect();
+        let mut detected_at_s = None;
+        for i in (0..ok.len()).rev() {
+            if ok[i] {
+                detected_at_s = Some(window[i].t_s);
+            } else {
+                break;
+            }
+        }
+        detections.push(Detection {
+            spring: ch.spring.to_string(),
+            injected_at_s: ch.at_s,
+            true_loss: 1.0 - ch.factor,
+            detected_at_s,
+        });
+    }
+    let mut max_false_loss = f64::NEG_INFINITY;
+    let mut inside = 0usize;
+    let mut total = 0usize;
+    for e in published.iter().skip(1) {
+        for &j in &VERTICAL {
+            let p = &e.springs[j];
+            if !changed.contains(&j) && p.identifiable() {
+                max_false_loss = max_false_loss.max(p.loss());
+            }
+        }
+    }
+    for e in published {
+        for &j in &VERTICAL {
+            let p = &e.springs[j];
+            let t = truth_mean(truth, p.window_start_s, e.window_end_s, j);
+            total += 1;
+            if (p.value - t).abs() <= 3.0 * p.sigma {
+                inside += 1;
+            }
+        }
+    }
+    let mut flagged = std::collections::BTreeSet::new();
+    for e in published {
+        for (c, st) in e.channels.iter().enumerate() {
+            if st.fault != 0 {
+                flagged.insert(c);
+            }
+        }
+    }
+    Report {
+        scenario: scenario.name.clone(),
+        simulated_s,
+        wall_s,
+        real_time_factor: if wall_s > 0.0 {
+            simulated_s / wall_s
+        } else {
+            f64::INFINITY
+        },
+        final_,
+        load_mass_kg,
+        detections,
+        max_false_loss: if max_false_loss.is_finite() {
+            max_false_loss
+        } else {
+            0.0
+        },
+        coverage_3sigma: if total > 0 { inside as f64 / total as f64 } else { 1.0 },
+        estimates: published.len(),
+        flagged_channels: flagged
+            .iter()
+            .filter_map(|&c| ChannelId::from_index(c).map(|c| c.to_string()))
+            .collect(),
+        frames,
+        frames_lost,
+        changes_detected: published.last().map(|e| e.changes).unwrap_or(0),
+    }
+}

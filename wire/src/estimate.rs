@@ -1,0 +1,229 @@
+//! `StiffnessEstimate`: what the estimator knows about the springs, the load and the sensors.
+
+use iceoryx2::prelude::ZeroCopySend;
+
+use crate::frame::CHANNELS;
+
+/// Layout version of [`StiffnessEstimate`].
+pub const STIFFNESS_ESTIMATE_VERSION: u32 = 1;
+/// Springs, order k1x k1y k1z k2x … k4z.
+pub const SPRINGS: usize = 12;
+/// Most parameter groups an estimate carries.
+pub const MAX_GROUPS: usize = 16;
+
+/// Operating phase of the screen as the estimator reads it from the tachometer.
+pub mod phase {
+    pub const STOPPED: u32 = 0;
+    pub const RUN_UP: u32 = 1;
+    pub const STEADY: u32 = 2;
+    pub const COAST_DOWN: u32 = 3;
+    /// Speed neither steady nor clearly ramping (or not enough data yet).
+    pub const UNKNOWN: u32 = 4;
+
+    pub fn name(code: u32) -> &'static str {
+        match code {
+            STOPPED => "stopped",
+            RUN_UP => "run-up",
+            STEADY => "steady",
+            COAST_DOWN => "coast-down",
+            _ => "unknown",
+        }
+    }
+}
+
+/// Why an estimate was published.
+pub mod reason {
+    pub const PERIODIC: u32 = 0;
+    /// A run-up or coast-down just ended.
+    pub const END_OF_TRANSIENT: u32 = 1;
+    /// The stream ended.
+    pub const END_OF_STREAM: u32 = 2;
+}
+
+/// Flags of one parameter estimate.
+pub mod param_flags {
+    /// σ is small enough that the data determine this value.
+    pub const IDENTIFIABLE: u32 = 1 << 0;
+    /// The spring shares its line of action with others: only the group's sum is identifiable;
+    /// `value` is this spring's nominal share of it.
+    pub const GROUPED: u32 = 1 << 1;
+    /// The value restarted at the last detected change.
+    pub const CHANGED: u32 = 1 << 2;
+    /// The baseline comparison (`change_vs_baseline`) is valid.
+    pub const BASELINE: u32 = 1 << 3;
+}
+
+/// Stream-health bits.
+pub mod health {
+    /// Frames were missing since the last estimate (sequence gap).
+    pub const FRAME_GAP: u32 = 1 << 0;
+    /// At least one channel is flagged and excluded.
+    pub const CHANNEL_FLAGGED: u32 = 1 << 1;
+    /// The channels in use no longer determine the six DOF: no spring estimate.
+    pub const INSUFFICIENT_CHANNELS: u32 = 1 << 2;
+    /// The exciter is off or too slow to carry information.
+    pub const NO_EXCITATION: u32 = 1 << 3;
+    /// Filters are settling after a gap or restart.
+    pub const SETTLING: u32 = 1 << 4;
+    /// No baseline loaded: judged against the nominal model only.
+    pub const NOT_COMMISSIONED: u32 = 1 << 5;
+    /// Frames stopped arriving (set in heartbeats).
+    pub const STREAM_STALE: u32 = 1 << 6;
+    /// A frame failed validation and was dropped.
+    pub const BAD_FRAME: u32 = 1 << 7;
+}
+
+/// Fault kinds of a channel.
+pub mod channel_fault {
+    pub const NONE: u32 = 0;
+    /// NaN samples: the sensor or its cable dropped out.
+    pub const DROPOUT: u32 = 1;
+    /// The output does not move (stuck or dead).
+    pub const STUCK: u32 = 2;
+    /// Its response leaves the rigid-body motion the other channels imply (gain, bias, drift).
+    pub const INCONSISTENT: u32 = 3;
+
+    pub fn name(code: u32) -> &'static str {
+        match code {
+            NONE => "none",
+            DROPOUT => "dropout",
+            STUCK => "stuck",
+            INCONSISTENT => "inconsistent",
+            _ => "unknown",
+        }
+    }
+}
+
+/// One estimated quantity with its 1σ uncertainty.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct ParamEstimate {
+    pub value: f64,
+    pub sigma: f64,
+    pub nominal: f64,
+    /// Start of the data this value rests on, s of stream time (its end is the estimate's
+    /// `window_end_s`).
+    pub window_start_s: f64,
+    /// Change against the commissioning baseline, relative ((value − baseline) / baseline),
+    /// valid when `flags` has BASELINE.
+    pub change_vs_baseline: f64,
+    pub change_sigma: f64,
+    pub flags: u32,
+    /// Index into `groups` of the parameter this value comes from.
+    pub group: u32,
+}
+
+impl ParamEstimate {
+    pub fn identifiable(&self) -> bool {
+        self.flags & param_flags::IDENTIFIABLE != 0
+    }
+
+    /// Relative loss (k0 − k)/k0 against nominal.
+    pub fn loss(&self) -> f64 {
+        if self.nominal > 0.0 {
+            (self.nominal - self.value) / self.nominal
+        } else {
+            0.0
+        }
+    }
+
+    /// σ of the relative loss.
+    pub fn loss_sigma(&self) -> f64 {
+        if self.nominal > 0.0 {
+            self.sigma / self.nominal
+        } else {
+            f64::INFINITY
+        }
+    }
+}
+
+/// One accelerometer channel as the estimator sees it.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct ChannelStatus {
+    /// A [`channel_fault`] code; NONE = in use.
+    pub fault: u32,
+    pub _pad: u32,
+    /// When the current fault was first seen, s of stream time.
+    pub since_s: f64,
+    /// The detection statistic when flagged (σ units).
+    pub statistic: f64,
+}
+
+/// What the estimator publishes.
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[repr(C)]
+#[type_name("springwatch::StiffnessEstimate")]
+pub struct StiffnessEstimate {
+    pub version: u32,
+    /// A [`reason`] code.
+    pub reason: u32,
+    pub seq: u64,
+    /// Stream time of the newest data seen, s.
+    pub t_s: f64,
+    /// End of the data window the values rest on, s.
+    pub window_end_s: f64,
+    /// A [`phase`] code.
+    pub phase: u32,
+    /// [`health`] bits.
+    pub health: u32,
+    /// Per spring; a grouped spring carries its nominal share of the group.
+    pub springs: [ParamEstimate; SPRINGS],
+    /// The identified parameters: one per group of springs that share a line of action.
+    pub groups: [ParamEstimate; MAX_GROUPS],
+    /// Bitmask of the springs (bit = spring index) in each group.
+    pub group_members: [u32; MAX_GROUPS],
+    pub n_groups: u32,
+    pub _pad: u32,
+    /// Total mass (box + material), kg.
+    pub mass_kg: ParamEstimate,
+    /// Material on the deck, kg (total − nominal box mass; nominal 0).
+    pub load_mass_kg: ParamEstimate,
+    pub channels: [ChannelStatus; CHANNELS],
+    /// Displacement amplitude at the exciter harmonic of each channel, m (steady only; 0 else).
+    pub support_amplitude_m: [f64; CHANNELS],
+    pub frames_received: u64,
+    /// Frames missing by sequence number since the start.
+    pub frames_lost: u64,
+    /// Detected parameter changes since the start.
+    pub changes: u64,
+    /// The newest frame that went into this estimate: its seq, publish and receive times.
+    pub last_frame_seq: u64,
+    pub input_publish_ns: u64,
+    pub input_receive_ns: u64,
+    /// CPU time the estimator spent on that frame, ns.
+    pub processing_ns: u64,
+    /// CLOCK_MONOTONIC at send, ns.
+    pub publish_ns: u64,
+}
+
+impl StiffnessEstimate {
+    pub fn zeroed() -> StiffnessEstimate {
+        StiffnessEstimate {
+            version: STIFFNESS_ESTIMATE_VERSION,
+            reason: 0,
+            seq: 0,
+            t_s: 0.0,
+            window_end_s: 0.0,
+            phase: phase::UNKNOWN,
+            health: 0,
+            springs: [ParamEstimate::default(); SPRINGS],
+            groups: [ParamEstimate::default(); MAX_GROUPS],
+            group_members: [0; MAX_GROUPS],
+            n_groups: 0,
+            _pad: 0,
+            mass_kg: ParamEstimate::default(),
+            load_mass_kg: ParamEstimate::default(),
+            channels: [ChannelStatus::default(); CHANNELS],
+            support_amplitude_m: [0.0; CHANNELS],
+            frames_received: 0,
+            frames_lost: 0,
+            changes: 0,
+            last_frame_seq: 0,
+            input_publish_ns: 0,
+            input_receive_ns: 0,
+            processing_ns: 0,
+            publish_ns: 0,
+        }
+    }
+}
