@@ -304,18 +304,22 @@ impl EstimatorCore {
     }
 
     fn on_change(&mut self, ch: ChangeEvent) {
-        let names: String = (0..self.layout.n)
-            .filter(|&i| ch.changed[i])
-            .map(|i| {
-                if i == self.layout.mass_index {
-                    "mass".to_string()
+        for i in 0..self.layout.n {
+            if ch.changed[i] {
+                let name = if i == self.layout.mass_index {
+                    "mass"
                 } else {
-                    self.layout.groups[i].name.clone()
-                }
-            })
-            .collect::<Vec<_>>()
-            .join(",");
-        tracing::info!(at_s = ch.at_s, changed = %names, statistic = ch.statistic, window_blocks = ch.window_blocks, "parameter change detected");
+                    self.layout.groups[i].name.as_str()
+                };
+                tracing::info!(
+                    at_s = ch.at_s,
+                    param = name,
+                    statistic = ch.statistic,
+                    window_blocks = ch.window_blocks,
+                    "parameter change detected"
+                );
+            }
+        }
         self.last_change = Some(ch);
     }
 

@@ -20,20 +20,143 @@ pub fn pad_identity(m: &mut Mat, n: usize) {
     }
 }
 
-/// Inverse of a padded matrix, None if singular or not finite.
+/// Inverse of the leading n×n block (Gauss–Jordan, partial pivoting); identity on the padding.
+/// None if singular or not finite. O(n³) on n, not on PMAX.
 pub fn inverse(m: &Mat, n: usize) -> Option<Mat> {
     let mut a = *m;
-    pad_identity(&mut a, n);
-    let inv = a.try_inverse()?;
+    let mut inv = Mat::identity();
+    for col in 0..n {
+        let mut piv = col;
+        let mut best = a[(col, col)].abs();
+        for r in col + 1..n {
+            let v = a[(r, col)].abs();
+            if v > best {
+                best = v;
+                piv = r;
+            }
+        }
+        if !(best > 0.0 && best.is_finite()) {
+            return None;
+        }
+        if piv != col {
+            a.swap_rows(piv, col);
+            inv.swap_rows(piv, col);
+        }
+        let d = 1.0 / a[(col, col)];
+        for j in 0..n {
+            a[(col, j)] *= d;
+            inv[(col, j)] *= d;
+        }
+        for r in 0..n {
+            if r == col {
+                continue;
+            }
+            let f = a[(r, col)];
+            if f == 0.0 {
+                continue;
+            }
+            for j in 0..n {
+                a[(r, j)] -= f * a[(col, j)];
+                inv[(r, j)] -= f * inv[(col, j)];
+            }
+        }
+    }
+    pad_identity(&mut inv, n);
     inv.iter().all(|x| x.is_finite()).then_some(inv)
 }
 
-/// Inverse of a symmetric positive-definite padded matrix via Cholesky, None if not SPD.
+/// Inverse of a symmetric positive-definite leading n×n block (Cholesky); None if not SPD.
 pub fn spd_inverse(m: &Mat, n: usize) -> Option<Mat> {
-    let mut a = (*m + m.transpose()) * 0.5;
-    pad_identity(&mut a, n);
-    let inv = a.cholesky()?.inverse();
+    // L Lᵀ = A.
+    let mut l = Mat::zeros();
+    for i in 0..n {
+        for j in 0..=i {
+            let mut s = 0.5 * (m[(i, j)] + m[(j, i)]);
+            for k in 0..j {
+                s -= l[(i, k)] * l[(j, k)];
+            }
+            if i == j {
+                if !(s > 0.0 && s.is_finite()) {
+                    return None;
+                }
+                l[(i, i)] = s.sqrt();
+            } else {
+                l[(i, j)] = s / l[(j, j)];
+            }
+        }
+    }
+    // L⁻¹ (lower), then A⁻¹ = L⁻ᵀ L⁻¹.
+    let mut li = Mat::zeros();
+    for i in 0..n {
+        li[(i, i)] = 1.0 / l[(i, i)];
+        for j in 0..i {
+            let mut s = 0.0;
+            for k in j..i {
+                s -= l[(i, k)] * li[(k, j)];
+            }
+            li[(i, j)] = s / l[(i, i)];
+        }
+    }
+    let mut inv = Mat::zeros();
+    for i in 0..n {
+        for j in 0..=i {
+            let mut s = 0.0;
+            for k in i..n {
+                s += li[(k, i)] * li[(k, j)];
+            }
+            inv[(i, j)] = s;
+            inv[(j, i)] = s;
+        }
+    }
+    pad_identity(&mut inv, n);
     inv.iter().all(|x| x.is_finite()).then_some(inv)
+}
+
+/// a·b on the leading n×n blocks (zero elsewhere).
+pub fn mul(a: &Mat, b: &Mat, n: usize) -> Mat {
+    let mut c = Mat::zeros();
+    for i in 0..n {
+        for k in 0..n {
+            let aik = a[(i, k)];
+            if aik == 0.0 {
+                continue;
+            }
+            for j in 0..n {
+                c[(i, j)] += aik * b[(k, j)];
+            }
+        }
+    }
+    c
+}
+
+/// a·m·aᵀ on the leading n×n blocks, symmetrised.
+pub fn sandwich(a: &Mat, m: &Mat, n: usize) -> Mat {
+    let am = mul(a, m, n);
+    let mut c = Mat::zeros();
+    for i in 0..n {
+        for j in 0..=i {
+            let mut s = 0.0;
+            for k in 0..n {
+                s += am[(i, k)] * a[(j, k)];
+            }
+            c[(i, j)] = s;
+            c[(j, i)] = s;
+        }
+    }
+    c
+}
+
+/// m·v on the leading n entries.
+pub fn mul_vec(m: &Mat, v: &Vecp, n: usize) -> Vecp {
+    let mut r = Vecp::zeros();
+    for i in 0..n {
+        let mut s = 0.0;
+        for j in 0..n {
+            s += m[(i, j)] * v[j];
+        }
+        r[i] = s;
+    }
+    r
 }
 
 /// Upper quantile of χ² with k degrees of freedom at tail probability p (Wilson–Hilferty; good
@@ -100,6 +223,32 @@ pub fn normal_upper_quantile(p: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn inverses_agree_with_nalgebra() {
+        let n = 9;
+        let mut m = Mat::zeros();
+        for i in 0..n {
+            for j in 0..n {
+                m[(i, j)] = ((i * 7 + j * 3) % 11) as f64 + if i == j { 20.0 } else { 0.0 };
+            }
+        }
+        let inv = inverse(&m, n).expect("invertible");
+        let id = mul(&m, &inv, n);
+        for i in 0..n {
+            for j in 0..n {
+                let want = if i == j { 1.0 } else { 0.0 };
+                assert!((id[(i, j)] - want).abs() < 1e-12, "{i},{j}: {}", id[(i, j)]);
+            }
+        }
+        let spd = sandwich(&m, &Mat::identity(), n);
+        let si = spd_inverse(&spd, n).expect("spd");
+        let id = mul(&spd, &si, n);
+        for i in 0..n {
+            assert!((id[(i, i)] - 1.0).abs() < 1e-9);
+        }
+        assert!(inverse(&Mat::zeros(), n).is_none());
+    }
 
     #[test]
     fn normal_quantiles() {

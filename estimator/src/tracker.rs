@@ -13,7 +13,7 @@
 //! change therefore does not erase the spring estimates, and a break of k1y does not erase m.
 
 use crate::layout::PMAX;
-use crate::linalg::{Mat, Vecp, chi2_quantile, inverse, pad_identity, spd_inverse};
+use crate::linalg::{Mat, Vecp, chi2_quantile, inverse, mul_vec, pad_identity, sandwich, spd_inverse};
 
 /// Normal equations of one block.
 #[derive(Debug, Clone, Copy)]
@@ -109,7 +109,24 @@ pub struct Tracker {
     threshold: f64,
     threshold_attribution: f64,
     changes: u64,
+    /// A change detected at this block; its attribution waits for clean data after it.
+    pending_change: Option<PendingChange>,
+    last_event: Option<ChangeEvent>,
 }
+
+#[derive(Debug, Clone, Copy)]
+struct PendingChange {
+    /// First block after the data the old segment keeps.
+    split: u64,
+    statistic: f64,
+    window_blocks: usize,
+}
+
+/// Blocks after a detected change that are not used: the change itself and the filters' memory
+/// of the old state (a load or stiffness step is smeared over ≈ 0.3 s by the high-pass).
+const GUARD_BLOCKS: u64 = 2;
+/// Clean blocks after the guard on which the changed parameters are worked out.
+const ATTRIBUTION_BLOCKS: u64 = 2;
 
 impl Tracker {
     /// `n` parameters, all with nominal value 1 and prior σ `prior_sigma_rel`.
@@ -147,6 +164,8 @@ impl Tracker {
             // The changed set explains the difference when the rest is unremarkable.
             threshold_attribution: 1e-3,
             changes: 0,
+            pending_change: None,
+            last_event: None,
         }
     }
 
@@ -168,6 +187,12 @@ impl Tracker {
             let mut q = 0;
             let span = (self.head - self.seg.start_block) as usize;
             while len <= MAX_TEST_BLOCKS && len < span.max(2) && q < self.queue.len() {
+                // Long windows look for slow or weak changes: testing them every L/4 blocks
+                // is soon enough and keeps the per-block work small.
+                if !self.head.is_multiple_of((len as u64 / 4).max(1)) {
+                    len *= 2;
+                    continue;
+                }
                 if self.queue[q].is_none() {
                     self.queue[q] = Some(Work::Test { end: self.head, len });
                     len *= 2;
@@ -175,7 +200,16 @@ impl Tracker {
                 q += 1;
             }
         }
-        while self.head - self.seg.merged_end > self.confirm_blocks {
+        if let Some(pc) = self.pending_change {
+            if self.head >= pc.split + GUARD_BLOCKS + ATTRIBUTION_BLOCKS {
+                self.pending_change = None;
+                self.attribute_and_restart(pc);
+            }
+            return;
+        }
+        // A segment that has no data yet takes blocks at once rather than show its prior.
+        let wait = if self.seg.blocks < 2 { 0 } else { self.confirm_blocks };
+        while self.head - self.seg.merged_end > wait {
             self.merge_next();
         }
         if self.seg.merged_end - self.seg.start_block > self.max_window_blocks {
@@ -228,12 +262,10 @@ impl Tracker {
     }
 
     fn solve(&self, a: &Mat, c: &Vecp, m: &Mat, prior_prec: &Mat, prior_theta: &Vecp) -> Option<(Vecp, Mat)> {
-        let mut ap = a + prior_prec;
-        pad_identity(&mut ap, self.n);
-        let inv = inverse(&ap, self.n)?;
-        let theta = inv * (c + prior_prec * prior_theta);
-        let mut cov = inv * (m + prior_prec) * inv.transpose();
-        cov = (cov + cov.transpose()) * 0.5;
+        let n = self.n;
+        let inv = inverse(&(a + prior_prec), n)?;
+        let theta = mul_vec(&inv, &(c + mul_vec(prior_prec, prior_theta, n)), n);
+        let cov = sandwich(&inv, &(m + prior_prec), n);
         Some((theta, cov))
     }
 
@@ -250,6 +282,20 @@ impl Tracker {
     /// The current estimate from the merged blocks.
     pub fn posterior(&self) -> Posterior {
         let s = &self.seg;
+        // While a change waits for its attribution, the estimate is what the data before it
+        // say: the newest value that can be stood behind.
+        if let Some(pc) = self.pending_change
+            && let Some((a, c, m)) = self.old_sums(pc.split)
+            && let Some((theta, cov)) = self.solve(&a, &c, &m, &s.prior_prec, &s.prior_theta)
+        {
+            return Posterior {
+                theta,
+                cov,
+                param_start_s: s.param_start_s,
+                end_s: self.block(pc.split.saturating_sub(1)).t1_s,
+                blocks: s.blocks,
+            };
+        }
         let (theta, cov) = self
             .solve(&s.a, &s.c, &s.m, &s.prior_prec, &s.prior_theta)
             .unwrap_or_else(|| {
@@ -275,18 +321,22 @@ impl Tracker {
             self.ring[slot].valid = false;
         }
         self.queue = [None; 16];
+        // A change seen in those blocks may have been the fault itself.
+        self.pending_change = None;
     }
 
-    /// Does one queued item of work; returns a change if one was detected.
+    /// Does one queued item of work; returns a change if one was attributed since the last call.
     pub fn work(&mut self) -> Option<ChangeEvent> {
-        let q = self.queue.iter().position(|w| w.is_some())?;
-        let w = self.queue[q].take()?;
-        match w {
-            Work::Test { end, len } => self.test(end, len),
+        if let Some(q) = self.queue.iter().position(|w| w.is_some())
+            && let Some(Work::Test { end, len }) = self.queue[q].take()
+            && self.pending_change.is_none()
+        {
+            self.test(end, len);
         }
+        self.take_event()
     }
 
-    fn test(&mut self, end: u64, len: usize) -> Option<ChangeEvent> {
+    fn test(&mut self, end: u64, len: usize) -> Option<()> {
         let split = end.checked_sub(len as u64)?;
         if split < self.seg.start_block || self.head - split > RING as u64 || end > self.head {
             return None;
@@ -301,24 +351,58 @@ impl Tracker {
         let (theta_o, cov_o) = self.solve(&ao, &co, &mo, &s.prior_prec, &s.prior_theta)?;
         let delta = theta_r - theta_o;
         let vinv = spd_inverse(&(cov_r + cov_o), self.n)?;
-        let u = vinv * delta;
+        let u = mul_vec(&vinv, &delta, self.n);
         let stat = (0..self.n).map(|i| delta[i] * u[i]).sum::<f64>();
         if !(stat > self.threshold) {
             return None;
         }
-        let changed = self.attribute(&delta, &vinv);
-        // The first recent block may straddle the change: the new data start after it.
-        let new_start = (split + 1).min(end);
-        let at_s = self.block(new_start.min(self.head.saturating_sub(1))).t0_s;
+        // Work out what changed once clean data after the change are in (see push_block).
+        self.pending_change = Some(PendingChange {
+            split,
+            statistic: stat,
+            window_blocks: len,
+        });
+        self.queue = [None; 16];
+        None
+    }
+
+    /// Compares the segment before the change with the clean blocks after its guard, finds the
+    /// changed parameters, and starts the new segment.
+    fn attribute_and_restart(&mut self, pc: PendingChange) {
+        let n = self.n;
+        let new_start = pc.split + GUARD_BLOCKS;
+        let (Some((ao, co, mo)), (ar, cr, mr)) = (self.old_sums(pc.split), self.sum_blocks(new_start, self.head))
+        else {
+            return;
+        };
+        let (wp, wt) = self.weak_prior();
+        let s = &self.seg;
+        let (Some((theta_o, cov_o)), Some((theta_r, cov_r))) = (
+            self.solve(&ao, &co, &mo, &s.prior_prec, &s.prior_theta),
+            self.solve(&ar, &cr, &mr, &wp, &wt),
+        ) else {
+            return;
+        };
+        let delta = theta_r - theta_o;
+        let changed = match spd_inverse(&(cov_r + cov_o), n) {
+            Some(vinv) => self.attribute(&delta, &vinv),
+            None => [true; PMAX],
+        };
+        let at_s = self.block(new_start).t0_s;
         self.restart(new_start, &theta_o, &cov_o, &changed, at_s);
         self.changes += 1;
-        Some(ChangeEvent {
+        self.last_event = Some(ChangeEvent {
             at_s,
             changed,
-            statistic: stat,
+            statistic: pc.statistic,
             threshold: self.threshold,
-            window_blocks: len,
-        })
+            window_blocks: pc.window_blocks,
+        });
+    }
+
+    /// The change found at the last block end, once.
+    pub fn take_event(&mut self) -> Option<ChangeEvent> {
+        self.last_event.take()
     }
 
     /// Sums of the data before block `split` that belong to the segment.
@@ -342,7 +426,7 @@ impl Tracker {
     fn attribute(&self, delta: &Vecp, vinv: &Mat) -> [bool; PMAX] {
         let n = self.n;
         let mut changed = [false; PMAX];
-        let u = vinv * delta;
+        let u = mul_vec(vinv, delta, n);
         let total = (0..n).map(|i| delta[i] * u[i]).sum::<f64>();
         let mut k = 0;
         while k < n {
@@ -408,9 +492,10 @@ impl Tracker {
             end_s: at_s,
             blocks: 0,
         };
-        // Tests queued for the old segment are void.
+        // Tests queued for the old segment are void. The blocks after the change are the ones
+        // that revealed it: they join the new segment at once (no value jumps back to the prior).
         self.queue = [None; 16];
-        while self.head - self.seg.merged_end > self.confirm_blocks {
+        while self.seg.merged_end < self.head {
             self.merge_next();
         }
     }
@@ -440,7 +525,7 @@ fn explained(u: &Vecp, vinv: &Mat, set: &[bool; PMAX], n: usize) -> f64 {
     }
     match spd_inverse(&sub, k) {
         Some(inv) => {
-            let x = inv * us;
+            let x = mul_vec(&inv, &us, k);
             (0..k).map(|a| us[a] * x[a]).sum()
         }
         None => 0.0,

@@ -214,6 +214,9 @@ struct ScenarioFile {
     name: Option<String>,
     #[serde(default)]
     description: Option<String>,
+    /// Screen file this scenario is meant for, relative to the scenario file.
+    #[serde(default)]
+    screen: Option<std::path::PathBuf>,
     seed: u64,
     #[serde(default = "default_rate")]
     sample_rate_hz: f64,
@@ -245,6 +248,8 @@ fn default_frame_len() -> u32 {
 pub struct Scenario {
     pub name: String,
     pub description: String,
+    /// The screen file the scenario names (resolved against the scenario's directory).
+    pub screen: Option<std::path::PathBuf>,
     pub seed: u64,
     pub sample_rate_hz: f64,
     pub frame_len: usize,
@@ -271,7 +276,11 @@ impl Scenario {
             .file_stem()
             .map(|s| s.to_string_lossy().into_owned())
             .unwrap_or_else(|| "scenario".into());
-        Self::from_file(file, &origin, stem)
+        let mut sc = Self::from_file(file, &origin, stem)?;
+        if let (Some(rel), Some(dir)) = (sc.screen.take(), path.parent()) {
+            sc.screen = Some(dir.join(rel));
+        }
+        Ok(sc)
     }
 
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Scenario, ConfigError> {
@@ -451,6 +460,7 @@ impl Scenario {
         Ok(Scenario {
             name,
             description: f.description.unwrap_or_default(),
+            screen: f.screen,
             seed: f.seed,
             sample_rate_hz: f.sample_rate_hz,
             frame_len: f.frame_len as usize,

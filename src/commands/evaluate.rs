@@ -9,7 +9,7 @@ use crate::evaluate::{EvalOptions, evaluate};
 
 #[derive(Debug, clap::Args)]
 pub struct EvaluateArgs {
-    /// Screen file; the paper's SLK3661W if omitted.
+    /// Screen file; else the one the scenario names; else the paper's SLK3661W.
     #[arg(long)]
     pub screen: Option<PathBuf>,
     /// Scenario file (configs/scenarios/*.toml).
@@ -21,9 +21,9 @@ pub struct EvaluateArgs {
 }
 
 pub fn run(args: &EvaluateArgs) -> anyhow::Result<()> {
-    let screen = super::load_screen(args.screen.as_deref())?;
     let scenario =
         Scenario::load(&args.scenario).with_context(|| format!("loading scenario {}", args.scenario.display()))?;
+    let screen = super::load_screen(args.screen.as_deref().or(scenario.screen.as_deref()))?;
     let ev = evaluate(&screen, &scenario, &EvalOptions::default())?;
     let r = &ev.report;
     if args.json {

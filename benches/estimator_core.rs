@@ -1,0 +1,86 @@
+//! Release-mode harness: the estimator core's cost per 256-sample frame (HdrHistogram) and its
+//! real-time factor, on frames simulated beforehand (the simulation is not timed).
+//!
+//! `cargo bench --bench estimator_core [-- --seconds N] [--json FILE]`
+
+use std::time::Instant;
+
+use hdrhistogram::Histogram;
+use springwatch_estimator::{EstimatorConfig, EstimatorCore};
+use springwatch_model::ScreenParams;
+use springwatch_producer::{PlantSim, Scenario};
+use springwatch_wire::SensorFrame;
+use springwatch_wire::estimate::StiffnessEstimate;
+
+fn main() -> anyhow::Result<()> {
+    let args: Vec<String> = std::env::args().collect();
+    let arg = |name: &str| {
+        args.iter()
+            .position(|a| a == name)
+            .and_then(|i| args.get(i + 1))
+            .cloned()
+    };
+    let seconds: f64 = arg("--seconds").map(|s| s.parse()).transpose()?.unwrap_or(300.0);
+    let screen = ScreenParams::slk3661w();
+    // A run-up, steady operation with a break, so that change detection and publishing are in
+    // the measured path too.
+    let scenario = Scenario::from_toml_str(
+        &format!(
+            "seed = 3\n[[phase]]\nkind = \"run-up\"\nduration_s = 8.0\n[[phase]]\nkind = \"steady\"\nduration_s = {}\n\
+             [[spring_change]]\nspring = \"k1y\"\nat_s = {}\nfactor = 0.85\n",
+            seconds - 8.0,
+            seconds / 2.0
+        ),
+        "bench scenario",
+    )?;
+    let mut sim = PlantSim::new(&screen, &scenario)?;
+    let mut core = EstimatorCore::new(&screen, EstimatorConfig::default())?;
+    let mut frame = SensorFrame::boxed_zeroed();
+    let mut out = StiffnessEstimate::zeroed();
+    let mut hist = Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3)?;
+    let mut busy_ns: u128 = 0;
+    let mut frames = 0u64;
+    let mut published = 0u64;
+    let warmup_frames = 400;
+    while sim.fill_frame(&mut frame)?.is_some() {
+        let t = Instant::now();
+        let p = core.step(&frame, &mut out);
+        let ns = t.elapsed().as_nanos();
+        frames += 1;
+        published += p as u64;
+        if frames > warmup_frames {
+            busy_ns += ns;
+            hist.record(ns as u64)?;
+        }
+    }
+    let measured_frames = frames.saturating_sub(warmup_frames);
+    let data_s = measured_frames as f64 * scenario.frame_len as f64 / scenario.sample_rate_hz;
+    let rtf = data_s / (busy_ns as f64 * 1e-9);
+    println!(
+        "estimator core, {} frames of {} samples at {} Hz ({data_s:.1} s of data), {published} estimates published",
+        measured_frames, scenario.frame_len, scenario.sample_rate_hz
+    );
+    println!(
+        "per frame: p50 {:.1} µs  p90 {:.1} µs  p99 {:.1} µs  p99.9 {:.1} µs  max {:.1} µs",
+        hist.value_at_quantile(0.5) as f64 / 1e3,
+        hist.value_at_quantile(0.9) as f64 / 1e3,
+        hist.value_at_quantile(0.99) as f64 / 1e3,
+        hist.value_at_quantile(0.999) as f64 / 1e3,
+        hist.max() as f64 / 1e3
+    );
+    println!("real-time factor: {rtf:.0}× (target ≥ 500×; p99 target ≤ 50 µs)");
+    if let Some(path) = arg("--json") {
+        let j = serde_json::json!({
+            "frames": measured_frames,
+            "data_s": data_s,
+            "real_time_factor": rtf,
+            "p50_ns": hist.value_at_quantile(0.5),
+            "p90_ns": hist.value_at_quantile(0.9),
+            "p99_ns": hist.value_at_quantile(0.99),
+            "p999_ns": hist.value_at_quantile(0.999),
+            "max_ns": hist.max(),
+        });
+        std::fs::write(path, serde_json::to_string_pretty(&j)?)?;
+    }
+    Ok(())
+}
