@@ -4,6 +4,10 @@ use springwatch_model::ScreenParams;
 use springwatch_producer::Scenario;
 
 fn main() -> anyhow::Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
+        .with_writer(std::io::stderr)
+        .init();
     let args: Vec<String> = std::env::args().collect();
     let sc = Scenario::load(std::path::Path::new(&args[1]))?;
     let screen = match &sc.screen {

@@ -57,8 +57,8 @@ pub struct Report {
     pub final_: std::collections::BTreeMap<String, FinalSpring>,
     pub load_mass_kg: LoadMass,
     pub detections: Vec<Detection>,
-    /// Largest estimated loss of a vertical spring that did not change (identifiable
-    /// estimates after the first one), relative.
+    /// Largest estimated loss of a vertical spring that did not change, relative, over the
+    /// identifiable estimates published in steady operation.
     pub max_false_loss: f64,
     /// Fraction of published k_iy estimates within 3σ of the truth averaged over the data window
     /// that estimate used.
@@ -91,6 +91,7 @@ impl Default for EvalOptions {
 pub struct Evaluation {
     pub report: Report,
     pub published: Vec<StiffnessEstimate>,
+    truth: Vec<TruthPoint>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -134,7 +135,42 @@ pub fn evaluate(screen: &ScreenParams, scenario: &Scenario, opt: &EvalOptions) -
         core.frames_lost(),
         wall_s,
     );
-    Ok(Evaluation { report, published })
+    Ok(Evaluation {
+        report,
+        published,
+        truth,
+    })
+}
+
+/// Per published estimate and vertical spring: value, σ, window, window-mean truth, z.
+pub fn estimates_csv(ev: &Evaluation) -> String {
+    let mut out = String::from(
+        "t_s,window_end_s,spring,value_n_per_m,sigma_n_per_m,window_start_s,truth_window_mean_n_per_m,truth_now_n_per_m,z,identifiable,phase,health\n",
+    );
+    for e in &ev.published {
+        for &j in &VERTICAL {
+            let p = &e.springs[j];
+            let tm = truth_mean(&ev.truth, p.window_start_s, e.window_end_s, j);
+            let now = truth_at(&ev.truth, e.t_s).stiffness[j];
+            let name = SpringId::from_index(j).map(|s| s.to_string()).unwrap_or_default();
+            out += &format!(
+                "{:.3},{:.3},{},{:.1},{:.1},{:.3},{:.1},{:.1},{:.3},{},{},{:#x}\n",
+                e.t_s,
+                e.window_end_s,
+                name,
+                p.value,
+                p.sigma,
+                p.window_start_s,
+                tm,
+                now,
+                (p.value - tm) / p.sigma,
+                p.identifiable(),
+                e.phase,
+                e.health
+            );
+        }
+    }
+    out
 }
 
 fn truth_at(truth: &[TruthPoint], t: f64) -> &TruthPoint {
@@ -240,7 +276,12 @@ fn score(
     let mut max_false_loss = f64::NEG_INFINITY;
     let mut inside = 0usize;
     let mut total = 0usize;
-    for e in published.iter().skip(1) {
+    // Verdicts are given in steady operation only (the alarm suppresses them by design in
+    // transients), so that is where a false loss counts.
+    for e in published
+        .iter()
+        .filter(|e| e.phase == springwatch_wire::estimate::phase::STEADY)
+    {
         for &j in &VERTICAL {
             let p = &e.springs[j];
             if !changed.contains(&j) && p.identifiable() {

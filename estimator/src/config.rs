@@ -33,9 +33,9 @@ pub struct EstimatorConfig {
     pub settle_s: f64,
     /// Systematic floor added in quadrature to every stiffness σ, relative to nominal.
     pub sigma_floor_rel: f64,
-    /// Sensor-fault detection threshold: a channel is flagged when its rigid-body residual
-    /// statistic exceeds this many standard deviations.
-    pub fault_sigma: f64,
+    /// Sensor-fault detection: probability that a healthy channel is flagged by one test (a
+    /// frame or a coherent window); the thresholds are the χ² quantiles at this level.
+    pub fault_p_value: f64,
     /// Window of the coherent (exciter-harmonic) residual test for small gain faults, s.
     pub fault_window_s: f64,
     /// A flagged channel whose residual stays clean this long is used again, s.
@@ -52,12 +52,12 @@ impl Default for EstimatorConfig {
             confirm_s: 1.0,
             max_window_s: 1800.0,
             prior_sigma_rel: 0.5,
-            identifiable_sigma_rel: 0.05,
+            identifiable_sigma_rel: 0.01,
             change_p_value: 1e-7,
             min_speed_frac: 0.1,
             settle_s: 1.0,
             sigma_floor_rel: 0.001,
-            fault_sigma: 8.0,
+            fault_p_value: 1e-12,
             fault_window_s: 1.0,
             readmit_s: 30.0,
         }
@@ -92,7 +92,7 @@ impl EstimatorConfig {
         );
         c.within(k("settle_s"), self.settle_s, 0.0, 60.0, "s");
         c.within(k("sigma_floor_rel"), self.sigma_floor_rel, 0.0, 0.5, "relative");
-        c.within(k("fault_sigma"), self.fault_sigma, 3.0, 1e6, "standard deviations");
+        c.within(k("fault_p_value"), self.fault_p_value, 1e-300, 1e-3, "probability");
         c.within(k("fault_window_s"), self.fault_window_s, 0.05, 60.0, "s");
         c.within(k("readmit_s"), self.readmit_s, 0.0, 86400.0, "s");
         if self.block_s.is_finite() && self.max_window_s.is_finite() && self.max_window_s / self.block_s > 200_000.0 {

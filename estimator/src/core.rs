@@ -122,15 +122,16 @@ impl EstimatorCore {
             return Err(EstimatorError::Geometry);
         }
         let blocks_per_s = 1.0 / cfg.block_s;
-        let tracker = Tracker::new(
+        let mut tracker = Tracker::new(
             layout.n,
             cfg.prior_sigma_rel,
             (cfg.confirm_s * blocks_per_s).round() as u64,
             (cfg.max_window_s * blocks_per_s).round() as u64,
             cfg.change_p_value,
         );
+        tracker.set_stiffness_params(std::array::from_fn(|i| i < layout.groups.len()));
         let monitor = ChannelMonitor::new(MonitorConfig {
-            fault_sigma: cfg.fault_sigma,
+            fault_p_value: cfg.fault_p_value,
             window_s: cfg.fault_window_s,
             readmit_s: cfg.readmit_s,
             settle_s: cfg.settle_s,

@@ -19,6 +19,7 @@ use nalgebra::Complex;
 use springwatch_model::CHANNELS;
 use springwatch_wire::estimate::{ChannelStatus, channel_fault};
 
+use crate::linalg::chi2_quantile;
 use crate::rigid::{ChannelVector, RigidFit};
 
 /// Per-channel facts from the full-rate pass over one frame.
@@ -61,7 +62,7 @@ struct Channel {
 /// Thresholds and timing.
 #[derive(Debug, Clone, Copy)]
 pub struct MonitorConfig {
-    pub fault_sigma: f64,
+    pub fault_p_value: f64,
     pub window_s: f64,
     pub readmit_s: f64,
     pub settle_s: f64,
@@ -74,15 +75,15 @@ pub struct ChannelMonitor {
     ch: [Channel; CHANNELS],
     /// Residual noise variance per regression sample per unit residual gain.
     noise_var: f64,
-    noise_frames: u64,
+    noise_samples: u64,
     coherent: [Complex<f64>; CHANNELS],
     coherent_n: usize,
     coherent_t0_s: f64,
     changed: bool,
 }
 
-/// Frames used to learn the noise level before residual tests start.
-const WARMUP_FRAMES: u64 = 20;
+/// Regression samples used to learn the noise level before residual tests start (≈ 1 s).
+const WARMUP_SAMPLES: u64 = 640;
 
 impl ChannelMonitor {
     pub fn new(cfg: MonitorConfig) -> ChannelMonitor {
@@ -94,7 +95,7 @@ impl ChannelMonitor {
                 restarted_at_s: None,
             }; CHANNELS],
             noise_var: 0.0,
-            noise_frames: 0,
+            noise_samples: 0,
             coherent: [Complex::new(0.0, 0.0); CHANNELS],
             coherent_n: 0,
             coherent_t0_s: 0.0,
@@ -186,7 +187,7 @@ impl ChannelMonitor {
                     energy[c] += r[c] * r[c];
                 }
             }
-            let warm = self.noise_frames >= WARMUP_FRAMES && self.noise_var > 0.0;
+            let warm = self.noise_samples >= WARMUP_SAMPLES && self.noise_var > 0.0;
             let stat: [f64; CHANNELS] = std::array::from_fn(|c| {
                 let g = fit.residual_gain(c);
                 if fit.in_use()[c] && g > 1e-6 && warm {
@@ -196,7 +197,8 @@ impl ChannelMonitor {
                 }
             });
             let nf = n as f64;
-            let limit = nf + self.cfg.fault_sigma * (2.0 * nf).sqrt();
+            // Σ r² / (g σ²) of a healthy channel is χ² with n degrees of freedom.
+            let limit = chi2_quantile(n, self.cfg.fault_p_value);
             let (jmax, tmax) = argmax(&stat);
             if warm && tmax > limit {
                 let candidates: [bool; CHANNELS] = std::array::from_fn(|c| stat[c] >= 0.8 * tmax);
@@ -206,6 +208,7 @@ impl ChannelMonitor {
                     resolve(&candidates, fit.in_use()).or(Some(jmax))
                 };
                 if let Some(c) = pick {
+                    // In standard deviations of χ²_n, for the report.
                     let sigmas = (tmax - nf) / (2.0 * nf).sqrt();
                     self.flag(c, channel_fault::INCONSISTENT, t_s, sigmas);
                     self.reset_coherent(t_s);
@@ -228,13 +231,14 @@ impl ChannelMonitor {
                 slice.sort_by(f64::total_cmp);
                 // Median of χ²_n/n is below its mean 1 by about 2/(3n): correct for it.
                 let med = slice[k / 2] / (1.0 - 2.0 / (9.0 * nf)).powi(3);
-                let rate = if self.noise_frames < WARMUP_FRAMES {
-                    1.0 / (self.noise_frames + 1) as f64
+                // Running mean while warming up, then a slow exponential average.
+                let rate = if self.noise_samples < WARMUP_SAMPLES {
+                    nf / (self.noise_samples as f64 + nf)
                 } else {
                     0.01
                 };
                 self.noise_var += rate * (med - self.noise_var);
-                self.noise_frames += 1;
+                self.noise_samples += n as u64;
             }
             // Coherent test at the exciter harmonic, over a window.
             for (x, &p) in raw.iter().zip(psi) {
@@ -257,8 +261,8 @@ impl ChannelMonitor {
                     }
                 });
                 let (hj, hmax) = argmax(&hstat);
-                // χ²_2 / 2 scale: mean 1, variance 1.
-                if hmax > 1.0 + self.cfg.fault_sigma * 2.0 {
+                // Of a healthy channel this is χ²₂/2, exponential: P(> x) = e^{−x}.
+                if hmax > -self.cfg.fault_p_value.ln() {
                     let candidates: [bool; CHANNELS] = std::array::from_fn(|c| hstat[c] >= 0.8 * hmax);
                     let pick = if candidates.iter().filter(|&&b| b).count() == 1 {
                         Some(hj)
@@ -293,7 +297,6 @@ impl ChannelMonitor {
         if !fit.is_determined() || self.noise_var <= 0.0 {
             return;
         }
-        let n = raw.len() as f64;
         for c in 0..CHANNELS {
             let fault = self.ch[c].status.fault;
             if fault == channel_fault::NONE || fit.in_use()[c] {
@@ -305,7 +308,7 @@ impl ChannelMonitor {
                 e += r[c] * r[c];
             }
             // Prediction error of an unused channel: noise of its own plus that of the fit.
-            let clean = e / (2.0 * self.noise_var) < n + self.cfg.fault_sigma * (2.0 * n).sqrt() * 0.5;
+            let clean = e / (2.0 * self.noise_var) < chi2_quantile(raw.len(), 1e-3);
             let ch = &mut self.ch[c];
             if !clean {
                 ch.clean_since_s = None;

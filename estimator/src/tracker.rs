@@ -62,7 +62,23 @@ struct Segment {
     end_s: f64,
     /// Merged blocks with data.
     blocks: u32,
+    /// What was known when this segment began (for a change that interrupts it young).
+    origin: Option<Checkpoint>,
 }
+
+/// The state a segment started from: the mature estimate before a change, and what changed.
+#[derive(Debug, Clone, Copy)]
+struct Checkpoint {
+    theta: Vecp,
+    cov: Mat,
+    changed: [bool; PMAX],
+    param_start_s: [f64; PMAX],
+}
+
+/// A segment with fewer blocks than this, interrupted by another change, is not trusted: its
+/// data are dropped and both changes are worked out together from the state before it (two
+/// events a second apart, such as a break and a load step, would otherwise mix).
+const MATURE_BLOCKS: u32 = 10;
 
 /// An estimate with its covariance.
 #[derive(Debug, Clone, Copy)]
@@ -112,11 +128,15 @@ pub struct Tracker {
     /// A change detected at this block; its attribution waits for clean data after it.
     pending_change: Option<PendingChange>,
     last_event: Option<ChangeEvent>,
+    /// Parameters that are spring stiffnesses (the rest, e.g. the mass, change either way).
+    stiffness_param: [bool; PMAX],
 }
 
 #[derive(Debug, Clone, Copy)]
 struct PendingChange {
     /// First block after the data the old segment keeps.
+    old_split: u64,
+    /// First block of the change (moves on if a second change follows within the wait).
     split: u64,
     statistic: f64,
     window_blocks: usize,
@@ -158,15 +178,24 @@ impl Tracker {
                 param_start_s: [0.0; PMAX],
                 end_s: 0.0,
                 blocks: 0,
+                origin: None,
             },
             queue: [None; 16],
             threshold: chi2_quantile(n, p_value),
-            // The changed set explains the difference when the rest is unremarkable.
-            threshold_attribution: 1e-3,
+            // The changed set explains the difference when the rest would not itself count as a
+            // change: a parameter left out by mistake is caught by the next test, one reset by
+            // mistake loses what was known about it.
+            threshold_attribution: p_value,
             changes: 0,
             pending_change: None,
             last_event: None,
+            stiffness_param: [false; PMAX],
         }
+    }
+
+    /// Marks which parameters are stiffnesses (attribution prefers losses for them).
+    pub fn set_stiffness_params(&mut self, mask: [bool; PMAX]) {
+        self.stiffness_param = mask;
     }
 
     pub fn changes(&self) -> u64 {
@@ -200,10 +229,17 @@ impl Tracker {
                 q += 1;
             }
         }
-        if let Some(pc) = self.pending_change {
+        if let Some(mut pc) = self.pending_change {
             if self.head >= pc.split + GUARD_BLOCKS + ATTRIBUTION_BLOCKS {
-                self.pending_change = None;
-                self.attribute_and_restart(pc);
+                if self.blocks_consistent(self.head - 2, self.head - 1) {
+                    self.pending_change = None;
+                    self.attribute_and_restart(pc);
+                } else {
+                    // Another change inside the wait (a break and a load step a second apart):
+                    // the new data must start after it; both are attributed together.
+                    pc.split = self.head - 1;
+                    self.pending_change = Some(pc);
+                }
             }
             return;
         }
@@ -285,14 +321,14 @@ impl Tracker {
         // While a change waits for its attribution, the estimate is what the data before it
         // say: the newest value that can be stood behind.
         if let Some(pc) = self.pending_change
-            && let Some((a, c, m)) = self.old_sums(pc.split)
+            && let Some((a, c, m)) = self.old_sums(pc.old_split)
             && let Some((theta, cov)) = self.solve(&a, &c, &m, &s.prior_prec, &s.prior_theta)
         {
             return Posterior {
                 theta,
                 cov,
                 param_start_s: s.param_start_s,
-                end_s: self.block(pc.split.saturating_sub(1)).t1_s,
+                end_s: self.block(pc.old_split.saturating_sub(1)).t1_s,
                 blocks: s.blocks,
             };
         }
@@ -358,6 +394,7 @@ impl Tracker {
         }
         // Work out what changed once clean data after the change are in (see push_block).
         self.pending_change = Some(PendingChange {
+            old_split: split,
             split,
             statistic: stat,
             window_blocks: len,
@@ -371,7 +408,7 @@ impl Tracker {
     fn attribute_and_restart(&mut self, pc: PendingChange) {
         let n = self.n;
         let new_start = pc.split + GUARD_BLOCKS;
-        let (Some((ao, co, mo)), (ar, cr, mr)) = (self.old_sums(pc.split), self.sum_blocks(new_start, self.head))
+        let (Some((ao, co, mo)), (ar, cr, mr)) = (self.old_sums(pc.old_split), self.sum_blocks(new_start, self.head))
         else {
             return;
         };
@@ -383,11 +420,23 @@ impl Tracker {
         ) else {
             return;
         };
+        // A young segment interrupted: start again from the state it began from.
+        let young = self.seg.origin.filter(|_| self.seg.blocks < MATURE_BLOCKS);
+        let (theta_o, cov_o) = match young {
+            Some(o) => (o.theta, o.cov),
+            None => (theta_o, cov_o),
+        };
         let delta = theta_r - theta_o;
-        let changed = match spd_inverse(&(cov_r + cov_o), n) {
+        let mut changed = match spd_inverse(&(cov_r + cov_o), n) {
             Some(vinv) => self.attribute(&delta, &vinv),
             None => [true; PMAX],
         };
+        if let Some(o) = young {
+            for i in 0..n {
+                changed[i] |= o.changed[i];
+            }
+            self.seg.param_start_s = o.param_start_s;
+        }
         let at_s = self.block(new_start).t0_s;
         self.restart(new_start, &theta_o, &cov_o, &changed, at_s);
         self.changes += 1;
@@ -403,6 +452,30 @@ impl Tracker {
     /// The change found at the last block end, once.
     pub fn take_event(&mut self) -> Option<ChangeEvent> {
         self.last_event.take()
+    }
+
+    /// Whether two blocks (each alone, against the weak prior) agree: no change between them.
+    fn blocks_consistent(&self, i: u64, j: u64) -> bool {
+        let (wp, wt) = self.weak_prior();
+        let bi = self.block(i);
+        let bj = self.block(j);
+        if !bi.valid || !bj.valid {
+            return true;
+        }
+        let (Some((ti, ci)), Some((tj, cj))) = (
+            self.solve(&bi.a, &bi.c, &bi.m, &wp, &wt),
+            self.solve(&bj.a, &bj.c, &bj.m, &wp, &wt),
+        ) else {
+            return true;
+        };
+        let d = ti - tj;
+        match spd_inverse(&(ci + cj), self.n) {
+            Some(vinv) => {
+                let u = mul_vec(&vinv, &d, self.n);
+                (0..self.n).map(|k| d[k] * u[k]).sum::<f64>() <= self.threshold
+            }
+            None => true,
+        }
     }
 
     /// Sums of the data before block `split` that belong to the segment.
@@ -439,7 +512,15 @@ impl Tracker {
                 }
                 let mut set = changed;
                 set[j] = true;
-                let res = total - explained(&u, vinv, &set, n);
+                let (expl, d) = explained(&u, vinv, &set, n, j);
+                // Springs lose stiffness; a spring that seems to gain it is believed only if
+                // it explains the difference by a detection threshold's worth better.
+                let penalty = if self.stiffness_param[j] && d > 0.0 {
+                    self.threshold
+                } else {
+                    0.0
+                };
+                let res = total - expl + penalty;
                 if best.is_none_or(|(_, r)| res < r) {
                     best = Some((j, res));
                 }
@@ -474,6 +555,12 @@ impl Tracker {
             Some(p) => (p, theta),
             None => (wp, wt),
         };
+        let origin = Checkpoint {
+            theta: *theta_o,
+            cov: *cov_o,
+            changed: *changed,
+            param_start_s: self.seg.param_start_s,
+        };
         let mut param_start_s = self.seg.param_start_s;
         for i in 0..n {
             if changed[i] {
@@ -491,6 +578,7 @@ impl Tracker {
             param_start_s,
             end_s: at_s,
             blocks: 0,
+            origin: Some(origin),
         };
         // Tests queued for the old segment are void. The blocks after the change are the ones
         // that revealed it: they join the new segment at once (no value jumps back to the prior).
@@ -502,7 +590,8 @@ impl Tracker {
 }
 
 /// u_Sᵀ (V⁻¹_SS)⁻¹ u_S: the part of Δᵀ V⁻¹ Δ a free change of the set S explains.
-fn explained(u: &Vecp, vinv: &Mat, set: &[bool; PMAX], n: usize) -> f64 {
+/// Also returns the fitted change of parameter `of` within the set.
+fn explained(u: &Vecp, vinv: &Mat, set: &[bool; PMAX], n: usize, of: usize) -> (f64, f64) {
     let mut sub = Mat::zeros();
     let mut us = Vecp::zeros();
     let idx: [usize; PMAX] = {
@@ -526,8 +615,9 @@ fn explained(u: &Vecp, vinv: &Mat, set: &[bool; PMAX], n: usize) -> f64 {
     match spd_inverse(&sub, k) {
         Some(inv) => {
             let x = mul_vec(&inv, &us, k);
-            (0..k).map(|a| us[a] * x[a]).sum()
+            let d = (0..k).find(|&a| idx[a] == of).map(|a| x[a]).unwrap_or(0.0);
+            ((0..k).map(|a| us[a] * x[a]).sum(), d)
         }
-        None => 0.0,
+        None => (0.0, 0.0),
     }
 }

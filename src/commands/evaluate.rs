@@ -18,6 +18,9 @@ pub struct EvaluateArgs {
     /// Print one JSON object.
     #[arg(long)]
     pub json: bool,
+    /// Also write every published k_iy estimate with its window and the truth to this CSV.
+    #[arg(long)]
+    pub estimates_csv: Option<PathBuf>,
 }
 
 pub fn run(args: &EvaluateArgs) -> anyhow::Result<()> {
@@ -25,6 +28,10 @@ pub fn run(args: &EvaluateArgs) -> anyhow::Result<()> {
         Scenario::load(&args.scenario).with_context(|| format!("loading scenario {}", args.scenario.display()))?;
     let screen = super::load_screen(args.screen.as_deref().or(scenario.screen.as_deref()))?;
     let ev = evaluate(&screen, &scenario, &EvalOptions::default())?;
+    if let Some(path) = &args.estimates_csv {
+        std::fs::write(path, crate::evaluate::estimates_csv(&ev))
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
     let r = &ev.report;
     if args.json {
         println!("{}", serde_json::to_string(r)?);
