@@ -12,6 +12,7 @@ pub mod instrument;
 pub mod layout;
 pub mod linalg;
 pub mod phase;
+pub mod process;
 pub mod rigid;
 pub mod svf;
 pub mod tracker;

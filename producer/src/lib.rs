@@ -2,6 +2,8 @@
 //! a recording) and publishes what twelve accelerometers and a tachometer measure.
 
 pub mod scenario;
+pub mod recording;
+pub mod process;
 pub mod sim;
 
 pub use scenario::{PhaseKind, Scenario};

@@ -265,6 +265,9 @@ pub struct Scenario {
     pub plant: Plant,
 }
 
+/// The embedded demo scenario (`configs/scenarios/demo.toml`).
+pub const DEMO_TOML: &str = include_str!("../../configs/scenarios/demo.toml");
+
 /// Longest scenario accepted, s (a week of data; keeps sample counts far from overflow).
 const MAX_DURATION_S: f64 = 7.0 * 86400.0;
 
@@ -281,6 +284,11 @@ impl Scenario {
             sc.screen = Some(dir.join(rel));
         }
         Ok(sc)
+    }
+
+    /// The embedded demo: healthy, then k1y breaks.
+    pub fn demo() -> Result<Scenario, ConfigError> {
+        Self::from_toml_str(DEMO_TOML, "configs/scenarios/demo.toml (embedded)")
     }
 
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Scenario, ConfigError> {

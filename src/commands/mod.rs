@@ -1,6 +1,7 @@
 //! One module per subcommand.
 
 pub mod evaluate;
+pub mod record;
 pub mod reproduce;
 pub mod steady;
 

@@ -4,6 +4,8 @@
 pub mod clock;
 pub mod estimate;
 pub mod frame;
+pub mod ipc;
+pub mod status;
 #[cfg(feature = "ground-truth")]
 pub mod truth;
 

@@ -1,0 +1,244 @@
+//! The producer process: simulate (or replay) and publish frames over iceoryx2, paced in real
+//! time, N× real time, or as fast as the subscribers take them.
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use iceoryx2::prelude::*;
+use springwatch_model::ScreenParams;
+use springwatch_wire::clock::monotonic_ns;
+use springwatch_wire::frame::{SENSOR_FRAME_VERSION, SensorFrame};
+use springwatch_wire::ipc::{self, Delivery, IpcError, IpcSettings, ServiceNames};
+use springwatch_wire::truth::{GROUND_TRUTH_VERSION, GroundTruth};
+
+use crate::recording::{RecordingError, RecordingReader};
+use crate::scenario::Scenario;
+use crate::sim::{PlantSim, SimError};
+
+/// Where the frames come from.
+pub enum Source {
+    Simulate(Box<Scenario>),
+    Replay(PathBuf),
+}
+
+/// How fast to publish.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Pacing {
+    /// `speed` × real time, absolute deadlines (no drift).
+    Paced { speed: f64 },
+    /// As fast as the subscribers take it (backpressure).
+    MaxSpeed,
+}
+
+pub struct ProducerConfig {
+    pub screen: ScreenParams,
+    pub source: Source,
+    pub pacing: Pacing,
+    pub ipc: IpcSettings,
+    /// Log a summary this often (wall time).
+    pub summary_every: Duration,
+    /// Wait this long for a first subscriber before starting (0: start at once).
+    pub wait_for_subscriber: Duration,
+}
+
+/// What a run did.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct ProducerSummary {
+    pub frames: u64,
+    pub simulated_s: f64,
+    pub wall_s: f64,
+    /// Frames not delivered to some subscriber (a full buffer), counted per subscriber.
+    pub dropped: u64,
+    pub interrupted: bool,
+}
+
+impl ProducerSummary {
+    pub fn real_time_factor(&self) -> f64 {
+        if self.wall_s > 0.0 { self.simulated_s / self.wall_s } else { 0.0 }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ProducerError {
+    #[error(transparent)]
+    Ipc(#[from] IpcError),
+    #[error(transparent)]
+    Sim(#[from] SimError),
+    #[error("simulation step failed: {0}")]
+    Step(#[from] springwatch_model::NewmarkError),
+    #[error(transparent)]
+    Recording(#[from] RecordingError),
+}
+
+/// Longest a publisher waits for a full subscriber in backpressure mode before dropping the
+/// frame for it (a dead subscriber must not stall the producer).
+pub const BACKPRESSURE_TIMEOUT: Duration = Duration::from_millis(200);
+
+/// Runs until the scenario or recording ends, or `shutdown` is set.
+pub fn run(cfg: ProducerConfig, shutdown: &AtomicBool) -> Result<ProducerSummary, ProducerError> {
+    let names = ServiceNames::new(&cfg.screen.name);
+    let node = cfg.ipc.node("springwatch-producer")?;
+    let frames_svc = ipc::pubsub::<SensorFrame>(&node, &names.frames()?)?;
+    let delivery = match cfg.pacing {
+        Pacing::MaxSpeed => Delivery::Backpressure(BACKPRESSURE_TIMEOUT),
+        Pacing::Paced { .. } => Delivery::RealTime,
+    };
+    let publisher = ipc::publisher(&frames_svc, delivery)?;
+    let ready = ipc::event(&node, &names.frames_ready()?)?;
+    let notifier = ready
+        .notifier_builder()
+        .default_event_id(EventId::new(ipc::events::SENT))
+        .create()
+        .map_err(|e| IpcError::iox("create notifier", e))?;
+    let truth_svc = node
+        .service_builder(&names.truth()?)
+        .publish_subscribe::<GroundTruth>()
+        .max_publishers(ipc::MAX_PUBLISHERS)
+        .max_subscribers(ipc::MAX_SUBSCRIBERS)
+        .max_nodes(ipc::MAX_NODES)
+        .subscriber_max_buffer_size(1024)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| IpcError::iox("open truth service", e))?;
+    let truth_pub = truth_svc
+        .publisher_builder()
+        .create()
+        .map_err(|e| IpcError::iox("create truth publisher", e))?;
+
+    let mut sim = match &cfg.source {
+        Source::Simulate(sc) => Some(PlantSim::new(&cfg.screen, sc)?),
+        Source::Replay(_) => None,
+    };
+    let mut replay = match &cfg.source {
+        Source::Replay(p) => Some(RecordingReader::open(p)?),
+        Source::Simulate(_) => None,
+    };
+
+    // Optionally wait for the first subscriber, so that nothing is published into the void.
+    let wait_start = Instant::now();
+    while frames_svc.dynamic_config().number_of_subscribers() == 0
+        && wait_start.elapsed() < cfg.wait_for_subscriber
+        && !shutdown.load(Ordering::Relaxed)
+    {
+        std::thread::sleep(Duration::from_millis(5));
+    }
+
+    let start = Instant::now();
+    let mut last_summary = Instant::now();
+    let mut last_cleanup = Instant::now();
+    let mut summary = ProducerSummary::default();
+    let mut first_t0: Option<f64> = None;
+    tracing::info!(screen = %cfg.screen.name, prefix = %cfg.ipc.prefix, pacing = ?cfg.pacing, "producer started");
+    loop {
+        if shutdown.load(Ordering::Relaxed) {
+            summary.interrupted = true;
+            break;
+        }
+        let sample = publisher.loan_uninit().map_err(|e| IpcError::iox("loan frame", e))?;
+        let mut sample = sample;
+        let ptr: *mut SensorFrame = sample.payload_mut().as_mut_ptr();
+        // SAFETY: the loaned payload is valid for writes and aligned for SensorFrame; only the
+        // header is written here, the frame's fields are all plain numbers.
+        unsafe {
+            std::ptr::addr_of_mut!((*ptr).version).write(SENSOR_FRAME_VERSION);
+            std::ptr::addr_of_mut!((*ptr).frame_len).write(0);
+        }
+        // SAFETY: every field of SensorFrame is a plain number; whatever bytes the shared memory
+        // held are a valid (if meaningless) value, and fill_frame/read overwrite what is used.
+        let mut sample = unsafe { sample.assume_init() };
+        let frame = sample.payload_mut();
+        let truth = match (&mut sim, &mut replay) {
+            (Some(sim), _) => match sim.fill_frame(frame)? {
+                Some(t) => Some(Some(t)),
+                None => None,
+            },
+            (_, Some(rep)) => {
+                // Straight into shared memory.
+                if rep.read_frame(frame)? { Some(None) } else { None }
+            }
+            _ => None,
+        };
+        let Some(truth) = truth else {
+            break;
+        };
+        // Pacing: frame k is due at start + (t0_k − t0_first) / speed.
+        let t0 = frame.t0_s;
+        let t_first = *first_t0.get_or_insert(t0);
+        if let Pacing::Paced { speed } = cfg.pacing {
+            let due = start + Duration::from_secs_f64(((t0 - t_first) / speed).max(0.0));
+            sleep_until(due, shutdown);
+        }
+        let seq = frame.seq;
+        let t_end = frame.t_end_s();
+        frame.publish_ns = monotonic_ns();
+        let subscribers = frames_svc.dynamic_config().number_of_subscribers();
+        let delivered = sample.send().map_err(|e| IpcError::iox("send frame", e))?;
+        summary.dropped += subscribers.saturating_sub(delivered) as u64;
+        // A missed deadline is reported but the notification is still delivered.
+        let _ = notifier.notify();
+        if let Some(t) = truth {
+            let g = GroundTruth {
+                version: GROUND_TRUTH_VERSION,
+                phase: t.phase.code(),
+                seq,
+                t_end_s: t.t_end_s,
+                publish_ns: monotonic_ns(),
+                stiffness_n_per_m: t.stiffness_n_per_m,
+                load_mass_kg: t.load_mass_kg,
+                speed_rad_s: t.speed_rad_s,
+                phase_rad: t.phase_rad,
+                displacement: t.displacement,
+                velocity: t.velocity,
+                acceleration: t.acceleration,
+            };
+            let _ = truth_pub.send_copy(g);
+        }
+        summary.frames += 1;
+        summary.simulated_s = t_end - t_first;
+        if last_cleanup.elapsed() >= Duration::from_secs(1) {
+            // Dead subscribers would otherwise hold buffer space (and block backpressure).
+            let _ = node.try_cleanup_dead_nodes();
+            last_cleanup = Instant::now();
+        }
+        if last_summary.elapsed() >= cfg.summary_every {
+            let wall = start.elapsed().as_secs_f64();
+            tracing::info!(
+                frames = summary.frames,
+                simulated_s = summary.simulated_s,
+                real_time_factor = summary.simulated_s / wall.max(1e-9),
+                dropped = summary.dropped,
+                subscribers,
+                "producer running"
+            );
+            last_summary = Instant::now();
+        }
+    }
+    summary.wall_s = start.elapsed().as_secs_f64();
+    tracing::info!(
+        frames = summary.frames,
+        simulated_s = summary.simulated_s,
+        wall_s = summary.wall_s,
+        real_time_factor = summary.real_time_factor(),
+        dropped = summary.dropped,
+        interrupted = summary.interrupted,
+        "producer finished"
+    );
+    Ok(summary)
+}
+
+/// Sleeps until `due` (absolute), waking for shutdown; the last 200 µs are spun for accuracy.
+fn sleep_until(due: Instant, shutdown: &AtomicBool) {
+    loop {
+        let now = Instant::now();
+        if now >= due || shutdown.load(Ordering::Relaxed) {
+            return;
+        }
+        let left = due - now;
+        if left > Duration::from_micros(300) {
+            std::thread::sleep((left - Duration::from_micros(200)).min(Duration::from_millis(50)));
+        } else {
+            std::hint::spin_loop();
+        }
+    }
+}

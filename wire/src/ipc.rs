@@ -1,0 +1,332 @@
+//! iceoryx2 set-up in one place: the `Config` (prefix and root path per run, no config-file
+//! lookup), the service names, and the QoS of every service (see ../shared/notes/iceoryx2-0.10.md).
+//!
+//! QoS, chosen for a real-time producer:
+//! * Pub/sub services run with safe overflow OFF, so a publisher learns of every sample it could
+//!   not deliver (`send()` returns fewer receivers than are connected) and counts it.
+//! * In real-time mode a full subscriber buffer drops the new sample for that subscriber at once
+//!   (`DiscardData`): a slow or dead consumer never blocks the producer.
+//! * In backpressure mode (as fast as the consumers take it) the publisher waits for room, but
+//!   only up to a timeout: a dead subscriber cannot stall it (it is dropped and counted), and
+//!   every process cleans up dead nodes periodically.
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use iceoryx2::config::Config;
+use iceoryx2::port::{BackpressureAction, BackpressureInfo};
+use iceoryx2::prelude::*;
+
+/// Why the IPC layer could not be set up.
+#[derive(Debug, thiserror::Error)]
+pub enum IpcError {
+    #[error("invalid iceoryx2 prefix `{0}`: use letters, digits, '-' or '_' (at most 32)")]
+    Prefix(String),
+    #[error("invalid iceoryx2 root path {0}")]
+    RootPath(PathBuf),
+    #[error("invalid service name `{0}`")]
+    ServiceName(String),
+    #[error("iceoryx2: {what}: {detail}")]
+    Iceoryx { what: &'static str, detail: String },
+}
+
+impl IpcError {
+    pub fn iox(what: &'static str, e: impl std::fmt::Debug) -> IpcError {
+        IpcError::Iceoryx {
+            what,
+            detail: format!("{e:?}"),
+        }
+    }
+}
+
+/// The default prefix of a plant installation (tests and `springwatch run` use private ones).
+pub const DEFAULT_PREFIX: &str = "springwatch";
+
+/// Which shared-memory universe a process joins: processes with the same prefix talk.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct IpcSettings {
+    pub prefix: String,
+    /// Directory for iceoryx2's node and service files.
+    pub root: PathBuf,
+}
+
+impl IpcSettings {
+    /// The settings for `prefix`, with a root path under the system temp directory (no root-only
+    /// paths needed).
+    pub fn new(prefix: &str) -> Result<IpcSettings, IpcError> {
+        let ok = !prefix.is_empty()
+            && prefix.len() <= 32
+            && prefix.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
+        if !ok {
+            return Err(IpcError::Prefix(prefix.to_string()));
+        }
+        Ok(IpcSettings {
+            prefix: prefix.to_string(),
+            root: std::env::temp_dir().join("springwatch-iox2").join(prefix),
+        })
+    }
+
+    /// The iceoryx2 config of this run. Built here and nowhere else.
+    pub fn config(&self) -> Result<Config, IpcError> {
+        let mut cfg = Config::default();
+        // The shared-memory file names carry the prefix: it is what isolates runs.
+        // "." cannot occur in a prefix, so no prefix is the start of another one.
+        let p = format!("sw-{}.", self.prefix);
+        cfg.global.prefix = FileName::new(p.as_bytes()).map_err(|_| IpcError::Prefix(self.prefix.clone()))?;
+        let root = format!("{}/", self.root.display());
+        let path = iceoryx2::prelude::Path::new(root.as_bytes()).map_err(|_| IpcError::RootPath(self.root.clone()))?;
+        cfg.global.set_root_path(&path);
+        Ok(cfg)
+    }
+
+    /// Creates a node of this run (no config-file lookup, so no warning about one).
+    pub fn node(&self, name: &str) -> Result<Node<ipc::Service>, IpcError> {
+        let cfg = self.config()?;
+        let node_name = NodeName::new(name).map_err(|e| IpcError::iox("node name", e))?;
+        NodeBuilder::new()
+            .name(&node_name)
+            .config(&cfg)
+            // Processes handle SIGINT/SIGTERM themselves (signal-hook flags).
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .map_err(|e| IpcError::iox("create node", e))
+    }
+
+    pub fn root(&self) -> &Path {
+        &self.root
+    }
+}
+
+/// Hierarchical service names, all under `springwatch/<screen>/`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ServiceNames {
+    base: String,
+}
+
+impl ServiceNames {
+    pub fn new(screen: &str) -> ServiceNames {
+        ServiceNames {
+            base: format!("springwatch/{screen}"),
+        }
+    }
+
+    fn name(&self, leaf: &str) -> Result<ServiceName, IpcError> {
+        let s = format!("{}/{leaf}", self.base);
+        ServiceName::new(&s).map_err(|_| IpcError::ServiceName(s))
+    }
+
+    /// Sensor frames (pub/sub).
+    pub fn frames(&self) -> Result<ServiceName, IpcError> {
+        self.name("frames")
+    }
+
+    /// "A frame was sent" (event; wakes the estimator's WaitSet; tells of a dead producer).
+    pub fn frames_ready(&self) -> Result<ServiceName, IpcError> {
+        self.name("frames/ready")
+    }
+
+    /// Ground truth (pub/sub; tests and benchmarks only).
+    pub fn truth(&self) -> Result<ServiceName, IpcError> {
+        self.name("truth")
+    }
+
+    /// Stiffness estimates (pub/sub).
+    pub fn estimates(&self) -> Result<ServiceName, IpcError> {
+        self.name("estimates")
+    }
+
+    pub fn estimates_ready(&self) -> Result<ServiceName, IpcError> {
+        self.name("estimates/ready")
+    }
+
+    /// Stream status heartbeats from the estimator (pub/sub).
+    pub fn status(&self) -> Result<ServiceName, IpcError> {
+        self.name("status")
+    }
+
+    /// Alarm events (pub/sub).
+    pub fn alarms(&self) -> Result<ServiceName, IpcError> {
+        self.name("alarms")
+    }
+
+    pub fn alarms_ready(&self) -> Result<ServiceName, IpcError> {
+        self.name("alarms/ready")
+    }
+
+    /// Operator commands to the alarm process (request-response).
+    pub fn commands(&self) -> Result<ServiceName, IpcError> {
+        self.name("alarm/commands")
+    }
+}
+
+/// Event ids on the `*/ready` services.
+pub mod events {
+    /// A sample was sent.
+    pub const SENT: usize = 1;
+    /// A notifier (the sender) was created.
+    pub const SENDER_CREATED: usize = 250;
+    /// A notifier was dropped cleanly.
+    pub const SENDER_DROPPED: usize = 251;
+    /// A dead sender's notifier was cleaned up: the sending process died.
+    pub const SENDER_DEAD: usize = 252;
+}
+
+/// How a publisher behaves when a subscriber's buffer is full.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Delivery {
+    /// Drop the sample for that subscriber at once (real-time: never block).
+    RealTime,
+    /// Wait for room, up to this long, then drop (as fast as the consumers take it).
+    Backpressure(Duration),
+}
+
+/// How long a subscriber that timed out is not waited for again.
+pub const SLOW_HOLD: Duration = Duration::from_secs(5);
+
+/// Buffer of each subscriber, samples.
+pub const SUBSCRIBER_BUFFER: usize = 64;
+/// Most subscribers of one service.
+pub const MAX_SUBSCRIBERS: usize = 8;
+/// Most publishers (one live, one dying being replaced).
+pub const MAX_PUBLISHERS: usize = 2;
+/// Most nodes on one service.
+pub const MAX_NODES: usize = 16;
+
+/// Opens (or creates) a pub/sub service with springwatch's QoS.
+pub fn pubsub<T: std::fmt::Debug + ZeroCopySend + 'static>(
+    node: &Node<ipc::Service>,
+    name: &ServiceName,
+) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>, IpcError> {
+    node.service_builder(name)
+        .publish_subscribe::<T>()
+        .max_publishers(MAX_PUBLISHERS)
+        .max_subscribers(MAX_SUBSCRIBERS)
+        .max_nodes(MAX_NODES)
+        .subscriber_max_buffer_size(SUBSCRIBER_BUFFER)
+        .subscriber_max_borrowed_samples(4)
+        .history_size(0)
+        .enable_safe_overflow(false)
+        .open_or_create()
+        .map_err(|e| IpcError::iox("open pub/sub service", e))
+}
+
+/// Opens (or creates) an event service with the sender lifecycle events.
+pub fn event(
+    node: &Node<ipc::Service>,
+    name: &ServiceName,
+) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, IpcError> {
+    node.service_builder(name)
+        .event()
+        .max_notifiers(MAX_PUBLISHERS + 2)
+        .max_listeners(MAX_SUBSCRIBERS)
+        .max_nodes(MAX_NODES)
+        .notifier_created_event(EventId::new(events::SENDER_CREATED))
+        .notifier_dropped_event(EventId::new(events::SENDER_DROPPED))
+        .notifier_dead_event(EventId::new(events::SENDER_DEAD))
+        .open_or_create()
+        .map_err(|e| IpcError::iox("open event service", e))
+}
+
+/// A publisher with the delivery mode applied.
+pub fn publisher<T: std::fmt::Debug + ZeroCopySend + 'static>(
+    service: &iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
+    delivery: Delivery,
+) -> Result<iceoryx2::port::publisher::Publisher<ipc::Service, T, ()>, IpcError> {
+    let builder = service.publisher_builder().max_loaned_samples(2);
+    let builder = match delivery {
+        Delivery::RealTime => builder.backpressure_strategy(BackpressureStrategy::DiscardData),
+        Delivery::Backpressure(timeout) => {
+            // A subscriber that made us wait the whole timeout is slow or stalled: for the
+            // next SLOW_HOLD it gets no more waiting (its samples are dropped and counted), so
+            // one stuck consumer cannot throttle the stream for the others. Only reached when
+            // a buffer is full, never on the normal send path.
+            let slow: std::sync::Mutex<Vec<(u128, std::time::Instant)>> = std::sync::Mutex::new(Vec::new());
+            builder.set_backpressure_handler(move |info: &BackpressureInfo| {
+                let now = std::time::Instant::now();
+                let Ok(mut slow) = slow.lock() else {
+                    return BackpressureAction::DiscardData;
+                };
+                slow.retain(|(_, until)| *until > now);
+                if slow.iter().any(|(id, _)| *id == info.receiver_port_id) {
+                    return BackpressureAction::DiscardData;
+                }
+                if info.elapsed_time >= timeout {
+                    slow.push((info.receiver_port_id, now + SLOW_HOLD));
+                    tracing::warn!(waited_ms = info.elapsed_time.as_millis() as u64, "subscriber not taking samples: dropping for it");
+                    return BackpressureAction::DiscardData;
+                }
+                drop(slow);
+                // Yield the core to the consumer we wait for (2-core machines).
+                std::thread::sleep(Duration::from_micros(20));
+                BackpressureAction::Retry
+            })
+        }
+    };
+    builder.create().map_err(|e| IpcError::iox("create publisher", e))
+}
+
+/// Removes the stale resources of dead processes of this run; returns how many nodes.
+pub fn cleanup_dead_nodes(settings: &IpcSettings) -> Result<u64, IpcError> {
+    let cfg = settings.config()?;
+    let mut cleaned = 0u64;
+    Node::<ipc::Service>::list(&cfg, |state| {
+        if let NodeState::Dead(view) = state
+            && view.try_remove_stale_resources().is_ok()
+        {
+            cleaned += 1;
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| IpcError::iox("list nodes", e))?;
+    Ok(cleaned)
+}
+
+/// Names of the live nodes of this run, and how many dead ones are left.
+pub fn node_census(settings: &IpcSettings) -> Result<(Vec<String>, usize), IpcError> {
+    use iceoryx2::node::NodeView;
+    let cfg = settings.config()?;
+    let mut alive = Vec::new();
+    let mut dead = 0usize;
+    Node::<ipc::Service>::list(&cfg, |state| {
+        match state {
+            NodeState::Alive(v) => {
+                if let Some(d) = v.details() {
+                    alive.push(d.name().to_string());
+                }
+            }
+            NodeState::Dead(_) => dead += 1,
+            _ => {}
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| IpcError::iox("list nodes", e))?;
+    Ok((alive, dead))
+}
+
+/// Removes everything a finished run left behind: dead nodes, the prefix's global management
+/// segment and the root directory. Call only when no process of the run is alive.
+pub fn remove_run_resources(settings: &IpcSettings) -> Result<(), IpcError> {
+    cleanup_dead_nodes(settings)?;
+    let cfg = settings.config()?;
+    // SAFETY: iceoryx2's own teardown of the per-prefix management segment; the caller
+    // guarantees no process of this prefix is alive (documented precondition).
+    let _ = unsafe { iceoryx2::testing::remove_global_mgmt_segment::<ipc::Service>(&cfg) };
+    match std::fs::remove_dir_all(&settings.root) {
+        Ok(()) => Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
+        Err(e) => Err(IpcError::iox("remove root directory", e)),
+    }
+}
+
+/// Files in /dev/shm that belong to this run (for leak checks).
+pub fn shm_files(settings: &IpcSettings) -> Vec<String> {
+    let p = format!("sw-{}.", settings.prefix);
+    std::fs::read_dir("/dev/shm")
+        .map(|d| {
+            d.filter_map(|e| e.ok())
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .filter(|n| n.starts_with(&p))
+                .collect()
+        })
+        .unwrap_or_default()
+}
