@@ -3,5 +3,5 @@
 
 pub mod commands;
 pub mod evaluate;
-pub mod proc;
 pub mod pipeline;
+pub mod proc;

@@ -1,9 +1,9 @@
 //! springwatch-producer: the plant stand-in. Simulates the screen through a scenario (or replays
 //! a recording) and publishes what twelve accelerometers and a tachometer measure.
 
-pub mod scenario;
-pub mod recording;
 pub mod process;
+pub mod recording;
+pub mod scenario;
 pub mod sim;
 
 pub use scenario::{PhaseKind, Scenario};

@@ -55,7 +55,11 @@ pub struct ProducerSummary {
 
 impl ProducerSummary {
     pub fn real_time_factor(&self) -> f64 {
-        if self.wall_s > 0.0 { self.simulated_s / self.wall_s } else { 0.0 }
+        if self.wall_s > 0.0 {
+            self.simulated_s / self.wall_s
+        } else {
+            0.0
+        }
     }
 }
 

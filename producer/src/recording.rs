@@ -36,7 +36,10 @@ pub struct RecordingWriter {
 impl RecordingWriter {
     pub fn create(path: &Path, screen: &str) -> Result<RecordingWriter, RecordingError> {
         let p = path.display().to_string();
-        let io = |source| RecordingError::Io { path: p.clone(), source };
+        let io = |source| RecordingError::Io {
+            path: p.clone(),
+            source,
+        };
         let file = std::fs::File::create(path).map_err(io)?;
         let mut out = BufWriter::with_capacity(1 << 20, file);
         let mut header = format!(
@@ -74,7 +77,11 @@ impl RecordingWriter {
             self.row.clear();
             let idx = f.first_sample_index + i as u64;
             // The first row's time is the frame's t0; the others follow from the index.
-            let t = if i == 0 { f.t0_s } else { f.t0_s + i as f64 / f.sample_rate_hz };
+            let t = if i == 0 {
+                f.t0_s
+            } else {
+                f.t0_s + i as f64 / f.sample_rate_hz
+            };
             let _ = write!(self.row, "{},{},{},{}", f.seq, f.flags, idx, t);
             for c in 0..CHANNELS {
                 let _ = write!(self.row, ",{}", f.accel_m_s2[i][c]);
@@ -84,10 +91,12 @@ impl RecordingWriter {
                 ",{},{},{},{},{}",
                 f.tach_angle_rad[i], f.tach_speed_rad_s[i], f.sample_rate_hz, dropout, overrange
             );
-            self.out.write_all(self.row.as_bytes()).map_err(|source| RecordingError::Io {
-                path: self.path.clone(),
-                source,
-            })?;
+            self.out
+                .write_all(self.row.as_bytes())
+                .map_err(|source| RecordingError::Io {
+                    path: self.path.clone(),
+                    source,
+                })?;
         }
         self.frames += 1;
         Ok(())
@@ -142,7 +151,10 @@ const COLUMNS: usize = 4 + CHANNELS + 5;
 impl RecordingReader {
     pub fn open(path: &Path) -> Result<RecordingReader, RecordingError> {
         let p = path.display().to_string();
-        let file = std::fs::File::open(path).map_err(|source| RecordingError::Io { path: p.clone(), source })?;
+        let file = std::fs::File::open(path).map_err(|source| RecordingError::Io {
+            path: p.clone(),
+            source,
+        })?;
         let mut r = RecordingReader {
             reader: BufReader::with_capacity(1 << 20, file),
             path: p,
@@ -171,7 +183,10 @@ impl RecordingReader {
                 continue;
             }
             if !line.starts_with("frame_seq,") || line.trim_end().split(',').count() != COLUMNS {
-                return Err(r.err(r.line_no, "unexpected column header: not a springwatch recording of this format"));
+                return Err(r.err(
+                    r.line_no,
+                    "unexpected column header: not a springwatch recording of this format",
+                ));
             }
             break;
         }
@@ -194,10 +209,13 @@ impl RecordingReader {
         }
         loop {
             self.row.buf.clear();
-            let n = self.reader.read_line(&mut self.row.buf).map_err(|source| RecordingError::Io {
-                path: self.path.clone(),
-                source,
-            })?;
+            let n = self
+                .reader
+                .read_line(&mut self.row.buf)
+                .map_err(|source| RecordingError::Io {
+                    path: self.path.clone(),
+                    source,
+                })?;
             if n == 0 {
                 return Ok(false);
             }
@@ -263,7 +281,10 @@ impl RecordingReader {
         let mut n = 0usize;
         loop {
             if n >= MAX_FRAME_LEN {
-                return Err(self.err(self.row.line_no, &format!("frame {seq} has more than {MAX_FRAME_LEN} samples")));
+                return Err(self.err(
+                    self.row.line_no,
+                    &format!("frame {seq} has more than {MAX_FRAME_LEN} samples"),
+                ));
             }
             for c in 0..CHANNELS {
                 f.accel_m_s2[n][c] = self.num(4 + c, CHANNEL_NAMES[c])?;
@@ -330,13 +351,19 @@ mod tests {
         let mut g = SensorFrame::boxed_zeroed();
         for f in &frames {
             assert!(r.read_frame(&mut g).expect("read"));
-            assert_eq!((g.seq, g.frame_len, g.first_sample_index, g.flags), (f.seq, f.frame_len, f.first_sample_index, f.flags));
+            assert_eq!(
+                (g.seq, g.frame_len, g.first_sample_index, g.flags),
+                (f.seq, f.frame_len, f.first_sample_index, f.flags)
+            );
             assert_eq!(g.t0_s.to_bits(), f.t0_s.to_bits());
             assert_eq!(g.channel_quality, f.channel_quality);
             for i in 0..f.len() {
                 for c in 0..CHANNELS {
                     let (a, b) = (g.accel_m_s2[i][c], f.accel_m_s2[i][c]);
-                    assert!(a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan()), "{i} {c}: {a} {b}");
+                    assert!(
+                        a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan()),
+                        "{i} {c}: {a} {b}"
+                    );
                 }
                 assert_eq!(g.tach_angle_rad[i].to_bits(), f.tach_angle_rad[i].to_bits());
                 assert_eq!(g.tach_speed_rad_s[i].to_bits(), f.tach_speed_rad_s[i].to_bits());
@@ -365,7 +392,10 @@ mod tests {
         let mut r = RecordingReader::open(&path).expect("open");
         let mut g = SensorFrame::boxed_zeroed();
         let e = r.read_frame(&mut g).expect_err("torn row");
-        assert!(e.to_string().contains(":6:") && e.to_string().contains("columns"), "{e}");
+        assert!(
+            e.to_string().contains(":6:") && e.to_string().contains("columns"),
+            "{e}"
+        );
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -45,7 +45,11 @@ fn main() -> anyhow::Result<()> {
         screen,
         estimator: pipeline.estimator,
         ipc: IpcSettings::new(&args.prefix)?,
-        wait: if args.busy_poll { WaitMode::BusyPoll } else { WaitMode::Event },
+        wait: if args.busy_poll {
+            WaitMode::BusyPoll
+        } else {
+            WaitMode::Event
+        },
         status_every: Duration::from_millis(100),
         stale_after: Duration::from_secs_f64(args.stale_after_s),
         startup_grace: Duration::from_secs(5),

@@ -5,8 +5,8 @@ use std::time::Duration;
 
 use anyhow::{Context, bail};
 use clap::Parser;
-use springwatch_producer::process::{Pacing, ProducerConfig, Source, run};
 use springwatch_producer::Scenario;
+use springwatch_producer::process::{Pacing, ProducerConfig, Source, run};
 use springwatch_wire::ipc::{DEFAULT_PREFIX, IpcSettings};
 
 /// Simulates (or replays) the screen and publishes twelve accelerometers and a tachometer.

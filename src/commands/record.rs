@@ -41,13 +41,19 @@ pub fn run(args: &RecordArgs) -> anyhow::Result<()> {
         .buffer_size(ipc::SUBSCRIBER_BUFFER)
         .create()
         .map_err(|e| ipc::IpcError::iox("create subscriber", e))?;
-    let mut w = RecordingWriter::create(&args.out, &screen.name)
-        .with_context(|| format!("creating {}", args.out.display()))?;
+    let mut w =
+        RecordingWriter::create(&args.out, &screen.name).with_context(|| format!("creating {}", args.out.display()))?;
     let mut expected: Option<u64> = None;
     let mut lost = 0u64;
     let mut last_frame = Instant::now();
     let mut seen_any = false;
-    eprintln!("recording {} frames of {} (prefix {}) into {}", names.frames()?, screen.name, args.prefix, args.out.display());
+    eprintln!(
+        "recording {} frames of {} (prefix {}) into {}",
+        names.frames()?,
+        screen.name,
+        args.prefix,
+        args.out.display()
+    );
     'outer: loop {
         if shutdown.load(Ordering::Relaxed) {
             break;
@@ -79,6 +85,9 @@ pub fn run(args: &RecordArgs) -> anyhow::Result<()> {
     }
     let frames = w.finish()?;
     eprintln!("recorded {frames} frames, {lost} lost by sequence number");
-    println!("{}", serde_json::json!({"frames": frames, "lost": lost, "out": args.out.display().to_string()}));
+    println!(
+        "{}",
+        serde_json::json!({"frames": frames, "lost": lost, "out": args.out.display().to_string()})
+    );
     Ok(())
 }

@@ -56,7 +56,9 @@ impl IpcSettings {
     pub fn new(prefix: &str) -> Result<IpcSettings, IpcError> {
         let ok = !prefix.is_empty()
             && prefix.len() <= 32
-            && prefix.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
+            && prefix
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
         if !ok {
             return Err(IpcError::Prefix(prefix.to_string()));
         }
@@ -252,7 +254,10 @@ pub fn publisher<T: std::fmt::Debug + ZeroCopySend + 'static>(
                 }
                 if info.elapsed_time >= timeout {
                     slow.push((info.receiver_port_id, now + SLOW_HOLD));
-                    tracing::warn!(waited_ms = info.elapsed_time.as_millis() as u64, "subscriber not taking samples: dropping for it");
+                    tracing::warn!(
+                        waited_ms = info.elapsed_time.as_millis() as u64,
+                        "subscriber not taking samples: dropping for it"
+                    );
                     return BackpressureAction::DiscardData;
                 }
                 drop(slow);
