@@ -108,6 +108,7 @@ pub struct EstimatorCore {
     harmonic_speed: f64,
     last_change: Option<ChangeEvent>,
     t_s: f64,
+    blocks_ended: u64,
 }
 
 impl EstimatorCore {
@@ -174,6 +175,7 @@ impl EstimatorCore {
             harmonic_speed: 0.0,
             last_change: None,
             t_s: 0.0,
+            blocks_ended: 0,
         })
     }
 
@@ -280,14 +282,19 @@ impl EstimatorCore {
             .sum::<f64>()
             / frame.len() as f64;
         let transition = self.phase.update(0.5 * (t0 + t_end), mean_speed);
+        let blocks_before = self.blocks_ended;
         self.regression_pass(n_lr);
-        // One queued detector test per frame.
-        if let Some(ch) = self.tracker.work() {
-            self.on_change(ch);
-        }
         let ended_transient = matches!(transition, Some(old) if old == phase::RUN_UP || old == phase::COAST_DOWN);
         let end_of_stream = frame.flags & springwatch_wire::frame::frame_flags::END_OF_STREAM != 0;
-        if t_end + 1e-9 >= self.next_publish_s || ended_transient || end_of_stream {
+        let publish_now = t_end + 1e-9 >= self.next_publish_s || ended_transient || end_of_stream;
+        // One queued detector test per frame, in a frame that neither ended a block nor
+        // publishes: each frame's cost stays bounded (p99 per frame matters, not the mean).
+        if (self.blocks_ended == blocks_before && !publish_now) || end_of_stream {
+            if let Some(ch) = self.tracker.work() {
+                self.on_change(ch);
+            }
+        }
+        if publish_now {
             while self.next_publish_s <= t_end + 1e-9 {
                 self.next_publish_s += self.cfg.publish_interval_s;
             }
@@ -476,6 +483,7 @@ impl EstimatorCore {
     }
 
     fn end_block(&mut self) {
+        self.blocks_ended += 1;
         let acc = std::mem::replace(&mut self.acc, BlockAcc::new());
         let n = self.layout.n;
         let rated = self.model.rated_speed_rad_s;
