@@ -19,7 +19,8 @@ fn paper() -> ScreenParams {
 }
 
 fn light() -> ScreenParams {
-    ScreenParams::load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/slk3661w-light.toml")).expect("light screen")
+    ScreenParams::load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/slk3661w-light.toml"))
+        .expect("light screen")
 }
 
 fn steady(seed: u64, steady_s: f64, extra: &str) -> String {
@@ -29,12 +30,20 @@ fn steady(seed: u64, steady_s: f64, extra: &str) -> String {
 }
 
 fn assert_coverage(ev: &Evaluation, what: &str) {
-    assert!(ev.report.coverage_3sigma >= 0.99, "{what}: coverage_3sigma {}", ev.report.coverage_3sigma);
+    assert!(
+        ev.report.coverage_3sigma >= 0.99,
+        "{what}: coverage_3sigma {}",
+        ev.report.coverage_3sigma
+    );
 }
 
 /// Estimated loss of spring j (relative) in every published estimate with time ≥ t.
 fn losses_after(ev: &Evaluation, j: usize, t: f64) -> Vec<(f64, f64)> {
-    ev.published.iter().filter(|e| e.t_s >= t).map(|e| (e.t_s, e.springs[j].loss())).collect()
+    ev.published
+        .iter()
+        .filter(|e| e.t_s >= t)
+        .map(|e| (e.t_s, e.springs[j].loss()))
+        .collect()
 }
 
 #[test]
@@ -67,11 +76,19 @@ fn a_10_percent_break_is_sized_within_10_s_and_the_others_stay_within_2_points()
         let at = 27.3 + 2.1 * k as f64;
         let ev = run(
             &paper(),
-            &steady(200 + k as u64, 52.0, &format!("[[spring_change]]\nspring = \"{name}\"\nat_s = {at}\nfactor = 0.9\n")),
+            &steady(
+                200 + k as u64,
+                52.0,
+                &format!("[[spring_change]]\nspring = \"{name}\"\nat_s = {at}\nfactor = 0.9\n"),
+            ),
         );
         let d = &ev.report.detections[0];
         let detected = d.detected_at_s.unwrap_or_else(|| panic!("{name} never sized"));
-        assert!(detected - at <= 10.0, "{name} sized {:.1} s after the break", detected - at);
+        assert!(
+            detected - at <= 10.0,
+            "{name} sized {:.1} s after the break",
+            detected - at
+        );
         for (t, l) in losses_after(&ev, j, at + 10.0) {
             assert!((l - 0.10).abs() <= 0.02, "{name} loss {l:.4} at {t:.1} s");
         }
@@ -98,7 +115,11 @@ fn each_paper_failure_type_at_20_percent_is_located_and_sized_within_30_s() {
             let failed = springs.contains(&(k + 1));
             for (t, l) in losses_after(&ev, j, at + 30.0) {
                 if failed {
-                    assert!((l - 0.20).abs() <= 0.03, "type {n}: k{}y loss {l:.4} at {t:.1} s", k + 1);
+                    assert!(
+                        (l - 0.20).abs() <= 0.03,
+                        "type {n}: k{}y loss {l:.4} at {t:.1} s",
+                        k + 1
+                    );
                 } else {
                     assert!(l <= 0.03, "type {n}: k{}y (healthy) loss {l:.4} at {t:.1} s", k + 1);
                 }
@@ -111,26 +132,44 @@ fn each_paper_failure_type_at_20_percent_is_located_and_sized_within_30_s() {
 #[test]
 fn one_run_up_then_30_s_steady_gives_every_k_iy_to_1_percent_and_the_load() {
     for (seed, load) in [(401u64, 0.0), (402, 750.0)] {
-        let ev = run(&paper(), &steady(seed, 30.0, &format!("[[load_change]]\nat_s = 0.0\ndelta_kg = {load}\n")));
+        let ev = run(
+            &paper(),
+            &steady(seed, 30.0, &format!("[[load_change]]\nat_s = 0.0\ndelta_kg = {load}\n")),
+        );
         let last = ev.published.last().expect("estimates");
         for &j in &VERTICAL {
             let l = last.springs[j].loss();
             assert!(l.abs() <= 0.01, "spring {j}: {l:.4} after the run-up");
         }
         let m = &ev.report.load_mass_kg;
-        assert!((m.estimate - m.truth).abs() <= 0.01 * (18900.0 + m.truth), "load {} vs {}", m.estimate, m.truth);
+        assert!(
+            (m.estimate - m.truth).abs() <= 0.01 * (18900.0 + m.truth),
+            "load {} vs {}",
+            m.estimate,
+            m.truth
+        );
         assert_coverage(&ev, "run-up");
     }
 }
 
 #[test]
 fn a_faulty_channel_is_flagged_within_5_s_and_the_estimates_stay_within_2_points() {
-    let cases = [("2y", "gain", "value = 1.03"), ("3x", "stuck", ""), ("1z", "dropout", ""), ("4y", "gain", "value = 0.97"), ("1y", "stuck", "")];
+    let cases = [
+        ("2y", "gain", "value = 1.03"),
+        ("3x", "stuck", ""),
+        ("1z", "dropout", ""),
+        ("4y", "gain", "value = 0.97"),
+        ("1y", "stuck", ""),
+    ];
     for (n, (ch, kind, value)) in cases.iter().enumerate() {
         let at = 30.0 + n as f64;
         let ev = run(
             &paper(),
-            &steady(500 + n as u64, 52.0, &format!("[[sensors.fault]]\nchannel = \"{ch}\"\nat_s = {at}\nkind = \"{kind}\"\n{value}\n")),
+            &steady(
+                500 + n as u64,
+                52.0,
+                &format!("[[sensors.fault]]\nchannel = \"{ch}\"\nat_s = {at}\nkind = \"{kind}\"\n{value}\n"),
+            ),
         );
         let c: usize = ch.parse::<springwatch_model::ChannelId>().expect("channel").index();
         let flagged_at = ev
@@ -139,7 +178,10 @@ fn a_faulty_channel_is_flagged_within_5_s_and_the_estimates_stay_within_2_points
             .find(|e| e.channels[c].fault != 0)
             .map(|e| e.channels[c].since_s)
             .unwrap_or_else(|| panic!("{ch} {kind} never flagged"));
-        assert!(flagged_at - at <= 5.0 && flagged_at >= at - 0.05, "{ch} {kind} flagged at {flagged_at:.2} s");
+        assert!(
+            flagged_at - at <= 5.0 && flagged_at >= at - 0.05,
+            "{ch} {kind} flagged at {flagged_at:.2} s"
+        );
         assert_eq!(ev.report.flagged_channels, vec![ch.to_string()], "{ch} {kind}");
         for &j in &VERTICAL {
             for (t, l) in losses_after(&ev, j, 10.0) {
@@ -184,7 +226,11 @@ fn light_damping_a_15_percent_break_is_sized_by_the_end_of_the_next_transient() 
 
 #[test]
 fn the_core_is_replayable_bit_for_bit() {
-    let text = steady(701, 30.0, "[[spring_change]]\nspring = \"k2y\"\nat_s = 20.0\nfactor = 0.85\n[[sensors.fault]]\nchannel = \"4x\"\nat_s = 25.0\nkind = \"stuck\"\n");
+    let text = steady(
+        701,
+        30.0,
+        "[[spring_change]]\nspring = \"k2y\"\nat_s = 20.0\nfactor = 0.85\n[[sensors.fault]]\nchannel = \"4x\"\nat_s = 25.0\nkind = \"stuck\"\n",
+    );
     let a = run(&paper(), &text);
     let b = run(&paper(), &text);
     assert_eq!(a.published.len(), b.published.len());
@@ -195,13 +241,18 @@ fn the_core_is_replayable_bit_for_bit() {
         }
         assert_eq!(x.mass_kg.value.to_bits(), y.mass_kg.value.to_bits());
         assert_eq!(x.channels, y.channels);
-        assert_eq!((x.t_s.to_bits(), x.health, x.phase, x.changes), (y.t_s.to_bits(), y.health, y.phase, y.changes));
+        assert_eq!(
+            (x.t_s.to_bits(), x.health, x.phase, x.changes),
+            (y.t_s.to_bits(), y.health, y.phase, y.changes)
+        );
     }
 }
 
 #[test]
 fn the_shipped_pipeline_file_holds_the_defaults() {
-    let p = springwatch::pipeline::PipelineConfig::load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/pipeline.toml"))
-        .expect("pipeline.toml");
+    let p = springwatch::pipeline::PipelineConfig::load(
+        &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/pipeline.toml"),
+    )
+    .expect("pipeline.toml");
     assert_eq!(p.estimator, springwatch_estimator::EstimatorConfig::default());
 }

@@ -289,10 +289,10 @@ impl EstimatorCore {
         let publish_now = t_end + 1e-9 >= self.next_publish_s || ended_transient || end_of_stream;
         // One queued detector test per frame, in a frame that neither ended a block nor
         // publishes: each frame's cost stays bounded (p99 per frame matters, not the mean).
-        if (self.blocks_ended == blocks_before && !publish_now) || end_of_stream {
-            if let Some(ch) = self.tracker.work() {
-                self.on_change(ch);
-            }
+        if ((self.blocks_ended == blocks_before && !publish_now) || end_of_stream)
+            && let Some(ch) = self.tracker.work()
+        {
+            self.on_change(ch);
         }
         if publish_now {
             while self.next_publish_s <= t_end + 1e-9 {

@@ -59,6 +59,10 @@ struct Channel {
     restarted_at_s: Option<f64>,
 }
 
+/// Picks, among candidate channels (first argument), the one whose exclusion from the channels in
+/// use (second) leaves the equation of motion most consistent.
+pub type Resolver<'a> = dyn FnMut(&[bool; CHANNELS], &[bool; CHANNELS]) -> Option<usize> + 'a;
+
 /// Thresholds and timing.
 #[derive(Debug, Clone, Copy)]
 pub struct MonitorConfig {
@@ -168,7 +172,7 @@ impl ChannelMonitor {
         raw: &[ChannelVector],
         psi: &[f64],
         t_s: f64,
-        resolve: &mut dyn FnMut(&[bool; CHANNELS], &[bool; CHANNELS]) -> Option<usize>,
+        resolve: &mut Resolver<'_>,
     ) -> bool {
         let n = raw.len();
         if n == 0 {

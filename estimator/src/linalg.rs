@@ -169,6 +169,7 @@ pub fn chi2_quantile(k: usize, p: f64) -> f64 {
 }
 
 /// z with P(Z > z) = p for a standard normal (Acklam's rational approximation, |ε| < 1e-8).
+#[allow(clippy::excessive_precision)] // the published coefficients, digit for digit
 pub fn normal_upper_quantile(p: f64) -> f64 {
     let p = p.clamp(1e-300, 1.0 - 1e-16);
     // Lower-tail quantile of q = 1 − p.

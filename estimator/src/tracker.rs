@@ -389,7 +389,8 @@ impl Tracker {
         let vinv = spd_inverse(&(cov_r + cov_o), self.n)?;
         let u = mul_vec(&vinv, &delta, self.n);
         let stat = (0..self.n).map(|i| delta[i] * u[i]).sum::<f64>();
-        if !(stat > self.threshold) {
+        // NaN never counts as a change.
+        if stat.is_nan() || stat <= self.threshold {
             return None;
         }
         // Work out what changed once clean data after the change are in (see push_block).

@@ -153,10 +153,7 @@ pub fn run(cfg: ProducerConfig, shutdown: &AtomicBool) -> Result<ProducerSummary
         let mut sample = unsafe { sample.assume_init() };
         let frame = sample.payload_mut();
         let truth = match (&mut sim, &mut replay) {
-            (Some(sim), _) => match sim.fill_frame(frame)? {
-                Some(t) => Some(Some(t)),
-                None => None,
-            },
+            (Some(sim), _) => sim.fill_frame(frame)?.map(Some),
             (_, Some(rep)) => {
                 // Straight into shared memory.
                 if rep.read_frame(frame)? { Some(None) } else { None }
