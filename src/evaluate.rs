@@ -2,6 +2,7 @@
 //! CPU allows, scored against the ground truth (only here, never inside the estimator).
 
 use serde::Serialize;
+use springwatch_alarm::{AlarmConfig, AlarmCore, Now, Transition};
 use springwatch_estimator::{EstimatorConfig, EstimatorCore};
 use springwatch_model::{ChannelId, ScreenParams, SpringId};
 use springwatch_producer::{PlantSim, Scenario};
@@ -37,6 +38,16 @@ pub struct LoadMass {
     pub truth: f64,
 }
 
+/// One alarm episode: raised, perhaps escalated, perhaps cleared.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct AlarmEpisode {
+    pub source: String,
+    /// The highest priority reached.
+    pub priority: String,
+    pub raised_at_s: f64,
+    pub cleared_at_s: Option<f64>,
+}
+
 #[derive(Debug, Clone, Serialize)]
 pub struct Detection {
     pub spring: String,
@@ -68,12 +79,17 @@ pub struct Report {
     pub frames: u64,
     pub frames_lost: u64,
     pub changes_detected: u64,
+    /// Spring and health alarms the alarm core raised on these estimates (notices apart).
+    pub alarms: Vec<AlarmEpisode>,
+    /// Notices (information, no action): "notice:not-commissioned", …
+    pub notices: Vec<AlarmEpisode>,
 }
 
 /// Options of one evaluation.
 #[derive(Debug, Clone)]
 pub struct EvalOptions {
     pub estimator: EstimatorConfig,
+    pub alarm: AlarmConfig,
     /// Loss tolerance for "detected", points (0.02 = 2 percentage points).
     pub detect_tolerance: f64,
 }
@@ -82,6 +98,7 @@ impl Default for EvalOptions {
     fn default() -> Self {
         EvalOptions {
             estimator: EstimatorConfig::default(),
+            alarm: AlarmConfig::default(),
             detect_tolerance: 0.02,
         }
     }
@@ -91,6 +108,7 @@ impl Default for EvalOptions {
 pub struct Evaluation {
     pub report: Report,
     pub published: Vec<StiffnessEstimate>,
+    pub transitions: Vec<Transition>,
     truth: Vec<TruthPoint>,
 }
 
@@ -125,8 +143,21 @@ pub fn evaluate(screen: &ScreenParams, scenario: &Scenario, opt: &EvalOptions) -
             published.push(est);
         }
     }
+    // The alarm core on the same estimates, stream time as its clock.
+    let mut alarms = AlarmCore::new(screen, opt.alarm);
+    let mut transitions = Vec::new();
+    for e in &published {
+        let now = Now {
+            stream_s: e.t_s,
+            unix_ms: (e.t_s * 1000.0) as u64,
+            mono_s: e.t_s,
+        };
+        alarms.on_estimate(e, now);
+        alarms.tick(now);
+        transitions.extend(alarms.take_transitions());
+    }
     let wall_s = wall.elapsed().as_secs_f64();
-    let report = score(
+    let mut report = score(
         screen,
         scenario,
         &truth,
@@ -135,9 +166,13 @@ pub fn evaluate(screen: &ScreenParams, scenario: &Scenario, opt: &EvalOptions) -
         core.frames_lost(),
         wall_s,
     );
+    let (a, n) = episodes(&transitions);
+    report.alarms = a;
+    report.notices = n;
     Ok(Evaluation {
         report,
         published,
+        transitions,
         truth,
     })
 }
@@ -171,6 +206,45 @@ pub fn estimates_csv(ev: &Evaluation) -> String {
         }
     }
     out
+}
+
+/// Alarm episodes from the transitions: raised when a source goes active, cleared when it goes
+/// inactive; the highest priority in between.
+pub fn episodes(ts: &[Transition]) -> (Vec<AlarmEpisode>, Vec<AlarmEpisode>) {
+    let rank = |p: &str| springwatch_alarm::core::priority_code(p);
+    let mut open: std::collections::BTreeMap<String, usize> = std::collections::BTreeMap::new();
+    let mut all: Vec<(bool, AlarmEpisode)> = Vec::new();
+    for t in ts {
+        match (open.get(&t.source).copied(), t.active) {
+            (None, true) => {
+                open.insert(t.source.clone(), all.len());
+                all.push((
+                    t.kind == "notice",
+                    AlarmEpisode {
+                        source: t.source.clone(),
+                        priority: t.priority.clone(),
+                        raised_at_s: t.t_s,
+                        cleared_at_s: None,
+                    },
+                ));
+            }
+            (Some(i), true) => {
+                if rank(&t.priority) > rank(&all[i].1.priority) {
+                    all[i].1.priority = t.priority.clone();
+                }
+            }
+            (Some(i), false) => {
+                all[i].1.cleared_at_s = Some(t.t_s);
+                open.remove(&t.source);
+            }
+            (None, false) => {}
+        }
+    }
+    let (notices, alarms): (Vec<_>, Vec<_>) = all.into_iter().partition(|(n, _)| *n);
+    (
+        alarms.into_iter().map(|(_, e)| e).collect(),
+        notices.into_iter().map(|(_, e)| e).collect(),
+    )
 }
 
 fn truth_at(truth: &[TruthPoint], t: f64) -> &TruthPoint {
@@ -333,5 +407,7 @@ fn score(
         frames,
         frames_lost,
         changes_detected: published.last().map(|e| e.changes).unwrap_or(0),
+        alarms: Vec::new(),
+        notices: Vec::new(),
     }
 }

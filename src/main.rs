@@ -19,6 +19,18 @@ enum Command {
     Evaluate(commands::evaluate::EvaluateArgs),
     /// Record the frame stream into a CSV file (replay with springwatch-producer --replay).
     Record(commands::record::RecordArgs),
+    /// Current alarms and their history, from the journal.
+    Alarms(commands::alarms::AlarmsArgs),
+    /// Acknowledge an alarm (sent to the running alarm process).
+    Ack(commands::operator::OperatorArgs),
+    /// Shelve an alarm for a while: `springwatch shelve k1y --for 8h`.
+    Shelve(commands::operator::ShelveArgs),
+    /// Unshelve an alarm.
+    Unshelve(commands::operator::OperatorArgs),
+    /// Take an alarm out of service.
+    OutOfService(commands::operator::OperatorArgs),
+    /// Return an alarm to service.
+    InService(commands::operator::OperatorArgs),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -29,5 +41,11 @@ fn main() -> anyhow::Result<()> {
         Command::Reproduce(a) => commands::reproduce::run(a),
         Command::Evaluate(a) => commands::evaluate::run(a),
         Command::Record(a) => commands::record::run(a),
+        Command::Alarms(a) => commands::alarms::run(a),
+        Command::Ack(a) => commands::operator::ack(a),
+        Command::Shelve(a) => commands::operator::shelve(a),
+        Command::Unshelve(a) => commands::operator::unshelve(a),
+        Command::OutOfService(a) => commands::operator::out_of_service(a),
+        Command::InService(a) => commands::operator::in_service(a),
     }
 }

@@ -3,6 +3,7 @@
 use std::path::Path;
 
 use serde::Deserialize;
+use springwatch_alarm::AlarmConfig;
 use springwatch_estimator::EstimatorConfig;
 use springwatch_model::config::{self, Checker, ConfigError};
 
@@ -10,6 +11,7 @@ use springwatch_model::config::{self, Checker, ConfigError};
 #[serde(deny_unknown_fields, default)]
 pub struct PipelineConfig {
     pub estimator: EstimatorConfig,
+    pub alarm: AlarmConfig,
 }
 
 impl PipelineConfig {
@@ -18,6 +20,7 @@ impl PipelineConfig {
         let cfg: PipelineConfig = config::load_toml(path)?;
         let mut c = Checker::new();
         cfg.estimator.check("estimator", &mut c);
+        cfg.alarm.check("alarm", &mut c);
         c.finish(&path.display().to_string())?;
         Ok(cfg)
     }

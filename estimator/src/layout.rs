@@ -46,35 +46,23 @@ pub type Rows = [[f64; PMAX]; DOF];
 
 impl ParamLayout {
     pub fn new(model: &ScreenModel) -> ParamLayout {
-        let mut groups: Vec<SpringGroup> = Vec::new();
         let mut spring_group = [None; SPRINGS];
-        for s in SpringId::all() {
-            let k0 = model.nominal_stiffness_n_per_m[s.index()];
-            if k0 <= 0.0 {
-                continue;
-            }
-            let g = model.spring_lines[s.index()];
-            let found = groups.iter().position(|grp| collinear(&grp.line, &g));
-            match found {
-                Some(i) => {
-                    groups[i].members.push(s);
-                    groups[i].nominal_n_per_m += k0;
+        let groups: Vec<SpringGroup> = model
+            .spring_groups()
+            .into_iter()
+            .enumerate()
+            .map(|(i, members)| {
+                for s in &members {
                     spring_group[s.index()] = Some(i);
                 }
-                None => {
-                    spring_group[s.index()] = Some(groups.len());
-                    groups.push(SpringGroup {
-                        members: vec![s],
-                        line: g,
-                        nominal_n_per_m: k0,
-                        name: String::new(),
-                    });
+                SpringGroup {
+                    line: model.spring_lines[members[0].index()],
+                    nominal_n_per_m: members.iter().map(|s| model.nominal_stiffness_n_per_m[s.index()]).sum(),
+                    name: members.iter().map(|s| s.to_string()).collect::<Vec<_>>().join("+"),
+                    members,
                 }
-            }
-        }
-        for g in &mut groups {
-            g.name = g.members.iter().map(|s| s.to_string()).collect::<Vec<_>>().join("+");
-        }
+            })
+            .collect();
         let n = groups.len() + 1;
         ParamLayout {
             mass_index: groups.len(),
@@ -135,11 +123,6 @@ impl ParamLayout {
             None => 0.0,
         })
     }
-}
-
-fn collinear(a: &Vector6<f64>, b: &Vector6<f64>) -> bool {
-    let (na, nb) = (a.norm(), b.norm());
-    na > 0.0 && nb > 0.0 && (a.dot(b) / (na * nb)).abs() > 1.0 - 1e-9
 }
 
 #[cfg(test)]

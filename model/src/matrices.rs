@@ -118,6 +118,28 @@ impl ScreenModel {
         g
     }
 
+    /// Springs no data can tell apart: those whose lines of action coincide (g_j ∥ g_l) enter K
+    /// with the same g·gᵀ, so only their sum is identifiable (MODEL.md "What can be
+    /// identified"). Groups in order of their first spring; springs with zero nominal
+    /// stiffness are left out.
+    pub fn spring_groups(&self) -> Vec<Vec<crate::springs::SpringId>> {
+        let mut groups: Vec<Vec<crate::springs::SpringId>> = Vec::new();
+        for s in crate::springs::SpringId::all() {
+            if self.nominal_stiffness_n_per_m[s.index()] <= 0.0 {
+                continue;
+            }
+            let g = &self.spring_lines[s.index()];
+            match groups
+                .iter_mut()
+                .find(|grp| collinear(&self.spring_lines[grp[0].index()], g))
+            {
+                Some(grp) => grp.push(s),
+                None => groups.push(vec![s]),
+            }
+        }
+        groups
+    }
+
     /// The printed eq 21 of the paper, entry by entry (with s_i = |x'_i|, c_i = |z'_i|).
     fn paper_eq21_printed(&self, k: &[f64; SPRINGS]) -> Matrix6<f64> {
         let s: [f64; 4] = std::array::from_fn(|i| self.support_positions_m[i].x.abs());
@@ -144,6 +166,11 @@ impl ScreenModel {
         m[(5, 5)] = (0..4).map(|i| s[i] * s[i] * ky[i]).sum();
         m
     }
+}
+
+fn collinear(a: &Vector6<f64>, b: &Vector6<f64>) -> bool {
+    let (na, nb) = (a.norm(), b.norm());
+    na > 0.0 && nb > 0.0 && (a.dot(b) / (na * nb)).abs() > 1.0 - 1e-9
 }
 
 /// `g = [d, p × d]` for a spring along body axis `axis` (0, 1, 2) at point `p`.

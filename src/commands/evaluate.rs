@@ -88,6 +88,21 @@ pub fn run(args: &EvaluateArgs) -> anyhow::Result<()> {
         100.0 * r.max_false_loss,
         r.coverage_3sigma
     );
+    if r.alarms.is_empty() {
+        println!("  alarms: none");
+    }
+    for a in &r.alarms {
+        match a.cleared_at_s {
+            Some(c) => println!(
+                "  alarm {} ({}) raised at {:.1} s, cleared at {:.1} s",
+                a.source, a.priority, a.raised_at_s, c
+            ),
+            None => println!(
+                "  alarm {} ({}) raised at {:.1} s, still active",
+                a.source, a.priority, a.raised_at_s
+            ),
+        }
+    }
     println!(
         "  flagged channels: {}",
         if r.flagged_channels.is_empty() {

@@ -1,6 +1,8 @@
 //! One module per subcommand.
 
+pub mod alarms;
 pub mod evaluate;
+pub mod operator;
 pub mod record;
 pub mod reproduce;
 pub mod steady;

@@ -13,6 +13,7 @@ pub fn bin(name: &str) -> PathBuf {
         "springwatch" => PathBuf::from(env!("CARGO_BIN_EXE_springwatch")),
         "springwatch-producer" => PathBuf::from(env!("CARGO_BIN_EXE_springwatch-producer")),
         "springwatch-estimator" => PathBuf::from(env!("CARGO_BIN_EXE_springwatch-estimator")),
+        "springwatch-alarm" => PathBuf::from(env!("CARGO_BIN_EXE_springwatch-alarm")),
         other => panic!("unknown binary {other}"),
     }
 }

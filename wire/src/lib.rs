@@ -1,6 +1,7 @@
 //! springwatch-wire: everything two springwatch processes must agree on. Message types are
 //! plain `#[repr(C)]` data with fixed-size fields, a layout version, `seq` and timestamps.
 
+pub mod alarm;
 pub mod clock;
 pub mod estimate;
 pub mod frame;

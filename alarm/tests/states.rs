@@ -1,0 +1,352 @@
+//! Every state transition of the alarm core, the health alarms, and the journal round trip.
+
+use springwatch_alarm::core::{Command, state_code};
+use springwatch_alarm::{AlarmConfig, AlarmCore, Now, Transition};
+use springwatch_model::ScreenParams;
+use springwatch_wire::alarm::{action, state};
+use springwatch_wire::estimate::{ParamEstimate, StiffnessEstimate, channel_fault, health, param_flags, phase};
+use springwatch_wire::status::StreamStatus;
+
+const K: [usize; 4] = [1, 4, 7, 10];
+
+/// An estimate with the four k_iy groups at the given losses and σ (relative).
+fn estimate(t: f64, losses: [f64; 4], sigma: f64) -> StiffnessEstimate {
+    let mut e = StiffnessEstimate::zeroed();
+    e.t_s = t;
+    e.phase = phase::STEADY;
+    e.n_groups = 4;
+    for (g, &j) in K.iter().enumerate() {
+        let nominal = 1.0e6;
+        e.groups[g] = ParamEstimate {
+            value: nominal * (1.0 - losses[g]),
+            sigma: nominal * sigma,
+            nominal,
+            flags: param_flags::IDENTIFIABLE,
+            group: g as u32,
+            ..Default::default()
+        };
+        e.group_members[g] = 1 << j;
+        e.springs[j] = e.groups[g];
+    }
+    e.mass_kg.value = 18900.0;
+    e
+}
+
+fn now(t: f64) -> Now {
+    Now {
+        stream_s: t,
+        unix_ms: 1_800_000_000_000 + (t * 1000.0) as u64,
+        mono_s: t,
+    }
+}
+
+fn core() -> AlarmCore {
+    AlarmCore::new(&ScreenParams::slk3661w(), AlarmConfig::default())
+}
+
+/// Feeds k1y = `loss` from t0 to t1 every 0.5 s; returns the transitions.
+fn feed(c: &mut AlarmCore, t0: f64, t1: f64, loss: f64, sigma: f64) -> Vec<Transition> {
+    let mut t = t0;
+    let mut out = Vec::new();
+    while t <= t1 + 1e-9 {
+        c.on_estimate(&estimate(t, [loss, 0.0, 0.0, 0.0], sigma), now(t));
+        out.extend(c.take_transitions());
+        t += 0.5;
+    }
+    out
+}
+
+fn view(c: &AlarmCore, source: &str) -> springwatch_alarm::AlarmView {
+    c.snapshot().into_iter().find(|v| v.source == source).expect("source")
+}
+
+fn cmd(c: &mut AlarmCore, a: u32, source: &str, t: f64) -> Result<u32, String> {
+    c.command(
+        &Command {
+            action: a,
+            source: source.into(),
+            operator: "tester".into(),
+            duration_s: 3600.0,
+        },
+        now(t),
+    )
+}
+
+#[test]
+fn normal_to_unacknowledged_after_the_on_delay_then_acknowledged_then_normal() {
+    let mut c = core();
+    feed(&mut c, 0.0, 10.0, 0.0, 0.001);
+    // 15 % loss, σ 0.5 %: bound 14 % crosses the 10 % warning limit at 10.5 s.
+    let tr = feed(&mut c, 10.5, 11.5, 0.15, 0.005);
+    assert!(tr.is_empty(), "raised before the 2 s on-delay: {tr:?}");
+    let tr = feed(&mut c, 12.0, 13.0, 0.15, 0.005);
+    assert_eq!(tr.len(), 1);
+    let t = &tr[0];
+    assert_eq!(
+        (t.source.as_str(), t.state.as_str(), t.priority.as_str()),
+        ("k1y", "unacknowledged", "warning")
+    );
+    assert_eq!(t.previous_state, "normal");
+    assert!((t.loss - 0.15).abs() < 1e-9 && (t.loss_sigma - 0.005).abs() < 1e-9 && (t.loss_bound - 0.14).abs() < 1e-9);
+    assert_eq!(
+        t.first_crossed_s, 10.5,
+        "first crossing is when the bound crossed, not when annunciated"
+    );
+    assert_eq!(cmd(&mut c, action::ACK, "k1y", 14.0), Ok(state::ACKNOWLEDGED));
+    let ack = c.take_transitions().next().expect("ack event");
+    assert_eq!((ack.action.as_str(), ack.operator.as_str()), ("ack", "tester"));
+    // Back to healthy: normal only after the 10 s off-delay.
+    let tr = feed(&mut c, 14.5, 24.0, 0.0, 0.001);
+    assert!(tr.is_empty(), "cleared before the off-delay: {tr:?}");
+    let tr = feed(&mut c, 24.5, 26.0, 0.0, 0.001);
+    assert_eq!(tr.len(), 1);
+    assert_eq!(
+        (tr[0].state.as_str(), tr[0].previous_state.as_str()),
+        ("normal", "acknowledged")
+    );
+}
+
+#[test]
+fn returned_to_normal_unacknowledged_then_ack_or_reactivation() {
+    let mut c = core();
+    feed(&mut c, 0.0, 5.0, 0.15, 0.005);
+    assert_eq!(view(&c, "k1y").state, "unacknowledged");
+    let tr = feed(&mut c, 5.5, 16.0, 0.0, 0.001);
+    assert_eq!(tr.last().expect("clear").state, "returned-to-normal-unacknowledged");
+    // It comes back before anybody acknowledged: unacknowledged again.
+    let tr = feed(&mut c, 16.5, 19.0, 0.15, 0.005);
+    assert_eq!(tr.last().expect("raise").state, "unacknowledged");
+    feed(&mut c, 19.5, 31.0, 0.0, 0.001);
+    assert_eq!(view(&c, "k1y").state, "returned-to-normal-unacknowledged");
+    assert_eq!(cmd(&mut c, action::ACK, "k1y", 31.5), Ok(state::NORMAL));
+}
+
+#[test]
+fn priorities_follow_the_bound_and_an_escalation_needs_a_new_acknowledgement() {
+    let mut c = core();
+    feed(&mut c, 0.0, 3.0, 0.15, 0.005);
+    cmd(&mut c, action::ACK, "k1y", 3.2).expect("ack");
+    let tr = feed(&mut c, 3.5, 6.0, 0.25, 0.005);
+    let last = tr.last().expect("escalation");
+    assert_eq!(
+        (last.priority.as_str(), last.state.as_str()),
+        ("alarm", "unacknowledged")
+    );
+    let tr = feed(&mut c, 6.5, 9.0, 0.40, 0.005);
+    assert_eq!(tr.last().expect("critical").priority, "critical");
+    cmd(&mut c, action::ACK, "k1y", 9.2).expect("ack");
+    // Down a level (after the off-delay): still active, still acknowledged.
+    let tr = feed(&mut c, 9.5, 21.0, 0.25, 0.005);
+    let last = tr.last().expect("de-escalation");
+    assert_eq!((last.priority.as_str(), last.state.as_str()), ("alarm", "acknowledged"));
+}
+
+#[test]
+fn the_confidence_bound_not_the_point_estimate_decides() {
+    let mut c = core();
+    // 12 % with σ 2 %: bound 8 %, below the 10 % limit: no alarm.
+    assert!(feed(&mut c, 0.0, 30.0, 0.12, 0.02).is_empty());
+    // 12 % with σ 0.5 %: bound 11 %: warning.
+    let tr = feed(&mut c, 30.5, 33.0, 0.12, 0.005);
+    assert_eq!(tr.last().expect("raise").priority, "warning");
+}
+
+#[test]
+fn a_deadband_holds_a_level_against_small_dips() {
+    let mut c = core();
+    feed(&mut c, 0.0, 3.0, 0.11, 0.0);
+    assert!(view(&c, "k1y").active);
+    // Bound dips to 8.5 %, inside the 2 % deadband below 10 %: stays up however long.
+    assert!(feed(&mut c, 3.5, 60.0, 0.085, 0.0).is_empty());
+    // Below 8 % for the off-delay: clears.
+    assert!(!feed(&mut c, 60.5, 75.0, 0.07, 0.0).is_empty());
+    assert!(!view(&c, "k1y").active);
+}
+
+#[test]
+fn shelving_hides_an_alarm_until_it_expires_or_is_unshelved() {
+    let mut c = core();
+    feed(&mut c, 0.0, 3.0, 0.15, 0.005);
+    assert_eq!(cmd(&mut c, action::SHELVE, "k1y", 3.5), Ok(state::SHELVED));
+    let t = c.take_transitions().next().expect("shelve event");
+    assert_eq!(t.shelved_until_unix_ms, now(3.5).unix_ms + 3_600_000);
+    // While shelved it clears and comes back: no annunciation.
+    let tr = feed(&mut c, 4.0, 40.0, 0.15, 0.005);
+    assert!(tr.iter().all(|t| t.state == "shelved"), "{tr:?}");
+    // The shelf runs out: the still-active alarm is annunciated again.
+    let mut late = now(40.0);
+    late.unix_ms += 3_600_000;
+    c.tick(late);
+    let t = c.take_transitions().next().expect("expiry");
+    assert_eq!(
+        (t.action.as_str(), t.state.as_str()),
+        ("shelve-expired", "unacknowledged")
+    );
+    assert_eq!(cmd(&mut c, action::SHELVE, "k1y", 41.0), Ok(state::SHELVED));
+    assert_eq!(cmd(&mut c, action::UNSHELVE, "k1y", 42.0), Ok(state::UNACKNOWLEDGED));
+    assert!(cmd(&mut c, action::UNSHELVE, "k1y", 43.0).is_err());
+}
+
+#[test]
+fn spring_alarms_are_suppressed_by_design_outside_steady_operation() {
+    let mut c = core();
+    feed(&mut c, 0.0, 3.0, 0.15, 0.005);
+    let mut e = estimate(3.5, [0.15, 0.0, 0.0, 0.0], 0.005);
+    e.phase = phase::COAST_DOWN;
+    c.on_estimate(&e, now(3.5));
+    let tr: Vec<Transition> = c.take_transitions().collect();
+    assert_eq!(tr.len(), 1, "{tr:?}");
+    assert_eq!(
+        (tr[0].source.as_str(), tr[0].state.as_str(), tr[0].action.as_str()),
+        ("k1y", "suppressed", "suppress")
+    );
+    // A big loss during a run-up raises nothing.
+    for t in [4.0, 5.0, 6.0, 7.0, 8.0] {
+        let mut e = estimate(t, [0.15, 0.5, 0.0, 0.0], 0.005);
+        e.phase = phase::RUN_UP;
+        c.on_estimate(&e, now(t));
+    }
+    assert!(c.take_transitions().next().is_none());
+    feed(&mut c, 9.0, 9.0, 0.15, 0.005);
+    let back: Vec<Transition> = c.take_transitions().collect();
+    assert!(back.is_empty() || back[0].state == "unacknowledged");
+    assert_eq!(view(&c, "k1y").state, "unacknowledged");
+}
+
+#[test]
+fn out_of_service_and_back() {
+    let mut c = core();
+    assert_eq!(
+        cmd(&mut c, action::OUT_OF_SERVICE, "k3y", 0.0),
+        Ok(state::OUT_OF_SERVICE)
+    );
+    assert_eq!(c.take_transitions().next().expect("event").state, "out-of-service");
+    assert_eq!(cmd(&mut c, action::IN_SERVICE, "k3y", 1.0), Ok(state::NORMAL));
+    assert!(cmd(&mut c, action::IN_SERVICE, "k3y", 2.0).is_err());
+}
+
+#[test]
+fn operator_mistakes_are_refused_with_a_reason() {
+    let mut c = core();
+    feed(&mut c, 0.0, 0.0, 0.0, 0.001);
+    let e = cmd(&mut c, action::ACK, "k9y", 1.0).expect_err("unknown");
+    assert!(e.contains("k9y") && e.contains("k1y"), "{e}");
+    assert!(
+        cmd(&mut c, action::ACK, "k1y", 1.0)
+            .expect_err("normal")
+            .contains("nothing to acknowledge")
+    );
+    let bad = Command {
+        action: action::SHELVE,
+        source: "k1y".into(),
+        operator: "x".into(),
+        duration_s: -1.0,
+    };
+    assert!(c.command(&bad, now(1.0)).is_err());
+}
+
+#[test]
+fn a_flagged_sensor_is_a_health_alarm_not_a_spring_one() {
+    let mut c = core();
+    let mut e = estimate(10.0, [0.0; 4], 0.001);
+    e.channels[4].fault = channel_fault::INCONSISTENT;
+    e.channels[4].since_s = 9.2;
+    c.on_estimate(&e, now(10.0));
+    let tr: Vec<Transition> = c.take_transitions().collect();
+    assert_eq!(tr.len(), 1);
+    assert_eq!(
+        (tr[0].source.as_str(), tr[0].kind.as_str(), tr[0].priority.as_str()),
+        ("sensor:2y", "health", "warning")
+    );
+    assert_eq!(tr[0].first_crossed_s, 9.2);
+}
+
+#[test]
+fn bad_data_suppresses_spring_verdicts_instead_of_producing_them() {
+    let mut c = core();
+    for t in 0..20 {
+        let mut e = estimate(t as f64, [0.4, 0.0, 0.0, 0.0], 0.001);
+        e.health = health::INSUFFICIENT_CHANNELS;
+        c.on_estimate(&e, now(t as f64));
+    }
+    assert!(c.take_transitions().all(|t| t.kind != "spring"));
+}
+
+fn status(stale: bool, lost: u64) -> StreamStatus {
+    StreamStatus {
+        health: if stale { health::STREAM_STALE } else { 0 },
+        frames_lost: lost,
+        producer_connected: 1,
+        ..Default::default()
+    }
+}
+
+#[test]
+fn stream_and_process_health_alarms() {
+    let mut c = core();
+    let mut t = 0.0;
+    // Everything fine for 6 s (past the start-up grace).
+    while t < 6.0 {
+        c.on_status(&status(false, 0), now(t));
+        c.on_liveness(true, true, now(t));
+        t += 0.1;
+    }
+    assert!(c.take_transitions().all(|t| t.kind == "notice"));
+    // Frames stop: the estimator reports the stream stale; the alarm is immediate.
+    c.on_status(&status(true, 0), now(6.1));
+    let tr: Vec<Transition> = c.take_transitions().collect();
+    assert!(
+        tr.iter().any(|t| t.source == "stream" && t.state == "unacknowledged"),
+        "{tr:?}"
+    );
+    // The producer's node is gone.
+    c.on_liveness(false, true, now(6.2));
+    assert!(c.take_transitions().any(|t| t.source == "process:producer"));
+    // It comes back: the alarms return to normal after the health off-delay.
+    for k in 0..20 {
+        let tt = 6.3 + 0.1 * k as f64;
+        c.on_status(&status(false, 0), now(tt));
+        c.on_liveness(true, true, now(tt));
+    }
+    let tr: Vec<Transition> = c.take_transitions().collect();
+    assert!(
+        tr.iter()
+            .any(|t| t.source == "stream" && t.state == "returned-to-normal-unacknowledged"),
+        "{tr:?}"
+    );
+    // The estimator falls silent: no status for longer than its deadline.
+    c.tick(now(10.0));
+    let tr: Vec<Transition> = c.take_transitions().collect();
+    assert!(tr.iter().any(|t| t.source == "process:estimator"), "{tr:?}");
+    // Lost frames.
+    c.on_status(&status(false, 3), now(10.1));
+    assert!(c.take_transitions().any(|t| t.source == "frames"));
+}
+
+#[test]
+fn a_restored_core_resumes_the_exact_states() {
+    let mut a = core();
+    let mut log = Vec::new();
+    log.extend(feed(&mut a, 0.0, 5.0, 0.25, 0.005));
+    cmd(&mut a, action::ACK, "k1y", 5.2).expect("ack");
+    cmd(&mut a, action::SHELVE, "k3y", 5.3).expect("shelve");
+    log.extend(a.take_transitions());
+    let mut e = estimate(5.5, [0.25, 0.0, 0.0, 0.0], 0.005);
+    e.channels[0].fault = channel_fault::STUCK;
+    a.on_estimate(&e, now(5.5));
+    log.extend(a.take_transitions());
+    let mut b = core();
+    b.restore(&log);
+    assert_eq!(b.next_seq(), a.next_seq());
+    // Before any new data the listing matches; after the next estimate nothing is re-raised.
+    let mut va = a.snapshot();
+    let mut vb = b.snapshot();
+    va.retain(|v| v.state != "normal");
+    vb.retain(|v| v.state != "normal");
+    va.sort_by(|x, y| x.source.cmp(&y.source));
+    vb.sort_by(|x, y| x.source.cmp(&y.source));
+    assert_eq!(va, vb);
+    b.on_estimate(&e, now(6.0));
+    assert!(b.take_transitions().next().is_none(), "restarted core raised again");
+    assert_eq!(state_code("shelved"), state::SHELVED);
+}

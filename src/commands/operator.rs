@@ -1,0 +1,148 @@
+//! Operator actions sent to the running alarm process over iceoryx2 request-response:
+//! `springwatch ack k1y`, `shelve k1y --for 8h`, `unshelve`, `out-of-service`, `in-service`.
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use springwatch_alarm::process::unix_ms;
+use springwatch_wire::alarm::{
+    CommandReply, OPERATOR_COMMAND_VERSION, OperatorCommand, action, get_str, put_str, state,
+};
+use springwatch_wire::ipc::{DEFAULT_PREFIX, IpcError, IpcSettings, ServiceNames};
+
+#[derive(Debug, clap::Args)]
+pub struct OperatorArgs {
+    /// The alarm: k1y, k1x+k2x, sensor:2y, stream, process:estimator, …
+    pub source: String,
+    /// Who acts (journalled); default: $USER.
+    #[arg(long)]
+    pub operator: Option<String>,
+    #[arg(long, default_value = DEFAULT_PREFIX)]
+    pub prefix: String,
+    #[arg(long)]
+    pub screen: Option<PathBuf>,
+    /// How long to wait for the alarm process, s.
+    #[arg(long, default_value_t = 3.0)]
+    pub timeout_s: f64,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct ShelveArgs {
+    #[command(flatten)]
+    pub common: OperatorArgs,
+    /// How long: 90s, 30m, 8h, 2d.
+    #[arg(long = "for", value_parser = parse_duration)]
+    pub duration: Duration,
+}
+
+/// Parses `90s`, `30m`, `8h`, `2d` (or plain seconds).
+pub fn parse_duration(s: &str) -> Result<Duration, String> {
+    let s = s.trim();
+    let (num, unit) = s
+        .find(|c: char| c.is_ascii_alphabetic())
+        .map(|i| s.split_at(i))
+        .unwrap_or((s, "s"));
+    let n: f64 = num
+        .trim()
+        .parse()
+        .map_err(|_| format!("`{s}`: expected a duration like 90s, 30m, 8h or 2d"))?;
+    let scale = match unit {
+        "s" => 1.0,
+        "m" | "min" => 60.0,
+        "h" => 3600.0,
+        "d" => 86400.0,
+        _ => return Err(format!("`{s}`: unit must be s, m, h or d")),
+    };
+    let secs = n * scale;
+    if !(secs.is_finite() && secs > 0.0) {
+        return Err(format!("`{s}`: must be longer than zero"));
+    }
+    Ok(Duration::from_secs_f64(secs))
+}
+
+/// Sends one command and waits for the reply.
+pub fn send(args: &OperatorArgs, code: u32, duration_s: f64) -> anyhow::Result<()> {
+    let screen = super::load_screen(args.screen.as_deref())?;
+    let settings = IpcSettings::new(&args.prefix)?;
+    let names = ServiceNames::new(&screen.name);
+    let node = settings.node("springwatch-operator")?;
+    let svc = node
+        .service_builder(&names.commands()?)
+        .request_response::<OperatorCommand, CommandReply>()
+        .max_clients(8)
+        .max_servers(2)
+        .max_nodes(springwatch_wire::ipc::MAX_NODES)
+        .open_or_create()
+        .map_err(|e| IpcError::iox("open command service", e))?;
+    let client = svc
+        .client_builder()
+        .create()
+        .map_err(|e| IpcError::iox("create client", e))?;
+    let operator = args
+        .operator
+        .clone()
+        .or_else(|| std::env::var("USER").ok())
+        .unwrap_or_else(|| "operator".into());
+    let mut cmd = OperatorCommand {
+        version: OPERATOR_COMMAND_VERSION,
+        action: code,
+        source: [0; 32],
+        operator: [0; 32],
+        duration_s,
+        issued_unix_ms: unix_ms(),
+        reason: [0; 64],
+    };
+    put_str(&mut cmd.source, &args.source);
+    put_str(&mut cmd.operator, &operator);
+    let start = Instant::now();
+    let timeout = Duration::from_secs_f64(args.timeout_s.max(0.1));
+    // The server may not be connected to a fresh client at once: retry until it answers.
+    loop {
+        let pending = client.send_copy(cmd).map_err(|e| IpcError::iox("send command", e))?;
+        let attempt = Instant::now();
+        while attempt.elapsed() < Duration::from_millis(500) {
+            if let Some(reply) = pending.receive().map_err(|e| IpcError::iox("receive reply", e))? {
+                let msg = get_str(&reply.message);
+                if reply.ok == 1 {
+                    println!(
+                        "{} {}: {} (by {operator})",
+                        action::name(code),
+                        args.source,
+                        state::name(reply.state)
+                    );
+                    return Ok(());
+                }
+                bail!("{} {}: refused: {msg}", action::name(code), args.source);
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        if start.elapsed() > timeout {
+            bail!(
+                "no alarm process answered on prefix `{}` within {:.1} s (is springwatch-alarm running?)",
+                args.prefix,
+                args.timeout_s
+            );
+        }
+    }
+}
+
+pub fn ack(a: &OperatorArgs) -> anyhow::Result<()> {
+    send(a, action::ACK, 0.0)
+}
+
+pub fn shelve(a: &ShelveArgs) -> anyhow::Result<()> {
+    send(&a.common, action::SHELVE, a.duration.as_secs_f64()).context("shelve")
+}
+
+pub fn unshelve(a: &OperatorArgs) -> anyhow::Result<()> {
+    send(a, action::UNSHELVE, 0.0)
+}
+
+pub fn out_of_service(a: &OperatorArgs) -> anyhow::Result<()> {
+    send(a, action::OUT_OF_SERVICE, 0.0)
+}
+
+pub fn in_service(a: &OperatorArgs) -> anyhow::Result<()> {
+    send(a, action::IN_SERVICE, 0.0)
+}
