@@ -73,6 +73,7 @@ enum Watch {
     Estimator,
     Frames,
     NotCommissioned,
+    Flood,
 }
 
 #[derive(Debug, Clone)]
@@ -214,7 +215,14 @@ pub struct AlarmCore {
     estimator_alive: bool,
     liveness_known: bool,
     input_seq: u64,
+    /// Wall times (mono s) of the last raises, for EEMUA 191's flood limit.
+    raises: [f64; FLOOD_RAISES],
+    raise_count: usize,
 }
+
+/// EEMUA 191: more than 10 alarms in 10 minutes is a flood (an operator cannot keep up).
+const FLOOD_RAISES: usize = 10;
+const FLOOD_WINDOW_S: f64 = 600.0;
 
 impl AlarmCore {
     pub fn new(screen: &ScreenParams, cfg: AlarmConfig) -> AlarmCore {
@@ -235,6 +243,7 @@ impl AlarmCore {
             Watch::NotCommissioned,
             kind::NOTICE,
         ));
+        alarms.push(Alarm::new("notice:alarm-flood".into(), Watch::Flood, kind::NOTICE));
         // One alarm per identifiable spring group of this screen, named by its springs; the
         // first estimate maps them to its groups.
         for members in springwatch_model::ScreenModel::new(screen).spring_groups() {
@@ -258,6 +267,23 @@ impl AlarmCore {
             estimator_alive: false,
             liveness_known: false,
             input_seq: 0,
+            raises: [f64::NEG_INFINITY; FLOOD_RAISES],
+            raise_count: 0,
+        }
+    }
+
+    /// Records a raise; a notice goes up while more than FLOOD_RAISES fall in the window.
+    fn note_raise(&mut self, now: Now) {
+        self.raises[self.raise_count % FLOOD_RAISES] = now.mono_s;
+        self.raise_count += 1;
+        self.flood_check(now);
+    }
+
+    fn flood_check(&mut self, now: Now) {
+        let oldest = self.raises[self.raise_count % FLOOD_RAISES];
+        let flood = self.raise_count >= FLOOD_RAISES && now.mono_s - oldest <= FLOOD_WINDOW_S;
+        if let Some(i) = self.alarms.iter().position(|a| a.watch == Watch::Flood) {
+            self.health_condition(i, flood, priority::NONE, now, None);
         }
     }
 
@@ -458,6 +484,7 @@ impl AlarmCore {
             }
         }
         self.health_checks(now);
+        self.flood_check(now);
     }
 
     fn health_checks(&mut self, now: Now) {
@@ -559,8 +586,12 @@ impl AlarmCore {
             a.priority = prio;
             a.first_crossed_s = crossed_s.unwrap_or(now.stream_s);
             a.first_crossed_unix_ms = now.unix_ms;
+            let notice = a.kind == kind::NOTICE;
             let msg = format!("{} raised", a.source);
             self.emit(i, before, bp, action::CONDITION, "", msg, now);
+            if !notice {
+                self.note_raise(now);
+            }
         } else if a.active {
             let (_, since) = *a.pending_down.get_or_insert((0, now.mono_s));
             if now.mono_s - since >= off_delay {
@@ -617,7 +648,11 @@ impl AlarmCore {
         if p == 0 {
             a.priority = priority::NONE;
         }
+        let raised = p > 0 && !was_active;
         self.emit(i, before, bp, action::CONDITION, "", message, now);
+        if raised {
+            self.note_raise(now);
+        }
     }
 
     /// An operator command. Returns the alarm's state afterwards, or why it was refused.

@@ -350,3 +350,26 @@ fn a_restored_core_resumes_the_exact_states() {
     assert!(b.take_transitions().next().is_none(), "restarted core raised again");
     assert_eq!(state_code("shelved"), state::SHELVED);
 }
+
+#[test]
+fn a_flood_of_alarms_raises_a_notice() {
+    let mut c = core();
+    let mut t = 0.0;
+    // Eleven sensor alarms within a minute.
+    for k in 0..11 {
+        let mut e = estimate(t, [0.0; 4], 0.001);
+        e.channels[k % 12].fault = channel_fault::STUCK;
+        c.on_estimate(&e, now(t));
+        t += 0.5;
+        let e = estimate(t, [0.0; 4], 0.001);
+        c.on_estimate(&e, now(t));
+        t += 2.0;
+        c.on_estimate(&estimate(t, [0.0; 4], 0.001), now(t));
+    }
+    let tr: Vec<Transition> = c.take_transitions().collect();
+    assert!(
+        tr.iter().any(|t| t.source == "notice:alarm-flood" && t.active),
+        "no flood notice: {:?}",
+        tr.iter().map(|t| (&t.source, t.active)).collect::<Vec<_>>()
+    );
+}
