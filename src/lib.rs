@@ -5,3 +5,4 @@ pub mod commands;
 pub mod evaluate;
 pub mod pipeline;
 pub mod proc;
+pub mod latency;

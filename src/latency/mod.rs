@@ -1,0 +1,3 @@
+//! Latency measurement (`springwatch bench latency`).
+
+pub mod transports;

@@ -1,0 +1,1 @@
+//! Transport latency benchmarks (being written).
