@@ -2,7 +2,8 @@
 //! commands. Each subcommand lives in [`commands`]; `main` only parses and dispatches.
 
 pub mod commands;
+pub mod daemons;
 pub mod evaluate;
+pub mod latency;
 pub mod pipeline;
 pub mod proc;
-pub mod latency;

@@ -5,12 +5,15 @@ use springwatch::commands;
 #[derive(Debug, Parser)]
 #[command(version, about)]
 struct Cli {
+    /// Without a command: the embedded demo (`springwatch run`).
     #[command(subcommand)]
-    command: Command,
+    command: Option<Command>,
 }
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// The whole pipeline (producer, estimator, alarm as separate processes), supervised.
+    Run(commands::run::RunArgs),
     /// Steady-state single amplitudes of a screen at its rated point.
     Steady(commands::steady::SteadyArgs),
     /// The paper's published figures beside this model.
@@ -31,12 +34,32 @@ enum Command {
     OutOfService(commands::operator::OperatorArgs),
     /// Return an alarm to service.
     InService(commands::operator::OperatorArgs),
+    /// The producer process (as `springwatch-producer`).
+    #[command(hide = true)]
+    Producer(springwatch::daemons::ProducerArgs),
+    /// The estimator process (as `springwatch-estimator`).
+    #[command(hide = true)]
+    Estimator(springwatch::daemons::EstimatorArgs),
+    /// The alarm process (as `springwatch-alarm`).
+    #[command(hide = true)]
+    Alarm(springwatch::daemons::AlarmArgs),
 }
 
 fn main() -> anyhow::Result<()> {
-    springwatch::proc::init_tracing("warn");
+    // The daemons log at info; the tools only warn.
+    let daemon = std::env::args()
+        .nth(1)
+        .is_some_and(|a| matches!(a.as_str(), "producer" | "estimator" | "alarm"));
+    springwatch::proc::init_tracing(if daemon { "info" } else { "warn" });
     let cli = Cli::parse();
-    match &cli.command {
+    let Some(command) = &cli.command else {
+        return commands::run::run(&commands::run::RunArgs::demo());
+    };
+    match command {
+        Command::Run(a) => commands::run::run(a),
+        Command::Producer(a) => springwatch::daemons::producer(a),
+        Command::Estimator(a) => springwatch::daemons::estimator(a),
+        Command::Alarm(a) => springwatch::daemons::alarm(a),
         Command::Steady(a) => commands::steady::run(a),
         Command::Reproduce(a) => commands::reproduce::run(a),
         Command::Evaluate(a) => commands::evaluate::run(a),

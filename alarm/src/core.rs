@@ -213,6 +213,8 @@ pub struct AlarmCore {
     last_loss_mono_s: Option<f64>,
     producer_alive: bool,
     estimator_alive: bool,
+    producer_seen: bool,
+    estimator_seen: bool,
     liveness_known: bool,
     input_seq: u64,
     /// Wall times (mono s) of the last raises, for EEMUA 191's flood limit.
@@ -265,6 +267,8 @@ impl AlarmCore {
             last_loss_mono_s: None,
             producer_alive: false,
             estimator_alive: false,
+            producer_seen: false,
+            estimator_seen: false,
             liveness_known: false,
             input_seq: 0,
             raises: [f64::NEG_INFINITY; FLOOD_RAISES],
@@ -311,8 +315,7 @@ impl AlarmCore {
     fn emit(
         &mut self,
         i: usize,
-        before: u32,
-        before_priority: u32,
+        (before, before_priority): (u32, u32),
         act: u32,
         operator: &str,
         message: String,
@@ -468,6 +471,8 @@ impl AlarmCore {
         self.started_mono_s.get_or_insert(now.mono_s);
         self.producer_alive = producer_alive;
         self.estimator_alive = estimator_alive;
+        self.producer_seen |= producer_alive;
+        self.estimator_seen |= estimator_alive;
         self.liveness_known = true;
         self.health_checks(now);
     }
@@ -480,7 +485,7 @@ impl AlarmCore {
                 let (before, bp) = (a.state(), a.priority);
                 self.alarms[i].shelved = false;
                 let msg = "shelve expired".to_string();
-                self.emit(i, before, bp, action::SHELVE_EXPIRED, "", msg, now);
+                self.emit(i, (before, bp), action::SHELVE_EXPIRED, "", msg, now);
             }
         }
         self.health_checks(now);
@@ -490,9 +495,15 @@ impl AlarmCore {
     fn health_checks(&mut self, now: Now) {
         let Some(started) = self.started_mono_s else { return };
         let grace = now.mono_s - started < self.cfg.startup_grace_s;
-        let est_missing = self.estimator_missing(now) || (self.liveness_known && !self.estimator_alive && !grace);
+        // After the stream's normal end, processes leaving is expected.
+        // A process seen alive and now gone is alarmed at once; one never seen only after the
+        // start-up grace.
+        let gone = |alive: bool, seen: bool| !alive && (seen || !grace);
+        let est_missing = !self.stream_ended
+            && (self.estimator_missing(now)
+                || (self.liveness_known && gone(self.estimator_alive, self.estimator_seen)));
         let stream = (self.stream_stale || self.estimator_missing(now)) && !self.stream_ended;
-        let producer = self.liveness_known && !self.producer_alive && !self.stream_ended && !grace;
+        let producer = self.liveness_known && !self.stream_ended && gone(self.producer_alive, self.producer_seen);
         for i in 0..self.alarms.len() {
             match self.alarms[i].watch {
                 Watch::Stream => self.health_condition(i, stream, priority::ALARM, now, None),
@@ -524,7 +535,7 @@ impl AlarmCore {
         let quiet = !a.active && a.acked;
         if !quiet {
             let act = if on { action::SUPPRESS } else { action::UNSUPPRESS };
-            self.emit(i, before, bp, act, "", String::new(), now);
+            self.emit(i, (before, bp), act, "", String::new(), now);
         }
     }
 
@@ -588,7 +599,7 @@ impl AlarmCore {
             a.first_crossed_unix_ms = now.unix_ms;
             let notice = a.kind == kind::NOTICE;
             let msg = format!("{} raised", a.source);
-            self.emit(i, before, bp, action::CONDITION, "", msg, now);
+            self.emit(i, (before, bp), action::CONDITION, "", msg, now);
             if !notice {
                 self.note_raise(now);
             }
@@ -599,7 +610,7 @@ impl AlarmCore {
                 a.priority = priority::NONE;
                 a.pending_down = None;
                 let msg = format!("{} returned to normal", a.source);
-                self.emit(i, before, bp, action::CONDITION, "", msg, now);
+                self.emit(i, (before, bp), action::CONDITION, "", msg, now);
             }
         } else {
             a.pending_down = None;
@@ -649,7 +660,7 @@ impl AlarmCore {
             a.priority = priority::NONE;
         }
         let raised = p > 0 && !was_active;
-        self.emit(i, before, bp, action::CONDITION, "", message, now);
+        self.emit(i, (before, bp), action::CONDITION, "", message, now);
         if raised {
             self.note_raise(now);
         }
@@ -708,7 +719,7 @@ impl AlarmCore {
             other => return Err(format!("unknown command code {other}")),
         }
         let after = self.alarms[i].state();
-        self.emit(i, before, bp, cmd.action, &cmd.operator, msg, now);
+        self.emit(i, (before, bp), cmd.action, &cmd.operator, msg, now);
         Ok(after)
     }
 

@@ -95,6 +95,10 @@ pub fn run(cfg: EstimatorProcessConfig, shutdown: &AtomicBool) -> Result<Estimat
     let mut ended = false;
     let mut stream_time_s = 0.0;
     let mut last_seq = 0u64;
+    let mut last_listen = Instant::now();
+    // Set by the producer's death; cleared by the first frame after a heartbeat reported it.
+    let mut producer_died = false;
+    let mut died_reported = false;
 
     let waitset = WaitSetBuilder::new()
         .signal_handling_mode(SignalHandlingMode::Disabled)
@@ -116,9 +120,18 @@ pub fn run(cfg: EstimatorProcessConfig, shutdown: &AtomicBool) -> Result<Estimat
                 let timeout = cfg.status_every.min(Duration::from_millis(50));
                 // Interrupt (a signal) and timeouts both just return to the loop.
                 let _ = waitset.wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, timeout);
-                let _ = listener.try_wait(|_| {});
             }
             WaitMode::BusyPoll => std::hint::spin_loop(),
+        }
+        // The producer's lifecycle events: a dead producer (its node cleaned up by anyone) is a
+        // stale stream at once, whatever the frame timing says.
+        if cfg.wait == WaitMode::Event || last_listen.elapsed() >= Duration::from_millis(1) {
+            last_listen = Instant::now();
+            let _ = listener.try_wait(|ev| {
+                if ev.id.as_value() == ipc::events::SENDER_DEAD {
+                    producer_died = true;
+                }
+            });
         }
         while let Some(sample) = frames.receive().map_err(|e| IpcError::iox("receive frame", e))? {
             let receive_ns = monotonic_ns();
@@ -131,6 +144,10 @@ pub fn run(cfg: EstimatorProcessConfig, shutdown: &AtomicBool) -> Result<Estimat
                 ended = true;
             }
             drop(sample);
+            if producer_died && died_reported {
+                producer_died = false;
+                died_reported = false;
+            }
             if published {
                 out.input_receive_ns = receive_ns;
                 out.processing_ns = t.elapsed().as_nanos() as u64;
@@ -151,14 +168,21 @@ pub fn run(cfg: EstimatorProcessConfig, shutdown: &AtomicBool) -> Result<Estimat
             let _ = node.try_cleanup_dead_nodes();
             last_cleanup = now;
         }
-        if now.duration_since(last_status) >= cfg.status_every {
+        // The last heartbeat before exiting at the end says so (silence is then expected).
+        let exiting = ended && cfg.exit_on_end;
+        if exiting || (producer_died && !died_reported) || now.duration_since(last_status) >= cfg.status_every {
             last_status = now;
             let age = last_frame_at.map(|t| now.duration_since(t));
-            let stale = !ended
-                && match age {
-                    Some(a) => a > cfg.stale_after,
-                    None => now.duration_since(started) > cfg.startup_grace,
-                };
+            let stale = producer_died
+                || (!ended
+                    && match age {
+                        Some(a) => a > cfg.stale_after,
+                        None => now.duration_since(started) > cfg.startup_grace,
+                    });
+            if producer_died {
+                died_reported = true;
+                tracing::warn!("producer died: stream stale");
+            }
             let mut h = last_health;
             if stale {
                 h |= health::STREAM_STALE;
@@ -182,7 +206,7 @@ pub fn run(cfg: EstimatorProcessConfig, shutdown: &AtomicBool) -> Result<Estimat
             status_seq += 1;
             let _ = status_pub.send_copy(st);
         }
-        if ended && cfg.exit_on_end {
+        if exiting {
             break;
         }
     }

@@ -5,6 +5,7 @@ pub mod evaluate;
 pub mod operator;
 pub mod record;
 pub mod reproduce;
+pub mod run;
 pub mod steady;
 
 use std::path::Path;

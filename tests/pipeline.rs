@@ -1,0 +1,281 @@
+//! The whole pipeline as separate processes (`springwatch run`), broken on purpose.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use common::Run;
+
+fn scenario(run: &Run, name: &str, text: &str) -> PathBuf {
+    let p = run.path(&format!("{name}.toml"));
+    std::fs::write(&p, text).expect("scenario");
+    p
+}
+
+fn steady(seed: u64, steady_s: f64, extra: &str) -> String {
+    format!(
+        "seed = {seed}\n[[phase]]\nkind = \"run-up\"\nduration_s = 8.0\n[[phase]]\nkind = \"steady\"\nduration_s = {steady_s}\n{extra}"
+    )
+}
+
+/// Starts `springwatch run` on the test's prefix with its files in the test dir.
+fn start(run: &mut Run, label: &str, scenario: &Path, pace: &[&str]) -> usize {
+    let summary = run.path(&format!("{label}-summary.json"));
+    let pids = run.path(&format!("{label}-pids.json"));
+    let journal = run.path(&format!("{label}-alarms.jsonl"));
+    let logs = run.path(&format!("{label}-logs"));
+    let mut args: Vec<String> = vec![
+        "run".into(),
+        "--scenario".into(),
+        scenario.display().to_string(),
+        "--summary-json".into(),
+        summary.display().to_string(),
+        "--pid-file".into(),
+        pids.display().to_string(),
+        "--journal".into(),
+        journal.display().to_string(),
+        "--log-dir".into(),
+        logs.display().to_string(),
+    ];
+    args.extend(pace.iter().map(|s| s.to_string()));
+    let refs: Vec<&str> = args.iter().map(|s| s.as_str()).collect();
+    run.spawn(label, "springwatch", &refs)
+}
+
+fn summary(run: &Run, label: &str) -> serde_json::Value {
+    let text = std::fs::read_to_string(run.path(&format!("{label}-summary.json"))).unwrap_or_else(|e| {
+        panic!(
+            "{label}: no summary ({e}); stdout:\n{}\nstderr:\n{}",
+            run.stdout(label),
+            run.stderr(label)
+        )
+    });
+    serde_json::from_str(&text).expect("summary json")
+}
+
+fn journal(run: &Run, label: &str) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(run.path(&format!("{label}-alarms.jsonl")))
+        .unwrap_or_default()
+        .lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect()
+}
+
+fn pid_of(run: &Run, label: &str, role: &str, limit: Duration) -> u32 {
+    let start = Instant::now();
+    loop {
+        if let Ok(t) = std::fs::read_to_string(run.path(&format!("{label}-pids.json")))
+            && let Ok(v) = serde_json::from_str::<serde_json::Value>(&t)
+            && let Some(p) = v[role].as_u64()
+        {
+            return p as u32;
+        }
+        assert!(start.elapsed() < limit, "no pid for {role}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn kill9(pid: u32) {
+    // SAFETY: kill(2) on a grandchild of this test, by pid.
+    unsafe {
+        libc::kill(pid as libc::pid_t, libc::SIGKILL);
+    }
+}
+
+/// Spring alarm sources of a summary, sorted.
+fn spring_alarms(s: &serde_json::Value) -> Vec<String> {
+    let mut v: Vec<String> = s["alarms"]
+        .as_array()
+        .expect("alarms")
+        .iter()
+        .filter_map(|a| a["source"].as_str())
+        .filter(|s| s.starts_with('k'))
+        .map(String::from)
+        .collect();
+    v.sort();
+    v
+}
+
+#[test]
+fn healthy_at_max_speed_no_alarm_and_no_unreported_frame_loss() {
+    let mut run = Run::new("pipe_healthy");
+    let sc = scenario(&run, "healthy", &steady(1001, 40.0, ""));
+    let r = start(&mut run, "r", &sc, &["--max-speed"]);
+    assert!(run.wait(r, Duration::from_secs(120)).success(), "{}", run.stderr("r"));
+    let s = summary(&run, "r");
+    assert_eq!(s["alarms"].as_array().map(|a| a.len()), Some(0), "{s:#}");
+    let f = &s["frames"];
+    let published = f["published"].as_u64().expect("published");
+    assert_eq!(published, 1920);
+    assert_eq!(f["dropped"].as_u64(), Some(0), "{s:#}");
+    assert_eq!(f["received_by_estimator"].as_u64(), Some(published), "{s:#}");
+    run.finish();
+}
+
+#[test]
+fn every_single_break_and_paper_failure_type_alarms_exactly_the_failed_springs() {
+    let mut run = Run::new("pipe_breaks");
+    let cases: [(&[usize], f64); 10] = [
+        (&[1], 0.85),
+        (&[2], 0.85),
+        (&[3], 0.85),
+        (&[4], 0.85),
+        (&[1], 0.8),
+        (&[2], 0.8),
+        (&[1, 2], 0.8),
+        (&[1, 3], 0.8),
+        (&[1, 4], 0.8),
+        (&[2, 4], 0.8),
+    ];
+    for (n, (springs, factor)) in cases.iter().enumerate() {
+        let extra: String = springs
+            .iter()
+            .map(|s| format!("[[spring_change]]\nspring = \"k{s}y\"\nat_s = 20.0\nfactor = {factor}\n"))
+            .collect();
+        let label = format!("c{n}");
+        let sc = scenario(&run, &label, &steady(1100 + n as u64, 30.0, &extra));
+        let r = start(&mut run, &label, &sc, &["--max-speed"]);
+        assert!(
+            run.wait(r, Duration::from_secs(120)).success(),
+            "{}",
+            run.stderr(&label)
+        );
+        let s = summary(&run, &label);
+        let want: Vec<String> = springs.iter().map(|s| format!("k{s}y")).collect();
+        assert_eq!(spring_alarms(&s), want, "case {n}: {s:#}");
+        assert_eq!(s["frames"]["dropped"].as_u64(), Some(0));
+        let other: Vec<&serde_json::Value> = s["alarms"]
+            .as_array()
+            .expect("alarms")
+            .iter()
+            .filter(|a| !a["source"].as_str().unwrap_or("").starts_with('k'))
+            .collect();
+        assert!(other.is_empty(), "case {n}: health alarms {other:?}");
+    }
+    run.finish();
+}
+
+#[test]
+fn a_killed_estimator_is_restarted_and_a_later_failure_is_still_alarmed() {
+    let mut run = Run::new("pipe_est");
+    let sc = scenario(
+        &run,
+        "late",
+        &steady(
+            1201,
+            52.0,
+            "[[spring_change]]\nspring = \"k2y\"\nat_s = 42.0\nfactor = 0.8\n",
+        ),
+    );
+    let r = start(&mut run, "r", &sc, &["--speed", "5"]);
+    let est = pid_of(&run, "r", "estimator", Duration::from_secs(10));
+    // About 20 s of plant time in, well before the break at 42 s.
+    std::thread::sleep(Duration::from_secs(4));
+    kill9(est);
+    assert!(run.wait(r, Duration::from_secs(120)).success(), "{}", run.stderr("r"));
+    let s = summary(&run, "r");
+    assert!(s["restarts"]["estimator"].as_u64().expect("restarts") >= 1, "{s:#}");
+    assert_eq!(spring_alarms(&s), vec!["k2y".to_string()], "{s:#}");
+    // Estimates resumed: the final k2y is the broken one.
+    let k2y = &s["final_estimates"]["k2y"];
+    let loss = 1.0 - k2y["estimate"].as_f64().expect("est") / k2y["nominal"].as_f64().expect("nom");
+    assert!((loss - 0.2).abs() < 0.03, "{s:#}");
+    run.finish();
+}
+
+#[test]
+fn a_killed_alarm_process_is_restarted_with_its_journal_intact() {
+    let mut run = Run::new("pipe_alarm");
+    let sc = scenario(
+        &run,
+        "two",
+        &steady(
+            1301,
+            52.0,
+            "[[spring_change]]\nspring = \"k1y\"\nat_s = 15.0\nfactor = 0.8\n[[spring_change]]\nspring = \"k4y\"\nat_s = 45.0\nfactor = 0.75\n",
+        ),
+    );
+    let r = start(&mut run, "r", &sc, &["--speed", "5"]);
+    let start_t = Instant::now();
+    // Wait for the first alarm, then kill the alarm process.
+    while !journal(&run, "r").iter().any(|e| e["source"] == "k1y") {
+        assert!(start_t.elapsed() < Duration::from_secs(30), "k1y never alarmed");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    kill9(pid_of(&run, "r", "alarm", Duration::from_secs(1)));
+    assert!(run.wait(r, Duration::from_secs(120)).success(), "{}", run.stderr("r"));
+    let s = summary(&run, "r");
+    assert!(s["restarts"]["alarm"].as_u64().expect("restarts") >= 1, "{s:#}");
+    let events = journal(&run, "r");
+    for (i, e) in events.iter().enumerate() {
+        assert_eq!(
+            e["seq"].as_u64(),
+            Some(i as u64),
+            "gap or duplicate at {i}: {events:#?}"
+        );
+    }
+    for src in ["k1y", "k4y"] {
+        let raises = events
+            .iter()
+            .filter(|e| e["source"] == src && e["active"] == true && e["previous_state"] == "normal")
+            .count();
+        assert_eq!(raises, 1, "{src}: {events:#?}");
+    }
+    assert_eq!(spring_alarms(&s), vec!["k1y".to_string(), "k4y".to_string()]);
+    run.finish();
+}
+
+#[test]
+fn a_killed_producer_raises_a_stream_alarm_within_a_second_which_clears_when_it_returns() {
+    let mut run = Run::new("pipe_prod");
+    let sc = scenario(&run, "short", &steady(1401, 22.0, ""));
+    let r = start(&mut run, "r", &sc, &["--speed", "5"]);
+    let prod = pid_of(&run, "r", "producer", Duration::from_secs(10));
+    std::thread::sleep(Duration::from_secs(3));
+    let killed_ms = springwatch_alarm::process::unix_ms();
+    kill9(prod);
+    assert!(run.wait(r, Duration::from_secs(120)).success(), "{}", run.stderr("r"));
+    let events = journal(&run, "r");
+    let raised = events
+        .iter()
+        .find(|e| e["source"] == "stream" && e["active"] == true)
+        .unwrap_or_else(|| panic!("no stream alarm: {events:#?}"));
+    let after = raised["unix_ms"].as_u64().expect("ms").saturating_sub(killed_ms);
+    assert!(after <= 1000, "stream alarm {after} ms after the kill");
+    let cleared = events
+        .iter()
+        .any(|e| e["source"] == "stream" && e["active"] == false && e["seq"].as_u64() > raised["seq"].as_u64());
+    assert!(
+        cleared,
+        "the stream alarm did not clear after the producer came back: {events:#?}"
+    );
+    let s = summary(&run, "r");
+    assert!(s["restarts"]["producer"].as_u64().expect("restarts") >= 1);
+    run.finish();
+}
+
+#[test]
+fn a_sensor_fault_gives_a_sensor_alarm_and_no_spring_alarm() {
+    let mut run = Run::new("pipe_sensor");
+    let sc = scenario(
+        &run,
+        "fault",
+        &steady(
+            1501,
+            30.0,
+            "[[sensors.fault]]\nchannel = \"3y\"\nat_s = 20.0\nkind = \"gain\"\nvalue = 1.03\n",
+        ),
+    );
+    let r = start(&mut run, "r", &sc, &["--max-speed"]);
+    assert!(run.wait(r, Duration::from_secs(120)).success(), "{}", run.stderr("r"));
+    let s = summary(&run, "r");
+    let sources: Vec<&str> = s["alarms"]
+        .as_array()
+        .expect("alarms")
+        .iter()
+        .filter_map(|a| a["source"].as_str())
+        .collect();
+    assert_eq!(sources, vec!["sensor:3y"], "{s:#}");
+    run.finish();
+}
