@@ -111,6 +111,9 @@ pub struct EstimatorArgs {
     /// Frames stopped for this long: the stream is stale, s.
     #[arg(long, default_value_t = 0.5)]
     pub stale_after_s: f64,
+    /// At exit, write the frame hop and processing latency percentiles here (JSON).
+    #[arg(long)]
+    pub latency_json: Option<PathBuf>,
 }
 
 pub fn estimator(args: &EstimatorArgs) -> anyhow::Result<()> {
@@ -133,6 +136,7 @@ pub fn estimator(args: &EstimatorArgs) -> anyhow::Result<()> {
         stale_after: Duration::from_secs_f64(args.stale_after_s),
         startup_grace: Duration::from_secs(5),
         exit_on_end: args.exit_on_end,
+        latency_json: args.latency_json.clone(),
     };
     let s = springwatch_estimator::process::run(cfg, &shutdown)?;
     println!(
@@ -157,6 +161,9 @@ pub struct AlarmArgs {
     /// The journal (JSON Lines); default: the user's state directory, per prefix and screen.
     #[arg(long)]
     pub journal: Option<PathBuf>,
+    /// At exit, write the estimate hop, processing and frame-to-decision latency percentiles here.
+    #[arg(long)]
+    pub latency_json: Option<PathBuf>,
 }
 
 pub fn alarm(args: &AlarmArgs) -> anyhow::Result<()> {
@@ -173,6 +180,7 @@ pub fn alarm(args: &AlarmArgs) -> anyhow::Result<()> {
         ipc: IpcSettings::new(&args.prefix)?,
         journal,
         liveness_every: Duration::from_millis(100),
+        latency_json: args.latency_json.clone(),
     };
     let s = springwatch_alarm::process::run(cfg, &shutdown)?;
     println!(

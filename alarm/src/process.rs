@@ -30,6 +30,8 @@ pub struct AlarmProcessConfig {
     pub journal: PathBuf,
     /// How often process liveness is looked at and dead nodes cleaned up.
     pub liveness_every: Duration,
+    /// Write the latency histograms (estimate hop, processing, frame-to-decision) here at exit.
+    pub latency_json: Option<PathBuf>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -156,6 +158,9 @@ pub fn run(cfg: AlarmProcessConfig, shutdown: &AtomicBool) -> Result<AlarmSummar
     let mut stream_s = 0.0;
     let mut last_liveness = Instant::now() - cfg.liveness_every;
     let mut event = Box::new(AlarmEvent::zeroed());
+    let mut hop = springwatch_wire::latency::LatencyHistogram::new();
+    let mut processing = springwatch_wire::latency::LatencyHistogram::new();
+    let mut end_to_end = springwatch_wire::latency::LatencyHistogram::new();
     let waitset = WaitSetBuilder::new()
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<iceoryx2::service::ipc::Service>()
@@ -175,6 +180,12 @@ pub fn run(cfg: AlarmProcessConfig, shutdown: &AtomicBool) -> Result<AlarmSummar
             stream_s = e.t_s;
             core.on_estimate(&e, now(stream_s));
             summary.estimates += 1;
+            // The decision on this estimate is made: its hop, our processing, and the way from
+            // the newest frame it used to here.
+            let decided = monotonic_ns();
+            hop.record(received.saturating_sub(e.publish_ns));
+            processing.record(decided.saturating_sub(received));
+            end_to_end.record(decided.saturating_sub(e.input_publish_ns));
             input = Some((e.publish_ns, received, t0));
         }
         while let Some(s) = status.receive().map_err(|e| IpcError::iox("receive status", e))? {
@@ -246,6 +257,16 @@ pub fn run(cfg: AlarmProcessConfig, shutdown: &AtomicBool) -> Result<AlarmSummar
                 input,
                 &mut summary,
             )?;
+        }
+    }
+    if let Some(path) = &cfg.latency_json {
+        let j = serde_json::json!({
+            "estimator_to_alarm": hop.summary(),
+            "alarm_processing": processing.summary(),
+            "end_to_end": end_to_end.summary(),
+        });
+        if let Err(e) = std::fs::write(path, j.to_string()) {
+            tracing::warn!(path = %path.display(), error = %e, "cannot write the latency summary");
         }
     }
     tracing::info!(

@@ -39,6 +39,8 @@ pub struct EstimatorProcessConfig {
     pub startup_grace: Duration,
     /// Exit once a frame flagged END_OF_STREAM has been processed.
     pub exit_on_end: bool,
+    /// Write the latency histograms (frame hop, processing per frame) here at exit.
+    pub latency_json: Option<std::path::PathBuf>,
 }
 
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -85,6 +87,8 @@ pub fn run(cfg: EstimatorProcessConfig, shutdown: &AtomicBool) -> Result<Estimat
 
     let mut core = EstimatorCore::new(&cfg.screen, cfg.estimator)?;
     let mut out = Box::new(StiffnessEstimate::zeroed());
+    let mut hop = springwatch_wire::latency::LatencyHistogram::new();
+    let mut processing = springwatch_wire::latency::LatencyHistogram::new();
     let mut summary = EstimatorSummary::default();
     let started = Instant::now();
     let mut last_frame_at: Option<Instant> = None;
@@ -136,7 +140,9 @@ pub fn run(cfg: EstimatorProcessConfig, shutdown: &AtomicBool) -> Result<Estimat
         while let Some(sample) = frames.receive().map_err(|e| IpcError::iox("receive frame", e))? {
             let receive_ns = monotonic_ns();
             let t = Instant::now();
+            hop.record(receive_ns.saturating_sub(sample.publish_ns));
             let published = core.step(&sample, &mut out);
+            processing.record(t.elapsed().as_nanos() as u64);
             last_frame_at = Some(t);
             last_seq = sample.seq;
             stream_time_s = sample.t_end_s();
@@ -212,6 +218,16 @@ pub fn run(cfg: EstimatorProcessConfig, shutdown: &AtomicBool) -> Result<Estimat
     }
     summary.frames = core.frames();
     summary.frames_lost = core.frames_lost();
+    if let Some(path) = &cfg.latency_json {
+        let j = serde_json::json!({
+            "producer_to_estimator": hop.summary(),
+            "estimator_processing": processing.summary(),
+        })
+        .to_string();
+        if let Err(e) = std::fs::write(path, j) {
+            tracing::warn!(path = %path.display(), error = %e, "cannot write the latency summary");
+        }
+    }
     tracing::info!(
         frames = summary.frames,
         frames_lost = summary.frames_lost,
@@ -221,3 +237,4 @@ pub fn run(cfg: EstimatorProcessConfig, shutdown: &AtomicBool) -> Result<Estimat
     );
     Ok(summary)
 }
+

@@ -264,7 +264,8 @@ pub fn measure(kind: TransportKind, payload_bytes: usize, opt: &RunOptions) -> a
     if let (TransportKind::Uds, Some(path)) = (kind, &address) {
         let _ = std::fs::remove_file(path);
     }
-    let (sent, report) = outcome.map_err(|e| e.context(format!("{} bench-peer{}", kind.name(), peer.stderr_tail())))?;
+    let (sent, report) =
+        outcome.map_err(|e| anyhow!("{} latency run failed: {e:#}{}", kind.name(), peer.stderr_tail()))?;
     let status = status?;
     if !status.success() {
         bail!("{} bench-peer exited with {status}{}", kind.name(), peer.stderr_tail());
@@ -947,7 +948,7 @@ fn drive(
     settings: &IpcSettings,
     link: &mut dyn PeerLink,
 ) -> anyhow::Result<(u64, PeerReport)> {
-    let ready = link.line("the ready line", Duration::from_secs(30), &|l| l.starts_with("ready"))?;
+    let ready = link.line("ready line", Duration::from_secs(30), &|l| l.starts_with("ready"))?;
     let address = ready.trim_start_matches("ready").trim().to_string();
     let sent = match kind {
         TransportKind::Iceoryx2Poll | TransportKind::Iceoryx2Event => {
@@ -971,7 +972,7 @@ fn drive(
         }
         TransportKind::Crossbeam => bail!("crossbeam has no peer"),
     };
-    let line = link.line("the JSON report", Duration::from_secs(15), &|l| l.starts_with('{'))?;
+    let line = link.line("JSON report", Duration::from_secs(15), &|l| l.starts_with('{'))?;
     let report: PeerReport = serde_json::from_str(&line).context("parsing bench-peer's JSON report")?;
     Ok((sent, report))
 }
@@ -1076,7 +1077,7 @@ impl PeerLink for Peer {
                 Err(RecvTimeoutError::Timeout) => bail!("no {what} within {timeout:?}"),
                 Err(RecvTimeoutError::Disconnected) => {
                     let status = self.child.try_wait().ok().flatten();
-                    bail!("bench-peer ended before {what} (exit: {status:?})");
+                    bail!("bench-peer ended before its {what} (exit: {status:?})");
                 }
             }
         }

@@ -6,6 +6,7 @@ pub mod clock;
 pub mod estimate;
 pub mod frame;
 pub mod ipc;
+pub mod latency;
 pub mod status;
 #[cfg(feature = "ground-truth")]
 pub mod truth;
