@@ -43,6 +43,18 @@ enum Command {
     /// The alarm process (as `springwatch-alarm`).
     #[command(hide = true)]
     Alarm(springwatch::daemons::AlarmArgs),
+    /// Benchmarks.
+    #[command(subcommand)]
+    Bench(BenchCommand),
+    /// The receiving side of a transport latency measurement (started by `bench latency`).
+    #[command(hide = true)]
+    BenchPeer(springwatch::latency::transports::PeerArgs),
+}
+
+#[derive(Debug, Subcommand)]
+enum BenchCommand {
+    /// Latency per hop and end to end in the pipeline, and against other transports.
+    Latency(springwatch::latency::bench::LatencyArgs),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -60,6 +72,8 @@ fn main() -> anyhow::Result<()> {
         Command::Producer(a) => springwatch::daemons::producer(a),
         Command::Estimator(a) => springwatch::daemons::estimator(a),
         Command::Alarm(a) => springwatch::daemons::alarm(a),
+        Command::Bench(BenchCommand::Latency(a)) => springwatch::latency::bench::run(a),
+        Command::BenchPeer(a) => springwatch::latency::transports::peer_main(a),
         Command::Steady(a) => commands::steady::run(a),
         Command::Reproduce(a) => commands::reproduce::run(a),
         Command::Evaluate(a) => commands::evaluate::run(a),

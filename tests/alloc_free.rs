@@ -1,5 +1,5 @@
-//! Hot paths allocate nothing: the producer's per-frame path (simulate, loan, send, notify) and
-//! the estimator core's per-frame step, after warm-up. A counting global allocator counts the
+//! Hot paths allocate nothing: the producer's per-frame path (simulate, loan, send, notify), the
+//! estimator core's per-frame step, and the alarm core's per-estimate decision, after warm-up. A counting global allocator counts the
 //! allocations made by the calling thread.
 
 use std::alloc::{GlobalAlloc, Layout, System};
@@ -153,4 +153,44 @@ fn the_estimator_core_step_allocates_nothing() {
         "the busy scenario exercised publishing and changes"
     );
     assert_eq!(total, 0, "{total} allocations in {frames} frames");
+}
+
+/// Per estimate, the alarm decision allocates nothing unless it changes an alarm's state (a
+/// transition is a journalled record with its strings: rare, and fsynced anyway).
+#[test]
+fn the_alarm_decision_per_estimate_allocates_nothing() {
+    use springwatch_alarm::{AlarmConfig, AlarmCore, Now};
+    let screen = ScreenParams::slk3661w();
+    let scenario = Scenario::from_toml_str(BUSY, "busy").expect("scenario");
+    let mut sim = PlantSim::new(&screen, &scenario).expect("sim");
+    let mut core = EstimatorCore::new(&screen, EstimatorConfig::default()).expect("core");
+    let mut alarm = AlarmCore::new(&screen, AlarmConfig::default());
+    let mut frame = SensorFrame::boxed_zeroed();
+    let mut out = StiffnessEstimate::zeroed();
+    let (mut decisions, mut quiet, mut total) = (0u64, 0u64, 0u64);
+    while sim.fill_frame(&mut frame).expect("step").is_some() {
+        if !core.step(&frame, &mut out) {
+            continue;
+        }
+        let now = Now {
+            stream_s: out.t_s,
+            unix_ms: 1_800_000_000_000 + (out.t_s * 1000.0) as u64,
+            mono_s: out.t_s,
+        };
+        let before = allocs();
+        alarm.on_estimate(&out, now);
+        alarm.tick(now);
+        let used = allocs() - before;
+        let changed = alarm.take_transitions().count() > 0;
+        decisions += 1;
+        if decisions > 5 && !changed {
+            quiet += 1;
+            total += used;
+        }
+    }
+    assert!(quiet > 50, "only {quiet} decisions without a transition");
+    assert_eq!(
+        total, 0,
+        "{total} allocations in {quiet} decisions without a state change"
+    );
 }

@@ -345,7 +345,7 @@ impl AlarmCore {
             t_s: now.stream_s,
             unix_ms: now.unix_ms,
             shelved_until_unix_ms: if a.shelved { a.shelved_until_unix_ms } else { 0 },
-            opinion: self.opinion.current().name.clone(),
+            opinion: self.opinion.current().name.to_string(),
             opinion_agrees: self.opinion.agrees(verdict),
             active: a.active,
             acknowledged: a.acked,

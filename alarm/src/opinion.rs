@@ -10,6 +10,8 @@
 //! load alone would cause, at the mass the estimator reports, is subtracted; the springs' part
 //! stays model-free.
 
+use std::sync::Arc;
+
 use springwatch_model::{OperatingPoint, ScreenModel, ScreenParams, SpringId, steady_state};
 
 /// Steady estimates averaged for the baseline.
@@ -21,7 +23,7 @@ const MIN_COSINE: f64 = 0.9;
 
 #[derive(Debug, Clone)]
 struct Pattern {
-    name: String,
+    name: Arc<str>,
     springs: u32,
     /// Unit vector of the differential relative amplitude change (12 channels).
     dir: [f64; 12],
@@ -31,8 +33,8 @@ struct Pattern {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Opinion {
     /// "none" (no pattern), a failure ("k1y", "k1y & k3y"), or "unexplained" (a change that
-    /// matches no failure pattern).
-    pub name: String,
+    /// matches no failure pattern). Shared, so that a new opinion per estimate allocates nothing.
+    pub name: Arc<str>,
     /// Bitmask of the springs (bit = spring index) it points at.
     pub springs: u32,
     pub cosine: f64,
@@ -41,9 +43,9 @@ pub struct Opinion {
 }
 
 impl Opinion {
-    fn none() -> Opinion {
+    fn none(name: &Arc<str>) -> Opinion {
         Opinion {
-            name: "none".to_string(),
+            name: name.clone(),
             springs: 0,
             cosine: 0.0,
             change: 0.0,
@@ -63,6 +65,9 @@ pub struct SecondOpinion {
     /// Baseline amplitudes and the mass they were measured at.
     baseline: Option<([f64; 12], f64)>,
     current: Opinion,
+    /// The names that are not patterns, made once.
+    none_name: Arc<str>,
+    unexplained_name: Arc<str>,
 }
 
 /// Relative amplitude changes of the twelve support axes with the common change of each axis
@@ -70,12 +75,13 @@ pub struct SecondOpinion {
 fn differential(rel: &[f64; 12], usable: &[bool; 12]) -> [f64; 12] {
     let mut out = [0.0; 12];
     for axis in 0..3 {
-        let idx: Vec<usize> = (0..4).map(|s| 3 * s + axis).filter(|&c| usable[c]).collect();
-        if idx.is_empty() {
+        let idx = (0..4).map(|s| 3 * s + axis).filter(|&c| usable[c]);
+        let n = idx.clone().count();
+        if n == 0 {
             continue;
         }
-        let mean = idx.iter().map(|&c| rel[c]).sum::<f64>() / idx.len() as f64;
-        for &c in &idx {
+        let mean = idx.clone().map(|c| rel[c]).sum::<f64>() / n as f64;
+        for c in idx {
             out[c] = rel[c] - mean;
         }
     }
@@ -118,11 +124,12 @@ impl SecondOpinion {
                 continue;
             }
             patterns.push(Pattern {
-                name: set.iter().map(|s| s.to_string()).collect::<Vec<_>>().join(" & "),
+                name: set.iter().map(|s| s.to_string()).collect::<Vec<_>>().join(" & ").into(),
                 springs: set.iter().map(|s| 1u32 << s.index()).sum(),
                 dir: d.map(|x| x / n),
             });
         }
+        let none_name: Arc<str> = "none".into();
         SecondOpinion {
             model,
             patterns,
@@ -131,7 +138,9 @@ impl SecondOpinion {
             mass_sum: 0.0,
             count: 0,
             baseline: None,
-            current: Opinion::none(),
+            current: Opinion::none(&none_name),
+            none_name,
+            unexplained_name: "unexplained".into(),
         }
     }
 
@@ -153,7 +162,7 @@ impl SecondOpinion {
         self.sum = [0.0; 12];
         self.mass_sum = 0.0;
         self.count = 0;
-        self.current = Opinion::none();
+        self.current = Opinion::none(&self.none_name);
     }
 
     pub fn current(&self) -> &Opinion {
@@ -196,7 +205,7 @@ impl SecondOpinion {
         if change < MIN_CHANGE {
             self.current = Opinion {
                 change,
-                ..Opinion::none()
+                ..Opinion::none(&self.none_name)
             };
             return;
         }
@@ -215,7 +224,7 @@ impl SecondOpinion {
                 change,
             },
             _ => Opinion {
-                name: "unexplained".to_string(),
+                name: self.unexplained_name.clone(),
                 springs: 0,
                 cosine: best.1,
                 change,
@@ -264,11 +273,11 @@ mod tests {
         let mut o = trained(&screen);
         for s in &y {
             o.update(&amplitudes(&screen, &[(*s, 0.8)], 0.0), 18900.0, false);
-            assert_eq!(o.current().name, s.to_string(), "{s}");
+            assert_eq!(&*o.current().name, s.to_string(), "{s}");
             assert!(o.agrees(1 << s.index()));
         }
         o.update(&amplitudes(&screen, &[(y[0], 0.75), (y[2], 0.8)], 0.0), 18900.0, false);
-        assert_eq!(o.current().name, "k1y & k3y");
+        assert_eq!(&*o.current().name, "k1y & k3y");
     }
 
     #[test]
@@ -277,9 +286,9 @@ mod tests {
         let mut o = trained(&screen);
         // Without the load taken out, 5 % on the deck looks exactly like k2y & k4y.
         o.update(&amplitudes(&screen, &[], 945.0), 18900.0, false);
-        assert_eq!(o.current().name, "k2y & k4y", "{:?}", o.current());
+        assert_eq!(&*o.current().name, "k2y & k4y", "{:?}", o.current());
         o.update(&amplitudes(&screen, &[], 945.0), 18900.0 + 945.0, false);
-        assert_eq!(o.current().name, "none", "{:?}", o.current());
+        assert_eq!(&*o.current().name, "none", "{:?}", o.current());
         assert!(o.agrees(0));
     }
 }

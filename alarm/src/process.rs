@@ -161,6 +161,9 @@ pub fn run(cfg: AlarmProcessConfig, shutdown: &AtomicBool) -> Result<AlarmSummar
     let mut hop = springwatch_wire::latency::LatencyHistogram::new();
     let mut processing = springwatch_wire::latency::LatencyHistogram::new();
     let mut end_to_end = springwatch_wire::latency::LatencyHistogram::new();
+    // Per decision: the estimator's processing of the frame that completed the estimate plus
+    // ours — the pipeline's own compute, without the estimator's averaging window or transport.
+    let mut pipeline_processing = springwatch_wire::latency::LatencyHistogram::new();
     let waitset = WaitSetBuilder::new()
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<iceoryx2::service::ipc::Service>()
@@ -183,9 +186,12 @@ pub fn run(cfg: AlarmProcessConfig, shutdown: &AtomicBool) -> Result<AlarmSummar
             // The decision on this estimate is made: its hop, our processing, and the way from
             // the newest frame it used to here.
             let decided = monotonic_ns();
-            hop.record(received.saturating_sub(e.publish_ns));
-            processing.record(decided.saturating_sub(received));
-            end_to_end.record(decided.saturating_sub(e.input_publish_ns));
+            if summary.estimates > 5 {
+                hop.record(received.saturating_sub(e.publish_ns));
+                processing.record(decided.saturating_sub(received));
+                end_to_end.record(decided.saturating_sub(e.input_publish_ns));
+                pipeline_processing.record(e.processing_ns.saturating_add(decided.saturating_sub(received)));
+            }
             input = Some((e.publish_ns, received, t0));
         }
         while let Some(s) = status.receive().map_err(|e| IpcError::iox("receive status", e))? {
@@ -264,6 +270,8 @@ pub fn run(cfg: AlarmProcessConfig, shutdown: &AtomicBool) -> Result<AlarmSummar
             "estimator_to_alarm": hop.summary(),
             "alarm_processing": processing.summary(),
             "end_to_end": end_to_end.summary(),
+            "pipeline_processing": pipeline_processing.summary(),
+            "estimates_received": summary.estimates,
         });
         if let Err(e) = std::fs::write(path, j.to_string()) {
             tracing::warn!(path = %path.display(), error = %e, "cannot write the latency summary");

@@ -16,7 +16,7 @@ use crate::layout::{PMAX, ParamLayout, Rows};
 use crate::linalg::{Mat, Vecp};
 use crate::phase::PhaseDetector;
 use crate::rigid::{ChannelVector, RigidFit};
-use crate::svf::{Decimated, FORCE_LANE, LANES, SvfBank, SvfCoefficients};
+use crate::svf::{Decimated, FORCE_COS_LANE, FORCE_LANE, LANES, SvfBank, SvfCoefficients};
 use crate::tracker::{BlockStats, ChangeEvent, Tracker};
 
 /// Why an estimator could not be built.
@@ -344,6 +344,7 @@ impl EstimatorCore {
         let fs = frame.sample_rate_hz;
         let len = frame.len();
         self.facts.samples = len;
+        let mut rot = PhaseRotor::default();
         for i in 0..len {
             let s = &frame.accel_m_s2[i];
             for c in 0..CHANNELS {
@@ -358,7 +359,9 @@ impl EstimatorCore {
             } else {
                 (0.0, 0.0)
             };
-            u[FORCE_LANE] = me * w * w * psi.sin();
+            let (sin, cos) = rot.advance(psi);
+            u[FORCE_LANE] = me * w * w * sin;
+            u[FORCE_COS_LANE] = me * w * w * cos;
             if svf.push(&u, &mut dec) && n_lr < MAX_LR {
                 // The block average is centred (d − 1)/2 samples before the current one.
                 let back = (d as f64 - 1.0) / 2.0;
@@ -666,4 +669,57 @@ fn dof_signals(fit: &RigidFit, dec: &Decimated) -> (Vector6<f64>, Vector6<f64>, 
     let v = ChannelVector::from_column_slice(&dec.v[..CHANNELS]);
     let a = ChannelVector::from_column_slice(&dec.a[..CHANNELS]);
     (fit.dof(&d), fit.dof(&v), fit.dof(&a))
+}
+
+/// sin ψ and cos ψ of the tach angle, sample after sample: the angle advances by Ω/fs ≈ 0.01 rad,
+/// so each sample rotates the previous pair by a short series instead of a libm `sin_cos` (a
+/// quarter of the per-frame cost). Exact `sin_cos` at the first sample of a frame and whenever
+/// the step is not small (angle wrap, tach glitch); the series' error is below 1e-16 per step.
+#[derive(Debug, Default, Clone, Copy)]
+struct PhaseRotor {
+    last: Option<(f64, f64, f64)>,
+}
+
+impl PhaseRotor {
+    #[inline]
+    fn advance(&mut self, psi: f64) -> (f64, f64) {
+        let (s, c) = match self.last {
+            Some((p, s0, c0)) if (psi - p).abs() < 0.05 => {
+                let d = psi - p;
+                let d2 = d * d;
+                let sd = d * (1.0 - d2 / 6.0 * (1.0 - d2 / 20.0 * (1.0 - d2 / 42.0)));
+                let cd = 1.0 - d2 / 2.0 * (1.0 - d2 / 12.0 * (1.0 - d2 / 30.0 * (1.0 - d2 / 56.0)));
+                (s0 * cd + c0 * sd, c0 * cd - s0 * sd)
+            }
+            _ => psi.sin_cos(),
+        };
+        self.last = Some((psi, s, c));
+        (s, c)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::PhaseRotor;
+
+    /// The rotor tracks libm within 1e-13 over a frame, through a 2π wrap and a tach jump.
+    #[test]
+    fn phase_rotor_matches_sin_cos() {
+        let mut rot = PhaseRotor::default();
+        let mut psi: f64 = 6.0;
+        let mut worst = 0.0f64;
+        for i in 0..4096 {
+            psi += 93.12 / 10240.0;
+            if psi > std::f64::consts::TAU {
+                psi -= std::f64::consts::TAU;
+            }
+            if i == 2000 {
+                psi += 1.0;
+            }
+            let (s, c) = rot.advance(psi);
+            let (s0, c0) = psi.sin_cos();
+            worst = worst.max((s - s0).abs()).max((c - c0).abs());
+        }
+        assert!(worst < 1e-13, "worst error {worst:e}");
+    }
 }

@@ -41,12 +41,10 @@ impl FrameChannelFacts {
 
     #[inline]
     pub fn add(&mut self, c: usize, x: f32) {
-        if x.is_nan() {
-            self.nan[c] = true;
-        } else {
-            self.min[c] = self.min[c].min(x);
-            self.max[c] = self.max[c].max(x);
-        }
+        // Branch-free (the per-sample loop vectorises): f32::min/max ignore a NaN operand.
+        self.nan[c] |= x.is_nan();
+        self.min[c] = self.min[c].min(x);
+        self.max[c] = self.max[c].max(x);
     }
 }
 

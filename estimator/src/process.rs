@@ -140,9 +140,13 @@ pub fn run(cfg: EstimatorProcessConfig, shutdown: &AtomicBool) -> Result<Estimat
         while let Some(sample) = frames.receive().map_err(|e| IpcError::iox("receive frame", e))? {
             let receive_ns = monotonic_ns();
             let t = Instant::now();
-            hop.record(receive_ns.saturating_sub(sample.publish_ns));
             let published = core.step(&sample, &mut out);
-            processing.record(t.elapsed().as_nanos() as u64);
+            // After a second's worth of frames: start-up (first allocations, cold caches) is not
+            // what the latency figures are about.
+            if core.frames() > 40 {
+                hop.record(receive_ns.saturating_sub(sample.publish_ns));
+                processing.record(t.elapsed().as_nanos() as u64);
+            }
             last_frame_at = Some(t);
             last_seq = sample.seq;
             stream_time_s = sample.t_end_s();
@@ -222,6 +226,8 @@ pub fn run(cfg: EstimatorProcessConfig, shutdown: &AtomicBool) -> Result<Estimat
         let j = serde_json::json!({
             "producer_to_estimator": hop.summary(),
             "estimator_processing": processing.summary(),
+            "frames_lost": core.frames_lost(),
+            "estimates_published": summary.estimates,
         })
         .to_string();
         if let Err(e) = std::fs::write(path, j) {
@@ -237,4 +243,3 @@ pub fn run(cfg: EstimatorProcessConfig, shutdown: &AtomicBool) -> Result<Estimat
     );
     Ok(summary)
 }
-

@@ -10,10 +10,13 @@
 //! acceleration scheme uses, and the decimation is a plain block average: every signal passes
 //! through exactly the same linear operations, so the filtered equation holds sample for sample.
 
-/// Lanes of the filter bank: twelve accelerometer channels and the exciter force.
-pub const LANES: usize = 13;
+/// Lanes of the filter bank: twelve accelerometer channels and the exciter force (its sine and
+/// cosine parts).
+pub const LANES: usize = 14;
 /// Lane of the scalar exciter force f(t) = m_e·e·Ω²·sin ψ.
 pub const FORCE_LANE: usize = 12;
+/// Lane of m_e·e·Ω²·cos ψ: a tach phase offset δ turns the force into sin ψ·cos δ − cos ψ·sin δ.
+pub const FORCE_COS_LANE: usize = 13;
 
 /// Trapezoidal discretisation of x1' = x2, x2' = −ω_h²·x1 − 2ω_h·x2 + u.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -1,3 +1,4 @@
 //! Latency measurement (`springwatch bench latency`).
 
+pub mod bench;
 pub mod transports;

@@ -1076,8 +1076,17 @@ impl PeerLink for Peer {
                 Ok(_) => {}
                 Err(RecvTimeoutError::Timeout) => bail!("no {what} within {timeout:?}"),
                 Err(RecvTimeoutError::Disconnected) => {
-                    let status = self.child.try_wait().ok().flatten();
-                    bail!("bench-peer ended before its {what} (exit: {status:?})");
+                    // Its stdout closed: it is exiting (give it a moment to be reaped).
+                    let mut status = None;
+                    for _ in 0..100 {
+                        status = self.child.try_wait().ok().flatten();
+                        if status.is_some() {
+                            break;
+                        }
+                        std::thread::sleep(Duration::from_millis(10));
+                    }
+                    let status = status.map_or_else(|| "still running".to_string(), |s| s.to_string());
+                    bail!("bench-peer ended before its {what} ({status})");
                 }
             }
         }

@@ -31,7 +31,8 @@ impl Default for LatencyHistogram {
 impl LatencyHistogram {
     pub fn new() -> LatencyHistogram {
         // Fixed bounds: recording never resizes (never allocates).
-        let hist = Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3).unwrap_or_else(|_| Histogram::new(3).unwrap_or_else(|_| unreachable!("3 significant digits are valid")));
+        let hist = Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3)
+            .unwrap_or_else(|_| Histogram::new(3).unwrap_or_else(|_| unreachable!("3 significant digits are valid")));
         LatencyHistogram { hist }
     }
 

@@ -1,0 +1,517 @@
+//! `springwatch bench latency`: per hop and end to end in the real pipeline, and the same frame
+//! sizes over iceoryx2 (busy-poll and event wake-up), a Unix socket, TCP on loopback and
+//! crossbeam between threads, side by side in one run, in alternation, medians of the
+//! percentiles of the repeats.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use serde::Serialize;
+use springwatch_wire::latency::LatencySummary;
+
+use super::transports::{PAYLOAD_12K, PAYLOAD_48K, RunOptions, TransportKind, TransportRun, measure};
+
+#[derive(Debug, clap::Args)]
+pub struct LatencyArgs {
+    /// Measurement time of each part (the pipeline runs this long at real time), s.
+    #[arg(long, default_value_t = 5.0)]
+    pub seconds: f64,
+    /// Repeats of every transport measurement, in alternation.
+    #[arg(long, default_value_t = 3)]
+    pub rounds: usize,
+    /// Messages per second of the transport measurements.
+    #[arg(long, default_value_t = 5000.0)]
+    pub rate_hz: f64,
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    #[arg(long)]
+    pub csv: Option<PathBuf>,
+    /// Percentile plot (SVG).
+    #[arg(long)]
+    pub plot: Option<PathBuf>,
+    /// Skip the pipeline (transports only).
+    #[arg(long)]
+    pub no_pipeline: bool,
+    /// Run the pipeline's estimator busy-polling (one core spinning) instead of waking on events.
+    #[arg(long)]
+    pub estimator_busy_poll: bool,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct TransportRow {
+    pub name: String,
+    pub payload_bytes: usize,
+    /// Messages recorded, summed over the rounds.
+    pub count: u64,
+    pub lost: u64,
+    /// Medians over the rounds.
+    pub p50_ns: u64,
+    pub p90_ns: u64,
+    pub p99_ns: u64,
+    pub p999_ns: u64,
+    pub max_ns: u64,
+    /// p50 of this transport over p50 of iceoryx2 busy-poll at the same size, same run.
+    pub p50_ratio_to_iceoryx2: f64,
+    pub rounds: usize,
+}
+
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct PipelineLatency {
+    pub producer_to_estimator: LatencySummary,
+    pub estimator_to_alarm: LatencySummary,
+    pub estimator_processing: LatencySummary,
+    pub alarm_processing: LatencySummary,
+    pub end_to_end: LatencySummary,
+    /// Per alarm decision: the estimator's processing of the frame that completed the estimate
+    /// plus the alarm's processing of it (no averaging window, no transport).
+    pub pipeline_processing: LatencySummary,
+    /// Frames the estimator saw missing from the sequence.
+    pub frames_lost: u64,
+    /// Estimates the estimator published that the alarm never received.
+    pub estimates_lost: u64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct LatencyReport {
+    pub transports: Vec<TransportRow>,
+    /// At real-time rate.
+    pub pipeline: PipelineLatency,
+    /// At max speed (the producer waits for the estimator).
+    pub pipeline_max_speed: PipelineLatency,
+    pub seconds: f64,
+    pub rounds: usize,
+    pub rate_hz: f64,
+    /// Cores the machine reports (the tails are the machine's).
+    pub cores: usize,
+}
+
+fn median(mut v: Vec<u64>) -> u64 {
+    if v.is_empty() {
+        return 0;
+    }
+    v.sort_unstable();
+    v[v.len() / 2]
+}
+
+fn summary_of(run: &TransportRun) -> [u64; 5] {
+    let h = &run.hist;
+    if h.is_empty() {
+        return [0; 5];
+    }
+    [
+        h.value_at_quantile(0.5),
+        h.value_at_quantile(0.9),
+        h.value_at_quantile(0.99),
+        h.value_at_quantile(0.999),
+        h.max(),
+    ]
+}
+
+/// The transports, in alternation: round 1 of every (size, kind), then round 2, …
+pub fn transports(seconds_each: f64, rounds: usize, rate_hz: f64) -> anyhow::Result<Vec<TransportRow>> {
+    let opt = RunOptions {
+        seconds: seconds_each,
+        rate_hz,
+        warmup: 200,
+    };
+    let mut runs: BTreeMap<(usize, usize), Vec<TransportRun>> = BTreeMap::new();
+    for _ in 0..rounds {
+        for size in [PAYLOAD_12K, PAYLOAD_48K] {
+            for (k, kind) in TransportKind::ALL.iter().enumerate() {
+                let r = measure(*kind, size, &opt).with_context(|| format!("{} at {size} bytes", kind.name()))?;
+                runs.entry((size, k)).or_default().push(r);
+            }
+        }
+    }
+    let mut rows = Vec::new();
+    for ((size, k), rs) in &runs {
+        let pct: Vec<[u64; 5]> = rs.iter().map(summary_of).collect();
+        let col = |i: usize| median(pct.iter().map(|p| p[i]).collect());
+        rows.push(TransportRow {
+            name: TransportKind::ALL[*k].name().to_string(),
+            payload_bytes: *size,
+            count: rs.iter().map(|r| r.count).sum(),
+            lost: rs.iter().map(|r| r.lost).sum(),
+            p50_ns: col(0),
+            p90_ns: col(1),
+            p99_ns: col(2),
+            p999_ns: col(3),
+            max_ns: col(4),
+            p50_ratio_to_iceoryx2: 0.0,
+            rounds: rs.len(),
+        });
+    }
+    for size in [PAYLOAD_12K, PAYLOAD_48K] {
+        let base = rows
+            .iter()
+            .find(|r| r.payload_bytes == size && r.name == TransportKind::Iceoryx2Poll.name())
+            .map(|r| r.p50_ns.max(1))
+            .unwrap_or(1);
+        for r in rows.iter_mut().filter(|r| r.payload_bytes == size) {
+            r.p50_ratio_to_iceoryx2 = r.p50_ns as f64 / base as f64;
+        }
+    }
+    Ok(rows)
+}
+
+fn spawn(args: &[String], log: &Path) -> anyhow::Result<std::process::Child> {
+    let me = std::env::current_exe().context("locating springwatch")?;
+    let err = std::fs::File::create(log)?;
+    Command::new(me)
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(err)
+        .spawn()
+        .context("starting a pipeline process")
+}
+
+/// The real pipeline, three processes over iceoryx2, each measuring its own hop.
+pub fn pipeline(
+    plant_s: f64,
+    speed: Option<f64>,
+    busy_poll: bool,
+    dir: &Path,
+    tag: &str,
+) -> anyhow::Result<PipelineLatency> {
+    let prefix = format!("latp{}{tag}", std::process::id());
+    let settings = springwatch_wire::ipc::IpcSettings::new(&prefix)?;
+    let scenario = dir.join(format!("{tag}.toml"));
+    std::fs::write(
+        &scenario,
+        format!("seed = 5\n[[phase]]\nkind = \"steady\"\nduration_s = {plant_s}\n"),
+    )?;
+    // The fastest estimate rate the estimator allows (every other 25 ms frame), so that the
+    // estimator → alarm hop and the alarm's processing have many samples.
+    let config = dir.join(format!("{tag}-pipeline.toml"));
+    std::fs::write(&config, "[estimator]\npublish_interval_s = 0.05\n")?;
+    let est_json = dir.join(format!("{tag}-estimator.json"));
+    let alarm_json = dir.join(format!("{tag}-alarm.json"));
+    let s = |x: &str| x.to_string();
+    let mut eargs = vec![
+        s("estimator"),
+        s("--prefix"),
+        prefix.clone(),
+        s("--config"),
+        config.display().to_string(),
+        s("--exit-on-end"),
+        s("--latency-json"),
+        est_json.display().to_string(),
+    ];
+    if busy_poll {
+        eargs.push(s("--busy-poll"));
+    }
+    let mut est = spawn(&eargs, &dir.join(format!("{tag}-estimator.log")))?;
+    let mut alarm = spawn(
+        &[
+            s("alarm"),
+            s("--prefix"),
+            prefix.clone(),
+            s("--journal"),
+            dir.join(format!("{tag}-alarms.jsonl")).display().to_string(),
+            s("--latency-json"),
+            alarm_json.display().to_string(),
+        ],
+        &dir.join(format!("{tag}-alarm.log")),
+    )?;
+    std::thread::sleep(Duration::from_millis(300));
+    let mut pargs = vec![
+        s("producer"),
+        s("--prefix"),
+        prefix.clone(),
+        s("--scenario"),
+        scenario.display().to_string(),
+        s("--wait-for-subscriber-s"),
+        s("10"),
+    ];
+    match speed {
+        Some(v) => pargs.extend([s("--speed"), v.to_string()]),
+        None => pargs.push(s("--max-speed")),
+    }
+    let mut prod = spawn(&pargs, &dir.join(format!("{tag}-producer.log")))?;
+    let deadline = Instant::now() + Duration::from_secs_f64(plant_s / speed.unwrap_or(50.0) + 60.0);
+    let wait = |c: &mut std::process::Child, until: Instant| -> bool {
+        while Instant::now() < until {
+            if let Ok(Some(_)) = c.try_wait() {
+                return true;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        false
+    };
+    let ok = wait(&mut prod, deadline) && wait(&mut est, Instant::now() + Duration::from_secs(20));
+    let est_failed = matches!(est.try_wait(), Ok(Some(st)) if !st.success());
+    // Let the alarm process decide on the last estimate, then stop it (it writes its figures).
+    std::thread::sleep(Duration::from_millis(300));
+    // SAFETY: kill(2) on our own child.
+    unsafe {
+        libc::kill(alarm.id() as libc::pid_t, libc::SIGTERM);
+    }
+    let _ = wait(&mut alarm, Instant::now() + Duration::from_secs(10));
+    for c in [&mut prod, &mut est, &mut alarm] {
+        let _ = c.kill();
+        let _ = c.wait();
+    }
+    let _ = springwatch_wire::ipc::remove_run_resources(&settings);
+    if est_failed || !ok {
+        let log = dir.join(format!("{tag}-estimator.log"));
+        let first = std::fs::read_to_string(&log)
+            .unwrap_or_default()
+            .lines()
+            .take(3)
+            .collect::<Vec<_>>()
+            .join("\n");
+        bail!(
+            "the pipeline did not finish (estimator log {}):\n{first}",
+            log.display()
+        );
+    }
+    let read = |p: &Path| -> anyhow::Result<serde_json::Value> {
+        let t = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+        Ok(serde_json::from_str(&t)?)
+    };
+    let e = read(&est_json)?;
+    let a = read(&alarm_json)?;
+    let get =
+        |v: &serde_json::Value, k: &str| -> LatencySummary { serde_json::from_value(v[k].clone()).unwrap_or_default() };
+    Ok(PipelineLatency {
+        producer_to_estimator: get(&e, "producer_to_estimator"),
+        estimator_processing: get(&e, "estimator_processing"),
+        estimator_to_alarm: get(&a, "estimator_to_alarm"),
+        alarm_processing: get(&a, "alarm_processing"),
+        end_to_end: get(&a, "end_to_end"),
+        pipeline_processing: get(&a, "pipeline_processing"),
+        frames_lost: e["frames_lost"].as_u64().unwrap_or(0),
+        estimates_lost: e["estimates_published"]
+            .as_u64()
+            .unwrap_or(0)
+            .saturating_sub(a["estimates_received"].as_u64().unwrap_or(0)),
+    })
+}
+
+fn us(ns: u64) -> String {
+    format!("{:.2}", ns as f64 / 1000.0)
+}
+
+pub fn run(args: &LatencyArgs) -> anyhow::Result<()> {
+    if !(args.seconds.is_finite() && args.seconds > 0.0 && args.seconds <= 3600.0) {
+        bail!("--seconds must be in (0, 3600]");
+    }
+    if args.rounds == 0 || args.rounds > 100 {
+        bail!("--rounds must be in 1..=100");
+    }
+    let dir = std::env::temp_dir().join(format!("springwatch-bench-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+    let (pipeline_rt, pipeline_max) = if args.no_pipeline {
+        (PipelineLatency::default(), PipelineLatency::default())
+    } else {
+        eprintln!("pipeline at real time for {} s …", args.seconds);
+        // Plus the processes' first second (40 frames, 5 estimates), which they leave out of
+        // their histograms: start-up is not what the figures are about.
+        let rt = pipeline(args.seconds + 1.0, Some(1.0), args.estimator_busy_poll, &dir, "rt")?;
+        eprintln!("pipeline at max speed …");
+        let max = pipeline(
+            (args.seconds * 60.0).min(3600.0),
+            None,
+            args.estimator_busy_poll,
+            &dir,
+            "max",
+        )?;
+        (rt, max)
+    };
+    // Ten configurations × rounds share the remaining budget (half of --seconds per config).
+    let each = (args.seconds / 2.0 / args.rounds as f64).max(0.3);
+    eprintln!("transports: {} rounds of {each:.2} s each …", args.rounds);
+    let rows = transports(each, args.rounds, args.rate_hz)?;
+    let report = LatencyReport {
+        transports: rows,
+        pipeline: pipeline_rt,
+        pipeline_max_speed: pipeline_max,
+        seconds: args.seconds,
+        rounds: args.rounds,
+        rate_hz: args.rate_hz,
+        cores,
+    };
+    print_report(&report);
+    if let Some(p) = &args.json {
+        std::fs::write(p, serde_json::to_string_pretty(&report)?)
+            .with_context(|| format!("writing {}", p.display()))?;
+    }
+    if let Some(p) = &args.csv {
+        std::fs::write(p, csv(&report)).with_context(|| format!("writing {}", p.display()))?;
+    }
+    if let Some(p) = &args.plot {
+        plot(&report, p)?;
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(())
+}
+
+fn print_report(r: &LatencyReport) {
+    println!(
+        "one-way latency, µs (medians of {} rounds; {} cores)",
+        r.rounds, r.cores
+    );
+    println!(
+        "{:<16} {:>7} {:>9} {:>6} {:>9} {:>9} {:>9} {:>9} {:>10} {:>8}",
+        "transport", "bytes", "count", "lost", "p50", "p90", "p99", "p99.9", "max", "×iox2"
+    );
+    for t in &r.transports {
+        println!(
+            "{:<16} {:>7} {:>9} {:>6} {:>9} {:>9} {:>9} {:>9} {:>10} {:>8.1}",
+            t.name,
+            t.payload_bytes,
+            t.count,
+            t.lost,
+            us(t.p50_ns),
+            us(t.p90_ns),
+            us(t.p99_ns),
+            us(t.p999_ns),
+            us(t.max_ns),
+            t.p50_ratio_to_iceoryx2
+        );
+    }
+    for (title, p) in [
+        ("pipeline at real time", &r.pipeline),
+        ("pipeline at max speed", &r.pipeline_max_speed),
+    ] {
+        println!(
+            "\n{title}, µs ({} frames lost, {} estimates lost)",
+            p.frames_lost, p.estimates_lost
+        );
+        println!(
+            "{:<24} {:>9} {:>9} {:>9} {:>9} {:>9} {:>10}",
+            "hop", "count", "p50", "p90", "p99", "p99.9", "max"
+        );
+        for (name, s) in pipeline_rows(p) {
+            println!(
+                "{:<24} {:>9} {:>9} {:>9} {:>9} {:>9} {:>10}",
+                name,
+                s.count,
+                us(s.p50_ns),
+                us(s.p90_ns),
+                us(s.p99_ns),
+                us(s.p999_ns),
+                us(s.max_ns)
+            );
+        }
+    }
+}
+
+fn pipeline_rows(p: &PipelineLatency) -> [(&'static str, LatencySummary); 6] {
+    [
+        ("producer_to_estimator", p.producer_to_estimator),
+        ("estimator_processing", p.estimator_processing),
+        ("estimator_to_alarm", p.estimator_to_alarm),
+        ("alarm_processing", p.alarm_processing),
+        ("end_to_end", p.end_to_end),
+        ("pipeline_processing", p.pipeline_processing),
+    ]
+}
+
+fn csv(r: &LatencyReport) -> String {
+    let mut out =
+        String::from("kind,name,payload_bytes,count,lost,p50_ns,p90_ns,p99_ns,p999_ns,max_ns,p50_ratio_to_iceoryx2\n");
+    for t in &r.transports {
+        out += &format!(
+            "transport,{},{},{},{},{},{},{},{},{},{:.3}\n",
+            t.name,
+            t.payload_bytes,
+            t.count,
+            t.lost,
+            t.p50_ns,
+            t.p90_ns,
+            t.p99_ns,
+            t.p999_ns,
+            t.max_ns,
+            t.p50_ratio_to_iceoryx2
+        );
+    }
+    for (tag, p) in [
+        ("pipeline_real_time", &r.pipeline),
+        ("pipeline_max_speed", &r.pipeline_max_speed),
+    ] {
+        for (name, s) in pipeline_rows(p) {
+            let lost = match name {
+                "producer_to_estimator" => p.frames_lost,
+                "estimator_to_alarm" => p.estimates_lost,
+                _ => 0,
+            };
+            out += &format!(
+                "{tag},{name},,{},{lost},{},{},{},{},{},\n",
+                s.count, s.p50_ns, s.p90_ns, s.p99_ns, s.p999_ns, s.max_ns
+            );
+        }
+    }
+    out
+}
+
+/// Percentiles per transport and size on a log scale.
+fn plot(r: &LatencyReport, path: &Path) -> anyhow::Result<()> {
+    use plotters::prelude::*;
+    let root = SVGBackend::new(path, (960, 540)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| anyhow::anyhow!("plot: {e}"))?;
+    let rows: Vec<&TransportRow> = r.transports.iter().collect();
+    let ymax = rows
+        .iter()
+        .map(|t| t.p999_ns.max(1) as f64 / 1000.0)
+        .fold(1.0, f64::max)
+        * 2.0;
+    let ymin = rows
+        .iter()
+        .map(|t| t.p50_ns.max(1) as f64 / 1000.0)
+        .fold(f64::INFINITY, f64::min)
+        .min(1.0)
+        / 2.0;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(
+            "one-way latency by transport (µs, log scale): p50, p90, p99, p99.9",
+            ("sans-serif", 20),
+        )
+        .margin(20)
+        .x_label_area_size(60)
+        .y_label_area_size(60)
+        .build_cartesian_2d(0..rows.len(), (ymin..ymax).log_scale())
+        .map_err(|e| anyhow::anyhow!("plot: {e}"))?;
+    let labels: Vec<String> = rows
+        .iter()
+        .map(|t| format!("{} {}K", t.name, t.payload_bytes / 1024))
+        .collect();
+    chart
+        .configure_mesh()
+        .x_labels(rows.len())
+        .x_label_formatter(&|i| labels.get(*i).cloned().unwrap_or_default())
+        .x_label_style(("sans-serif", 11))
+        .y_desc("µs")
+        .draw()
+        .map_err(|e| anyhow::anyhow!("plot: {e}"))?;
+    type Percentile = fn(&TransportRow) -> u64;
+    let series: [(&str, Percentile, RGBColor); 4] = [
+        ("p50", |t| t.p50_ns, BLUE),
+        ("p90", |t| t.p90_ns, GREEN),
+        ("p99", |t| t.p99_ns, RGBColor(230, 140, 0)),
+        ("p99.9", |t| t.p999_ns, RED),
+    ];
+    for (name, f, color) in series {
+        chart
+            .draw_series(LineSeries::new(
+                rows.iter().enumerate().map(|(i, t)| (i, (f(t).max(1) as f64) / 1000.0)),
+                color.stroke_width(2),
+            ))
+            .map_err(|e| anyhow::anyhow!("plot: {e}"))?
+            .label(name)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()
+        .map_err(|e| anyhow::anyhow!("plot: {e}"))?;
+    root.present().map_err(|e| anyhow::anyhow!("plot: {e}"))?;
+    Ok(())
+}
