@@ -1,7 +1,7 @@
 //! The estimator core: frames in, estimates out. No IPC, no clock; the same frames give the same
 //! estimates bit for bit. See estimator/README.md for the method.
 
-use nalgebra::{Complex, Vector6};
+use nalgebra::{Complex, SMatrix, Vector6};
 use springwatch_model::{CHANNELS, DOF, ScreenModel, ScreenParams};
 use springwatch_wire::SensorFrame;
 use springwatch_wire::estimate::{
@@ -9,11 +9,13 @@ use springwatch_wire::estimate::{
 };
 use springwatch_wire::frame::MAX_FRAME_LEN;
 
+use crate::baseline::{Baseline, BaselineError, Calibration, MIN_COMMISSIONED_TOLERANCE};
 use crate::config::EstimatorConfig;
 use crate::faults::{ChannelMonitor, FrameChannelFacts, MonitorConfig};
 use crate::instrument::InstrumentModel;
 use crate::layout::{PMAX, ParamLayout, Rows};
 use crate::linalg::{Mat, Vecp};
+use crate::modelcheck::{ModelCheck, ModelFit};
 use crate::phase::PhaseDetector;
 use crate::rigid::{ChannelVector, RigidFit};
 use crate::svf::{Decimated, FORCE_COS_LANE, FORCE_LANE, LANES, SvfBank, SvfCoefficients};
@@ -28,6 +30,8 @@ pub enum EstimatorError {
     TooManyParameters(usize),
     #[error("the accelerometer geometry does not determine the six rigid-body DOF")]
     Geometry,
+    #[error(transparent)]
+    Baseline(#[from] BaselineError),
 }
 
 /// Most regression samples one frame can yield.
@@ -76,6 +80,18 @@ pub struct EstimatorCore {
     cfg: EstimatorConfig,
     model: ScreenModel,
     layout: ParamLayout,
+    /// The plant as commissioned (or the screen file's, sensors taken as perfect).
+    cal: Calibration,
+    /// Measured channels = channel_map · q̈ for the calibrated sensors.
+    channel_map: SMatrix<f64, CHANNELS, DOF>,
+    /// Per parameter: the commissioned reference value and σ, relative to nominal.
+    reference: Option<[(f64, f64); PMAX]>,
+    /// Uncommissioned: per parameter, the σ the screen file's stated uncertainty adds
+    /// (crate::sensitivity); zero once commissioned.
+    model_sigma: [f64; PMAX],
+    /// Uncommissioned: whether the data show the nominal model fits (then `model_sigma` is not
+    /// applied).
+    check: ModelCheck,
     fit: RigidFit,
     svf: Option<SvfBank>,
     instrument: Option<InstrumentModel>,
@@ -112,13 +128,80 @@ pub struct EstimatorCore {
 }
 
 impl EstimatorCore {
+    /// Uncommissioned: the screen file's model, sensors taken as perfect.
     pub fn new(screen: &ScreenParams, cfg: EstimatorConfig) -> Result<EstimatorCore, EstimatorError> {
+        EstimatorCore::build(screen, cfg, None, None)
+    }
+
+    /// Commissioned: the baseline's calibration, and changes published against its reference.
+    pub fn with_baseline(
+        screen: &ScreenParams,
+        cfg: EstimatorConfig,
+        baseline: &Baseline,
+        origin: &str,
+    ) -> Result<EstimatorCore, EstimatorError> {
+        EstimatorCore::build(screen, cfg, Some((baseline, origin)), None)
+    }
+
+    /// A calibration without a reference yet (commissioning's reference run).
+    pub fn with_calibration(
+        screen: &ScreenParams,
+        cfg: EstimatorConfig,
+        cal: Calibration,
+    ) -> Result<EstimatorCore, EstimatorError> {
+        EstimatorCore::build(screen, cfg, None, Some(cal))
+    }
+
+    fn build(
+        screen: &ScreenParams,
+        cfg: EstimatorConfig,
+        baseline: Option<(&Baseline, &str)>,
+        cal: Option<Calibration>,
+    ) -> Result<EstimatorCore, EstimatorError> {
         let model = ScreenModel::new(screen);
-        let layout = ParamLayout::new(&model);
+        let mut layout = ParamLayout::new(&model);
         if layout.n > PMAX || layout.groups.len() > MAX_GROUPS {
             return Err(EstimatorError::TooManyParameters(layout.groups.len()));
         }
-        let fit = RigidFit::new(&model);
+        let mut reference = None;
+        let cal = match (baseline, cal) {
+            (Some((b, origin)), _) => {
+                if b.screen != screen.name {
+                    return Err(BaselineError::Mismatch {
+                        origin: origin.to_string(),
+                        message: format!("made for screen `{}`, not `{}`", b.screen, screen.name),
+                    }
+                    .into());
+                }
+                let mut r = [(1.0, 0.0); PMAX];
+                for (i, g) in layout.groups.iter().enumerate() {
+                    if let Some((k, sd)) = b.reference_of(&g.name) {
+                        r[i] = (k / g.nominal_n_per_m, sd / g.nominal_n_per_m);
+                    }
+                }
+                r[layout.mass_index] = (
+                    b.reference.mass_kg / layout.nominal_mass_kg,
+                    b.reference.mass_sigma_kg / layout.nominal_mass_kg,
+                );
+                reference = Some(r);
+                b.calibration(&layout, origin)?
+            }
+            (None, Some(c)) => c,
+            (None, None) => Calibration::nominal(&model, &layout, &screen.uncertainty),
+        };
+        layout.apply(&cal);
+        let model_sigma = if reference.is_none() {
+            crate::sensitivity::model_sigma(&model, &layout, &screen.uncertainty)
+        } else {
+            [0.0; PMAX]
+        };
+        let check = ModelCheck::new(
+            layout.n,
+            crate::sensitivity::visible(&model, &layout),
+            cfg.regression_rate_hz,
+        );
+        let channel_map = cal.channel_map(&model).ok_or(EstimatorError::Geometry)?;
+        let fit = RigidFit::with_map(channel_map);
         if !fit.is_determined() {
             return Err(EstimatorError::Geometry);
         }
@@ -136,6 +219,8 @@ impl EstimatorCore {
             window_s: cfg.fault_window_s,
             readmit_s: cfg.readmit_s,
             settle_s: cfg.settle_s,
+            gain_tolerance_rel: cal.gain_tolerance_rel,
+            misalignment_tolerance_rad: cal.misalignment_tolerance_rad,
         });
         let mut theta = [0.0; PMAX];
         for t in theta.iter_mut().take(layout.n) {
@@ -146,6 +231,11 @@ impl EstimatorCore {
             cfg,
             model,
             layout,
+            cal,
+            channel_map,
+            reference,
+            model_sigma,
+            check,
             fit,
             svf: None,
             instrument: None,
@@ -215,6 +305,7 @@ impl EstimatorCore {
 
     /// After a gap: the filters restart, and their first second is not used.
     fn restart_signals(&mut self, t_s: f64) {
+        self.check.interrupt();
         if let Some(s) = self.svf.as_mut() {
             s.reset();
         }
@@ -386,6 +477,8 @@ impl EstimatorCore {
         let layout = &self.layout;
         let theta = self.theta;
         let model = &self.model;
+        let map = self.channel_map;
+        let (fsin, fcos) = (self.cal.force_sin, self.cal.force_cos);
         let weight = self.weight;
         let mut resolve = |candidates: &[bool; CHANNELS], in_use: &[bool; CHANNELS]| -> Option<usize> {
             // Which exclusion keeps M q̈ + C q̇ + K q = F consistent with the current estimate?
@@ -396,7 +489,7 @@ impl EstimatorCore {
                 }
                 let mut use_c = *in_use;
                 use_c[c] = false;
-                let mut f = RigidFit::new(model);
+                let mut f = RigidFit::with_map(map);
                 if !f.set_in_use(use_c) {
                     continue;
                 }
@@ -405,7 +498,7 @@ impl EstimatorCore {
                 for s in &lr[..n_lr] {
                     let (qd, qv, qa) = dof_signals(&f, &s.dec);
                     layout.rows(&qd, &qv, &qa, &mut rows);
-                    let force = model.force_shape * s.dec.a[FORCE_LANE];
+                    let force = model.force_shape * (fsin * s.dec.a[FORCE_LANE] + fcos * s.dec.a[FORCE_COS_LANE]);
                     let y = layout.rhs(&force, &qv, &qa);
                     for r in 0..DOF {
                         let pred: f64 = (0..layout.n).map(|j| rows[r][j] * theta[j]).sum();
@@ -434,10 +527,14 @@ impl EstimatorCore {
         let mut phi: Rows = [[0.0; PMAX]; DOF];
         let mut z: Rows = [[0.0; PMAX]; DOF];
         let steady = self.phase.phase() == phase::STEADY;
+        if !steady {
+            self.check.interrupt();
+        }
         for k in 0..n_lr {
             let s = self.lr[k];
             let (qd, qv, qa) = dof_signals(&self.fit, &s.dec);
-            let force: Vector6<f64> = self.model.force_shape * s.dec.a[FORCE_LANE];
+            let force: Vector6<f64> = self.model.force_shape
+                * (self.cal.force_sin * s.dec.a[FORCE_LANE] + self.cal.force_cos * s.dec.a[FORCE_COS_LANE]);
             let Some(inst) = self.instrument.as_mut() else { return };
             let (zd, zv, za) = inst.step(&force);
             if steady {
@@ -451,6 +548,37 @@ impl EstimatorCore {
             self.layout.rows(&qd, &qv, &qa, &mut phi);
             self.layout.rows(&zd, &zv, &za, &mut z);
             let y = self.layout.rhs(&force, &qv, &qa);
+            let mut eq_err = [0.0; DOF];
+            for r in 0..DOF {
+                let pred: f64 = (0..n).map(|j| phi[r][j] * self.theta[j]).sum();
+                eq_err[r] = y[r] - pred;
+            }
+            if steady && self.reference.is_none() {
+                // Does the nominal model fit this plant at all (crate::modelcheck)?
+                let raw = ChannelVector::from_column_slice(&s.dec.raw[..CHANNELS]);
+                let resid = self.fit.residual(&raw, &self.fit.dof(&raw));
+                let before = self.check.state();
+                let rot = Complex::from_polar(1.0, -s.psi);
+                // Channels with a residual to test: in use, and not the last of their kind
+                // (with 2y out, 1y 3y 4y determine y, θ, γ exactly and leave no residual).
+                let fit = &self.fit;
+                let testable: [bool; CHANNELS] =
+                    std::array::from_fn(|c| fit.in_use()[c] && fit.residual_gain(c) > 1e-3);
+                if let Some(v) = self.check.push(&phi, &y, &eq_err, &resid, &testable, rot)
+                    && (v == ModelFit::Consistent) != (before == ModelFit::Consistent)
+                {
+                    log_model_fit(v, &self.check, s.t_s);
+                    // Rigid-body consistent to the noise: the sensors are as good as
+                    // commissioned ones, and a fault of one shows against that.
+                    if v == ModelFit::Consistent {
+                        self.monitor
+                            .set_tolerance(MIN_COMMISSIONED_TOLERANCE, MIN_COMMISSIONED_TOLERANCE);
+                    } else {
+                        self.monitor
+                            .set_tolerance(self.cal.gain_tolerance_rel, self.cal.misalignment_tolerance_rad);
+                    }
+                }
+            }
             let acc = &mut self.acc;
             if acc.n == 0 {
                 acc.t0_s = s.t_s;
@@ -460,8 +588,7 @@ impl EstimatorCore {
             acc.speed_sum += s.speed;
             for r in 0..DOF {
                 let w = self.weight[r];
-                let pred: f64 = (0..n).map(|j| phi[r][j] * self.theta[j]).sum();
-                let e = y[r] - pred;
+                let e = eq_err[r];
                 acc.e2[r] += e * e;
                 for i in 0..n {
                     let zi = w * z[r][i];
@@ -556,7 +683,12 @@ impl EstimatorCore {
         let changed = self.last_change.map(|c| c.changed).unwrap_or([false; PMAX]);
         let param = |i: usize, cov: &Mat, th: &Vecp| -> ParamEstimate {
             let nominal = self.layout.nominal(i);
-            let rel_sigma = (cov[(i, i)].max(0.0) + floor * floor).sqrt();
+            let model = if self.check.consistent() {
+                0.0
+            } else {
+                self.model_sigma[i]
+            };
+            let rel_sigma = (cov[(i, i)].max(0.0) + floor * floor + model * model).sqrt();
             let mut flags = 0;
             if rel_sigma <= ident {
                 flags |= param_flags::IDENTIFIABLE;
@@ -564,13 +696,22 @@ impl EstimatorCore {
             if changed[i] {
                 flags |= param_flags::CHANGED;
             }
+            // Against the commissioned reference: (θ − θ_ref)/θ_ref, σ from both.
+            let (change, change_sigma) = match self.reference {
+                Some(r) if r[i].0 > 0.0 => {
+                    flags |= param_flags::BASELINE;
+                    let (tr, sr) = r[i];
+                    (th[i] / tr - 1.0, (rel_sigma / tr).hypot(th[i] * sr / (tr * tr)))
+                }
+                _ => (0.0, 0.0),
+            };
             ParamEstimate {
                 value: th[i] * nominal,
                 sigma: rel_sigma * nominal,
                 nominal,
                 window_start_s: post.param_start_s[i],
-                change_vs_baseline: 0.0,
-                change_sigma: 0.0,
+                change_vs_baseline: change,
+                change_sigma,
                 flags,
                 group: i as u32,
             }
@@ -650,7 +791,12 @@ impl EstimatorCore {
         if self.t_s < self.settle_until_s || !self.weight_known {
             h |= health::SETTLING;
         }
-        h |= health::NOT_COMMISSIONED;
+        if self.reference.is_none() {
+            h |= health::NOT_COMMISSIONED;
+            if !self.check.consistent() {
+                h |= health::MODEL_UNVERIFIED;
+            }
+        }
         out.health = h;
         self.gap_since_publish = false;
         self.bad_frame_since_publish = false;
@@ -659,6 +805,27 @@ impl EstimatorCore {
         out.changes = self.tracker.changes();
         out.last_frame_seq = frame.seq;
         out.input_publish_ns = frame.publish_ns;
+    }
+}
+
+fn log_model_fit(v: ModelFit, check: &ModelCheck, t_s: f64) {
+    match v {
+        ModelFit::Consistent => tracing::info!(
+            t_s,
+            kinematic = check.last_kinematic,
+            dynamic = check.last_dynamic,
+            "uncommissioned: the data fit the screen file's model; its stated uncertainty is not applied"
+        ),
+        ModelFit::Inconsistent { channel } => tracing::warn!(
+            t_s,
+            channel = channel
+                .and_then(springwatch_model::ChannelId::from_index)
+                .map(|c| c.to_string()),
+            kinematic = check.last_kinematic,
+            dynamic = check.last_dynamic,
+            "uncommissioned: the data do not fit the screen file's model; σ include its stated uncertainty (commission the screen)"
+        ),
+        ModelFit::Unverified => {}
     }
 }
 

@@ -68,7 +68,16 @@ pub struct MonitorConfig {
     pub window_s: f64,
     pub readmit_s: f64,
     pub settle_s: f64,
+    /// How well the sensors' calibration is known (1σ): each channel's gain, relative, and its
+    /// axes' misalignment, rad. The residual they can cause is allowed (×[`TOLERANCE_SIGMAS`])
+    /// before a channel counts as faulty: an uncommissioned plant's sensors are only known to
+    /// the screen file's `[uncertainty]`, a commissioned one's to what commissioning measured.
+    pub gain_tolerance_rel: f64,
+    pub misalignment_tolerance_rad: f64,
 }
+
+/// Multiple of the calibration tolerance a residual may reach before it counts.
+pub const TOLERANCE_SIGMAS: f64 = 4.0;
 
 /// The channel monitor. Allocation-free.
 #[derive(Debug, Clone)]
@@ -79,6 +88,8 @@ pub struct ChannelMonitor {
     noise_var: f64,
     noise_samples: u64,
     coherent: [Complex<f64>; CHANNELS],
+    /// Σ over the coherent window of the residual variance the calibration tolerance allows.
+    coherent_allow: [f64; CHANNELS],
     coherent_n: usize,
     coherent_t0_s: f64,
     changed: bool,
@@ -99,10 +110,17 @@ impl ChannelMonitor {
             noise_var: 0.0,
             noise_samples: 0,
             coherent: [Complex::new(0.0, 0.0); CHANNELS],
+            coherent_allow: [0.0; CHANNELS],
             coherent_n: 0,
             coherent_t0_s: 0.0,
             changed: false,
         }
+    }
+
+    /// How well the sensors' calibration is known from now on (see [`MonitorConfig`]).
+    pub fn set_tolerance(&mut self, gain_rel: f64, misalignment_rad: f64) {
+        self.cfg.gain_tolerance_rel = gain_rel;
+        self.cfg.misalignment_tolerance_rad = misalignment_rad;
     }
 
     /// Which channels the fit may use now.
@@ -189,11 +207,12 @@ impl ChannelMonitor {
                     energy[c] += r[c] * r[c];
                 }
             }
+            let allow = self.allowance(fit, raw);
             let warm = self.noise_samples >= WARMUP_SAMPLES && self.noise_var > 0.0;
             let stat: [f64; CHANNELS] = std::array::from_fn(|c| {
                 let g = fit.residual_gain(c);
                 if fit.in_use()[c] && g > 1e-6 && warm {
-                    energy[c] / (g * self.noise_var)
+                    (energy[c] - allow[c]).max(0.0) / (g * self.noise_var)
                 } else {
                     0.0
                 }
@@ -250,14 +269,20 @@ impl ChannelMonitor {
                     self.coherent[c] += e * r[c];
                 }
             }
+            for c in 0..CHANNELS {
+                self.coherent_allow[c] += allow[c];
+            }
             self.coherent_n += n;
             if t_s - self.coherent_t0_s >= self.cfg.window_s && warm {
                 let m = self.coherent_n as f64;
                 let hstat: [f64; CHANNELS] = std::array::from_fn(|c| {
                     let g = fit.residual_gain(c);
                     if fit.in_use()[c] && g > 1e-6 {
-                        // |Σ r e^{-iψ}|² has mean g σ² m under no fault (two real dof).
-                        self.coherent[c].norm_sqr() / (g * self.noise_var * m)
+                        // |Σ r e^{-iψ}|² has mean g σ² m under no fault (two real dof). A
+                        // harmonic residual of energy Σ r² within the tolerance contributes at
+                        // most (m/2)·Σ r² to it.
+                        let allowed = 0.5 * m * self.coherent_allow[c];
+                        (self.coherent[c].norm_sqr() - allowed).max(0.0) / (g * self.noise_var * m)
                     } else {
                         0.0
                     }
@@ -287,8 +312,43 @@ impl ChannelMonitor {
         any_change
     }
 
+    /// Per channel: Σ over the samples of the residual variance the calibration tolerance
+    /// allows (×TOLERANCE_SIGMAS²). A gain error shows as that channel's own value, a
+    /// misalignment as the other two axes of its support; both spread through the fit.
+    fn allowance(&self, fit: &RigidFit, raw: &[ChannelVector]) -> [f64; CHANNELS] {
+        let (g2, m2) = (
+            self.cfg.gain_tolerance_rel * self.cfg.gain_tolerance_rel,
+            self.cfg.misalignment_tolerance_rad * self.cfg.misalignment_tolerance_rad,
+        );
+        let mut out = [0.0; CHANNELS];
+        if g2 == 0.0 && m2 == 0.0 {
+            return out;
+        }
+        let k2 = TOLERANCE_SIGMAS * TOLERANCE_SIGMAS;
+        for x in raw {
+            let mut ev = ChannelVector::zeros();
+            for s in 0..CHANNELS / 3 {
+                let sq = [
+                    x[3 * s] * x[3 * s],
+                    x[3 * s + 1] * x[3 * s + 1],
+                    x[3 * s + 2] * x[3 * s + 2],
+                ];
+                let all = sq[0] + sq[1] + sq[2];
+                for a in 0..3 {
+                    ev[3 * s + a] = g2 * sq[a] + m2 * (all - sq[a]);
+                }
+            }
+            let rv = fit.residual_var_from(&ev);
+            for c in 0..CHANNELS {
+                out[c] += k2 * rv[c];
+            }
+        }
+        out
+    }
+
     fn reset_coherent(&mut self, t_s: f64) {
         self.coherent = [Complex::new(0.0, 0.0); CHANNELS];
+        self.coherent_allow = [0.0; CHANNELS];
         self.coherent_n = 0;
         self.coherent_t0_s = t_s;
     }
@@ -309,8 +369,9 @@ impl ChannelMonitor {
                 let r = fit.residual(x, &fit.dof(x));
                 e += r[c] * r[c];
             }
+            let allow = self.allowance(fit, raw)[c];
             // Prediction error of an unused channel: noise of its own plus that of the fit.
-            let clean = e / (2.0 * self.noise_var) < chi2_quantile(raw.len(), 1e-3);
+            let clean = (e - allow).max(0.0) / (2.0 * self.noise_var) < chi2_quantile(raw.len(), 1e-3);
             let ch = &mut self.ch[c];
             if !clean {
                 ch.clean_since_s = None;

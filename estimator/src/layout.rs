@@ -38,7 +38,9 @@ pub struct ParamLayout {
     pub nominal_mass_kg: f64,
     pub inertia_kg_m2: [f64; 3],
     pub rayleigh_alpha: f64,
-    pub rayleigh_beta: f64,
+    /// Stiffness-proportional damping of each group, s (c = beta·k: a spring that loses
+    /// stiffness loses its damping with it). The screen file's beta until commissioned.
+    pub group_beta: [f64; PMAX],
 }
 
 /// One sample's 6 equations: Φ (6 × n, row-major in fixed arrays) and the known right side y.
@@ -72,7 +74,16 @@ impl ParamLayout {
             nominal_mass_kg: model.mass_kg,
             inertia_kg_m2: model.inertia_kg_m2,
             rayleigh_alpha: model.rayleigh_alpha,
-            rayleigh_beta: model.rayleigh_beta,
+            group_beta: [model.rayleigh_beta; PMAX],
+        }
+    }
+
+    /// Uses a commissioned plant's inertia and damping (crate::baseline).
+    pub fn apply(&mut self, cal: &crate::baseline::Calibration) {
+        self.inertia_kg_m2 = cal.inertia_kg_m2;
+        self.rayleigh_alpha = cal.rayleigh_alpha;
+        for (g, b) in cal.group_beta.iter().enumerate().take(self.groups.len()) {
+            self.group_beta[g] = *b;
         }
     }
 
@@ -86,15 +97,15 @@ impl ParamLayout {
     }
 
     /// Fills the regressors of `M(m)·Λq̈ + C·Λq̇ + K(k)·Λq = ΛF` for filtered displacement `d`,
-    /// velocity `v` and acceleration `a`: Φ·θ = y with C = a_R·M + b_R·K (Rayleigh).
+    /// velocity `v` and acceleration `a`: Φ·θ = y with C = a_R·M + Σ b_g·k_g·g·gᵀ (Rayleigh,
+    /// one b per group once commissioned).
     #[inline]
     pub fn rows(&self, d: &Vector6<f64>, v: &Vector6<f64>, a: &Vector6<f64>, phi: &mut Rows) {
-        // K(k)(d + b v): the stiffness and stiffness-proportional damping terms.
-        let w = d + v * self.rayleigh_beta;
         // m (a + a_R v) on the translations.
         let w2 = a + v * self.rayleigh_alpha;
         for (j, g) in self.groups.iter().enumerate() {
-            let s = g.nominal_n_per_m * g.line.dot(&w);
+            // k_g·g·gᵀ(d + b_g v): the stiffness and its proportional damping.
+            let s = g.nominal_n_per_m * (g.line.dot(d) + self.group_beta[j] * g.line.dot(v));
             for r in 0..DOF {
                 phi[r][j] = s * g.line[r];
             }

@@ -5,15 +5,19 @@
 //! (`process`) only moves them over iceoryx2. The method and its identifiability argument are in
 //! `estimator/README.md`.
 
+pub mod baseline;
+pub mod commission;
 pub mod config;
 pub mod core;
 pub mod faults;
 pub mod instrument;
 pub mod layout;
 pub mod linalg;
+pub mod modelcheck;
 pub mod phase;
 pub mod process;
 pub mod rigid;
+pub mod sensitivity;
 pub mod svf;
 pub mod tracker;
 

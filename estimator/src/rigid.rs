@@ -16,16 +16,25 @@ pub struct RigidFit {
     p: SMatrix<f64, DOF, CHANNELS>,
     /// Diagonal of the residual projector I − G·P (0 for channels not in use).
     residual_gain: [f64; CHANNELS],
+    /// (I − G·P) squared element by element: how an independent error on channel j shows in
+    /// the residual of channel c (variance per variance).
+    residual_sq: SMatrix<f64, CHANNELS, CHANNELS>,
     in_use: [bool; CHANNELS],
     ok: bool,
 }
 
 impl RigidFit {
     pub fn new(model: &ScreenModel) -> RigidFit {
+        RigidFit::with_map(model.channel_map())
+    }
+
+    /// For sensors with a known calibration: measured channels = `g`·q̈ (crate::baseline).
+    pub fn with_map(g: SMatrix<f64, CHANNELS, DOF>) -> RigidFit {
         let mut f = RigidFit {
-            g: model.channel_map(),
+            g,
             p: SMatrix::zeros(),
             residual_gain: [0.0; CHANNELS],
+            residual_sq: SMatrix::zeros(),
             in_use: [true; CHANNELS],
             ok: false,
         };
@@ -54,11 +63,13 @@ impl RigidFit {
                 for c in 0..CHANNELS {
                     self.residual_gain[c] = if self.in_use[c] { r[(c, c)].max(0.0) } else { 0.0 };
                 }
+                self.residual_sq = r.component_mul(&r);
             }
             _ => {
                 self.ok = false;
                 self.p = SMatrix::zeros();
                 self.residual_gain = [0.0; CHANNELS];
+                self.residual_sq = SMatrix::zeros();
             }
         }
         self.ok
@@ -97,6 +108,13 @@ impl RigidFit {
     /// Var(residual_c) / Var(noise) for a channel in use: the diagonal of I − G·P.
     pub fn residual_gain(&self, c: usize) -> f64 {
         self.residual_gain[c]
+    }
+
+    /// Variance of each channel's residual from independent per-channel errors of variance
+    /// `error_var` (a calibration tolerance, not noise).
+    #[inline]
+    pub fn residual_var_from(&self, error_var: &ChannelVector) -> ChannelVector {
+        self.residual_sq * error_var
     }
 
     /// Number of channels in use.

@@ -70,6 +70,8 @@ pub struct UncertaintyParams {
     pub sensor_gain_rel: f64,
     /// Tachometer phase, degrees.
     pub tach_phase_deg: f64,
+    /// Angle between each accelerometer's measuring axes and the body axes, degrees.
+    pub sensor_misalignment_deg: f64,
 }
 
 impl Default for UncertaintyParams {
@@ -80,6 +82,7 @@ impl Default for UncertaintyParams {
             inertia_rel: 0.02,
             sensor_gain_rel: 0.02,
             tach_phase_deg: 0.5,
+            sensor_misalignment_deg: 1.0,
         }
     }
 }
@@ -194,6 +197,13 @@ impl ScreenParams {
         c.within("uncertainty.inertia_rel", u.inertia_rel, 0.0, 1.0, "relative");
         c.within("uncertainty.sensor_gain_rel", u.sensor_gain_rel, 0.0, 1.0, "relative");
         c.within("uncertainty.tach_phase_deg", u.tach_phase_deg, 0.0, 90.0, "degrees");
+        c.within(
+            "uncertainty.sensor_misalignment_deg",
+            u.sensor_misalignment_deg,
+            0.0,
+            10.0,
+            "degrees",
+        );
         let name = file.name.clone().unwrap_or(fallback_name);
         if name.is_empty()
             || !name

@@ -238,6 +238,18 @@ impl PlantSim {
         &self.truth_model
     }
 
+    /// The true sensors, per support: measured = D · body-frame acceleration (gains times
+    /// misalignment; for tests that check a commissioning).
+    pub fn sensor_model(&self) -> [Matrix3<f64>; SUPPORTS] {
+        std::array::from_fn(|s| {
+            Matrix3::from_diagonal(&Vector3::new(
+                self.sensor_gain[3 * s],
+                self.sensor_gain[3 * s + 1],
+                self.sensor_gain[3 * s + 2],
+            )) * self.sensor_rotation[s]
+        })
+    }
+
     pub fn finished(&self) -> bool {
         self.sample >= self.total_samples
     }

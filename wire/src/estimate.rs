@@ -71,6 +71,9 @@ pub mod health {
     pub const STREAM_STALE: u32 = 1 << 6;
     /// A frame failed validation and was dropped.
     pub const BAD_FRAME: u32 = 1 << 7;
+    /// Uncommissioned, and the data have not shown that the screen file's model fits this
+    /// plant: σ include the screen file's stated uncertainty.
+    pub const MODEL_UNVERIFIED: u32 = 1 << 8;
 }
 
 /// Fault kinds of a channel.
@@ -118,9 +121,17 @@ impl ParamEstimate {
         self.flags & param_flags::IDENTIFIABLE != 0
     }
 
-    /// Relative loss (k0 − k)/k0 against nominal.
+    /// Whether `change_vs_baseline` is valid (the estimator runs commissioned).
+    pub fn has_baseline(&self) -> bool {
+        self.flags & param_flags::BASELINE != 0
+    }
+
+    /// Relative loss: against the commissioning baseline when there is one, −change; else
+    /// (k0 − k)/k0 against nominal.
     pub fn loss(&self) -> f64 {
-        if self.nominal > 0.0 {
+        if self.has_baseline() {
+            -self.change_vs_baseline
+        } else if self.nominal > 0.0 {
             (self.nominal - self.value) / self.nominal
         } else {
             0.0
@@ -129,7 +140,9 @@ impl ParamEstimate {
 
     /// σ of the relative loss.
     pub fn loss_sigma(&self) -> f64 {
-        if self.nominal > 0.0 {
+        if self.has_baseline() {
+            self.change_sigma
+        } else if self.nominal > 0.0 {
             self.sigma / self.nominal
         } else {
             f64::INFINITY
