@@ -3,6 +3,7 @@
 
 use serde::Serialize;
 use springwatch_alarm::{AlarmConfig, AlarmCore, Now, Transition};
+use springwatch_estimator::baseline::Baseline;
 use springwatch_estimator::{EstimatorConfig, EstimatorCore};
 use springwatch_model::{ChannelId, ScreenParams, SpringId};
 use springwatch_producer::{PlantSim, Scenario};
@@ -29,6 +30,21 @@ pub struct FinalSpring {
     pub sigma: f64,
     pub truth: f64,
     pub identifiable: bool,
+    /// Commissioned: the change against the baseline and its σ (relative), and the true change
+    /// against the plant as it was when the baseline was taken.
+    pub change: Option<f64>,
+    pub change_sigma: Option<f64>,
+    pub true_change: Option<f64>,
+}
+
+/// How the evaluation was commissioned.
+#[derive(Debug, Clone, Serialize)]
+pub struct Commissioned {
+    /// Where the baseline came from ("scenario … (first 600 s, simulated)" or a file).
+    pub source: String,
+    /// Stream time the baseline describes the plant at (the end of its data), s; changes are
+    /// scored against the truth then.
+    pub reference_s: f64,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -83,6 +99,9 @@ pub struct Report {
     pub alarms: Vec<AlarmEpisode>,
     /// Notices (information, no action): "notice:not-commissioned", …
     pub notices: Vec<AlarmEpisode>,
+    /// Set when the estimator ran with a baseline: losses and detections are then changes
+    /// against it.
+    pub commissioned: Option<Commissioned>,
 }
 
 /// Options of one evaluation.
@@ -92,6 +111,9 @@ pub struct EvalOptions {
     pub alarm: AlarmConfig,
     /// Loss tolerance for "detected", points (0.02 = 2 percentage points).
     pub detect_tolerance: f64,
+    /// Run commissioned with this baseline; `Commissioned::reference_s` is when it describes
+    /// the plant.
+    pub baseline: Option<(Baseline, Commissioned)>,
 }
 
 impl Default for EvalOptions {
@@ -100,6 +122,7 @@ impl Default for EvalOptions {
             estimator: EstimatorConfig::default(),
             alarm: AlarmConfig::default(),
             detect_tolerance: 0.02,
+            baseline: None,
         }
     }
 }
@@ -128,7 +151,10 @@ const VERTICAL: [usize; 4] = [1, 4, 7, 10];
 pub fn evaluate(screen: &ScreenParams, scenario: &Scenario, opt: &EvalOptions) -> Result<Evaluation, EvalError> {
     let wall = std::time::Instant::now();
     let mut sim = PlantSim::new(screen, scenario)?;
-    let mut core = EstimatorCore::new(screen, opt.estimator)?;
+    let mut core = match &opt.baseline {
+        Some((b, c)) => EstimatorCore::with_baseline(screen, opt.estimator, b, &c.source)?,
+        None => EstimatorCore::new(screen, opt.estimator)?,
+    };
     let mut frame = SensorFrame::boxed_zeroed();
     let mut est = StiffnessEstimate::zeroed();
     let mut truth: Vec<TruthPoint> = Vec::with_capacity(sim.total_frames() as usize);
@@ -162,9 +188,9 @@ pub fn evaluate(screen: &ScreenParams, scenario: &Scenario, opt: &EvalOptions) -
         scenario,
         &truth,
         &published,
-        core.frames(),
-        core.frames_lost(),
+        (core.frames(), core.frames_lost()),
         wall_s,
+        opt.baseline.as_ref().map(|(_, c)| c),
     );
     let (a, n) = episodes(&transitions);
     report.alarms = a;
@@ -268,11 +294,16 @@ fn score(
     scenario: &Scenario,
     truth: &[TruthPoint],
     published: &[StiffnessEstimate],
-    frames: u64,
-    frames_lost: u64,
+    (frames, frames_lost): (u64, u64),
     wall_s: f64,
+    commissioned: Option<&Commissioned>,
 ) -> Report {
-    let nominal = screen.stiffness_n_per_m();
+    // Losses are against nominal, or (commissioned) against the plant when the baseline was
+    // taken: that is what the estimator's `loss()` then means.
+    let nominal = match commissioned {
+        Some(c) if !truth.is_empty() => truth_at(truth, c.reference_s).stiffness,
+        _ => screen.stiffness_n_per_m(),
+    };
     let simulated_s = truth.last().map(|p| p.t_s).unwrap_or(0.0);
     let mut final_ = std::collections::BTreeMap::new();
     let last = published.last();
@@ -283,13 +314,18 @@ fn score(
             Some(e) => (e.springs[j].value, e.springs[j].sigma, e.springs[j].identifiable()),
             None => (f64::NAN, f64::NAN, false),
         };
+        let truth_end = end_truth.map(|p| p.stiffness[j]).unwrap_or(nominal[j]);
+        let commissioned_last = last.filter(|e| commissioned.is_some() && e.springs[j].has_baseline());
         final_.insert(
             s.to_string(),
             FinalSpring {
                 estimate,
                 sigma,
-                truth: end_truth.map(|p| p.stiffness[j]).unwrap_or(nominal[j]),
+                truth: truth_end,
                 identifiable,
+                change: commissioned_last.map(|e| e.springs[j].change_vs_baseline),
+                change_sigma: commissioned_last.map(|e| e.springs[j].change_sigma),
+                true_change: commissioned_last.map(|_| truth_end / nominal[j] - 1.0),
             },
         );
     }
@@ -368,7 +404,13 @@ fn score(
             let p = &e.springs[j];
             let t = truth_mean(truth, p.window_start_s, e.window_end_s, j);
             total += 1;
-            if (p.value - t).abs() <= 3.0 * p.sigma {
+            // Commissioned: the change against the true change; else the value.
+            let inside_now = if commissioned.is_some() && p.has_baseline() {
+                (p.change_vs_baseline - (t / nominal[j] - 1.0)).abs() <= 3.0 * p.change_sigma
+            } else {
+                (p.value - t).abs() <= 3.0 * p.sigma
+            };
+            if inside_now {
                 inside += 1;
             }
         }
@@ -409,5 +451,6 @@ fn score(
         changes_detected: published.last().map(|e| e.changes).unwrap_or(0),
         alarms: Vec::new(),
         notices: Vec::new(),
+        commissioned: commissioned.cloned(),
     }
 }

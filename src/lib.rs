@@ -7,3 +7,4 @@ pub mod evaluate;
 pub mod latency;
 pub mod pipeline;
 pub mod proc;
+pub mod sources;

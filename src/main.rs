@@ -22,6 +22,8 @@ enum Command {
     Evaluate(commands::evaluate::EvaluateArgs),
     /// Record the frame stream into a CSV file (replay with springwatch-producer --replay).
     Record(commands::record::RecordArgs),
+    /// Learn the plant's baseline from a healthy period with a run-up or coast-down.
+    Commission(commands::commission::CommissionArgs),
     /// Current alarms and their history, from the journal.
     Alarms(commands::alarms::AlarmsArgs),
     /// Acknowledge an alarm (sent to the running alarm process).
@@ -78,6 +80,7 @@ fn main() -> anyhow::Result<()> {
         Command::Reproduce(a) => commands::reproduce::run(a),
         Command::Evaluate(a) => commands::evaluate::run(a),
         Command::Record(a) => commands::record::run(a),
+        Command::Commission(a) => commands::commission::run(a),
         Command::Alarms(a) => commands::alarms::run(a),
         Command::Ack(a) => commands::operator::ack(a),
         Command::Shelve(a) => commands::operator::shelve(a),

@@ -5,7 +5,11 @@ use std::path::PathBuf;
 use anyhow::Context;
 use springwatch_producer::Scenario;
 
-use crate::evaluate::{EvalOptions, evaluate};
+use springwatch_estimator::baseline::Baseline;
+use springwatch_estimator::commission::{CommissionConfig, FrameSource, commission};
+
+use crate::evaluate::{Commissioned, EvalOptions, evaluate};
+use crate::sources::SimSource;
 
 #[derive(Debug, clap::Args)]
 pub struct EvaluateArgs {
@@ -21,13 +25,60 @@ pub struct EvaluateArgs {
     /// Also write every published k_iy estimate with its window and the truth to this CSV.
     #[arg(long)]
     pub estimates_csv: Option<PathBuf>,
+    /// Run commissioned with this baseline (`springwatch commission`): changes are judged
+    /// against it (scored against the scenario's plant at its start).
+    #[arg(long, conflicts_with = "commission_first")]
+    pub baseline: Option<PathBuf>,
+    /// Commission first from the scenario's first this many seconds (they must be healthy and
+    /// hold a run-up or coast-down), then run commissioned over the whole scenario.
+    #[arg(long)]
+    pub commission_first: Option<f64>,
+    /// With --commission-first: also write the baseline here.
+    #[arg(long, requires = "commission_first")]
+    pub baseline_out: Option<PathBuf>,
 }
 
 pub fn run(args: &EvaluateArgs) -> anyhow::Result<()> {
     let scenario =
         Scenario::load(&args.scenario).with_context(|| format!("loading scenario {}", args.scenario.display()))?;
     let screen = super::load_screen(args.screen.as_deref().or(scenario.screen.as_deref()))?;
-    let ev = evaluate(&screen, &scenario, &EvalOptions::default())?;
+    let mut opt = EvalOptions::default();
+    if let Some(path) = &args.baseline {
+        let b = Baseline::load(path)?;
+        opt.baseline = Some((
+            b,
+            Commissioned {
+                source: path.display().to_string(),
+                reference_s: 0.0,
+            },
+        ));
+    }
+    if let Some(first) = args.commission_first {
+        if !(first.is_finite() && first > 0.0) {
+            anyhow::bail!("--commission-first must be a positive number of seconds");
+        }
+        let mut source = SimSource {
+            screen: &screen,
+            scenario: &scenario,
+            until_s: first,
+        };
+        let (b, com) = commission(&screen, opt.estimator, CommissionConfig::default(), &mut source)
+            .with_context(|| format!("commissioning from {}", source.describe()))?;
+        if let Some(out) = &args.baseline_out {
+            b.save(out)?;
+        }
+        if !args.json {
+            super::commission::print_report(&screen, &b, &com);
+        }
+        opt.baseline = Some((
+            b,
+            Commissioned {
+                source: source.describe(),
+                reference_s: first,
+            },
+        ));
+    }
+    let ev = evaluate(&screen, &scenario, &opt)?;
     if let Some(path) = &args.estimates_csv {
         std::fs::write(path, crate::evaluate::estimates_csv(&ev))
             .with_context(|| format!("writing {}", path.display()))?;
@@ -51,13 +102,25 @@ pub fn run(args: &EvaluateArgs) -> anyhow::Result<()> {
         } else {
             " (not identifiable individually)"
         };
+        let change = match (f.change, f.change_sigma, f.true_change) {
+            (Some(c), Some(s), Some(t)) => {
+                format!(
+                    "  change {:+.2} ± {:.2} % (true {:+.2} %)",
+                    100.0 * c,
+                    100.0 * s,
+                    100.0 * t
+                )
+            }
+            _ => String::new(),
+        };
         println!(
-            "  {:<8} {:>14.0} {:>10.0} {:>14.0} {:>7.2}%{}",
+            "  {:<8} {:>14.0} {:>10.0} {:>14.0} {:>7.2}%{}{}",
             name,
             f.estimate,
             f.sigma,
             f.truth,
             100.0 * (f.estimate - f.truth) / f.truth,
+            change,
             flag
         );
     }
@@ -88,6 +151,13 @@ pub fn run(args: &EvaluateArgs) -> anyhow::Result<()> {
         100.0 * r.max_false_loss,
         r.coverage_3sigma
     );
+    match &r.commissioned {
+        Some(c) => println!(
+            "  commissioned: baseline from {} (plant at {:.0} s)",
+            c.source, c.reference_s
+        ),
+        None => println!("  not commissioned"),
+    }
     if r.alarms.is_empty() {
         println!("  alarms: none");
     }
@@ -102,6 +172,9 @@ pub fn run(args: &EvaluateArgs) -> anyhow::Result<()> {
                 a.source, a.priority, a.raised_at_s
             ),
         }
+    }
+    for n in &r.notices {
+        println!("  notice {} from {:.1} s", n.source, n.raised_at_s);
     }
     println!(
         "  flagged channels: {}",

@@ -1,6 +1,7 @@
 //! One module per subcommand.
 
 pub mod alarms;
+pub mod commission;
 pub mod evaluate;
 pub mod operator;
 pub mod record;

@@ -31,8 +31,42 @@ pub struct RecordArgs {
 
 pub fn run(args: &RecordArgs) -> anyhow::Result<()> {
     let screen = super::load_screen(args.screen.as_deref())?;
+    let (frames, lost) = record_live(
+        &screen,
+        &args.prefix,
+        &args.out,
+        LiveStop {
+            frames: args.frames,
+            stream_s: None,
+            idle_timeout_s: args.idle_timeout_s,
+        },
+    )?;
+    println!(
+        "{}",
+        serde_json::json!({"frames": frames, "lost": lost, "out": args.out.display().to_string()})
+    );
+    Ok(())
+}
+
+/// When a live recording stops (besides the stream's end, a signal, or the idle timeout).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LiveStop {
+    pub frames: Option<u64>,
+    /// Stream time after the first frame, s.
+    pub stream_s: Option<f64>,
+    /// No frame for this long after the first one, s.
+    pub idle_timeout_s: f64,
+}
+
+/// Records the running producer's frames into `out`; returns (frames, lost by sequence).
+pub fn record_live(
+    screen: &springwatch_model::ScreenParams,
+    prefix: &str,
+    out: &std::path::Path,
+    stop: LiveStop,
+) -> anyhow::Result<(u64, u64)> {
     let shutdown = crate::proc::shutdown_flag()?;
-    let settings = IpcSettings::new(&args.prefix)?;
+    let settings = IpcSettings::new(prefix)?;
     let names = ServiceNames::new(&screen.name);
     let node = settings.node("springwatch-record")?;
     let svc = ipc::pubsub::<SensorFrame>(&node, &names.frames()?)?;
@@ -41,18 +75,17 @@ pub fn run(args: &RecordArgs) -> anyhow::Result<()> {
         .buffer_size(ipc::SUBSCRIBER_BUFFER)
         .create()
         .map_err(|e| ipc::IpcError::iox("create subscriber", e))?;
-    let mut w =
-        RecordingWriter::create(&args.out, &screen.name).with_context(|| format!("creating {}", args.out.display()))?;
+    let mut w = RecordingWriter::create(out, &screen.name).with_context(|| format!("creating {}", out.display()))?;
     let mut expected: Option<u64> = None;
     let mut lost = 0u64;
     let mut last_frame = Instant::now();
     let mut seen_any = false;
+    let mut first_t0: Option<f64> = None;
     eprintln!(
-        "recording {} frames of {} (prefix {}) into {}",
+        "recording {} frames of {} (prefix {prefix}) into {}",
         names.frames()?,
         screen.name,
-        args.prefix,
-        args.out.display()
+        out.display()
     );
     'outer: loop {
         if shutdown.load(Ordering::Relaxed) {
@@ -70,14 +103,18 @@ pub fn run(args: &RecordArgs) -> anyhow::Result<()> {
             }
             expected = Some(s.seq + 1);
             w.write_frame(&s)?;
+            let t0 = *first_t0.get_or_insert(s.t0_s);
             let end = s.flags & frame_flags::END_OF_STREAM != 0;
-            if end || args.frames.is_some_and(|n| w.frames() >= n) {
+            if end
+                || stop.frames.is_some_and(|n| w.frames() >= n)
+                || stop.stream_s.is_some_and(|d| s.t_end_s() - t0 >= d)
+            {
                 break 'outer;
             }
         }
         if !got {
-            if seen_any && last_frame.elapsed() > Duration::from_secs_f64(args.idle_timeout_s.max(0.0)) {
-                eprintln!("no frame for {} s: stopping", args.idle_timeout_s);
+            if seen_any && last_frame.elapsed() > Duration::from_secs_f64(stop.idle_timeout_s.max(0.0)) {
+                eprintln!("no frame for {} s: stopping", stop.idle_timeout_s);
                 break;
             }
             std::thread::sleep(Duration::from_micros(500));
@@ -85,9 +122,5 @@ pub fn run(args: &RecordArgs) -> anyhow::Result<()> {
     }
     let frames = w.finish()?;
     eprintln!("recorded {frames} frames, {lost} lost by sequence number");
-    println!(
-        "{}",
-        serde_json::json!({"frames": frames, "lost": lost, "out": args.out.display().to_string()})
-    );
-    Ok(())
+    Ok((frames, lost))
 }
