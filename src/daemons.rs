@@ -114,6 +114,11 @@ pub struct EstimatorArgs {
     /// At exit, write the frame hop and processing latency percentiles here (JSON).
     #[arg(long)]
     pub latency_json: Option<PathBuf>,
+    /// The plant's commissioning baseline (`springwatch commission`): sensors, force, damping and
+    /// inertia as commissioned, and every spring's change against it. Without it the estimator
+    /// runs uncommissioned.
+    #[arg(long)]
+    pub baseline: Option<PathBuf>,
 }
 
 pub fn estimator(args: &EstimatorArgs) -> anyhow::Result<()> {
@@ -137,6 +142,13 @@ pub fn estimator(args: &EstimatorArgs) -> anyhow::Result<()> {
         startup_grace: Duration::from_secs(5),
         exit_on_end: args.exit_on_end,
         latency_json: args.latency_json.clone(),
+        baseline: match &args.baseline {
+            Some(p) => Some((
+                springwatch_estimator::baseline::Baseline::load(p)?,
+                p.display().to_string(),
+            )),
+            None => None,
+        },
     };
     let s = springwatch_estimator::process::run(cfg, &shutdown)?;
     println!(

@@ -73,6 +73,7 @@ enum Watch {
     Estimator,
     Frames,
     NotCommissioned,
+    ModelUnverified,
     Flood,
 }
 
@@ -243,6 +244,13 @@ impl AlarmCore {
         alarms.push(Alarm::new(
             "notice:not-commissioned".into(),
             Watch::NotCommissioned,
+            kind::NOTICE,
+        ));
+        // Uncommissioned and the data do not show the screen file's model fits: spring
+        // verdicts rest on its stated uncertainty (commission the screen).
+        alarms.push(Alarm::new(
+            "notice:model-unverified".into(),
+            Watch::ModelUnverified,
             kind::NOTICE,
         ));
         alarms.push(Alarm::new("notice:alarm-flood".into(), Watch::Flood, kind::NOTICE));
@@ -428,6 +436,10 @@ impl AlarmCore {
                 }
                 Watch::NotCommissioned => {
                     let on = e.health & health::NOT_COMMISSIONED != 0;
+                    self.health_condition(i, on, priority::NONE, now, None);
+                }
+                Watch::ModelUnverified => {
+                    let on = e.health & health::MODEL_UNVERIFIED != 0;
                     self.health_condition(i, on, priority::NONE, now, None);
                 }
                 _ => {}

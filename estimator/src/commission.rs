@@ -62,7 +62,7 @@ impl Default for CommissionConfig {
             min_steady_s: 30.0,
             transient_low_frac: 0.4,
             transient_high_frac: 0.9,
-            max_steady_samples: 120_000,
+            max_steady_samples: 50_000,
             max_iterations: 20,
         }
     }
@@ -255,6 +255,8 @@ struct Sample {
     za: Vector6<f64>,
     /// Taken during a run-up or coast-down (never thinned).
     transient: bool,
+    /// Exciter phase at the sample (the block's centre), rad.
+    psi: f64,
 }
 
 /// A run-up or coast-down seen in the data.
@@ -433,6 +435,8 @@ impl Collector {
         let mut u = [0.0f64; LANES];
         let mut dec = Decimated::default();
         let steady = ph == phase::STEADY;
+        // A decimated sample is the average of the last `d` inputs: centred (d − 1)/2 back.
+        let back = (svf.factor() as f64 - 1.0) / 2.0;
         for i in 0..len {
             let s = &frame.accel_m_s2[i];
             for c in 0..CHANNELS {
@@ -469,6 +473,7 @@ impl Collector {
                 zv,
                 za,
                 transient: ramping,
+                psi: psi - w * back / fs,
             };
             if steady || !ramping {
                 // Steady data repeat themselves: keep every stride-th, thinning evenly when
@@ -721,12 +726,25 @@ struct Pass {
     /// Σ over samples of the squared kinematic residual per channel.
     kin_r2: [f64; CHANNELS],
     s_aa: SMatrix<f64, CHANNELS, CHANNELS>,
+    /// Steady samples: the kinematic residual's harmonic (Σ r·e^{−iψ}), Σ r², and their count;
+    /// what is left after the harmonic is the sensors' noise, whatever the calibration.
+    harm: [nalgebra::Complex<f64>; CHANNELS],
+    steady_r2: [f64; CHANNELS],
+    steady_n: usize,
 }
 
 const BATCH: usize = 32;
 
+/// Largest step of one Gauss–Newton iteration, in prior σ of the parameter.
+const MAX_STEP: f64 = 5.0;
+/// Converged: no parameter moved more than this fraction of its prior σ.
+const CONVERGED: f64 = 1e-4;
+
 /// A channel whose signal power is below this multiple of its noise power keeps its nominal gain.
 const MIN_SNR: f64 = 1000.0;
+
+/// A parameter whose prior σ is at most this is held exactly at its prior value.
+const HELD_SIGMA: f64 = 1e-6;
 
 impl Pass {
     fn new(np: usize) -> Pass {
@@ -742,6 +760,9 @@ impl Pass {
             samples: 0,
             kin_r2: [0.0; CHANNELS],
             s_aa: SMatrix::zeros(),
+            harm: [nalgebra::Complex::new(0.0, 0.0); CHANNELS],
+            steady_r2: [0.0; CHANNELS],
+            steady_n: 0,
         }
     }
 
@@ -758,7 +779,10 @@ impl Pass {
         }
         for c in 0..CHANNELS {
             self.kin_r2[c] += o.kin_r2[c];
+            self.harm[c] += o.harm[c];
+            self.steady_r2[c] += o.steady_r2[c];
         }
+        self.steady_n += o.steady_n;
         self.kin_batch2 += o.kin_batch2;
         self.samples += o.samples;
         self.s_aa += o.s_aa;
@@ -838,7 +862,6 @@ impl Setup<'_> {
         let alpha0 = self.model.rayleigh_alpha;
         let j0 = self.model.inertia_kg_m2;
         let fshape = self.model.force_shape;
-        let ls_e = std::env::var_os("SW_LS_E").is_some();
         for s in samples {
             let a = SMatrix::<f64, CHANNELS, 1>::from_column_slice(&s.a);
             let v = SMatrix::<f64, CHANNELS, 1>::from_column_slice(&s.v);
@@ -849,6 +872,14 @@ impl Setup<'_> {
             for c in 0..CHANNELS {
                 out.kin_r2[c] += kin[c] * kin[c];
                 out.kin_batch_sum[c] += kin[c];
+            }
+            if !s.transient {
+                let rot = nalgebra::Complex::from_polar(1.0, -s.psi);
+                for c in 0..CHANNELS {
+                    out.harm[c] += rot * kin[c];
+                    out.steady_r2[c] += kin[c] * kin[c];
+                }
+                out.steady_n += 1;
             }
             let qa = self.pinv * ua;
             let qv = self.pinv * (st.e * v);
@@ -868,11 +899,8 @@ impl Setup<'_> {
                         for row in 0..DOF {
                             jr[idx][row] =
                                 st.kp[(row, j)] * d[col] + st.cp[(row, j)] * v[col] + st.mp[(row, j)] * a[col];
-                            zr[idx][row] = if ls_e {
-                                jr[idx][row]
-                            } else {
-                                st.kp[(row, j)] * ds[col] + st.cp[(row, j)] * vs[col] + st.mp[(row, j)] * as_[col]
-                            };
+                            zr[idx][row] =
+                                st.kp[(row, j)] * ds[col] + st.cp[(row, j)] * vs[col] + st.mp[(row, j)] * as_[col];
                         }
                     }
                 }
@@ -963,12 +991,8 @@ fn priors(layout: &ParamLayout, u: &springwatch_model::UncertaintyParams, ix: &I
     let np = ix.n();
     let mut p0 = DVector::zeros(np);
     let mut sd = DVector::zeros(np);
-    let mut gain = u.sensor_gain_rel.max(1e-4);
-    let mut mis = u.sensor_misalignment_deg.to_radians().max(1e-4);
-    if std::env::var_os("SW_FREEZE_E").is_some() {
-        gain = 1e-9;
-        mis = 1e-9;
-    }
+    let gain = u.sensor_gain_rel.max(1e-4);
+    let mis = u.sensor_misalignment_deg.to_radians().max(1e-4);
     for s in 0..SUPPORTS {
         for r in 0..3 {
             for c in 0..3 {
@@ -1028,6 +1052,13 @@ fn fit(
     let mut residual_before = f64::NAN;
     let mut cov = DMatrix::<f64>::from_diagonal(&prior_sd.map(|s| s * s));
     let mut last_pass: Option<Pass> = None;
+    type Fixed = (
+        SMatrix<f64, CHANNELS, CHANNELS>,
+        DVector<f64>,
+        DMatrix<f64>,
+        DMatrix<f64>,
+    );
+    let mut fixed: Option<Fixed> = None;
     for it in 0..max_iterations {
         iterations = it as u32 + 1;
         let st = setup.state(&p);
@@ -1072,89 +1103,164 @@ fn fit(
         // would shrink the gain of every channel whose signal is not far above its noise
         // (errors in variables). Subtract it (one noise level for all: the median channel's
         // residual), and hold at nominal the gain of a channel with too little signal to say.
-        let noise_var = {
-            let mut per: Vec<f64> = (0..CHANNELS)
-                .filter(|&c| setup.q[(c, c)] > 0.1)
-                .map(|c| pass.kin_r2[c] / (n * setup.q[(c, c)]))
-                .collect();
-            per.sort_by(f64::total_cmp);
-            per.get(per.len() / 2).copied().unwrap_or(0.0)
-        };
-        let mut s_aa = pass.s_aa;
-        for c in 0..CHANNELS {
-            s_aa[(c, c)] = (s_aa[(c, c)] - n * noise_var).max(0.0);
-        }
-        let mut psd = prior_sd.clone();
-        let mut weak = [false; CHANNELS];
-        for c in 0..CHANNELS {
-            weak[c] = pass.s_aa[(c, c)] / n < MIN_SNR * noise_var;
-            if weak[c] {
-                psd[Index::e(c / 3, c % 3, c % 3)] = 1e-7;
+        // Fixed from the first pass on (they depend on the data only, and deciding them again
+        // every iteration would let a borderline channel flip between held and fitted).
+        let (s_aa, psd, hk0, free_basis) = fixed.get_or_insert_with(|| {
+            let noise_var = {
+                // Steady residual less its harmonic (where the calibration errors are).
+                let ns = pass.steady_n.max(1) as f64;
+                let mut per: Vec<f64> = (0..CHANNELS)
+                    .filter(|&c| setup.q[(c, c)] > 0.1)
+                    .map(|c| {
+                        let harmonic = 2.0 * pass.harm[c].norm_sqr() / ns;
+                        (pass.steady_r2[c] - harmonic).max(0.0) / (ns * setup.q[(c, c)])
+                    })
+                    .collect();
+                per.sort_by(f64::total_cmp);
+                per.get(per.len() / 2).copied().unwrap_or(0.0)
+            };
+            let mut s_aa = pass.s_aa;
+            for c in 0..CHANNELS {
+                s_aa[(c, c)] -= n * noise_var;
             }
-        }
-        let qes = setup.q * st.e * s_aa;
-        for s1 in 0..SUPPORTS {
-            for r1 in 0..3 {
-                for c1 in 0..3 {
-                    let i = Index::e(s1, r1, c1);
-                    gv[i] += w_kin * qes[(3 * s1 + r1, 3 * s1 + c1)];
-                    for s2 in 0..SUPPORTS {
-                        for r2 in 0..3 {
-                            for c2 in 0..3 {
-                                let j = Index::e(s2, r2, c2);
-                                nm[(i, j)] +=
-                                    w_kin * setup.q[(3 * s1 + r1, 3 * s2 + r2)] * s_aa[(3 * s1 + c1, 3 * s2 + c2)];
+            // Subtracting an estimated noise can leave a moment matrix that is not positive
+            // semi-definite (the kinematic information would have negative curvature): clamp.
+            let eig = s_aa.symmetric_eigen();
+            let lam = eig.eigenvalues.map(|x| x.max(0.0));
+            s_aa = eig.eigenvectors
+                * SMatrix::<f64, CHANNELS, CHANNELS>::from_diagonal(&lam)
+                * eig.eigenvectors.transpose();
+            let mut psd = prior_sd.clone();
+            let mut weak = [false; CHANNELS];
+            for c in 0..CHANNELS {
+                weak[c] = pass.s_aa[(c, c)] / n < MIN_SNR * noise_var;
+                if weak[c] {
+                    // Its gain, and its share in correcting the other axes of its support (a
+                    // regressor that is mostly noise): both stay nominal.
+                    for r in 0..3 {
+                        psd[Index::e(c / 3, r, c % 3)] = 1e-7;
+                    }
+                }
+            }
+            // The kinematic information per unit weight: column (s,r,c) of its Jacobian is
+            // Q[:, 3s+r]·a[3s+c].
+            let mut hk0 = DMatrix::<f64>::zeros(NE, NE);
+            for s1 in 0..SUPPORTS {
+                for r1 in 0..3 {
+                    for c1 in 0..3 {
+                        for s2 in 0..SUPPORTS {
+                            for r2 in 0..3 {
+                                for c2 in 0..3 {
+                                    hk0[(Index::e(s1, r1, c1), Index::e(s2, r2, c2))] =
+                                        setup.q[(3 * s1 + r1, 3 * s2 + r2)] * s_aa[(3 * s1 + c1, 3 * s2 + c2)];
+                                }
                             }
                         }
                     }
                 }
             }
-        }
-        for i in 0..np {
-            let w = 1.0 / (psd[i] * psd[i]);
-            nm[(i, i)] += w;
-            gv[i] += w * (p[i] - p0[i]);
-        }
-        // A common gain of all twelve channels cannot be told from the force factor (nor, with
-        // the weights learned from the residuals, from zero): the mean gain is held at nominal
-        // and the force factor carries it.
-        let diag: Vec<usize> = (0..CHANNELS)
-            .filter(|&c| !weak[c])
-            .map(|c| Index::e(c / 3, c % 3, c % 3))
-            .collect();
-        let w_common = 1e6 * nm.diagonal().iter().fold(0.0f64, |m, x| m.max(x.abs()));
-        let nd = diag.len().max(1) as f64;
-        let mean: f64 = diag.iter().map(|&i| p[i]).sum::<f64>() / nd;
-        for &i in &diag {
-            gv[i] += w_common * mean / nd;
-            for &j in &diag {
-                nm[(i, j)] += w_common / (nd * nd);
+            // A correction rigid-body consistency alone pins to less than a twentieth of its prior
+            // is fitted; one it leaves looser (an axis barely moving: z at βz = 90°) would only be
+            // pushed about by the equation of motion's noise, and is held at nominal.
+            if noise_var > 0.0 {
+                for i in 0..NE {
+                    let kin_sigma = (noise_var / hk0[(i, i)].max(1e-300)).sqrt();
+                    if kin_sigma > 0.05 * prior_sd[i] {
+                        psd[i] = psd[i].min(1e-7);
+                    }
+                }
+            }
+            // Held exactly (constraints, not penalty weights): corrections that rigid-body
+            // consistency cannot see (they map rigid motions onto rigid motions: a gain that
+            // grows along x, say) are left to the equation of motion and the prior, which
+            // together pin them (held at nominal they would leave errors that make a load change
+            // look like a spring change). A common gain of all twelve channels cannot be told from the force factor (nor,
+            // with the weights learned from the residuals, from zero): the mean gain stays
+            // nominal and the force factor carries it. And every entry held by its prior above.
+            let mut held: Vec<DVector<f64>> = Vec::new();
+            let mut mean = DVector::zeros(np);
+            for c in (0..CHANNELS).filter(|&c| !weak[c]) {
+                mean[Index::e(c / 3, c % 3, c % 3)] = 1.0;
+            }
+            held.push(mean);
+            for i in (0..np).filter(|&i| psd[i] <= HELD_SIGMA) {
+                held.push(DVector::from_fn(np, |j, _| if j == i { 1.0 } else { 0.0 }));
+            }
+            let mut span = DMatrix::<f64>::zeros(np, np);
+            for b in &held {
+                span += b * b.transpose() / b.norm_squared().max(1e-300);
+            }
+            let eig = span.symmetric_eigen();
+            let top = eig.eigenvalues.iter().fold(0.0f64, |m, x| m.max(x.abs())).max(1e-300);
+            let cols: Vec<DVector<f64>> = (0..np)
+                .filter(|&k| eig.eigenvalues[k].abs() < 1e-9 * top)
+                .map(|k| eig.eigenvectors.column(k).into_owned())
+                .collect();
+            let free = DMatrix::from_columns(&cols);
+            (s_aa, psd, hk0, free)
+        });
+        let (s_aa, psd, hk0, free) = (*s_aa, psd.clone(), &*hk0, &*free_basis);
+        let qes = setup.q * st.e * s_aa;
+        for s1 in 0..SUPPORTS {
+            for r1 in 0..3 {
+                for c1 in 0..3 {
+                    gv[Index::e(s1, r1, c1)] += w_kin * qes[(3 * s1 + r1, 3 * s1 + c1)];
+                }
             }
         }
-        let Some(lu) = Some(nm.clone().lu()) else { break };
-        let Some(step) = lu.solve(&(-&gv)) else { break };
+        for i in 0..NE {
+            for j in 0..NE {
+                nm[(i, j)] += w_kin * hk0[(i, j)];
+            }
+        }
+        for i in 0..np {
+            if psd[i] > HELD_SIGMA {
+                let w = 1.0 / (psd[i] * psd[i]);
+                nm[(i, i)] += w;
+                gv[i] += w * (p[i] - p0[i]);
+            }
+        }
+        // Solve on the constraint surface (a basis of the free directions, Jacobi-scaled): the
+        // held directions enter exactly, not as huge penalty weights that would drown the
+        // prior-level information of a weakly seen parameter in round-off.
+        let z = free;
+        let mut a = z.transpose() * &nm * z;
+        let rhs = -(z.transpose() * &gv);
+        let scale = DVector::from_fn(a.nrows(), |i, _| 1.0 / a[(i, i)].abs().max(1e-300).sqrt());
+        for i in 0..a.nrows() {
+            for j in 0..a.ncols() {
+                a[(i, j)] *= scale[i] * scale[j];
+            }
+        }
+        let Some(y) = a.clone().lu().solve(&rhs.component_mul(&scale)) else {
+            break;
+        };
+        let mut step = z * y.component_mul(&scale);
         if step.iter().any(|x| !x.is_finite()) {
             break;
         }
+        // Far from the solution the products of sensor corrections with stiffness, damping and
+        // inertia make a full step overshoot: no sensor correction moves more than MAX_STEP of
+        // its prior σ at once (the rest enter linearly once the sensors are set).
+        let worst = (0..NE).map(|i| (step[i] / prior_sd[i]).abs()).fold(0.0, f64::max);
+        if worst > MAX_STEP {
+            step *= MAX_STEP / worst;
+        }
         p += &step;
-        let sym = (&nm + nm.transpose()) * 0.5;
+        let sym = (&a + a.transpose()) * 0.5;
         if let Some(inv) = sym.try_inverse() {
-            cov = inv;
+            let zs = z * DMatrix::from_diagonal(&scale);
+            cov = &zs * inv * zs.transpose();
         }
         let rel = (0..np).map(|i| (step[i] / prior_sd[i]).abs()).fold(0.0, f64::max);
-        if std::env::var_os("SW_COMMISSION_DEBUG").is_some() {
-            let dyn_rms: Vec<String> = (0..DOF).map(|r| format!("{:.3e}", (pass.r2[r] / n).sqrt())).collect();
-            eprintln!(
-                "it {it}: kin rel {:.3e} dyn rms [{}] max step/prior {rel:.3e} at {}",
-                (kin_total / acc_total).sqrt(),
-                dyn_rms.join(" "),
-                (0..np)
-                    .max_by(|&a, &b| (step[a] / prior_sd[a]).abs().total_cmp(&(step[b] / prior_sd[b]).abs()))
-                    .unwrap_or(0)
-            );
-        }
+        tracing::debug!(
+            iteration = it,
+            kinematic_residual_rel = (kin_total / acc_total).sqrt(),
+            max_step_over_prior_sigma = rel,
+            "commissioning fit"
+        );
         last_pass = Some(pass);
-        if rel < 1e-5 {
+        if rel < CONVERGED {
             converged = true;
             break;
         }
@@ -1459,6 +1565,7 @@ mod tests {
             zv: Vector6::repeat(0.01),
             za: Vector6::repeat(1.0),
             transient: false,
+            psi: 0.3,
         };
         let resid = |p: &DVector<f64>| -> Vector6<f64> {
             let st = setup.state(p);

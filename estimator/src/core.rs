@@ -683,10 +683,14 @@ impl EstimatorCore {
         let changed = self.last_change.map(|c| c.changed).unwrap_or([false; PMAX]);
         let param = |i: usize, cov: &Mat, th: &Vecp| -> ParamEstimate {
             let nominal = self.layout.nominal(i);
-            let model = if self.check.consistent() {
+            // Uncommissioned and the data not shown to fit the model: the stated uncertainty,
+            // and never less than the estimate's whole departure from nominal (with a model that
+            // does not fit, all of it may be model error; MODEL.md: one sensor 1 % off is
+            // hundreds of points).
+            let model = if self.reference.is_some() || self.check.consistent() {
                 0.0
             } else {
-                self.model_sigma[i]
+                self.model_sigma[i].max((th[i] - 1.0).abs())
             };
             let rel_sigma = (cov[(i, i)].max(0.0) + floor * floor + model * model).sqrt();
             let mut flags = 0;

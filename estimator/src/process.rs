@@ -41,6 +41,8 @@ pub struct EstimatorProcessConfig {
     pub exit_on_end: bool,
     /// Write the latency histograms (frame hop, processing per frame) here at exit.
     pub latency_json: Option<std::path::PathBuf>,
+    /// Commissioned: the baseline and where it came from (for messages).
+    pub baseline: Option<(crate::baseline::Baseline, String)>,
 }
 
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -85,7 +87,10 @@ pub fn run(cfg: EstimatorProcessConfig, shutdown: &AtomicBool) -> Result<Estimat
     let status_svc = ipc::pubsub::<StreamStatus>(&node, &names.status()?)?;
     let status_pub = ipc::publisher(&status_svc, Delivery::RealTime)?;
 
-    let mut core = EstimatorCore::new(&cfg.screen, cfg.estimator)?;
+    let mut core = match &cfg.baseline {
+        Some((b, origin)) => EstimatorCore::with_baseline(&cfg.screen, cfg.estimator, b, origin)?,
+        None => EstimatorCore::new(&cfg.screen, cfg.estimator)?,
+    };
     let mut out = Box::new(StiffnessEstimate::zeroed());
     let mut hop = springwatch_wire::latency::LatencyHistogram::new();
     let mut processing = springwatch_wire::latency::LatencyHistogram::new();

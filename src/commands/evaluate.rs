@@ -174,7 +174,10 @@ pub fn run(args: &EvaluateArgs) -> anyhow::Result<()> {
         }
     }
     for n in &r.notices {
-        println!("  notice {} from {:.1} s", n.source, n.raised_at_s);
+        match n.cleared_at_s {
+            Some(c) => println!("  notice {} from {:.1} s to {:.1} s", n.source, n.raised_at_s, c),
+            None => println!("  notice {} from {:.1} s, still active", n.source, n.raised_at_s),
+        }
     }
     println!(
         "  flagged channels: {}",

@@ -52,6 +52,9 @@ pub struct RunArgs {
     /// Write the children's process ids here as JSON (updated on every restart).
     #[arg(long)]
     pub pid_file: Option<PathBuf>,
+    /// The estimator runs commissioned with this baseline (`springwatch commission`).
+    #[arg(long)]
+    pub baseline: Option<PathBuf>,
 }
 
 impl RunArgs {
@@ -68,6 +71,7 @@ impl RunArgs {
             journal: None,
             log_dir: None,
             pid_file: None,
+            baseline: None,
         }
     }
 }
@@ -245,6 +249,9 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
     if let Some(c) = &args.config {
         estimator_args.extend(["--config".into(), c.display().to_string()]);
         alarm_args.extend(["--config".into(), c.display().to_string()]);
+    }
+    if let Some(b) = &args.baseline {
+        estimator_args.extend(["--baseline".into(), b.display().to_string()]);
     }
     let mk = |role, args| Supervised {
         role,
