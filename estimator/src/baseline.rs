@@ -260,12 +260,40 @@ impl Baseline {
             30.0,
             "degrees",
         );
+        // The σ are reported, and the sensors' set the fault monitor's tolerance: each a
+        // finite non-negative number (a NaN would silently disable a comparison).
+        let sigma = |c: &mut Checker, key: String, v: f64, unit: &str| c.within(key, v, 0.0, 1e12, unit);
+        sigma(
+            &mut c,
+            "exciter.force_factor_sigma".into(),
+            self.exciter.force_factor_sigma,
+            "factor",
+        );
+        sigma(
+            &mut c,
+            "exciter.tach_phase_offset_sigma_deg".into(),
+            self.exciter.tach_phase_offset_sigma_deg,
+            "degrees",
+        );
         c.within("damping.alpha_per_s", self.damping.alpha_per_s, 0.0, 100.0, "1/s");
+        sigma(
+            &mut c,
+            "damping.alpha_sigma_per_s".into(),
+            self.damping.alpha_sigma_per_s,
+            "1/s",
+        );
         for (i, g) in self.damping.group.iter().enumerate() {
             c.within(format!("damping.group[{i}].beta_s"), g.beta_s, 0.0, 1.0, "s");
+            sigma(&mut c, format!("damping.group[{i}].beta_sigma_s"), g.beta_sigma_s, "s");
         }
         for (i, j) in self.inertia.inertia_kg_m2.iter().enumerate() {
             c.positive(format!("inertia.inertia_kg_m2[{i}]"), *j, "kg·m²");
+            sigma(
+                &mut c,
+                format!("inertia.sigma_kg_m2[{i}]"),
+                self.inertia.sigma_kg_m2[i],
+                "kg·m²",
+            );
         }
         if self.sensor.len() != SUPPORTS {
             c.fail("sensor", "four entries, one per support", self.sensor.len());
@@ -287,6 +315,22 @@ impl Baseline {
                     );
                 }
             }
+            for a in 0..3 {
+                c.within(format!("sensor[{i}].gain[{a}]"), s.gain[a], 0.5, 2.0, "factor");
+                sigma(
+                    &mut c,
+                    format!("sensor[{i}].gain_sigma[{a}]"),
+                    s.gain_sigma[a],
+                    "factor",
+                );
+                c.within(
+                    format!("sensor[{i}].misalignment_deg[{a}]"),
+                    s.misalignment_deg[a],
+                    0.0,
+                    30.0,
+                    "degrees",
+                );
+            }
             if m.determinant().abs() < 1e-3 {
                 c.fail(
                     format!("sensor[{i}].correction"),
@@ -296,6 +340,12 @@ impl Baseline {
             }
         }
         c.positive("reference.mass_kg", self.reference.mass_kg, "kg");
+        sigma(
+            &mut c,
+            "reference.mass_sigma_kg".into(),
+            self.reference.mass_sigma_kg,
+            "kg",
+        );
         for (i, g) in self.reference.group.iter().enumerate() {
             c.within(
                 format!("reference.group[{i}].stiffness_n_per_m"),

@@ -1,0 +1,276 @@
+//! Issue "Real plants" acceptance, on short runs: a plant the screen file describes only to
+//! within its stated uncertainty (force ±3 %, damping ±30 %, inertia ±2 %, every accelerometer's
+//! gain 2 % (1σ) off and its axes turned by 1°, tach phase ±0.5°: the limits, signs varied by
+//! seed), commissioned from its first healthy seconds (a run-up and a minute of steady
+//! operation), then judged against that baseline; and the same plant uncommissioned.
+
+use springwatch::evaluate::{AlarmEpisode, Commissioned, EvalOptions, Evaluation, evaluate};
+use springwatch::sources::SimSource;
+use springwatch_estimator::baseline::Baseline;
+use springwatch_estimator::commission::{CommissionConfig, CommissionError, commission};
+use springwatch_model::ScreenParams;
+use springwatch_producer::Scenario;
+use springwatch_wire::estimate::phase;
+
+/// Healthy seconds commissioning uses: the 8 s run-up and 60 s of steady operation.
+const COMMISSION_S: f64 = 68.0;
+
+/// Model errors at the acceptance limits; each sign from one bit of `variant`.
+fn plant(variant: u64) -> String {
+    let s = |bit: u32| if variant >> bit & 1 == 1 { 1.0 } else { -1.0 };
+    format!(
+        "[plant]\nforce_factor = {}\ndamping_factor = {}\ninertia_factor = [{}, {}, {}]\ntach_phase_deg = {}\nsensor_gain_sigma = 0.02\nsensor_misalignment_deg = 1.0\n",
+        1.0 + 0.03 * s(0),
+        1.0 + 0.3 * s(1),
+        1.0 + 0.02 * s(2),
+        1.0 + 0.02 * s(3),
+        1.0 + 0.02 * s(4),
+        0.5 * s(5),
+    )
+}
+
+fn scenario(seed: u64, steady_s: f64, extra: &str) -> Scenario {
+    let text = format!(
+        "name = \"plant-{seed}\"\nseed = {seed}\n[[phase]]\nkind = \"run-up\"\nduration_s = 8.0\n[[phase]]\nkind = \"steady\"\nduration_s = {steady_s}\n{extra}\n{}",
+        plant(seed)
+    );
+    Scenario::from_toml_str(&text, "commission acceptance").expect("scenario")
+}
+
+fn commission_first(screen: &ScreenParams, sc: &Scenario, first_s: f64) -> Result<Baseline, CommissionError> {
+    let mut source = SimSource {
+        screen,
+        scenario: sc,
+        until_s: first_s,
+    };
+    commission(screen, Default::default(), CommissionConfig::default(), &mut source).map(|(b, _)| b)
+}
+
+/// Commissioned on the first COMMISSION_S, then the whole scenario against that baseline.
+fn commissioned(sc: &Scenario) -> Evaluation {
+    let screen = ScreenParams::slk3661w();
+    let b = commission_first(&screen, sc, COMMISSION_S).unwrap_or_else(|e| panic!("{}: {e}", sc.name));
+    let opt = EvalOptions {
+        baseline: Some((
+            b,
+            Commissioned {
+                source: "test".into(),
+                reference_s: COMMISSION_S,
+            },
+        )),
+        ..EvalOptions::default()
+    };
+    evaluate(&screen, sc, &opt).expect("evaluate")
+}
+
+fn spring_alarms(ev: &Evaluation) -> Vec<&AlarmEpisode> {
+    ev.report.alarms.iter().filter(|a| a.source.starts_with('k')).collect()
+}
+
+const VERTICAL: [(usize, &str); 4] = [(1, "k1y"), (4, "k2y"), (7, "k3y"), (10, "k4y")];
+
+#[test]
+fn commissioned_healthy_with_load_steps_no_alarm_and_no_change_beyond_3_points() {
+    for seed in [9101u64, 9142, 9163] {
+        // ±5 % of the box mass on and off every 30 s after commissioning.
+        let loads: String = (0..10)
+            .map(|i| {
+                let d = if i % 2 == 0 { 945.0 } else { -945.0 };
+                format!("[[load_change]]\nat_s = {}\ndelta_kg = {d}\n", 80.0 + 30.0 * i as f64)
+            })
+            .collect();
+        let sc = scenario(seed, 372.0, &loads);
+        let ev = commissioned(&sc);
+        assert!(ev.report.commissioned.is_some());
+        assert_eq!(ev.report.alarms, vec![], "seed {seed}: {:?}", ev.report.alarms);
+        let mut worst = f64::NEG_INFINITY;
+        for e in ev.published.iter().filter(|e| e.phase == phase::STEADY) {
+            for (j, name) in VERTICAL {
+                let p = &e.springs[j];
+                assert!(p.has_baseline(), "{name}: no change against the baseline published");
+                if p.identifiable() {
+                    worst = worst.max(p.change_vs_baseline.abs() - 2.0 * p.change_sigma);
+                }
+            }
+        }
+        assert!(
+            worst.is_finite() && worst <= 0.03,
+            "seed {seed}: |change| − 2σ up to {worst}"
+        );
+        let load = &ev.report.load_mass_kg;
+        assert!((load.estimate - load.truth).abs() < 100.0, "seed {seed}: load {load:?}");
+    }
+}
+
+#[test]
+fn commissioned_a_10_percent_break_is_sized_within_30_s_and_the_others_stay_within_2_points() {
+    for (n, (j, name)) in VERTICAL.iter().enumerate() {
+        let seed = 9200 + n as u64;
+        let sc = scenario(
+            seed,
+            160.0,
+            &format!("[[spring_change]]\nspring = \"{name}\"\nat_s = 100.0\nfactor = 0.9\n"),
+        );
+        let ev = commissioned(&sc);
+        let d = &ev.report.detections[0];
+        let at = d
+            .detected_at_s
+            .unwrap_or_else(|| panic!("{name}: never sized 10 ± 2: {:?}", ev.report));
+        assert!(at - 100.0 <= 30.0, "{name}: sized only at {at} s");
+        let names: Vec<&str> = spring_alarms(&ev).iter().map(|a| a.source.as_str()).collect();
+        assert_eq!(names, vec![*name], "seed {seed}");
+        for e in ev
+            .published
+            .iter()
+            .filter(|e| e.phase == phase::STEADY && e.t_s >= 130.0)
+        {
+            let p = &e.springs[*j];
+            assert!(
+                (p.change_vs_baseline + 0.10).abs() <= 0.02,
+                "{name} at {} s: change {}",
+                e.t_s,
+                p.change_vs_baseline
+            );
+            for (k, other) in VERTICAL.iter().filter(|(k, _)| k != j) {
+                let p = &e.springs[*k];
+                assert!(
+                    p.change_vs_baseline.abs() <= 0.02,
+                    "{name} broke; {other} at {} s: change {}",
+                    e.t_s,
+                    p.change_vs_baseline
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn commissioned_each_of_the_papers_six_failure_types_at_20_percent_alarms_exactly_those_springs() {
+    let cases: [&[&str]; 6] = [
+        &["k1y"],
+        &["k2y"],
+        &["k1y", "k2y"],
+        &["k1y", "k3y"],
+        &["k1y", "k4y"],
+        &["k2y", "k4y"],
+    ];
+    for (n, springs) in cases.iter().enumerate() {
+        let seed = 9300 + n as u64;
+        let extra: String = springs
+            .iter()
+            .map(|s| format!("[[spring_change]]\nspring = \"{s}\"\nat_s = 90.0\nfactor = 0.8\n"))
+            .collect();
+        let ev = commissioned(&scenario(seed, 122.0, &extra));
+        let mut names: Vec<&str> = spring_alarms(&ev).iter().map(|a| a.source.as_str()).collect();
+        names.sort();
+        assert_eq!(names, springs.to_vec(), "case {n}: {:?}", ev.report.alarms);
+        for a in spring_alarms(&ev) {
+            assert!(a.raised_at_s > 90.0 && a.cleared_at_s.is_none(), "case {n}: {a:?}");
+        }
+    }
+}
+
+#[test]
+fn uncommissioned_healthy_no_spring_alarm_and_a_not_commissioned_notice() {
+    for seed in [9401u64, 9446] {
+        let loads =
+            "[[load_change]]\nat_s = 100.0\ndelta_kg = 945.0\n[[load_change]]\nat_s = 200.0\ndelta_kg = -945.0\n";
+        let sc = scenario(seed, 292.0, loads);
+        let ev = evaluate(&ScreenParams::slk3661w(), &sc, &EvalOptions::default()).expect("evaluate");
+        assert!(ev.report.commissioned.is_none());
+        assert_eq!(spring_alarms(&ev), Vec::<&AlarmEpisode>::new(), "seed {seed}");
+        let notices: Vec<&str> = ev.report.notices.iter().map(|n| n.source.as_str()).collect();
+        assert!(notices.contains(&"notice:not-commissioned"), "seed {seed}: {notices:?}");
+        // A plant off its screen file by this much fails the model check: said so too.
+        assert!(notices.contains(&"notice:model-unverified"), "seed {seed}: {notices:?}");
+    }
+}
+
+#[test]
+fn uncommissioned_on_an_exact_model_the_check_verifies_it_and_a_break_is_alarmed() {
+    let text = "seed = 9450\n[[phase]]\nkind = \"run-up\"\nduration_s = 8.0\n[[phase]]\nkind = \"steady\"\nduration_s = 80\n[[spring_change]]\nspring = \"k3y\"\nat_s = 60.0\nfactor = 0.8\n";
+    let sc = Scenario::from_toml_str(text, "exact").expect("scenario");
+    let ev = evaluate(&ScreenParams::slk3661w(), &sc, &EvalOptions::default()).expect("evaluate");
+    let names: Vec<&str> = spring_alarms(&ev).iter().map(|a| a.source.as_str()).collect();
+    assert_eq!(names, vec!["k3y"]);
+    let unverified = ev
+        .report
+        .notices
+        .iter()
+        .find(|n| n.source == "notice:model-unverified")
+        .expect("raised until the first verdict");
+    assert!(unverified.cleared_at_s.is_some_and(|t| t < 60.0), "{unverified:?}");
+}
+
+#[test]
+fn commissioning_refuses_data_without_a_transient_and_names_a_dead_channel() {
+    let screen = ScreenParams::slk3661w();
+    let steady = Scenario::from_toml_str(
+        &format!(
+            "seed = 9501\n[[phase]]\nkind = \"steady\"\nduration_s = 90\n{}",
+            plant(1)
+        ),
+        "no transient",
+    )
+    .expect("scenario");
+    let e = commission_first(&screen, &steady, 90.0).expect_err("no run-up: must refuse");
+    assert!(e.to_string().contains("no run-up or coast-down"), "{e}");
+
+    for ch in ["3y", "1x"] {
+        let dead = scenario(
+            9502,
+            60.0,
+            &format!("[[sensors.fault]]\nchannel = \"{ch}\"\nat_s = 0.0\nkind = \"stuck\"\n"),
+        );
+        let e = commission_first(&screen, &dead, COMMISSION_S).expect_err("dead channel: must refuse");
+        assert!(e.to_string().contains(&format!("channel {ch}")), "{e}");
+    }
+
+    let short = scenario(9503, 20.0, "");
+    let e = commission_first(&screen, &short, 28.0).expect_err("too short: must refuse");
+    assert!(
+        e.to_string().contains("too short") || e.to_string().contains("s of"),
+        "{e}"
+    );
+}
+
+#[test]
+fn a_baseline_round_trips_through_its_file_and_bad_files_are_refused_by_key() {
+    let screen = ScreenParams::slk3661w();
+    let sc = scenario(9601, 60.0, "");
+    let b = commission_first(&screen, &sc, COMMISSION_S).expect("commission");
+    let text = b.to_toml();
+    let back = Baseline::from_toml_str(&text, "round trip").expect("its own file loads");
+    assert_eq!(back.to_toml(), text);
+
+    // Each edit breaks one key; the error names it.
+    let edits: [(&str, &str, &str); 4] = [
+        ("format = 1", "format = 7", "format"),
+        ("force_factor = ", "force_factor = -", "force_factor"),
+        (
+            "force_factor_sigma = ",
+            "force_factor_sigma = nan #",
+            "force_factor_sigma",
+        ),
+        ("[exciter]", "[exciter]\nnot_a_key = 1", "not_a_key"),
+    ];
+    for (from, to, key) in edits {
+        assert!(text.contains(from), "baseline file lacks {from:?}:\n{text}");
+        let bad = text.replacen(from, to, 1);
+        let e = Baseline::from_toml_str(&bad, "edited").expect_err(key);
+        assert!(e.to_string().contains(key), "{key}: {e}");
+    }
+    // Torn file.
+    let torn = &text[..text.len() / 2];
+    assert!(Baseline::from_toml_str(torn, "torn").is_err());
+    // Another screen's baseline.
+    let other = Baseline::from_toml_str(
+        &text.replacen("screen = \"slk3661w\"", "screen = \"other\"", 1),
+        "other",
+    )
+    .expect("valid in itself");
+    let e = springwatch_estimator::EstimatorCore::with_baseline(&screen, Default::default(), &other, "other")
+        .err()
+        .expect("another screen's baseline must be refused");
+    assert!(e.to_string().contains("made for screen `other`"), "{e}");
+}
