@@ -184,3 +184,50 @@ fn commission_refuses_what_cannot_be_learned_from_and_bad_files_name_the_problem
     assert!(err.contains("bad.toml"), "{err}");
     run.finish();
 }
+
+#[test]
+fn commission_live_records_the_running_stream_and_keeps_the_recording() {
+    let mut run = Run::new("commission_live");
+    let sc = run.path("healthy.toml");
+    std::fs::write(&sc, scenario_text(7703, true, 62.0, "")).expect("scenario");
+    let p = run.spawn(
+        "producer",
+        "springwatch-producer",
+        &[
+            "--scenario",
+            path_str(&sc),
+            "--max-speed",
+            "--wait-for-subscriber-s",
+            "30",
+        ],
+    );
+    let baseline = run.path("live.toml");
+    let out = Command::new(bin("springwatch"))
+        .args([
+            "commission",
+            "--live",
+            "--prefix",
+            &run.prefix,
+            "--seconds",
+            "68",
+            "--out",
+            path_str(&baseline),
+        ])
+        .output()
+        .expect("springwatch runs");
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    assert!(
+        run.wait(p, Duration::from_secs(60)).success(),
+        "{}",
+        run.stderr("producer")
+    );
+    let b = Baseline::load(&baseline).expect("baseline");
+    assert!(b.data.transients >= 1 && b.data.duration_s >= 67.0, "{:?}", b.data);
+    let kept = springwatch::sources::live_recording_path(&baseline);
+    assert!(
+        kept.exists(),
+        "the recording commissioning used is kept: {}",
+        kept.display()
+    );
+    run.finish();
+}
