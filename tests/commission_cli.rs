@@ -182,6 +182,10 @@ fn commission_refuses_what_cannot_be_learned_from_and_bad_files_name_the_problem
     assert!(!out.status.success());
     let err = text(&out.stderr);
     assert!(err.contains("bad.toml"), "{err}");
+    // `springwatch run` refuses it up front, instead of an estimator restarting with backoff.
+    let out = springwatch(&["run", "--baseline", path_str(&bad), "--prefix", &run.prefix]);
+    assert!(!out.status.success());
+    assert!(text(&out.stderr).contains("bad.toml"), "{}", text(&out.stderr));
     run.finish();
 }
 

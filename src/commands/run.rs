@@ -251,6 +251,17 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         alarm_args.extend(["--config".into(), c.display().to_string()]);
     }
     if let Some(b) = &args.baseline {
+        // Checked here, once, with the reason: a baseline the estimator refuses would only
+        // show as an estimator restarting with backoff.
+        let baseline = springwatch_estimator::baseline::Baseline::load(b)?;
+        if baseline.screen != screen.name {
+            anyhow::bail!(
+                "{}: made for screen `{}`, not `{}`",
+                b.display(),
+                baseline.screen,
+                screen.name
+            );
+        }
         estimator_args.extend(["--baseline".into(), b.display().to_string()]);
     }
     let mk = |role, args| Supervised {
