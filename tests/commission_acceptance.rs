@@ -226,6 +226,16 @@ fn commissioning_refuses_data_without_a_transient_and_names_a_dead_channel() {
         assert!(e.to_string().contains(&format!("channel {ch}")), "{e}");
     }
 
+    // A channel whose gain steps by 30 % during the recording: no calibration fits, and the
+    // refusal names the channels to check (4y among the y channels that share its parity).
+    let step = scenario(
+        9504,
+        80.0,
+        "[[sensors.fault]]\nchannel = \"4y\"\nat_s = 20.0\nkind = \"gain\"\nvalue = 1.3\n",
+    );
+    let e = commission_first(&screen, &step, 88.0).expect_err("a gain step: must refuse");
+    assert!(e.to_string().contains("4y"), "{e}");
+
     let short = scenario(9503, 20.0, "");
     let e = commission_first(&screen, &short, 28.0).expect_err("too short: must refuse");
     assert!(

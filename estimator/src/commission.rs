@@ -116,7 +116,12 @@ pub fn commission(
 ) -> Result<(crate::baseline::Baseline, Commissioning), CommissionError> {
     let mut col = Collector::new(screen, cfg, ccfg);
     source.replay(&mut |f| col.push(f))?;
-    let com = col.finish()?;
+    let com = match col.finish() {
+        Err(CommissionError::Refused(why)) if why.starts_with(NO_CALIBRATION) => {
+            return refuse(format!("{why}{}", suspects(screen, cfg, source)?));
+        }
+        other => other?,
+    };
     let mut core = crate::core::EstimatorCore::with_calibration(screen, cfg, com.calibration.clone())?;
     let mut out = springwatch_wire::estimate::StiffnessEstimate::zeroed();
     let mut last: Option<springwatch_wire::estimate::StiffnessEstimate> = None;
@@ -135,6 +140,44 @@ pub fn commission(
     let model = ScreenModel::new(screen);
     let layout = ParamLayout::new(&model);
     Ok((com.baseline(&model, &layout, screen, &est, &source.describe()), com))
+}
+
+/// How a refusal for want of any consistent sensor calibration begins.
+const NO_CALIBRATION: &str = "no sensor calibration fits the data";
+
+/// When no calibration fits, the channels the online estimator's fault monitor flags on the
+/// same data (uncommissioned: it tolerates the stated calibration uncertainty, and tells the
+/// channels of one parity direction apart by the equation of motion, which the kinematics
+/// alone cannot): ", the estimator flags …", or "".
+fn suspects(
+    screen: &ScreenParams,
+    cfg: EstimatorConfig,
+    source: &mut dyn FrameSource,
+) -> Result<String, CommissionError> {
+    let mut core = crate::core::EstimatorCore::new(screen, cfg)?;
+    let mut out = springwatch_wire::estimate::StiffnessEstimate::zeroed();
+    let mut first: [Option<f64>; CHANNELS] = [None; CHANNELS];
+    source.replay(&mut |f| {
+        if core.step(f, &mut out) {
+            for (c, st) in out.channels.iter().enumerate() {
+                if st.fault != springwatch_wire::estimate::channel_fault::NONE && first[c].is_none() {
+                    first[c] = Some(st.since_s);
+                }
+            }
+        }
+        Ok(())
+    })?;
+    let flagged: Vec<String> = (0..CHANNELS)
+        .filter_map(|c| first[c].map(|t| format!("{} (from {t:.1} s)", channel_name(c))))
+        .collect();
+    Ok(if flagged.is_empty() {
+        String::new()
+    } else {
+        format!(
+            "; the online estimator flags channel {} as faulty on these data",
+            flagged.join(", ")
+        )
+    })
 }
 
 impl Commissioning {
@@ -678,6 +721,8 @@ pub struct Fit {
     /// Per channel: residual variance after the fit over the median channel's (a dead or
     /// inconsistent channel stands out).
     pub channel_residual_ratio: [f64; CHANNELS],
+    /// The same with the nominal sensors (before the fit).
+    pub channel_residual_ratio_nominal: [f64; CHANNELS],
 }
 
 struct Index {
@@ -1021,6 +1066,16 @@ fn priors(layout: &ParamLayout, u: &springwatch_model::UncertaintyParams, ix: &I
     (p0, sd)
 }
 
+/// Each channel's kinematic residual variance over its share of the projector (Q's diagonal),
+/// against the median channel's.
+fn residual_ratio(kin_r2: &[f64; CHANNELS], q: &SMatrix<f64, CHANNELS, CHANNELS>) -> [f64; CHANNELS] {
+    let per: [f64; CHANNELS] = std::array::from_fn(|c| kin_r2[c] / q[(c, c)].max(1e-9));
+    let mut sorted = per;
+    sorted.sort_by(f64::total_cmp);
+    let med = sorted[CHANNELS / 2].max(1e-300);
+    per.map(|x| x / med)
+}
+
 /// The joint Gauss–Newton IV fit.
 fn fit(
     model: &ScreenModel,
@@ -1050,6 +1105,7 @@ fn fit(
     let mut iterations = 0;
     let mut converged = false;
     let mut residual_before = f64::NAN;
+    let mut ratio_nominal = [1.0; CHANNELS];
     let mut cov = DMatrix::<f64>::from_diagonal(&prior_sd.map(|s| s * s));
     let mut last_pass: Option<Pass> = None;
     type Fixed = (
@@ -1068,6 +1124,7 @@ fn fit(
         let acc_total = pass.s_aa.trace().max(1e-300);
         if it == 0 {
             residual_before = (kin_total / acc_total).sqrt();
+            ratio_nominal = residual_ratio(&pass.kin_r2, &setup.q);
         }
         // Weights: 1/σ² per dynamic row and for the kinematic residual, inflated by how
         // correlated the residuals are (batch means).
@@ -1270,20 +1327,7 @@ fn fit(
     let fin = setup.pass_parallel(&st, samples);
     let kin_total: f64 = fin.kin_r2.iter().sum();
     let acc_total = fin.s_aa.trace().max(1e-300);
-    let mut ratio = [0.0; CHANNELS];
-    {
-        // Residual variance per channel over its share of the projector (Q's diagonal), against
-        // the median channel.
-        let per: Vec<f64> = (0..CHANNELS)
-            .map(|c| fin.kin_r2[c] / setup.q[(c, c)].max(1e-9))
-            .collect();
-        let mut sorted = per.clone();
-        sorted.sort_by(f64::total_cmp);
-        let med = sorted[CHANNELS / 2].max(1e-300);
-        for c in 0..CHANNELS {
-            ratio[c] = per[c] / med;
-        }
-    }
+    let ratio = residual_ratio(&fin.kin_r2, &setup.q);
     let _ = last_pass;
     let sigma = DVector::from_fn(np, |i, _| cov[(i, i)].max(0.0).sqrt());
     Fit {
@@ -1296,6 +1340,7 @@ fn fit(
         residual_rel_before: residual_before,
         residual_rel_after: (kin_total / acc_total).sqrt(),
         channel_residual_ratio: ratio,
+        channel_residual_ratio_nominal: ratio_nominal,
     }
 }
 
@@ -1459,12 +1504,36 @@ impl Fit {
                 ));
             }
         }
+        let out_of_bounds = (0..CHANNELS)
+            .filter(|&c| {
+                let (g, _) = self.gain(c);
+                !(g.is_finite() && (g - 1.0).abs() <= (5.0 * u.sensor_gain_rel).max(0.1))
+            })
+            .count();
+        if out_of_bounds > 1 {
+            // No calibration fits: most likely one channel changed during the recording (a
+            // constant error would have been calibrated). The channels that depart most from
+            // the others with the nominal calibration are the ones to check (on the paper's
+            // screen the four y channels share one parity direction: the kinematics alone
+            // cannot say which of them).
+            let ratio = &self.channel_residual_ratio_nominal;
+            let top = ratio.iter().fold(0.0f64, |m, &x| m.max(x));
+            let suspects: Vec<String> = (0..CHANNELS)
+                .filter(|&c| ratio[c] >= 0.8 * top)
+                .map(channel_name)
+                .collect();
+            return refuse(format!(
+                "{NO_CALIBRATION} ({out_of_bounds} channels' gains came out beyond their bounds); with the nominal calibration channel {} depart(s) most from the rigid-body motion of the others (residual {:.1}× the median channel's): check them, and whether one changed during the recording",
+                suspects.join(", "),
+                top.sqrt()
+            ));
+        }
         if !problems.is_empty() {
             return refuse(problems.join("; "));
         }
         if !self.converged {
             return refuse(format!(
-                "the joint fit did not converge in {} iterations (the data do not fit a rigid body on springs with these sensors)",
+                "{NO_CALIBRATION}: the joint fit did not converge in {} iterations (the data do not fit a rigid body on springs with these sensors)",
                 self.iterations
             ));
         }
