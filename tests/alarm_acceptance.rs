@@ -38,6 +38,9 @@ fn no_alarm_when_healthy_also_with_load_changes() {
     assert_eq!(alarms(&scenario(801, 120.0, "")), vec![]);
     let loads = "[[load_change]]\nat_s = 30.0\ndelta_kg = 945.0\n[[load_change]]\nat_s = 60.0\ndelta_kg = 600.0\n[[load_change]]\nat_s = 90.0\ndelta_kg = -1200.0\n";
     assert_eq!(alarms(&scenario(802, 120.0, loads)), vec![]);
+    // Less material than the screen file's mass includes: a negative load.
+    let lighter = "[[load_change]]\nat_s = 30.0\ndelta_kg = -945.0\n[[load_change]]\nat_s = 70.0\ndelta_kg = 945.0\n";
+    assert_eq!(alarms(&scenario(803, 120.0, lighter)), vec![]);
 }
 
 #[test]

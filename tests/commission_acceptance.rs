@@ -75,7 +75,9 @@ fn commissioned_healthy_with_load_steps_no_alarm_and_no_change_beyond_3_points()
         // ±5 % of the box mass on and off every 30 s after commissioning.
         let loads: String = (0..10)
             .map(|i| {
-                let d = if i % 2 == 0 { 945.0 } else { -945.0 };
+                // Odd seeds take material off first (a deck lighter than the screen file's).
+                let first = if seed % 2 == 0 { 945.0 } else { -945.0 };
+                let d = if i % 2 == 0 { first } else { -first };
                 format!("[[load_change]]\nat_s = {}\ndelta_kg = {d}\n", 80.0 + 30.0 * i as f64)
             })
             .collect();

@@ -363,19 +363,9 @@ impl Scenario {
         }
         let mut load_changes = f.load_change.clone();
         load_changes.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
-        // The deck cannot hold negative material.
-        let mut load = 0.0;
-        for l in &load_changes {
-            load += l.delta_kg;
-            if load < -1e-9 {
-                c.fail(
-                    "load_change",
-                    "changes whose running sum (material on the deck) never goes below 0 kg",
-                    format!("{load} kg at {} s", l.at_s),
-                );
-                break;
-            }
-        }
+        // The running sum may go negative: the screen file's mass may include a nominal bed of
+        // material, and the deck can carry less than that. The simulation checks that the
+        // total mass stays physical (it knows the screen).
         c.non_negative("ambient.force_rms_n", f.ambient.force_rms_n, "N");
         c.non_negative("ambient.moment_rms_n_m", f.ambient.moment_rms_n_m, "N·m");
         c.within(

@@ -72,6 +72,15 @@ struct SpeedPiece {
 pub enum SimError {
     #[error("the screen's system matrices cannot be integrated: {0}")]
     Newmark(#[from] NewmarkError),
+    #[error(
+        "load_change: the material on the deck reaches {load_kg} kg at {at_s} s, which leaves the box {total_kg} kg; it must keep at least half the screen file's mass ({body_kg} kg)"
+    )]
+    LoadBelowHalfMass {
+        load_kg: f64,
+        at_s: f64,
+        total_kg: f64,
+        body_kg: f64,
+    },
 }
 
 /// The simulated plant and its sensors.
@@ -119,6 +128,19 @@ impl PlantSim {
         truth_model.exciter_static_moment_kg_m *= plant.force_factor;
         let dt_s = 1.0 / scenario.sample_rate_hz;
         let nominal_k = truth_model.nominal_stiffness_n_per_m;
+        let mut load_kg = 0.0;
+        for l in &scenario.load_changes {
+            load_kg += l.delta_kg;
+            let total_kg = truth_model.mass_kg + load_kg;
+            if total_kg < 0.5 * truth_model.mass_kg {
+                return Err(SimError::LoadBelowHalfMass {
+                    load_kg,
+                    at_s: l.at_s,
+                    total_kg,
+                    body_kg: truth_model.mass_kg,
+                });
+            }
+        }
 
         let mut springs: [SpringHistory; SPRINGS] = Default::default();
         for ch in &scenario.spring_changes {

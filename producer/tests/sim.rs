@@ -241,8 +241,8 @@ fn bad_scenario_files_give_errors_that_name_the_key() {
         "spring_change[0].at_s",
     );
     assert_rejected(
-        &format!("{base}[[load_change]]\nat_s = 1.0\ndelta_kg = -100.0\n"),
-        "load_change",
+        &format!("{base}[[load_change]]\nat_s = 1.0\ndelta_kg = nan\n"),
+        "load_change[0].delta_kg",
     );
     assert_rejected(&format!("{base}[ambient]\nforce_rms_n = -1.0\n"), "ambient.force_rms_n");
     assert_rejected(
@@ -268,6 +268,20 @@ fn bad_scenario_files_give_errors_that_name_the_key() {
     );
     assert_rejected(&base.replace("seed = 7", "seed = 7\nbogus = 1"), "bogus");
     assert_rejected(&base.replace("seed = 7", "seed = \"seven\""), "seed");
+}
+
+#[test]
+fn a_deck_lighter_than_nominal_is_a_negative_load_but_the_box_keeps_half_its_mass() {
+    let base = "seed = 3\n[[phase]]\nkind = \"steady\"\nduration_s = 2.0\n";
+    let screen = ScreenParams::slk3661w();
+    // −5 % of the box mass first (the screen file's mass may include a nominal bed).
+    let sc = scenario(&format!("{base}[[load_change]]\nat_s = 1.0\ndelta_kg = -945.0\n"));
+    let mut sim = PlantSim::new(&screen, &sc).expect("a lighter deck simulates");
+    let mut frame = SensorFrame::boxed_zeroed();
+    while sim.fill_frame(&mut frame).expect("frame").is_some() {}
+    let sc = scenario(&format!("{base}[[load_change]]\nat_s = 1.0\ndelta_kg = -15000.0\n"));
+    let e = PlantSim::new(&screen, &sc).err().expect("a box of 3900 kg is refused");
+    assert!(e.to_string().contains("load_change"), "{e}");
 }
 
 #[test]
