@@ -286,3 +286,31 @@ fn a_baseline_round_trips_through_its_file_and_bad_files_are_refused_by_key() {
         .expect("another screen's baseline must be refused");
     assert!(e.to_string().contains("made for screen `other`"), "{e}");
 }
+
+/// Cases a sweep over all 64 sign combinations of the plant errors found (z-group pairs alarmed
+/// falsely: their commissioned reference was undetermined, even negative): exactly the failed
+/// spring is alarmed.
+#[test]
+fn undetermined_z_groups_never_raise_an_alarm() {
+    let cases = [
+        (
+            3115u64,
+            "k2y",
+            "force_factor = 0.97\ndamping_factor = 0.7\ninertia_factor = [1.02, 1.02, 1.02]",
+        ),
+        (
+            3029,
+            "k1y",
+            "force_factor = 0.97\ndamping_factor = 1.3\ninertia_factor = [1.02, 1.02, 0.98]",
+        ),
+    ];
+    for (seed, spring, errors) in cases {
+        let text = format!(
+            "name = \"sweep-{seed}\"\nseed = {seed}\n[[phase]]\nkind = \"run-up\"\nduration_s = 8.0\n[[phase]]\nkind = \"steady\"\nduration_s = 160\n[[spring_change]]\nspring = \"{spring}\"\nat_s = 100.0\nfactor = 0.8\n[plant]\n{errors}\ntach_phase_deg = 0.5\nsensor_gain_sigma = 0.02\nsensor_misalignment_deg = 1.0\n"
+        );
+        let sc = Scenario::from_toml_str(&text, "sweep case").expect("scenario");
+        let ev = commissioned(&sc);
+        let names: Vec<&str> = spring_alarms(&ev).iter().map(|a| a.source.as_str()).collect();
+        assert_eq!(names, vec![spring], "seed {seed}: {:?}", ev.report.alarms);
+    }
+}

@@ -132,7 +132,7 @@ fn commissioned_from_a_recording_the_pipeline_alarms_only_the_broken_spring() {
     assert_eq!(springs, vec!["k4y"], "{s:#}");
     let notices = s["notices"].to_string();
     assert!(!notices.contains("not-commissioned"), "commissioned, yet: {notices}");
-    run.finish();
+    run.finish_clean();
 }
 
 #[test]

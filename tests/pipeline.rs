@@ -110,7 +110,7 @@ fn healthy_at_max_speed_no_alarm_and_no_unreported_frame_loss() {
     assert_eq!(published, 1920);
     assert_eq!(f["dropped"].as_u64(), Some(0), "{s:#}");
     assert_eq!(f["received_by_estimator"].as_u64(), Some(published), "{s:#}");
-    run.finish();
+    run.finish_clean();
 }
 
 #[test]
@@ -153,7 +153,7 @@ fn every_single_break_and_paper_failure_type_alarms_exactly_the_failed_springs()
             .collect();
         assert!(other.is_empty(), "case {n}: health alarms {other:?}");
     }
-    run.finish();
+    run.finish_clean();
 }
 
 #[test]
@@ -181,7 +181,7 @@ fn a_killed_estimator_is_restarted_and_a_later_failure_is_still_alarmed() {
     let k2y = &s["final_estimates"]["k2y"];
     let loss = 1.0 - k2y["estimate"].as_f64().expect("est") / k2y["nominal"].as_f64().expect("nom");
     assert!((loss - 0.2).abs() < 0.03, "{s:#}");
-    run.finish();
+    run.finish_clean();
 }
 
 #[test]
@@ -223,7 +223,7 @@ fn a_killed_alarm_process_is_restarted_with_its_journal_intact() {
         assert_eq!(raises, 1, "{src}: {events:#?}");
     }
     assert_eq!(spring_alarms(&s), vec!["k1y".to_string(), "k4y".to_string()]);
-    run.finish();
+    run.finish_clean();
 }
 
 #[test]
@@ -252,7 +252,7 @@ fn a_killed_producer_raises_a_stream_alarm_within_a_second_which_clears_when_it_
     );
     let s = summary(&run, "r");
     assert!(s["restarts"]["producer"].as_u64().expect("restarts") >= 1);
-    run.finish();
+    run.finish_clean();
 }
 
 #[test]
@@ -277,5 +277,5 @@ fn a_sensor_fault_gives_a_sensor_alarm_and_no_spring_alarm() {
         .filter_map(|a| a["source"].as_str())
         .collect();
     assert_eq!(sources, vec!["sensor:3y"], "{s:#}");
-    run.finish();
+    run.finish_clean();
 }

@@ -425,7 +425,10 @@ impl AlarmCore {
                     let loss = p.loss();
                     let sigma = p.loss_sigma();
                     self.set_suppressed(i, suppress, now);
-                    if !suppress {
+                    // A verdict needs a value the data determine (commissioned: a change against
+                    // a reference commissioning determined, which the estimator folds into the
+                    // flag); otherwise the condition keeps its state (no evidence either way).
+                    if !suppress && p.identifiable() {
                         self.spring_condition(i, loss, sigma, now);
                     }
                 }

@@ -373,3 +373,25 @@ fn a_flood_of_alarms_raises_a_notice() {
         tr.iter().map(|t| (&t.source, t.active)).collect::<Vec<_>>()
     );
 }
+
+#[test]
+fn a_group_the_data_do_not_determine_is_not_judged() {
+    // k2y's estimate says 50 % lost, but it is not identifiable (commissioned: no reference to
+    // judge a change against): no alarm; once identifiable, the same loss is alarmed.
+    let mut c = core();
+    let mut out = Vec::new();
+    for k in 0..40 {
+        let t = k as f64 * 0.5;
+        let mut e = estimate(t, [0.0, 0.5, 0.0, 0.0], 0.005);
+        e.groups[1].flags &= !param_flags::IDENTIFIABLE;
+        c.on_estimate(&e, now(t));
+        out.extend(c.take_transitions());
+    }
+    assert!(out.iter().all(|t| t.source != "k2y"), "{out:?}");
+    for k in 40..60 {
+        let t = k as f64 * 0.5;
+        c.on_estimate(&estimate(t, [0.0, 0.5, 0.0, 0.0], 0.005), now(t));
+        out.extend(c.take_transitions());
+    }
+    assert!(out.iter().any(|t| t.source == "k2y" && t.active), "{out:?}");
+}

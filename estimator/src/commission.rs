@@ -758,8 +758,11 @@ impl Index {
 
 /// The accumulated normal equations of one pass, per dynamic row (weights applied after).
 struct Pass {
+    /// Per equation row: Σ z·Jᵀ (instruments against the Jacobian), Σ z·r, and (final pass
+    /// only; empty otherwise) Σ z·zᵀ for the IV covariance.
     n: Vec<f64>,
     g: Vec<f64>,
+    zz: Vec<f64>,
     r2: [f64; DOF],
     /// Σ over batches of (Σ_batch r)², for the residuals' correlation.
     batch2: [f64; DOF],
@@ -792,10 +795,11 @@ const MIN_SNR: f64 = 1000.0;
 const HELD_SIGMA: f64 = 1e-6;
 
 impl Pass {
-    fn new(np: usize) -> Pass {
+    fn new(np: usize, with_zz: bool) -> Pass {
         Pass {
             n: vec![0.0; DOF * np * np],
             g: vec![0.0; DOF * np],
+            zz: if with_zz { vec![0.0; DOF * np * np] } else { Vec::new() },
             r2: [0.0; DOF],
             batch2: [0.0; DOF],
             batch_sum: [0.0; DOF],
@@ -813,6 +817,9 @@ impl Pass {
 
     fn add(&mut self, o: &Pass) {
         for (a, b) in self.n.iter_mut().zip(&o.n) {
+            *a += b;
+        }
+        for (a, b) in self.zz.iter_mut().zip(&o.zz) {
             *a += b;
         }
         for (a, b) in self.g.iter_mut().zip(&o.g) {
@@ -896,10 +903,10 @@ impl Setup<'_> {
     }
 
     /// Accumulates one pass over `samples`.
-    fn pass(&self, st: &State, samples: &[Sample]) -> Pass {
+    fn pass(&self, st: &State, samples: &[Sample], with_zz: bool) -> Pass {
         let np = self.ix.n();
         let ng = self.ix.ng;
-        let mut out = Pass::new(np);
+        let mut out = Pass::new(np, with_zz);
         let mut jr = vec![[0.0f64; DOF]; np];
         let mut zr = vec![[0.0f64; DOF]; np];
         let lines: Vec<(Vector6<f64>, f64)> = self.layout.groups.iter().map(|g| (g.line, g.nominal_n_per_m)).collect();
@@ -992,6 +999,12 @@ impl Setup<'_> {
                     for (j, x) in dst.iter_mut().enumerate() {
                         *x += zi * jr[j][row];
                     }
+                    if with_zz {
+                        let dst = &mut out.zz[base + i * np..base + (i + 1) * np];
+                        for (j, x) in dst.iter_mut().enumerate() {
+                            *x += zi * zr[j][row];
+                        }
+                    }
                 }
             }
             out.samples += 1;
@@ -1010,7 +1023,7 @@ impl Setup<'_> {
     }
 
     /// Both cores: two halves of the samples in parallel.
-    fn pass_parallel(&self, st: &State, samples: &[Sample]) -> Pass {
+    fn pass_parallel(&self, st: &State, samples: &[Sample], with_zz: bool) -> Pass {
         let threads = std::thread::available_parallelism()
             .map(|n| n.get())
             .unwrap_or(1)
@@ -1019,11 +1032,11 @@ impl Setup<'_> {
         let parts: Vec<Pass> = std::thread::scope(|sc| {
             let handles: Vec<_> = samples
                 .chunks(chunk)
-                .map(|ch| sc.spawn(move || self.pass(st, ch)))
+                .map(|ch| sc.spawn(move || self.pass(st, ch, with_zz)))
                 .collect();
             handles.into_iter().filter_map(|h| h.join().ok()).collect()
         });
-        let mut total = Pass::new(self.ix.n());
+        let mut total = Pass::new(self.ix.n(), with_zz);
         for p in &parts {
             total.add(p);
         }
@@ -1115,10 +1128,11 @@ fn fit(
         DMatrix<f64>,
     );
     let mut fixed: Option<Fixed> = None;
+    let mut last_weights: Option<([f64; DOF], f64)> = None;
     for it in 0..max_iterations {
         iterations = it as u32 + 1;
         let st = setup.state(&p);
-        let pass = setup.pass_parallel(&st, samples);
+        let pass = setup.pass_parallel(&st, samples, false);
         let n = pass.samples.max(1) as f64;
         let kin_total: f64 = pass.kin_r2.iter().sum();
         let acc_total = pass.s_aa.trace().max(1e-300);
@@ -1143,6 +1157,7 @@ fn fit(
         } else {
             0.0
         };
+        last_weights = Some((w_row, w_kin));
         let mut nm = DMatrix::<f64>::zeros(np, np);
         let mut gv = DVector::<f64>::zeros(np);
         for r in 0..DOF {
@@ -1324,12 +1339,62 @@ fn fit(
     }
     // The residuals at the final parameters.
     let st = setup.state(&p);
-    let fin = setup.pass_parallel(&st, samples);
+    let fin = setup.pass_parallel(&st, samples, true);
+    // The IV covariance A⁻¹·M·A⁻ᵀ on the free directions (A = Σ w·Z·Jᵀ, M = Σ w·Z·Zᵀ; the
+    // kinematic least squares and the priors are their own M), at the final parameters: the
+    // symmetric part of A alone is not a covariance (it can be indefinite).
+    if let (Some((w_row, w_kin)), Some((_, psd, hk0, free))) = (last_weights, fixed.as_ref()) {
+        let mut a = DMatrix::<f64>::zeros(np, np);
+        let mut m = DMatrix::<f64>::zeros(np, np);
+        for r in 0..DOF {
+            let base = r * np * np;
+            for i in 0..np {
+                for j in 0..np {
+                    a[(i, j)] += w_row[r] * fin.n[base + i * np + j];
+                    m[(i, j)] += w_row[r] * fin.zz[base + i * np + j];
+                }
+            }
+        }
+        for i in 0..NE {
+            for j in 0..NE {
+                a[(i, j)] += w_kin * hk0[(i, j)];
+                m[(i, j)] += w_kin * hk0[(i, j)];
+            }
+        }
+        for i in (0..np).filter(|&i| psd[i] > HELD_SIGMA) {
+            let w = 1.0 / (psd[i] * psd[i]);
+            a[(i, i)] += w;
+            m[(i, i)] += w;
+        }
+        let mut za = free.transpose() * &a * free;
+        let mut zm = free.transpose() * &m * free;
+        let k = za.nrows();
+        let scale = DVector::from_fn(k, |i, _| 1.0 / za[(i, i)].abs().max(1e-300).sqrt());
+        for i in 0..k {
+            for j in 0..k {
+                za[(i, j)] *= scale[i] * scale[j];
+                zm[(i, j)] *= scale[i] * scale[j];
+            }
+        }
+        if let Some(inv) = za.try_inverse() {
+            let zs = free * DMatrix::from_diagonal(&scale);
+            cov = &zs * (&inv * zm * inv.transpose()) * zs.transpose();
+        }
+    }
     let kin_total: f64 = fin.kin_r2.iter().sum();
     let acc_total = fin.s_aa.trace().max(1e-300);
     let ratio = residual_ratio(&fin.kin_r2, &setup.q);
     let _ = last_pass;
-    let sigma = DVector::from_fn(np, |i, _| cov[(i, i)].max(0.0).sqrt());
+    // A non-positive variance (the IV normal matrix is not symmetric, and a direction it barely
+    // sees can come out indefinite) is no determination: the prior σ stands.
+    let sigma = DVector::from_fn(np, |i, _| {
+        let v = cov[(i, i)];
+        if v > 0.0 && v.is_finite() {
+            v.sqrt()
+        } else {
+            prior_sd[i]
+        }
+    });
     Fit {
         p,
         sigma,
@@ -1651,7 +1716,7 @@ mod tests {
         // compare r(p + h) − r(p − h) against a pass of the single sample: N = JᵀJ-like is not
         // needed; recompute J as the pass does.
         let st = setup.state(&p);
-        let pass = setup.pass(&st, std::slice::from_ref(&s));
+        let pass = setup.pass(&st, std::slice::from_ref(&s), false);
         let r0 = resid(&p);
         for i in 0..np {
             let h = 1e-6;

@@ -700,14 +700,21 @@ impl EstimatorCore {
             if changed[i] {
                 flags |= param_flags::CHANGED;
             }
-            // Against the commissioned reference: (θ − θ_ref)/θ_ref, σ from both.
+            // Against the commissioned reference: (θ − θ_ref)/θ_ref, σ from both. Only where
+            // commissioning determined the reference (the z groups at βz = 90° it does not: a
+            // ratio to an undetermined, even negative, reference would be no change at all).
             let (change, change_sigma) = match self.reference {
-                Some(r) if r[i].0 > 0.0 => {
+                Some(r) if r[i].0 > 0.0 && r[i].1 <= ident * r[i].0 => {
                     flags |= param_flags::BASELINE;
                     let (tr, sr) = r[i];
                     (th[i] / tr - 1.0, (rel_sigma / tr).hypot(th[i] * sr / (tr * tr)))
                 }
-                _ => (0.0, 0.0),
+                Some(_) => {
+                    // Commissioned, but no reference to judge a change against: no verdict.
+                    flags &= !param_flags::IDENTIFIABLE;
+                    (0.0, 0.0)
+                }
+                None => (0.0, 0.0),
             };
             ParamEstimate {
                 value: th[i] * nominal,

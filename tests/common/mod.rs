@@ -145,6 +145,19 @@ impl Run {
     }
 
     /// Kills what is left, removes the run's iceoryx2 resources and asserts none remain.
+    /// For runs whose processes all ended by themselves (`springwatch run` cleans its prefix up
+    /// at the end): nothing of the prefix may be left *before* the harness cleans up.
+    pub fn finish_clean(self) {
+        let left = shm_files(&self.settings);
+        assert!(
+            left.is_empty() && !self.settings.root().exists(),
+            "the run left iceoryx2 resources of {} behind: {left:?} (root exists: {})",
+            self.prefix,
+            self.settings.root().exists()
+        );
+        self.finish();
+    }
+
     pub fn finish(mut self) {
         self.kill_all();
         remove_run_resources(&self.settings).expect("remove resources");
