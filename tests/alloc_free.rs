@@ -194,3 +194,25 @@ fn the_alarm_decision_per_estimate_allocates_nothing() {
         "{total} allocations in {quiet} decisions without a state change"
     );
 }
+
+#[test]
+fn a_newmark_step_allocates_nothing() {
+    use springwatch_model::{Newmark, ScreenModel, StiffnessModel, system_of};
+    let model = ScreenModel::new(&ScreenParams::slk3661w());
+    let system = system_of(
+        &model,
+        StiffnessModel::default(),
+        &model.nominal_stiffness_n_per_m,
+        model.mass_kg,
+    );
+    let force = |k: u64| model.force_shape * (1.8e6 * (k as f64 * 93.12 / 10240.0).sin());
+    let mut nm = Newmark::new(system, 1.0 / 10240.0, &force(0)).expect("newmark");
+    for k in 1..100 {
+        nm.step(&force(k));
+    }
+    let before = allocs();
+    for k in 100..100_000 {
+        nm.step(&force(k));
+    }
+    assert_eq!(allocs() - before, 0, "allocations in 99 900 Newmark steps");
+}

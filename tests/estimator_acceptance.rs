@@ -257,3 +257,45 @@ fn the_shipped_pipeline_file_holds_the_defaults() {
     assert_eq!(p.estimator, springwatch_estimator::EstimatorConfig::default());
     assert_eq!(p.alarm, springwatch_alarm::AlarmConfig::default());
 }
+
+#[test]
+fn frame_sequence_gaps_are_counted_flagged_and_survived() {
+    use springwatch_estimator::{EstimatorConfig, EstimatorCore};
+    use springwatch_producer::PlantSim;
+    use springwatch_wire::SensorFrame;
+    use springwatch_wire::estimate::{StiffnessEstimate, health};
+    let screen = paper();
+    let text = steady(
+        1901,
+        50.0,
+        "[[spring_change]]\nspring = \"k3y\"\nat_s = 40.0\nfactor = 0.8\n",
+    );
+    let sc = Scenario::from_toml_str(&text, "gaps").expect("scenario");
+    let mut sim = PlantSim::new(&screen, &sc).expect("sim");
+    let mut core = EstimatorCore::new(&screen, EstimatorConfig::default()).expect("core");
+    let mut frame = SensorFrame::boxed_zeroed();
+    let mut out = StiffnessEstimate::zeroed();
+    let mut published = Vec::new();
+    let mut n = 0u64;
+    while sim.fill_frame(&mut frame).expect("frame").is_some() {
+        n += 1;
+        // Three frames lost at 20 s, one more at 30 s (the network, the acquisition).
+        if (800..803).contains(&n) || n == 1200 {
+            continue;
+        }
+        if core.step(&frame, &mut out) {
+            published.push(out);
+        }
+    }
+    let last = published.last().expect("estimates");
+    assert_eq!(last.frames_lost, 4, "lost frames counted");
+    let gap_flags = published.iter().filter(|e| e.health & health::FRAME_GAP != 0).count();
+    assert!(
+        gap_flags >= 2,
+        "both gaps flagged in the estimates after them: {gap_flags}"
+    );
+    // Estimation carries on: the break after the gaps is still sized (k3y −20 % ± 2 points).
+    let k3y = &last.springs[7];
+    let loss = 1.0 - k3y.value / k3y.nominal;
+    assert!((loss - 0.2).abs() < 0.02, "k3y loss {loss}");
+}

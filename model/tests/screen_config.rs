@@ -167,3 +167,70 @@ fn malformed_toml_is_an_error_not_a_panic() {
         assert!(load(text).is_err(), "{text:?}");
     }
 }
+
+mod no_panic {
+    use super::*;
+    use proptest::prelude::*;
+    use springwatch_model::{OperatingPoint, ScreenModel, steady_state};
+
+    /// Every number of the paper's file, as (start, end) byte ranges.
+    fn numbers() -> Vec<(usize, usize)> {
+        let b = SLK3661W_TOML.as_bytes();
+        let mut out = Vec::new();
+        let mut i = 0;
+        while i < b.len() {
+            if b[i] == b'#' {
+                while i < b.len() && b[i] != b'\n' {
+                    i += 1;
+                }
+            } else if b[i].is_ascii_digit() && (i == 0 || !b[i - 1].is_ascii_alphanumeric() && b[i - 1] != b'_') {
+                let s = if i > 0 && b[i - 1] == b'-' { i - 1 } else { i };
+                while i < b.len() && (b[i].is_ascii_digit() || b".eE+-".contains(&b[i])) {
+                    i += 1;
+                }
+                out.push((s, i));
+            } else {
+                i += 1;
+            }
+        }
+        out
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(256))]
+
+        /// Any value in any numeric key, and any truncation: an error or a valid screen whose
+        /// model and steady state build — never a panic.
+        #[test]
+        fn any_value_in_any_key_is_an_error_or_a_usable_screen(
+            which in 0usize..1000,
+            value in prop_oneof![
+                any::<f64>().prop_map(|v| format!("{v:?}")),
+                Just("nan".to_string()),
+                Just("inf".to_string()),
+                Just("-inf".to_string()),
+                Just("0.0".to_string()),
+                Just("-1.0".to_string()),
+                Just("1e308".to_string()),
+                Just("\"text\"".to_string()),
+                Just("[]".to_string()),
+            ],
+            cut in proptest::option::of(0usize..4000),
+        ) {
+            let spans = numbers();
+            let (s, e) = spans[which % spans.len()];
+            let mut text = format!("{}{}{}", &SLK3661W_TOML[..s], value, &SLK3661W_TOML[e..]);
+            if let Some(c) = cut {
+                let mut c = c.min(text.len());
+                while !text.is_char_boundary(c) {
+                    c -= 1;
+                }
+                text.truncate(c);
+            }
+            if let Ok(p) = load(&text) {
+                let m = ScreenModel::new(&p);
+                let _ = steady_state(&m, &OperatingPoint::rated(&m));
+            }
+        }
+    }
+}
