@@ -110,6 +110,14 @@ fn healthy_at_max_speed_no_alarm_and_no_unreported_frame_loss() {
     assert_eq!(published, 1920);
     assert_eq!(f["dropped"].as_u64(), Some(0), "{s:#}");
     assert_eq!(f["received_by_estimator"].as_u64(), Some(published), "{s:#}");
+    // The exact model is verified in stream time whatever the pace: the notice clears.
+    let unverified = s["notices"]
+        .as_array()
+        .expect("notices")
+        .iter()
+        .find(|n| n["source"] == "notice:model-unverified")
+        .unwrap_or_else(|| panic!("{s:#}"));
+    assert!(unverified["cleared_at_s"].as_f64().is_some_and(|t| t < 30.0), "{s:#}");
     run.finish_clean();
 }
 

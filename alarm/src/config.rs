@@ -21,7 +21,8 @@ pub struct AlarmConfig {
     pub off_delay_s: f64,
     /// No stream status from the estimator for this long: the estimator is gone, s (wall).
     pub status_deadline_s: f64,
-    /// A health condition must be gone this long before it returns to normal, s (wall).
+    /// A health condition must be gone this long before it returns to normal, s: wall time for
+    /// the stream, processes, frames and floods; stream time for what the estimates say.
     pub health_off_delay_s: f64,
     /// Processes missing at start-up are not alarmed before this, s (wall).
     pub startup_grace_s: f64,

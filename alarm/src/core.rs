@@ -295,7 +295,7 @@ impl AlarmCore {
         let oldest = self.raises[self.raise_count % FLOOD_RAISES];
         let flood = self.raise_count >= FLOOD_RAISES && now.mono_s - oldest <= FLOOD_WINDOW_S;
         if let Some(i) = self.alarms.iter().position(|a| a.watch == Watch::Flood) {
-            self.health_condition(i, flood, priority::NONE, now, None);
+            self.health_condition(i, flood, priority::NONE, now, None, now.mono_s);
         }
     }
 
@@ -435,15 +435,15 @@ impl AlarmCore {
                 Watch::Sensor(c) if c < CHANNELS => {
                     let flagged = e.channels[c].fault != 0;
                     let c_since = e.channels[c].since_s;
-                    self.health_condition(i, flagged, priority::WARNING, now, Some(c_since));
+                    self.health_condition(i, flagged, priority::WARNING, now, Some(c_since), now.stream_s);
                 }
                 Watch::NotCommissioned => {
                     let on = e.health & health::NOT_COMMISSIONED != 0;
-                    self.health_condition(i, on, priority::NONE, now, None);
+                    self.health_condition(i, on, priority::NONE, now, None, now.stream_s);
                 }
                 Watch::ModelUnverified => {
                     let on = e.health & health::MODEL_UNVERIFIED != 0;
-                    self.health_condition(i, on, priority::NONE, now, None);
+                    self.health_condition(i, on, priority::NONE, now, None, now.stream_s);
                 }
                 _ => {}
             }
@@ -460,7 +460,7 @@ impl AlarmCore {
             .last_loss_mono_s
             .is_some_and(|t| now.mono_s - t < self.cfg.frames_lost_hold_s);
         if let Some(i) = self.alarms.iter().position(|a| a.watch == Watch::Frames) {
-            self.health_condition(i, on, priority::WARNING, now, None);
+            self.health_condition(i, on, priority::WARNING, now, None, now.mono_s);
         }
     }
 
@@ -521,9 +521,9 @@ impl AlarmCore {
         let producer = self.liveness_known && !self.stream_ended && gone(self.producer_alive, self.producer_seen);
         for i in 0..self.alarms.len() {
             match self.alarms[i].watch {
-                Watch::Stream => self.health_condition(i, stream, priority::ALARM, now, None),
-                Watch::Producer => self.health_condition(i, producer, priority::ALARM, now, None),
-                Watch::Estimator => self.health_condition(i, est_missing, priority::ALARM, now, None),
+                Watch::Stream => self.health_condition(i, stream, priority::ALARM, now, None, now.mono_s),
+                Watch::Producer => self.health_condition(i, producer, priority::ALARM, now, None, now.mono_s),
+                Watch::Estimator => self.health_condition(i, est_missing, priority::ALARM, now, None, now.mono_s),
                 _ => {}
             }
         }
@@ -598,7 +598,10 @@ impl AlarmCore {
 
     /// A boolean health condition of fixed priority: raised at once, cleared after the health
     /// off-delay (wall time). Notices (priority none) need no acknowledgement.
-    fn health_condition(&mut self, i: usize, on: bool, prio: u32, now: Now, crossed_s: Option<f64>) {
+    /// A health condition (or notice). `clock_s` is the clock its off-delay runs on: wall
+    /// (monotonic) time for the stream and the processes, stream time for what the estimates
+    /// say (a sensor flag, a notice), so that a stream replayed at any speed clears the same.
+    fn health_condition(&mut self, i: usize, on: bool, prio: u32, now: Now, crossed_s: Option<f64>, clock_s: f64) {
         let off_delay = self.cfg.health_off_delay_s;
         let a = &mut self.alarms[i];
         let (before, bp) = (a.state(), a.priority);
@@ -619,8 +622,13 @@ impl AlarmCore {
                 self.note_raise(now);
             }
         } else if a.active {
-            let (_, since) = *a.pending_down.get_or_insert((0, now.mono_s));
-            if now.mono_s - since >= off_delay {
+            let pending = a.pending_down.get_or_insert((0, clock_s));
+            if clock_s < pending.1 {
+                // The stream restarted (its time went back): the wait starts again.
+                pending.1 = clock_s;
+            }
+            let since = pending.1;
+            if clock_s - since >= off_delay {
                 a.active = false;
                 a.priority = priority::NONE;
                 a.pending_down = None;
