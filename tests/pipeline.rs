@@ -287,3 +287,21 @@ fn a_sensor_fault_gives_a_sensor_alarm_and_no_spring_alarm() {
     assert_eq!(sources, vec!["sensor:3y"], "{s:#}");
     run.finish_clean();
 }
+
+#[test]
+fn sigterm_stops_the_pipeline_in_order_with_a_summary_and_no_false_process_alarm() {
+    let mut run = Run::new("pipe_term");
+    let sc = scenario(&run, "long", &steady(1501, 600.0, ""));
+    let r = start(&mut run, "r", &sc, &["--speed", "4"]);
+    // Running: the estimator has published (its pid is known and estimates flow).
+    let _ = pid_of(&run, "r", "estimator", Duration::from_secs(10));
+    std::thread::sleep(Duration::from_secs(4));
+    run.signal(r, libc::SIGTERM);
+    assert!(run.wait(r, Duration::from_secs(30)).success(), "{}", run.stderr("r"));
+    let s = summary(&run, "r");
+    assert_eq!(s["interrupted"].as_bool(), Some(true), "{s:#}");
+    // The alarm process stops first: the orderly stop of the others is not a dead process.
+    assert_eq!(s["alarms"].as_array().map(|a| a.len()), Some(0), "{s:#}");
+    assert!(s["simulated_s"].as_f64().is_some_and(|t| t > 5.0 && t < 600.0), "{s:#}");
+    run.finish_clean();
+}

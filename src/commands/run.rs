@@ -404,12 +404,12 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
     if let Some(b) = &bar {
         b.finish_and_clear();
     }
-    // Stop what is still running (SIGTERM, then SIGKILL after 5 s).
-    for k in kids.iter().rev() {
-        k.signal(libc::SIGTERM);
-    }
+    // Stop what is still running (SIGTERM, then SIGKILL after 5 s), one after the other in
+    // start order: the alarm goes first, so an orderly stop of the estimator and the producer
+    // is not journalled as dead processes.
     let deadline = Instant::now() + Duration::from_secs(5);
     for k in kids.iter_mut() {
+        k.signal(libc::SIGTERM);
         if let Some(c) = k.child.as_mut() {
             while Instant::now() < deadline {
                 if let Ok(Some(_)) = c.try_wait() {
