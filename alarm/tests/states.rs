@@ -395,3 +395,51 @@ fn a_group_the_data_do_not_determine_is_not_judged() {
     }
     assert!(out.iter().any(|t| t.source == "k2y" && t.active), "{out:?}");
 }
+
+/// Support amplitudes at the rated point with the given k_iy factors (the model-free input).
+fn amplitudes(factors: [f64; 4]) -> [f64; 12] {
+    use springwatch_model::{OperatingPoint, ScreenModel, steady_state};
+    let model = ScreenModel::new(&ScreenParams::slk3661w());
+    let mut op = OperatingPoint::rated(&model);
+    for (g, &j) in K.iter().enumerate() {
+        op.stiffness_n_per_m[j] *= factors[g];
+    }
+    let a = steady_state(&model, &op).expect("solve").support_amplitudes(&model);
+    std::array::from_fn(|c| a[c / 3][c % 3])
+}
+
+/// k1y's raise when the model says it lost 25 % and the amplitudes show `factors`.
+fn k1y_raise_with_amplitudes(factors: [f64; 4]) -> Transition {
+    let mut c = core();
+    let healthy = amplitudes([1.0; 4]);
+    let seen = amplitudes(factors);
+    let mut out = Vec::new();
+    for k in 0..200 {
+        let t = k as f64 * 0.5;
+        let loss = if t < 60.0 { 0.0 } else { 0.25 };
+        let mut e = estimate(t, [loss, 0.0, 0.0, 0.0], 0.005);
+        e.support_amplitude_m = if t < 60.0 { healthy } else { seen };
+        c.on_estimate(&e, now(t));
+        out.extend(c.take_transitions());
+    }
+    out.into_iter()
+        .find(|t| t.source == "k1y" && t.active)
+        .expect("k1y raised")
+}
+
+#[test]
+fn the_model_free_opinion_rides_with_every_spring_event_and_disagreement_is_reported() {
+    // The amplitudes show k1y's pattern: the two opinions agree.
+    let agree = k1y_raise_with_amplitudes([0.75, 1.0, 1.0, 1.0]);
+    assert_eq!(agree.opinion, "k1y", "{agree:?}");
+    assert!(agree.opinion_agrees, "{agree:?}");
+    // The amplitudes have not changed at all: the model-based verdict stands alone, and the
+    // event says the model-free opinion disagrees.
+    let alone = k1y_raise_with_amplitudes([1.0; 4]);
+    assert_eq!(alone.opinion, "none", "{alone:?}");
+    assert!(!alone.opinion_agrees, "{alone:?}");
+    // The amplitudes point at another spring: reported, not hidden.
+    let other = k1y_raise_with_amplitudes([1.0, 1.0, 0.75, 1.0]);
+    assert_eq!(other.opinion, "k3y", "{other:?}");
+    assert!(!other.opinion_agrees, "{other:?}");
+}
