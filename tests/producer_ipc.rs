@@ -128,3 +128,29 @@ fn replayed_frames_are_identical_to_the_recorded_ones() {
     assert!(a == b, "the replayed stream differs from the recorded one");
     run.finish();
 }
+
+#[test]
+fn sigterm_stops_a_producer_cleanly_with_its_summary() {
+    let mut run = Run::new("prod_term");
+    let producer = run.spawn(
+        "producer",
+        "springwatch-producer",
+        &[
+            "--scenario",
+            config("scenarios/healthy.toml").to_str().expect("path"),
+            "--speed",
+            "1",
+        ],
+    );
+    std::thread::sleep(Duration::from_secs(2));
+    let asked = Instant::now();
+    run.signal(producer, libc::SIGTERM);
+    let st = run.wait(producer, Duration::from_secs(10));
+    assert!(st.success(), "producer on SIGTERM: {st:?}: {}", run.stderr("producer"));
+    assert!(asked.elapsed() < Duration::from_secs(2), "took {:?}", asked.elapsed());
+    // Its summary: the frames it published before it was asked to stop (about 2 s of them).
+    let j = run.json("producer");
+    let frames = j["frames"].as_u64().expect("frames");
+    assert!((40..=160).contains(&frames), "{j}");
+    run.finish();
+}
