@@ -1386,10 +1386,12 @@ fn fit(
     let ratio = residual_ratio(&fin.kin_r2, &setup.q);
     let _ = last_pass;
     // A non-positive variance (the IV normal matrix is not symmetric, and a direction it barely
-    // sees can come out indefinite) is no determination: the prior σ stands.
+    // sees can come out indefinite) is no determination, nor is a parameter held at its prior
+    // (a weak channel's gain): the prior σ stands.
+    let held = |i: usize| fixed.as_ref().is_some_and(|(_, psd, _, _)| psd[i] <= HELD_SIGMA);
     let sigma = DVector::from_fn(np, |i, _| {
         let v = cov[(i, i)];
-        if v > 0.0 && v.is_finite() {
+        if v > 0.0 && v.is_finite() && !held(i) {
             v.sqrt()
         } else {
             prior_sd[i]
