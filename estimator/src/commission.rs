@@ -34,7 +34,7 @@ use crate::config::EstimatorConfig;
 use crate::instrument::InstrumentModel;
 use crate::layout::ParamLayout;
 use crate::phase::PhaseDetector;
-use crate::svf::{Decimated, FORCE_COS_LANE, FORCE_LANE, LANES, SvfBank, SvfCoefficients};
+use crate::svf::{Decimated, FORCE_COS_LANE, FORCE_LANE, LANES, SvfBank, SvfCoefficients, fill_input};
 
 /// Entries of the four 3×3 corrections.
 const NE: usize = 9 * SUPPORTS;
@@ -481,21 +481,7 @@ impl Collector {
         // A decimated sample is the average of the last `d` inputs: centred (d − 1)/2 back.
         let back = (svf.factor() as f64 - 1.0) / 2.0;
         for i in 0..len {
-            let s = &frame.accel_m_s2[i];
-            for c in 0..CHANNELS {
-                let x = s[c];
-                u[c] = if x.is_finite() { x as f64 } else { 0.0 };
-            }
-            let w = frame.tach_speed_rad_s[i] as f64;
-            let psi = frame.tach_angle_rad[i];
-            let (w, psi) = if w.is_finite() && psi.is_finite() {
-                (w, psi)
-            } else {
-                (0.0, 0.0)
-            };
-            let (sn, cs) = psi.sin_cos();
-            u[FORCE_LANE] = me * w * w * sn;
-            u[FORCE_COS_LANE] = me * w * w * cs;
+            let (w, psi) = fill_input(frame, i, me, f64::sin_cos, &mut u);
             if !svf.push(&u, &mut dec) {
                 continue;
             }
@@ -1120,7 +1106,6 @@ fn fit(
     let mut residual_before = f64::NAN;
     let mut ratio_nominal = [1.0; CHANNELS];
     let mut cov = DMatrix::<f64>::from_diagonal(&prior_sd.map(|s| s * s));
-    let mut last_pass: Option<Pass> = None;
     type Fixed = (
         SMatrix<f64, CHANNELS, CHANNELS>,
         DVector<f64>,
@@ -1319,11 +1304,6 @@ fn fit(
             step *= MAX_STEP / worst;
         }
         p += &step;
-        let sym = (&a + a.transpose()) * 0.5;
-        if let Some(inv) = sym.try_inverse() {
-            let zs = z * DMatrix::from_diagonal(&scale);
-            cov = &zs * inv * zs.transpose();
-        }
         let rel = (0..np).map(|i| (step[i] / prior_sd[i]).abs()).fold(0.0, f64::max);
         tracing::debug!(
             iteration = it,
@@ -1331,7 +1311,6 @@ fn fit(
             max_step_over_prior_sigma = rel,
             "commissioning fit"
         );
-        last_pass = Some(pass);
         if rel < CONVERGED {
             converged = true;
             break;
@@ -1384,7 +1363,6 @@ fn fit(
     let kin_total: f64 = fin.kin_r2.iter().sum();
     let acc_total = fin.s_aa.trace().max(1e-300);
     let ratio = residual_ratio(&fin.kin_r2, &setup.q);
-    let _ = last_pass;
     // A non-positive variance (the IV normal matrix is not symmetric, and a direction it barely
     // sees can come out indefinite) is no determination, nor is a parameter held at its prior
     // (a weak channel's gain): the prior σ stands.

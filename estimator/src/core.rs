@@ -18,7 +18,7 @@ use crate::linalg::{Mat, Vecp};
 use crate::modelcheck::{ModelCheck, ModelFit};
 use crate::phase::PhaseDetector;
 use crate::rigid::{ChannelVector, RigidFit};
-use crate::svf::{Decimated, FORCE_COS_LANE, FORCE_LANE, LANES, SvfBank, SvfCoefficients};
+use crate::svf::{Decimated, FORCE_COS_LANE, FORCE_LANE, LANES, SvfBank, SvfCoefficients, fill_input};
 use crate::tracker::{BlockStats, ChangeEvent, Tracker};
 
 /// Why an estimator could not be built.
@@ -437,22 +437,10 @@ impl EstimatorCore {
         self.facts.samples = len;
         let mut rot = PhaseRotor::default();
         for i in 0..len {
-            let s = &frame.accel_m_s2[i];
-            for c in 0..CHANNELS {
-                let x = s[c];
+            for (c, &x) in frame.accel_m_s2[i].iter().enumerate() {
                 self.facts.add(c, x);
-                u[c] = if x.is_finite() { x as f64 } else { 0.0 };
             }
-            let w = frame.tach_speed_rad_s[i] as f64;
-            let psi = frame.tach_angle_rad[i];
-            let (w, psi) = if w.is_finite() && psi.is_finite() {
-                (w, psi)
-            } else {
-                (0.0, 0.0)
-            };
-            let (sin, cos) = rot.advance(psi);
-            u[FORCE_LANE] = me * w * w * sin;
-            u[FORCE_COS_LANE] = me * w * w * cos;
+            let (w, psi) = fill_input(frame, i, me, |p| rot.advance(p), &mut u);
             if svf.push(&u, &mut dec) && n_lr < MAX_LR {
                 // The block average is centred (d − 1)/2 samples before the current one.
                 let back = (d as f64 - 1.0) / 2.0;

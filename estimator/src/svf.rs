@@ -18,6 +18,34 @@ pub const FORCE_LANE: usize = 12;
 /// Lane of m_e·e·Ω²·cos ψ: a tach phase offset δ turns the force into sin ψ·cos δ − cos ψ·sin δ.
 pub const FORCE_COS_LANE: usize = 13;
 
+/// The bank's input for sample `i` of `frame`: the twelve accelerations (a dropout as 0; the
+/// fault monitor deals with the channel) and the exciter force lanes m_e·e·Ω²·(sin ψ, cos ψ),
+/// an unreadable tachometer as no force. `sin_cos` turns ψ into (sin ψ, cos ψ). Returns (Ω, ψ)
+/// as used. Allocation-free (per sample).
+#[inline]
+pub fn fill_input(
+    frame: &springwatch_wire::SensorFrame,
+    i: usize,
+    static_moment_kg_m: f64,
+    sin_cos: impl FnOnce(f64) -> (f64, f64),
+    u: &mut [f64; LANES],
+) -> (f64, f64) {
+    for (lane, &x) in u.iter_mut().zip(&frame.accel_m_s2[i]) {
+        *lane = if x.is_finite() { x as f64 } else { 0.0 };
+    }
+    let w = frame.tach_speed_rad_s[i] as f64;
+    let psi = frame.tach_angle_rad[i];
+    let (w, psi) = if w.is_finite() && psi.is_finite() {
+        (w, psi)
+    } else {
+        (0.0, 0.0)
+    };
+    let (sin, cos) = sin_cos(psi);
+    u[FORCE_LANE] = static_moment_kg_m * w * w * sin;
+    u[FORCE_COS_LANE] = static_moment_kg_m * w * w * cos;
+    (w, psi)
+}
+
 /// Trapezoidal discretisation of x1' = x2, x2' = −ω_h²·x1 − 2ω_h·x2 + u.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SvfCoefficients {
