@@ -11,14 +11,15 @@ use springwatch_wire::frame::MAX_FRAME_LEN;
 
 use crate::baseline::{Baseline, BaselineError, Calibration, MIN_COMMISSIONED_TOLERANCE};
 use crate::config::EstimatorConfig;
-use crate::faults::{ChannelMonitor, FrameChannelFacts, MonitorConfig};
+use crate::faults::{ChannelMonitor, MonitorConfig};
+use crate::front_end::{self, Centring, PhaseRotor, RawFrameCheck};
 use crate::instrument::InstrumentModel;
 use crate::layout::{PMAX, ParamLayout, Rows};
 use crate::linalg::{Mat, Vecp};
 use crate::modelcheck::{ModelCheck, ModelFit};
 use crate::phase::PhaseDetector;
 use crate::rigid::{ChannelVector, RigidFit};
-use crate::svf::{Decimated, FORCE_COS_LANE, FORCE_LANE, LANES, SvfBank, SvfCoefficients, fill_input};
+use crate::svf::{Decimated, FORCE_COS_LANE, FORCE_LANE, SvfBank};
 use crate::tracker::{BlockStats, ChangeEvent, Tracker};
 
 /// Why an estimator could not be built.
@@ -115,7 +116,7 @@ pub struct EstimatorCore {
     lr: Vec<LowRate>,
     raw_scratch: Vec<ChannelVector>,
     psi_scratch: Vec<f64>,
-    facts: FrameChannelFacts,
+    facts: RawFrameCheck,
     next_publish_s: f64,
     out_seq: u64,
     /// Harmonic of each raw channel over the publish interval (steady only).
@@ -257,7 +258,7 @@ impl EstimatorCore {
             lr: vec![LowRate::default(); MAX_LR],
             raw_scratch: vec![ChannelVector::zeros(); MAX_LR],
             psi_scratch: vec![0.0; MAX_LR],
-            facts: FrameChannelFacts::default(),
+            facts: RawFrameCheck::default(),
             next_publish_s: 0.0,
             out_seq: 0,
             harmonic: [Complex::new(0.0, 0.0); CHANNELS],
@@ -288,15 +289,12 @@ impl EstimatorCore {
     /// Sets up the signal chain for the stream's sample rate (first frame, or a rate change).
     fn start_stream(&mut self, sample_rate_hz: f64) -> Result<(), EstimatorError> {
         self.sample_rate_hz = sample_rate_hz;
-        self.decimation = ((sample_rate_hz / self.cfg.regression_rate_hz).round() as usize).max(1);
-        let dt = 1.0 / sample_rate_hz;
-        self.svf = Some(SvfBank::new(
-            SvfCoefficients::new(self.cfg.highpass_hz, dt),
-            self.decimation,
-        ));
-        let dt_low = self.decimation as f64 * dt;
+        let svf = front_end::filter_bank(&self.cfg, sample_rate_hz);
+        self.decimation = svf.factor();
+        self.svf = Some(svf);
+        let dt_low = front_end::regression_dt_s(sample_rate_hz, self.decimation);
         self.block_len = ((self.cfg.block_s / dt_low).round() as usize).max(1);
-        let mut inst = InstrumentModel::new(&self.model, dt_low)?;
+        let mut inst = front_end::instrument_model(&self.model, sample_rate_hz, self.decimation)?;
         inst.set_parameters(&self.layout, &self.theta)?;
         self.instrument = Some(inst);
         self.acc = BlockAcc::new();
@@ -367,11 +365,7 @@ impl EstimatorCore {
         }
         self.fit.set_in_use(self.monitor.in_use(t0));
         // Operating phase.
-        let mean_speed = frame.tach_speed_rad_s[..frame.len()]
-            .iter()
-            .map(|&s| s as f64)
-            .sum::<f64>()
-            / frame.len() as f64;
+        let mean_speed = front_end::mean_tach_speed_rad_s(frame);
         let transition = self.phase.update(0.5 * (t0 + t_end), mean_speed);
         let blocks_before = self.blocks_ended;
         self.regression_pass(n_lr);
@@ -427,32 +421,23 @@ impl EstimatorCore {
     fn full_rate_pass(&mut self, frame: &SensorFrame) -> usize {
         self.facts.reset();
         let Some(svf) = self.svf.as_mut() else { return 0 };
-        let me = self.model.exciter_static_moment_kg_m;
-        let d = svf.factor();
-        let mut n_lr = 0;
-        let mut u = [0.0f64; LANES];
-        let mut dec = Decimated::default();
+        let centring = Centring::new(svf.factor());
         let fs = frame.sample_rate_hz;
-        let len = frame.len();
-        self.facts.samples = len;
+        let lr = &mut self.lr;
+        let mut n_lr = 0;
         let mut rot = PhaseRotor::default();
-        for i in 0..len {
-            for (c, &x) in frame.accel_m_s2[i].iter().enumerate() {
-                self.facts.add(c, x);
-            }
-            let (w, psi) = fill_input(frame, i, me, |p| rot.advance(p), &mut u);
-            if svf.push(&u, &mut dec) && n_lr < MAX_LR {
-                // The block average is centred (d − 1)/2 samples before the current one.
-                let back = (d as f64 - 1.0) / 2.0;
-                self.lr[n_lr] = LowRate {
-                    dec,
-                    t_s: frame.t0_s + (i as f64 - back) / fs,
-                    psi: psi - w * back / fs,
-                    speed: w,
+        let me = self.model.exciter_static_moment_kg_m;
+        front_end::filter_frame(svf, frame, me, &mut self.facts, |p| rot.advance(p), |s| {
+            if n_lr < MAX_LR {
+                lr[n_lr] = LowRate {
+                    dec: s.dec,
+                    t_s: centring.time_s(frame.t0_s, s.index, fs),
+                    psi: centring.phase_rad(s.phase_rad, s.speed_rad_s, fs),
+                    speed: s.speed_rad_s,
                 };
                 n_lr += 1;
             }
-        }
+        });
         n_lr
     }
 
@@ -835,57 +820,4 @@ fn dof_signals(fit: &RigidFit, dec: &Decimated) -> (Vector6<f64>, Vector6<f64>, 
     let v = ChannelVector::from_column_slice(&dec.v[..CHANNELS]);
     let a = ChannelVector::from_column_slice(&dec.a[..CHANNELS]);
     (fit.dof(&d), fit.dof(&v), fit.dof(&a))
-}
-
-/// sin ψ and cos ψ of the tach angle, sample after sample: the angle advances by Ω/fs ≈ 0.01 rad,
-/// so each sample rotates the previous pair by a short series instead of a libm `sin_cos` (a
-/// quarter of the per-frame cost). Exact `sin_cos` at the first sample of a frame and whenever
-/// the step is not small (angle wrap, tach glitch); the series' error is below 1e-16 per step.
-#[derive(Debug, Default, Clone, Copy)]
-struct PhaseRotor {
-    last: Option<(f64, f64, f64)>,
-}
-
-impl PhaseRotor {
-    #[inline]
-    fn advance(&mut self, psi: f64) -> (f64, f64) {
-        let (s, c) = match self.last {
-            Some((p, s0, c0)) if (psi - p).abs() < 0.05 => {
-                let d = psi - p;
-                let d2 = d * d;
-                let sd = d * (1.0 - d2 / 6.0 * (1.0 - d2 / 20.0 * (1.0 - d2 / 42.0)));
-                let cd = 1.0 - d2 / 2.0 * (1.0 - d2 / 12.0 * (1.0 - d2 / 30.0 * (1.0 - d2 / 56.0)));
-                (s0 * cd + c0 * sd, c0 * cd - s0 * sd)
-            }
-            _ => psi.sin_cos(),
-        };
-        self.last = Some((psi, s, c));
-        (s, c)
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::PhaseRotor;
-
-    /// The rotor tracks libm within 1e-13 over a frame, through a 2π wrap and a tach jump.
-    #[test]
-    fn phase_rotor_matches_sin_cos() {
-        let mut rot = PhaseRotor::default();
-        let mut psi: f64 = 6.0;
-        let mut worst = 0.0f64;
-        for i in 0..4096 {
-            psi += 93.12 / 10240.0;
-            if psi > std::f64::consts::TAU {
-                psi -= std::f64::consts::TAU;
-            }
-            if i == 2000 {
-                psi += 1.0;
-            }
-            let (s, c) = rot.advance(psi);
-            let (s0, c0) = psi.sin_cos();
-            worst = worst.max((s - s0).abs()).max((c - c0).abs());
-        }
-        assert!(worst < 1e-13, "worst error {worst:e}");
-    }
 }

@@ -19,34 +19,9 @@ use nalgebra::Complex;
 use springwatch_model::CHANNELS;
 use springwatch_wire::estimate::{ChannelStatus, channel_fault};
 
+use crate::front_end::RawFrameCheck;
 use crate::linalg::chi2_quantile;
 use crate::rigid::{ChannelVector, RigidFit};
-
-/// Per-channel facts from the full-rate pass over one frame.
-#[derive(Debug, Clone, Copy, Default)]
-pub struct FrameChannelFacts {
-    pub nan: [bool; CHANNELS],
-    pub min: [f32; CHANNELS],
-    pub max: [f32; CHANNELS],
-    pub samples: usize,
-}
-
-impl FrameChannelFacts {
-    pub fn reset(&mut self) {
-        self.nan = [false; CHANNELS];
-        self.min = [f32::INFINITY; CHANNELS];
-        self.max = [f32::NEG_INFINITY; CHANNELS];
-        self.samples = 0;
-    }
-
-    #[inline]
-    pub fn add(&mut self, c: usize, x: f32) {
-        // Branch-free (the per-sample loop vectorises): f32::min/max ignore a NaN operand.
-        self.nan[c] |= x.is_nan();
-        self.min[c] = self.min[c].min(x);
-        self.max[c] = self.max[c].max(x);
-    }
-}
 
 #[derive(Debug, Clone, Copy)]
 struct Channel {
@@ -164,14 +139,14 @@ impl ChannelMonitor {
 
     /// Direct checks from the raw samples: NaN and flat lines. Returns lanes whose filter state
     /// must restart (their input had NaN replaced by zeros).
-    pub fn check_raw(&mut self, facts: &FrameChannelFacts, t_s: f64) -> [bool; CHANNELS] {
+    pub fn check_raw(&mut self, facts: &RawFrameCheck, t_s: f64) -> [bool; CHANNELS] {
         let mut restart = [false; CHANNELS];
         for c in 0..CHANNELS {
-            if facts.nan[c] {
+            if facts.dropped_out(c) {
                 self.flag(c, channel_fault::DROPOUT, t_s, f64::INFINITY);
                 restart[c] = true;
                 self.ch[c].restarted_at_s = Some(t_s);
-            } else if facts.samples >= 8 && facts.max[c] == facts.min[c] {
+            } else if facts.flat(c) {
                 self.flag(c, channel_fault::STUCK, t_s, f64::INFINITY);
             }
         }

@@ -10,6 +10,7 @@ pub mod commission;
 pub mod config;
 pub mod core;
 pub mod faults;
+pub mod front_end;
 pub mod instrument;
 pub mod layout;
 pub mod linalg;
