@@ -150,8 +150,7 @@ impl Equations<'_> {
         for s in 0..SUPPORTS {
             for r in 0..3 {
                 for c in 0..3 {
-                    e[(3 * s + r, 3 * s + c)] =
-                        if r == c { 1.0 } else { 0.0 } + p[ParameterIndex::correction(s, r, c)];
+                    e[(3 * s + r, 3 * s + c)] = if r == c { 1.0 } else { 0.0 } + p[ParameterIndex::correction(s, r, c)];
                 }
             }
         }
@@ -387,15 +386,15 @@ mod tests {
         };
         // The residual written out independently of `Equations::sample`.
         let resid = |p: &DVector<f64>| -> Vector6<f64> {
-            let st = equations.state(p);
+            let state = equations.state(p);
             let a = ChannelVector::from_column_slice(&s.a);
             let v = ChannelVector::from_column_slice(&s.v);
             let d = ChannelVector::from_column_slice(&s.d);
-            let qa = equations.pinv * (st.e * a);
-            let qv = equations.pinv * (st.e * v);
-            let qd = equations.pinv * (st.e * d);
-            st.k * qd + st.c * qv + st.mv.component_mul(&qa)
-                - model.force_shape * (st.force_sin * s.fs + st.force_cos * s.fc)
+            let qa = equations.pinv * (state.e * a);
+            let qv = equations.pinv * (state.e * v);
+            let qd = equations.pinv * (state.e * d);
+            state.k * qd + state.c * qv + state.mv.component_mul(&qa)
+                - model.force_shape * (state.force_sin * s.fs + state.force_cos * s.fc)
         };
         let mut jacobian = vec![[0.0f64; DOF]; n_params];
         let mut instruments = vec![[0.0f64; DOF]; n_params];

@@ -38,7 +38,9 @@ use springwatch_wire::estimate::{StiffnessEstimate, channel_fault, health, phase
 
 pub use collect::{Collector, Transient};
 pub use parameters::{Parameter, ParameterIndex};
-pub use refusal::{ChannelMisfit, ChannelTrouble, FlaggedChannel, NoCalibration, PartialTransients, Refusal, Undetermined};
+pub use refusal::{
+    ChannelMisfit, ChannelTrouble, FlaggedChannel, NoCalibration, PartialTransients, Refusal, Undetermined,
+};
 pub use report::{Determined, ExciterFit, Fit, Quantity, ValueSigma};
 
 use crate::baseline::{Baseline, Calibration};

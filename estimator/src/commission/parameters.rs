@@ -15,7 +15,11 @@ pub(crate) const CORRECTION_ENTRIES: usize = 9 * SUPPORTS;
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Parameter {
     /// Entry (row, col) of support `support`'s sensor correction E (minus the identity).
-    Correction { support: usize, row: usize, col: usize },
+    Correction {
+        support: usize,
+        row: usize,
+        col: usize,
+    },
     /// Stiffness of spring group `g`, relative to nominal.
     Stiffness(usize),
     /// Damping of spring group `g`, relative to its nominal β·k.

@@ -11,7 +11,10 @@ pub enum Refusal {
     /// A channel dropped out or is stuck: commissioning needs all twelve healthy.
     UnhealthyChannels(Vec<ChannelTrouble>),
     NoFrames,
-    BadFrames { bad: u64, total: u64 },
+    BadFrames {
+        bad: u64,
+        total: u64,
+    },
     TooShort {
         duration_s: f64,
         min_duration_s: f64,
@@ -25,7 +28,10 @@ pub enum Refusal {
         needed_low_pct: f64,
         needed_high_pct: f64,
     },
-    TooLittleSteady { steady_s: f64, min_steady_s: f64 },
+    TooLittleSteady {
+        steady_s: f64,
+        min_steady_s: f64,
+    },
     /// No sensor calibration fits: most likely a channel changed during the recording.
     NoCalibration {
         cause: NoCalibration,
@@ -43,8 +49,16 @@ pub enum Refusal {
 /// A raw-data trouble of one channel.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum ChannelTrouble {
-    DroppedOut { channel: usize, nan_samples: u64, first_s: f64 },
-    Stuck { channel: usize, frames: u64, first_s: f64 },
+    DroppedOut {
+        channel: usize,
+        nan_samples: u64,
+        first_s: f64,
+    },
+    Stuck {
+        channel: usize,
+        frames: u64,
+        first_s: f64,
+    },
 }
 
 /// Transients seen that did not sweep the needed range.
@@ -65,7 +79,9 @@ pub enum NoCalibration {
         suspects: Vec<usize>,
         residual_ratio: f64,
     },
-    NotConverged { iterations: u32 },
+    NotConverged {
+        iterations: u32,
+    },
 }
 
 /// A channel the online estimator flagged, from `from_s`.
@@ -78,8 +94,15 @@ pub struct FlaggedChannel {
 /// A channel that does not fit the calibration.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum ChannelMisfit {
-    NotRigid { channel: usize, residual_ratio: f64 },
-    GainOutOfBounds { channel: usize, gain: f64, tolerance_pct: f64 },
+    NotRigid {
+        channel: usize,
+        residual_ratio: f64,
+    },
+    GainOutOfBounds {
+        channel: usize,
+        gain: f64,
+        tolerance_pct: f64,
+    },
 }
 
 /// A needed quantity the data did not determine (its name as the report prints it).
@@ -113,7 +136,11 @@ impl fmt::Display for ChannelTrouble {
                 "channel {} dropped out ({nan_samples} NaN samples, first at {first_s:.1} s)",
                 channel_name(channel)
             ),
-            ChannelTrouble::Stuck { channel, frames, first_s } => write!(
+            ChannelTrouble::Stuck {
+                channel,
+                frames,
+                first_s,
+            } => write!(
                 f,
                 "channel {} is stuck or dead (flat in {frames} frames, first at {first_s:.1} s)",
                 channel_name(channel)
@@ -194,7 +221,10 @@ impl fmt::Display for Refusal {
             } => {
                 let seen = match seen {
                     None => "none".to_string(),
-                    Some(p) => format!("{} partial, {:.0}–{:.0} % of rated", p.count, p.lowest_pct, p.highest_pct),
+                    Some(p) => format!(
+                        "{} partial, {:.0}–{:.0} % of rated",
+                        p.count, p.lowest_pct, p.highest_pct
+                    ),
                 };
                 write!(
                     f,
@@ -230,7 +260,10 @@ impl fmt::Display for Refusal {
                 ))
             ),
             Refusal::NoSteadyEstimate => {
-                write!(f, "the commissioned estimator published no steady estimate over the data")
+                write!(
+                    f,
+                    "the commissioned estimator published no steady estimate over the data"
+                )
             }
         }
     }

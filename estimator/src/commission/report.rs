@@ -47,14 +47,22 @@ pub struct Fit {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Quantity {
     /// Gain of a channel (measured / true along its axis).
-    Gain { channel: usize },
+    Gain {
+        channel: usize,
+    },
     ForceFactor,
     TachPhaseOffset,
-    Stiffness { group: usize },
+    Stiffness {
+        group: usize,
+    },
     /// β of a spring group's damping.
-    DampingBeta { group: usize },
+    DampingBeta {
+        group: usize,
+    },
     /// Moment of inertia about body axis x, y or z.
-    Inertia { axis: usize },
+    Inertia {
+        axis: usize,
+    },
     DampingAlpha,
 }
 
@@ -165,14 +173,26 @@ impl Fit {
             force_factor: f,
             tach_phase_offset_deg: d,
         } = self.exciter();
-        push(Quantity::ForceFactor, f.value, f.sigma, self.prior_sigma[index.force_sin()], "");
+        push(
+            Quantity::ForceFactor,
+            f.value,
+            f.sigma,
+            self.prior_sigma[index.force_sin()],
+            "",
+        );
         let prior = self.prior_sigma[index.force_cos()].to_degrees();
         push(Quantity::TachPhaseOffset, d.value, d.sigma, prior, "°");
         for (gi, g) in layout.groups.iter().enumerate() {
             let k = self.parameter(Parameter::Stiffness(gi));
             let kn = g.nominal_n_per_m;
             let prior = self.prior_sigma[index.stiffness(gi)] * kn;
-            push(Quantity::Stiffness { group: gi }, k.value * kn, k.sigma * kn, prior, "N/m");
+            push(
+                Quantity::Stiffness { group: gi },
+                k.value * kn,
+                k.sigma * kn,
+                prior,
+                "N/m",
+            );
         }
         for gi in 0..layout.groups.len() {
             let c = self.parameter(Parameter::Damping(gi));
@@ -190,7 +210,13 @@ impl Fit {
             let j = self.parameter(Parameter::Inertia(a));
             let j0 = model.inertia_kg_m2[a];
             let prior = self.prior_sigma[index.inertia(a)] * j0;
-            push(Quantity::Inertia { axis: a }, j.value * j0, j.sigma * j0, prior, "kg·m²");
+            push(
+                Quantity::Inertia { axis: a },
+                j.value * j0,
+                j.sigma * j0,
+                prior,
+                "kg·m²",
+            );
         }
         let al = self.parameter(Parameter::Alpha);
         let a0 = model.rayleigh_alpha;
@@ -201,7 +227,12 @@ impl Fit {
 
     /// Refuses when the data did not determine what the estimator needs, or a channel does not
     /// follow the rigid-body motion of the others.
-    pub(crate) fn judge(&self, model: &ScreenModel, layout: &ParamLayout, u: &UncertaintyParams) -> Result<(), Refusal> {
+    pub(crate) fn judge(
+        &self,
+        model: &ScreenModel,
+        layout: &ParamLayout,
+        u: &UncertaintyParams,
+    ) -> Result<(), Refusal> {
         let tolerance = (5.0 * u.sensor_gain_rel).max(0.1);
         let in_bounds = |g: f64| g.is_finite() && (g - 1.0).abs() <= tolerance;
         let mut misfits = Vec::new();

@@ -3,7 +3,7 @@
 //! (estimator/README.md "Commissioning").
 
 use nalgebra::{DMatrix, DVector};
-use springwatch_model::{CHANNELS, DOF, ScreenModel, SUPPORTS, UncertaintyParams};
+use springwatch_model::{CHANNELS, DOF, SUPPORTS, ScreenModel, UncertaintyParams};
 
 use super::collect::Sample;
 use super::equations::{BATCH, ChannelMatrix, Equations, Pass};
@@ -355,7 +355,16 @@ pub(crate) fn fit(
         last_weights = Some(w);
         let constraints = fixed.get_or_insert_with(|| constraints(&pass, &equations.q, &prior_sd, n_params));
         let kinematic_gradient = equations.q * state.e * constraints.s_aa;
-        let Some(step) = step(&pass, &w, constraints, &kinematic_gradient, &p, &p0, &prior_sd, n_params) else {
+        let Some(step) = step(
+            &pass,
+            &w,
+            constraints,
+            &kinematic_gradient,
+            &p,
+            &p0,
+            &prior_sd,
+            n_params,
+        ) else {
             break;
         };
         p += &step;

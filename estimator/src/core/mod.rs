@@ -1,12 +1,12 @@
 //! The estimator core: frames in, estimates out. No IPC, no clock; the same frames give the same
 //! estimates bit for bit. See estimator/README.md for the method.
 
+mod publish;
+
 use nalgebra::{Complex, SMatrix, Vector6};
 use springwatch_model::{CHANNELS, DOF, ScreenModel, ScreenParams};
 use springwatch_wire::SensorFrame;
-use springwatch_wire::estimate::{
-    MAX_GROUPS, ParamEstimate, STIFFNESS_ESTIMATE_VERSION, StiffnessEstimate, health, param_flags, phase, reason,
-};
+use springwatch_wire::estimate::{MAX_GROUPS, StiffnessEstimate, phase, reason};
 use springwatch_wire::frame::MAX_FRAME_LEN;
 
 use crate::baseline::{Baseline, BaselineError, Calibration, MIN_COMMISSIONED_TOLERANCE};
@@ -15,7 +15,6 @@ use crate::faults::{ChannelMonitor, MonitorConfig};
 use crate::front_end::{self, Centring, PhaseRotor, RawFrameCheck};
 use crate::instrument::InstrumentModel;
 use crate::layout::{PMAX, ParamLayout, Rows};
-use crate::linalg::{Mat, Vecp};
 use crate::modelcheck::{ModelCheck, ModelFit};
 use crate::phase::PhaseDetector;
 use crate::rigid::{ChannelVector, RigidFit};
@@ -86,7 +85,7 @@ pub struct EstimatorCore {
     /// Measured channels = channel_map · q̈ for the calibrated sensors.
     channel_map: SMatrix<f64, CHANNELS, DOF>,
     /// Per parameter: the commissioned reference value and σ, relative to nominal.
-    reference: Option<[(f64, f64); PMAX]>,
+    reference: Option<[ReferenceValue; PMAX]>,
     /// Uncommissioned: per parameter, the σ the screen file's stated uncertainty adds
     /// (crate::sensitivity); zero once commissioned.
     model_sigma: [f64; PMAX],
@@ -100,7 +99,6 @@ pub struct EstimatorCore {
     monitor: ChannelMonitor,
     phase: PhaseDetector,
     sample_rate_hz: f64,
-    decimation: usize,
     block_len: usize,
     expected_seq: Option<u64>,
     frames: u64,
@@ -128,10 +126,29 @@ pub struct EstimatorCore {
     blocks_ended: u64,
 }
 
+/// What the core knows of the plant beyond the screen file: the one choice `build` makes.
+#[derive(Debug, Clone)]
+pub enum Plant<'a> {
+    /// Uncommissioned: the screen file's model, sensors taken as perfect.
+    Nominal,
+    /// A calibration without a reference yet (commissioning's reference run).
+    Calibrated(Calibration),
+    /// Commissioned: the baseline's calibration, and changes published against its reference;
+    /// `origin` names the baseline in messages.
+    Baseline { baseline: &'a Baseline, origin: &'a str },
+}
+
+/// A commissioned reference value of one parameter and its σ, relative to nominal.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct ReferenceValue {
+    value_rel: f64,
+    sigma_rel: f64,
+}
+
 impl EstimatorCore {
     /// Uncommissioned: the screen file's model, sensors taken as perfect.
     pub fn new(screen: &ScreenParams, cfg: EstimatorConfig) -> Result<EstimatorCore, EstimatorError> {
-        EstimatorCore::build(screen, cfg, None, None)
+        EstimatorCore::build(screen, cfg, Plant::Nominal)
     }
 
     /// Commissioned: the baseline's calibration, and changes published against its reference.
@@ -141,7 +158,7 @@ impl EstimatorCore {
         baseline: &Baseline,
         origin: &str,
     ) -> Result<EstimatorCore, EstimatorError> {
-        EstimatorCore::build(screen, cfg, Some((baseline, origin)), None)
+        EstimatorCore::build(screen, cfg, Plant::Baseline { baseline, origin })
     }
 
     /// A calibration without a reference yet (commissioning's reference run).
@@ -150,45 +167,33 @@ impl EstimatorCore {
         cfg: EstimatorConfig,
         cal: Calibration,
     ) -> Result<EstimatorCore, EstimatorError> {
-        EstimatorCore::build(screen, cfg, None, Some(cal))
+        EstimatorCore::build(screen, cfg, Plant::Calibrated(cal))
     }
 
-    fn build(
+    pub fn build(
         screen: &ScreenParams,
         cfg: EstimatorConfig,
-        baseline: Option<(&Baseline, &str)>,
-        cal: Option<Calibration>,
+        plant: Plant<'_>,
     ) -> Result<EstimatorCore, EstimatorError> {
         let model = ScreenModel::new(screen);
         let mut layout = ParamLayout::new(&model);
         if layout.n > PMAX || layout.groups.len() > MAX_GROUPS {
             return Err(EstimatorError::TooManyParameters(layout.groups.len()));
         }
-        let mut reference = None;
-        let cal = match (baseline, cal) {
-            (Some((b, origin)), _) => {
-                if b.screen != screen.name {
+        let (cal, reference) = match plant {
+            Plant::Baseline { baseline, origin } => {
+                if baseline.screen != screen.name {
                     return Err(BaselineError::Mismatch {
                         origin: origin.to_string(),
-                        message: format!("made for screen `{}`, not `{}`", b.screen, screen.name),
+                        message: format!("made for screen `{}`, not `{}`", baseline.screen, screen.name),
                     }
                     .into());
                 }
-                let mut r = [(1.0, 0.0); PMAX];
-                for (i, g) in layout.groups.iter().enumerate() {
-                    if let Some((k, sd)) = b.reference_of(&g.name) {
-                        r[i] = (k / g.nominal_n_per_m, sd / g.nominal_n_per_m);
-                    }
-                }
-                r[layout.mass_index] = (
-                    b.reference.mass_kg / layout.nominal_mass_kg,
-                    b.reference.mass_sigma_kg / layout.nominal_mass_kg,
-                );
-                reference = Some(r);
-                b.calibration(&layout, origin)?
+                let reference = reference_of(baseline, &layout);
+                (baseline.calibration(&layout, origin)?, Some(reference))
             }
-            (None, Some(c)) => c,
-            (None, None) => Calibration::nominal(&model, &layout, &screen.uncertainty),
+            Plant::Calibrated(c) => (c, None),
+            Plant::Nominal => (Calibration::nominal(&model, &layout, &screen.uncertainty), None),
         };
         layout.apply(&cal);
         let model_sigma = if reference.is_none() {
@@ -243,7 +248,6 @@ impl EstimatorCore {
             tracker,
             monitor,
             sample_rate_hz: 0.0,
-            decimation: 1,
             block_len: 1,
             expected_seq: None,
             frames: 0,
@@ -290,11 +294,11 @@ impl EstimatorCore {
     fn start_stream(&mut self, sample_rate_hz: f64) -> Result<(), EstimatorError> {
         self.sample_rate_hz = sample_rate_hz;
         let svf = front_end::filter_bank(&self.cfg, sample_rate_hz);
-        self.decimation = svf.factor();
+        let decimation = svf.factor();
         self.svf = Some(svf);
-        let dt_low = front_end::regression_dt_s(sample_rate_hz, self.decimation);
+        let dt_low = front_end::regression_dt_s(sample_rate_hz, decimation);
         self.block_len = ((self.cfg.block_s / dt_low).round() as usize).max(1);
-        let mut inst = front_end::instrument_model(&self.model, sample_rate_hz, self.decimation)?;
+        let mut inst = front_end::instrument_model(&self.model, sample_rate_hz, decimation)?;
         inst.set_parameters(&self.layout, &self.theta)?;
         self.instrument = Some(inst);
         self.acc = BlockAcc::new();
@@ -427,17 +431,24 @@ impl EstimatorCore {
         let mut n_lr = 0;
         let mut rot = PhaseRotor::default();
         let me = self.model.exciter_static_moment_kg_m;
-        front_end::filter_frame(svf, frame, me, &mut self.facts, |p| rot.advance(p), |s| {
-            if n_lr < MAX_LR {
-                lr[n_lr] = LowRate {
-                    dec: s.dec,
-                    t_s: centring.time_s(frame.t0_s, s.index, fs),
-                    psi: centring.phase_rad(s.phase_rad, s.speed_rad_s, fs),
-                    speed: s.speed_rad_s,
-                };
-                n_lr += 1;
-            }
-        });
+        front_end::filter_frame(
+            svf,
+            frame,
+            me,
+            &mut self.facts,
+            |p| rot.advance(p),
+            |s| {
+                if n_lr < MAX_LR {
+                    lr[n_lr] = LowRate {
+                        dec: s.dec,
+                        t_s: centring.time_s(frame.t0_s, s.index, fs),
+                        psi: centring.phase_rad(s.phase_rad, s.speed_rad_s, fs),
+                        speed: s.speed_rad_s,
+                    };
+                    n_lr += 1;
+                }
+            },
+        );
         n_lr
     }
 
@@ -628,168 +639,28 @@ impl EstimatorCore {
             self.weight_known = true;
         }
     }
+}
 
-    fn publish(&mut self, why: u32, frame: &SensorFrame, out: &mut StiffnessEstimate) {
-        let post = self.tracker.posterior();
-        let n = self.layout.n;
-        let mut theta = [0.0; PMAX];
-        for i in 0..n {
-            theta[i] = post.theta[i];
-        }
-        // The instruments follow the estimate (refined IV), kept physical.
-        if theta.iter().take(n).all(|t| t.is_finite()) {
-            let moved = (0..n).any(|i| (theta[i] - self.theta[i]).abs() > 1e-3);
-            self.theta = theta;
-            if moved && let Some(inst) = self.instrument.as_mut() {
-                let _ = inst.set_parameters(&self.layout, &theta);
-            }
-        }
-        out.version = STIFFNESS_ESTIMATE_VERSION;
-        out.reason = why;
-        out.seq = self.out_seq;
-        self.out_seq += 1;
-        out.t_s = self.t_s;
-        out.window_end_s = post.end_s;
-        out.phase = self.phase.phase();
-        let floor = self.cfg.sigma_floor_rel;
-        let ident = self.cfg.identifiable_sigma_rel;
-        let changed = self.last_change.map(|c| c.changed).unwrap_or([false; PMAX]);
-        let param = |i: usize, cov: &Mat, th: &Vecp| -> ParamEstimate {
-            let nominal = self.layout.nominal(i);
-            // Uncommissioned and the data not shown to fit the model: the stated uncertainty,
-            // and never less than the estimate's whole departure from nominal (with a model that
-            // does not fit, all of it may be model error; MODEL.md: one sensor 1 % off is
-            // hundreds of points).
-            let model = if self.reference.is_some() || self.check.consistent() {
-                0.0
-            } else {
-                self.model_sigma[i].max((th[i] - 1.0).abs())
-            };
-            let rel_sigma = (cov[(i, i)].max(0.0) + floor * floor + model * model).sqrt();
-            let mut flags = 0;
-            if rel_sigma <= ident {
-                flags |= param_flags::IDENTIFIABLE;
-            }
-            if changed[i] {
-                flags |= param_flags::CHANGED;
-            }
-            // Against the commissioned reference: (θ − θ_ref)/θ_ref, σ from both. Only where
-            // commissioning determined the reference (the z groups at βz = 90° it does not: a
-            // ratio to an undetermined, even negative, reference would be no change at all).
-            let (change, change_sigma) = match self.reference {
-                Some(r) if r[i].0 > 0.0 && r[i].1 <= ident * r[i].0 => {
-                    flags |= param_flags::BASELINE;
-                    let (tr, sr) = r[i];
-                    (th[i] / tr - 1.0, (rel_sigma / tr).hypot(th[i] * sr / (tr * tr)))
-                }
-                Some(_) => {
-                    // Commissioned, but no reference to judge a change against: no verdict.
-                    flags &= !param_flags::IDENTIFIABLE;
-                    (0.0, 0.0)
-                }
-                None => (0.0, 0.0),
-            };
-            ParamEstimate {
-                value: th[i] * nominal,
-                sigma: rel_sigma * nominal,
-                nominal,
-                window_start_s: post.param_start_s[i],
-                change_vs_baseline: change,
-                change_sigma,
-                flags,
-                group: i as u32,
-            }
-        };
-        let ng = self.layout.groups.len();
-        out.n_groups = ng as u32;
-        for g in 0..MAX_GROUPS {
-            if g < ng {
-                out.groups[g] = param(g, &post.cov, &post.theta);
-                out.group_members[g] = self.layout.groups[g].members.iter().map(|s| 1u32 << s.index()).sum();
-            } else {
-                out.groups[g] = ParamEstimate::default();
-                out.group_members[g] = 0;
-            }
-        }
-        for j in 0..CHANNELS {
-            out.springs[j] = match self.layout.spring_group[j] {
-                Some(g) => {
-                    let grp = &self.layout.groups[g];
-                    let gp = out.groups[g];
-                    if grp.members.len() == 1 {
-                        gp
-                    } else {
-                        let share = self.model.nominal_stiffness_n_per_m[j] / grp.nominal_n_per_m;
-                        ParamEstimate {
-                            value: gp.value * share,
-                            sigma: gp.sigma * share,
-                            nominal: gp.nominal * share,
-                            flags: (gp.flags & !param_flags::IDENTIFIABLE) | param_flags::GROUPED,
-                            ..gp
-                        }
-                    }
-                }
-                None => ParamEstimate::default(),
+/// The baseline's reference per parameter, relative to nominal (a group the file does not name:
+/// 1 ± 0).
+fn reference_of(b: &Baseline, layout: &ParamLayout) -> [ReferenceValue; PMAX] {
+    let mut r = [ReferenceValue {
+        value_rel: 1.0,
+        sigma_rel: 0.0,
+    }; PMAX];
+    for (i, g) in layout.groups.iter().enumerate() {
+        if let Some((k, sd)) = b.reference_of(&g.name) {
+            r[i] = ReferenceValue {
+                value_rel: k / g.nominal_n_per_m,
+                sigma_rel: sd / g.nominal_n_per_m,
             };
         }
-        let mi = self.layout.mass_index;
-        let mass = param(mi, &post.cov, &post.theta);
-        out.mass_kg = mass;
-        out.load_mass_kg = ParamEstimate {
-            value: mass.value - mass.nominal,
-            nominal: 0.0,
-            ..mass
-        };
-        out.channels = self.monitor.status();
-        // Support amplitudes from the steady harmonic (acceleration phasor / ω²).
-        if self.harmonic_n > 0 {
-            let w = self.harmonic_speed / self.harmonic_n as f64;
-            let scale = 2.0 / self.harmonic_n as f64 / (w * w).max(1e-9);
-            for c in 0..CHANNELS {
-                out.support_amplitude_m[c] = self.harmonic[c].norm() * scale;
-            }
-        } else {
-            out.support_amplitude_m = [0.0; CHANNELS];
-        }
-        self.harmonic = [Complex::new(0.0, 0.0); CHANNELS];
-        self.harmonic_n = 0;
-        self.harmonic_speed = 0.0;
-        let mut h = 0;
-        if self.gap_since_publish {
-            h |= health::FRAME_GAP;
-        }
-        if self.bad_frame_since_publish {
-            h |= health::BAD_FRAME;
-        }
-        if self.monitor.any_flagged() {
-            h |= health::CHANNEL_FLAGGED;
-        }
-        if !self.fit.is_determined() {
-            h |= health::INSUFFICIENT_CHANNELS;
-        }
-        if frame.tach_speed_rad_s[frame.len().saturating_sub(1)]
-            < (self.cfg.min_speed_frac * self.model.rated_speed_rad_s) as f32
-        {
-            h |= health::NO_EXCITATION;
-        }
-        if self.t_s < self.settle_until_s || !self.weight_known {
-            h |= health::SETTLING;
-        }
-        if self.reference.is_none() {
-            h |= health::NOT_COMMISSIONED;
-            if !self.check.consistent() {
-                h |= health::MODEL_UNVERIFIED;
-            }
-        }
-        out.health = h;
-        self.gap_since_publish = false;
-        self.bad_frame_since_publish = false;
-        out.frames_received = self.frames;
-        out.frames_lost = self.lost;
-        out.changes = self.tracker.changes();
-        out.last_frame_seq = frame.seq;
-        out.input_publish_ns = frame.publish_ns;
     }
+    r[layout.mass_index] = ReferenceValue {
+        value_rel: b.reference.mass_kg / layout.nominal_mass_kg,
+        sigma_rel: b.reference.mass_sigma_kg / layout.nominal_mass_kg,
+    };
+    r
 }
 
 fn log_model_fit(v: ModelFit, check: &ModelCheck, t_s: f64) {
