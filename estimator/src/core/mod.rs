@@ -131,8 +131,9 @@ pub struct EstimatorCore {
 pub enum Plant<'a> {
     /// Uncommissioned: the screen file's model, sensors taken as perfect.
     Nominal,
-    /// A calibration without a reference yet (commissioning's reference run).
-    Calibrated(Calibration),
+    /// A calibration without a reference yet (commissioning's reference run). Boxed: it is
+    /// ten times the size of the other variants.
+    Calibrated(Box<Calibration>),
     /// Commissioned: the baseline's calibration, and changes published against its reference;
     /// `origin` names the baseline in messages.
     Baseline { baseline: &'a Baseline, origin: &'a str },
@@ -167,7 +168,7 @@ impl EstimatorCore {
         cfg: EstimatorConfig,
         cal: Calibration,
     ) -> Result<EstimatorCore, EstimatorError> {
-        EstimatorCore::build(screen, cfg, Plant::Calibrated(cal))
+        EstimatorCore::build(screen, cfg, Plant::Calibrated(Box::new(cal)))
     }
 
     pub fn build(
@@ -192,7 +193,7 @@ impl EstimatorCore {
                 let reference = reference_of(baseline, &layout);
                 (baseline.calibration(&layout, origin)?, Some(reference))
             }
-            Plant::Calibrated(c) => (c, None),
+            Plant::Calibrated(c) => (*c, None),
             Plant::Nominal => (Calibration::nominal(&model, &layout, &screen.uncertainty), None),
         };
         layout.apply(&cal);
