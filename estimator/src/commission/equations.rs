@@ -56,9 +56,9 @@ pub(crate) struct SampleEquations {
 pub(crate) struct Pass {
     /// Per equation row: Σ z·Jᵀ (instruments against the Jacobian), Σ z·r, and (final pass
     /// only; empty otherwise) Σ z·zᵀ for the IV covariance.
-    pub n: Vec<f64>,
-    pub g: Vec<f64>,
-    pub zz: Vec<f64>,
+    pub sum_zj: Vec<f64>,
+    pub sum_zr: Vec<f64>,
+    pub sum_zz: Vec<f64>,
     pub r2: [f64; DOF],
     /// Σ over batches of (Σ_batch r)², for the residuals' correlation.
     pub batch2: [f64; DOF],
@@ -80,9 +80,9 @@ pub(crate) struct Pass {
 impl Pass {
     fn new(n_params: usize, with_zz: bool) -> Pass {
         Pass {
-            n: vec![0.0; DOF * n_params * n_params],
-            g: vec![0.0; DOF * n_params],
-            zz: if with_zz {
+            sum_zj: vec![0.0; DOF * n_params * n_params],
+            sum_zr: vec![0.0; DOF * n_params],
+            sum_zz: if with_zz {
                 vec![0.0; DOF * n_params * n_params]
             } else {
                 Vec::new()
@@ -103,13 +103,13 @@ impl Pass {
     }
 
     fn add(&mut self, o: &Pass) {
-        for (a, b) in self.n.iter_mut().zip(&o.n) {
+        for (a, b) in self.sum_zj.iter_mut().zip(&o.sum_zj) {
             *a += b;
         }
-        for (a, b) in self.zz.iter_mut().zip(&o.zz) {
+        for (a, b) in self.sum_zz.iter_mut().zip(&o.sum_zz) {
             *a += b;
         }
-        for (a, b) in self.g.iter_mut().zip(&o.g) {
+        for (a, b) in self.sum_zr.iter_mut().zip(&o.sum_zr) {
             *a += b;
         }
         for r in 0..DOF {
@@ -296,13 +296,13 @@ impl Equations<'_> {
                     if zi == 0.0 {
                         continue;
                     }
-                    out.g[row * n_params + i] += zi * rr;
-                    let dst = &mut out.n[base + i * n_params..base + (i + 1) * n_params];
+                    out.sum_zr[row * n_params + i] += zi * rr;
+                    let dst = &mut out.sum_zj[base + i * n_params..base + (i + 1) * n_params];
                     for (j, x) in dst.iter_mut().enumerate() {
                         *x += zi * jr[j][row];
                     }
                     if with_zz {
-                        let dst = &mut out.zz[base + i * n_params..base + (i + 1) * n_params];
+                        let dst = &mut out.sum_zz[base + i * n_params..base + (i + 1) * n_params];
                         for (j, x) in dst.iter_mut().enumerate() {
                             *x += zi * zr[j][row];
                         }

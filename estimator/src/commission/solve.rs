@@ -7,7 +7,7 @@ use springwatch_model::{CHANNELS, DOF, SUPPORTS, ScreenModel, UncertaintyParams}
 
 use super::collect::Sample;
 use super::equations::{BATCH, ChannelMatrix, Equations, Pass};
-use super::parameters::{CORRECTION_ENTRIES, ParameterIndex, priors};
+use super::parameters::{CORRECTION_ENTRIES, ParameterIndex, Priors, priors};
 use super::report::Fit;
 use crate::layout::ParamLayout;
 
@@ -34,7 +34,8 @@ struct Weights {
 struct Constraints {
     /// Acceleration moments Σ a·aᵀ less the sensors' noise, clamped positive semi-definite.
     s_aa: ChannelMatrix,
-    /// Prior σ, with the held parameters at or below [`HELD_SIGMA`].
+    /// Prior σ as the fit uses it: the stated prior, with the held parameters at or below
+    /// [`HELD_SIGMA`].
     prior_sigma: DVector<f64>,
     /// The kinematic information per unit weight over the correction entries.
     kinematic_information: DMatrix<f64>,
@@ -118,7 +119,7 @@ fn kinematic_information(q: &ChannelMatrix, s_aa: &ChannelMatrix) -> DMatrix<f64
 
 /// Fixed from the first pass on: the noise-corrected moments, the held parameters and the free
 /// basis.
-fn constraints(pass: &Pass, q: &ChannelMatrix, prior_sd: &DVector<f64>, n_params: usize) -> Constraints {
+fn constraints(pass: &Pass, q: &ChannelMatrix, stated_sigma: &DVector<f64>, n_params: usize) -> Constraints {
     let n = pass.samples.max(1) as f64;
     // The sensors' own noise is in the acceleration moments too: left in, least squares would
     // shrink the gain of every channel whose signal is not far above its noise (errors in
@@ -134,7 +135,7 @@ fn constraints(pass: &Pass, q: &ChannelMatrix, prior_sd: &DVector<f64>, n_params
     let eig = s_aa.symmetric_eigen();
     let lam = eig.eigenvalues.map(|x| x.max(0.0));
     s_aa = eig.eigenvectors * ChannelMatrix::from_diagonal(&lam) * eig.eigenvectors.transpose();
-    let mut psd = prior_sd.clone();
+    let mut constrained_sigma = stated_sigma.clone();
     let mut weak = [false; CHANNELS];
     for c in 0..CHANNELS {
         weak[c] = pass.s_aa[(c, c)] / n < MIN_SNR * noise_var;
@@ -142,27 +143,27 @@ fn constraints(pass: &Pass, q: &ChannelMatrix, prior_sd: &DVector<f64>, n_params
             // Its gain, and its share in correcting the other axes of its support (a
             // regressor that is mostly noise): both stay nominal.
             for r in 0..3 {
-                psd[ParameterIndex::correction(c / 3, r, c % 3)] = 1e-7;
+                constrained_sigma[ParameterIndex::correction(c / 3, r, c % 3)] = 1e-7;
             }
         }
     }
-    let hk0 = kinematic_information(q, &s_aa);
+    let kinematic_info = kinematic_information(q, &s_aa);
     // A correction rigid-body consistency alone pins to less than a twentieth of its prior
     // is fitted; one it leaves looser (an axis barely moving: z at βz = 90°) would only be
     // pushed about by the equation of motion's noise, and is held at nominal.
     if noise_var > 0.0 {
         for i in 0..CORRECTION_ENTRIES {
-            let kin_sigma = (noise_var / hk0[(i, i)].max(1e-300)).sqrt();
-            if kin_sigma > 0.05 * prior_sd[i] {
-                psd[i] = psd[i].min(1e-7);
+            let kin_sigma = (noise_var / kinematic_info[(i, i)].max(1e-300)).sqrt();
+            if kin_sigma > 0.05 * stated_sigma[i] {
+                constrained_sigma[i] = constrained_sigma[i].min(1e-7);
             }
         }
     }
-    let free = free_basis(&psd, &weak, n_params);
+    let free = free_basis(&constrained_sigma, &weak, n_params);
     Constraints {
         s_aa,
-        prior_sigma: psd,
-        kinematic_information: hk0,
+        prior_sigma: constrained_sigma,
+        kinematic_information: kinematic_info,
         free_basis: free,
     }
 }
@@ -174,14 +175,14 @@ fn constraints(pass: &Pass, q: &ChannelMatrix, prior_sd: &DVector<f64>, n_params
 /// twelve channels cannot be told from the force factor (nor, with the weights learned from the
 /// residuals, from zero): the mean gain stays nominal and the force factor carries it. And every
 /// entry held by its prior. Returns a basis of the directions left free.
-fn free_basis(psd: &DVector<f64>, weak: &[bool; CHANNELS], n_params: usize) -> DMatrix<f64> {
+fn free_basis(constrained_sigma: &DVector<f64>, weak: &[bool; CHANNELS], n_params: usize) -> DMatrix<f64> {
     let mut held: Vec<DVector<f64>> = Vec::new();
     let mut mean = DVector::zeros(n_params);
     for c in (0..CHANNELS).filter(|&c| !weak[c]) {
         mean[ParameterIndex::channel_gain(c)] = 1.0;
     }
     held.push(mean);
-    for i in (0..n_params).filter(|&i| psd[i] <= HELD_SIGMA) {
+    for i in (0..n_params).filter(|&i| constrained_sigma[i] <= HELD_SIGMA) {
         held.push(DVector::from_fn(n_params, |j, _| if j == i { 1.0 } else { 0.0 }));
     }
     let mut span = DMatrix::<f64>::zeros(n_params, n_params);
@@ -198,58 +199,56 @@ fn free_basis(psd: &DVector<f64>, weak: &[bool; CHANNELS], n_params: usize) -> D
 }
 
 /// One Gauss–Newton step on the constraint surface, or None when the system cannot be solved.
-#[allow(clippy::too_many_arguments)] // the iteration's whole state; a struct would only rename it
 fn step(
     pass: &Pass,
     weights: &Weights,
     constraints: &Constraints,
     kinematic_gradient: &ChannelMatrix,
     p: &DVector<f64>,
-    p0: &DVector<f64>,
-    prior_sd: &DVector<f64>,
+    priors: &Priors,
     n_params: usize,
 ) -> Option<DVector<f64>> {
-    let mut nm = DMatrix::<f64>::zeros(n_params, n_params);
-    let mut gv = DVector::<f64>::zeros(n_params);
+    let mut normal = DMatrix::<f64>::zeros(n_params, n_params);
+    let mut gradient = DVector::<f64>::zeros(n_params);
     for r in 0..DOF {
         let base = r * n_params * n_params;
         for i in 0..n_params {
-            gv[i] += weights.row[r] * pass.g[r * n_params + i];
+            gradient[i] += weights.row[r] * pass.sum_zr[r * n_params + i];
             for j in 0..n_params {
-                nm[(i, j)] += weights.row[r] * pass.n[base + i * n_params + j];
+                normal[(i, j)] += weights.row[r] * pass.sum_zj[base + i * n_params + j];
             }
         }
     }
     // Kinematic part from the acceleration moments: column (s,r,c) of its Jacobian is
     // Q[:, 3s+r]·a[3s+c].
-    let qes = kinematic_gradient;
     for s1 in 0..SUPPORTS {
         for r1 in 0..3 {
             for c1 in 0..3 {
-                gv[ParameterIndex::correction(s1, r1, c1)] += weights.kinematic * qes[(3 * s1 + r1, 3 * s1 + c1)];
+                gradient[ParameterIndex::correction(s1, r1, c1)] +=
+                    weights.kinematic * kinematic_gradient[(3 * s1 + r1, 3 * s1 + c1)];
             }
         }
     }
-    let hk0 = &constraints.kinematic_information;
+    let kinematic_info = &constraints.kinematic_information;
     for i in 0..CORRECTION_ENTRIES {
         for j in 0..CORRECTION_ENTRIES {
-            nm[(i, j)] += weights.kinematic * hk0[(i, j)];
+            normal[(i, j)] += weights.kinematic * kinematic_info[(i, j)];
         }
     }
-    let psd = &constraints.prior_sigma;
+    let constrained_sigma = &constraints.prior_sigma;
     for i in 0..n_params {
-        if psd[i] > HELD_SIGMA {
-            let w = 1.0 / (psd[i] * psd[i]);
-            nm[(i, i)] += w;
-            gv[i] += w * (p[i] - p0[i]);
+        if constrained_sigma[i] > HELD_SIGMA {
+            let w = 1.0 / (constrained_sigma[i] * constrained_sigma[i]);
+            normal[(i, i)] += w;
+            gradient[i] += w * (p[i] - priors.centre[i]);
         }
     }
     // Solve on the constraint surface (a basis of the free directions, Jacobi-scaled): the
     // held directions enter exactly, not as huge penalty weights that would drown the
     // prior-level information of a weakly seen parameter in round-off.
     let z = &constraints.free_basis;
-    let mut a = z.transpose() * &nm * z;
-    let rhs = -(z.transpose() * &gv);
+    let mut a = z.transpose() * &normal * z;
+    let rhs = -(z.transpose() * &gradient);
     let scale = DVector::from_fn(a.nrows(), |i, _| 1.0 / a[(i, i)].abs().max(1e-300).sqrt());
     for i in 0..a.nrows() {
         for j in 0..a.ncols() {
@@ -265,7 +264,7 @@ fn step(
     // inertia make a full step overshoot: no sensor correction moves more than MAX_STEP of
     // its prior σ at once (the rest enter linearly once the sensors are set).
     let worst = (0..CORRECTION_ENTRIES)
-        .map(|i| (step[i] / prior_sd[i]).abs())
+        .map(|i| (step[i] / priors.sigma[i]).abs())
         .fold(0.0, f64::max);
     if worst > MAX_STEP {
         step *= MAX_STEP / worst;
@@ -278,8 +277,8 @@ fn step(
 /// symmetric part of A alone is not a covariance (it can be indefinite). None when A is singular.
 fn iv_covariance(fin: &Pass, weights: &Weights, constraints: &Constraints, n_params: usize) -> Option<DMatrix<f64>> {
     let Constraints {
-        prior_sigma: psd,
-        kinematic_information: hk0,
+        prior_sigma: constrained_sigma,
+        kinematic_information: kinematic_info,
         free_basis: free,
         ..
     } = constraints;
@@ -289,19 +288,19 @@ fn iv_covariance(fin: &Pass, weights: &Weights, constraints: &Constraints, n_par
         let base = r * n_params * n_params;
         for i in 0..n_params {
             for j in 0..n_params {
-                a[(i, j)] += weights.row[r] * fin.n[base + i * n_params + j];
-                m[(i, j)] += weights.row[r] * fin.zz[base + i * n_params + j];
+                a[(i, j)] += weights.row[r] * fin.sum_zj[base + i * n_params + j];
+                m[(i, j)] += weights.row[r] * fin.sum_zz[base + i * n_params + j];
             }
         }
     }
     for i in 0..CORRECTION_ENTRIES {
         for j in 0..CORRECTION_ENTRIES {
-            a[(i, j)] += weights.kinematic * hk0[(i, j)];
-            m[(i, j)] += weights.kinematic * hk0[(i, j)];
+            a[(i, j)] += weights.kinematic * kinematic_info[(i, j)];
+            m[(i, j)] += weights.kinematic * kinematic_info[(i, j)];
         }
     }
-    for i in (0..n_params).filter(|&i| psd[i] > HELD_SIGMA) {
-        let w = 1.0 / (psd[i] * psd[i]);
+    for i in (0..n_params).filter(|&i| constrained_sigma[i] > HELD_SIGMA) {
+        let w = 1.0 / (constrained_sigma[i] * constrained_sigma[i]);
         a[(i, i)] += w;
         m[(i, i)] += w;
     }
@@ -332,13 +331,13 @@ pub(crate) fn fit(
     let index = equations.index;
     let n_params = index.count();
     let priors = priors(u, &index);
-    let (p0, prior_sd) = (priors.centre, priors.sigma);
-    let mut p = p0.clone();
+    let stated_sigma = &priors.sigma;
+    let mut p = priors.centre.clone();
     let mut iterations = 0;
     let mut converged = false;
     let mut residual_before = f64::NAN;
     let mut ratio_nominal = [1.0; CHANNELS];
-    let mut cov = DMatrix::<f64>::from_diagonal(&prior_sd.map(|s| s * s));
+    let mut cov = DMatrix::<f64>::from_diagonal(&stated_sigma.map(|s| s * s));
     let mut fixed: Option<Constraints> = None;
     let mut last_weights: Option<Weights> = None;
     for it in 0..max_iterations {
@@ -353,22 +352,15 @@ pub(crate) fn fit(
         }
         let w = weights(&pass);
         last_weights = Some(w);
-        let constraints = fixed.get_or_insert_with(|| constraints(&pass, &equations.q, &prior_sd, n_params));
+        let constraints = fixed.get_or_insert_with(|| constraints(&pass, &equations.q, stated_sigma, n_params));
         let kinematic_gradient = equations.q * state.e * constraints.s_aa;
-        let Some(step) = step(
-            &pass,
-            &w,
-            constraints,
-            &kinematic_gradient,
-            &p,
-            &p0,
-            &prior_sd,
-            n_params,
-        ) else {
+        let Some(step) = step(&pass, &w, constraints, &kinematic_gradient, &p, &priors, n_params) else {
             break;
         };
         p += &step;
-        let rel = (0..n_params).map(|i| (step[i] / prior_sd[i]).abs()).fold(0.0, f64::max);
+        let rel = (0..n_params)
+            .map(|i| (step[i] / stated_sigma[i]).abs())
+            .fold(0.0, f64::max);
         tracing::debug!(
             iteration = it,
             kinematic_residual_rel = (kin_total / acc_total).sqrt(),
@@ -400,13 +392,13 @@ pub(crate) fn fit(
         if v > 0.0 && v.is_finite() && !held(i) {
             v.sqrt()
         } else {
-            prior_sd[i]
+            stated_sigma[i]
         }
     });
     Fit {
         p,
         sigma,
-        prior_sigma: prior_sd,
+        prior_sigma: stated_sigma.clone(),
         index,
         iterations,
         converged,
