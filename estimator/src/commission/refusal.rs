@@ -268,3 +268,83 @@ impl fmt::Display for Refusal {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The messages read exactly as commissioning's refusals always have (the CLI prints them,
+    /// operators and tests read them).
+    #[test]
+    fn refusal_messages_keep_their_text() {
+        let cases = [
+            (
+                Refusal::UnhealthyChannels(vec![
+                    ChannelTrouble::DroppedOut {
+                        channel: 0,
+                        nan_samples: 12,
+                        first_s: 3.26,
+                    },
+                    ChannelTrouble::Stuck {
+                        channel: 4,
+                        frames: 7,
+                        first_s: 0.0,
+                    },
+                ]),
+                "channel 1x dropped out (12 NaN samples, first at 3.3 s); channel 2y is stuck or dead (flat in 7 frames, first at 0.0 s); commissioning needs all twelve channels healthy (repair or replace the sensor, then record again)",
+            ),
+            (
+                Refusal::TooShort {
+                    duration_s: 20.04,
+                    min_duration_s: 60.0,
+                    min_steady_s: 30.0,
+                },
+                "too short: 20.0 s of data, at least 60 s are needed (a run-up or coast-down and 30 s of steady operation)",
+            ),
+            (
+                Refusal::NoTransient {
+                    seen: Some(PartialTransients {
+                        count: 2,
+                        lowest_pct: 55.4,
+                        highest_pct: 100.2,
+                    }),
+                    needed_low_pct: 40.0,
+                    needed_high_pct: 90.0,
+                },
+                "no run-up or coast-down in the data (seen: 2 partial, 55–100 % of rated): a transient through 40–90 % of rated speed is needed to separate stiffness, damping and inertia, and to calibrate the sensors over many frequencies",
+            ),
+            (
+                Refusal::NoCalibration {
+                    cause: NoCalibration::GainsOutOfBounds {
+                        channels: 3,
+                        suspects: vec![0, 9],
+                        residual_ratio: 2.345,
+                    },
+                    flagged_online: vec![FlaggedChannel {
+                        channel: 9,
+                        from_s: 20.56,
+                    }],
+                },
+                "no sensor calibration fits the data (3 channels' gains came out beyond their bounds); with the nominal calibration channel 1x, 4x depart(s) most from the rigid-body motion of the others (residual 2.3× the median channel's): check them, and whether one changed during the recording; the online estimator flags channel 4x (from 20.6 s) as faulty on these data",
+            ),
+            (
+                Refusal::NoCalibration {
+                    cause: NoCalibration::NotConverged { iterations: 20 },
+                    flagged_online: Vec::new(),
+                },
+                "no sensor calibration fits the data: the joint fit did not converge in 20 iterations (the data do not fit a rigid body on springs with these sensors)",
+            ),
+            (
+                Refusal::Undetermined(vec![Undetermined {
+                    name: "force factor".into(),
+                    sigma: 0.01234,
+                    prior_sigma: 0.02,
+                }]),
+                "the data did not determine force factor (σ 0.012 of prior 0.020): record a longer healthy period with a full run-up or coast-down",
+            ),
+        ];
+        for (refusal, text) in cases {
+            assert_eq!(refusal.to_string(), text);
+        }
+    }
+}
