@@ -1,24 +1,24 @@
 //! The estimator core: frames in, estimates out. No IPC, no clock; the same frames give the same
 //! estimates bit for bit. See estimator/README.md for the method.
 
+mod publish;
+
 use nalgebra::{Complex, SMatrix, Vector6};
 use springwatch_model::{CHANNELS, DOF, ScreenModel, ScreenParams};
 use springwatch_wire::SensorFrame;
-use springwatch_wire::estimate::{
-    MAX_GROUPS, ParamEstimate, STIFFNESS_ESTIMATE_VERSION, StiffnessEstimate, health, param_flags, phase, reason,
-};
+use springwatch_wire::estimate::{MAX_GROUPS, StiffnessEstimate, phase, reason};
 use springwatch_wire::frame::MAX_FRAME_LEN;
 
 use crate::baseline::{Baseline, BaselineError, Calibration, MIN_COMMISSIONED_TOLERANCE};
 use crate::config::EstimatorConfig;
-use crate::faults::{ChannelMonitor, FrameChannelFacts, MonitorConfig};
+use crate::faults::{ChannelMonitor, MonitorConfig};
+use crate::front_end::{self, Centring, PhaseRotor, RawFrameCheck};
 use crate::instrument::InstrumentModel;
 use crate::layout::{PMAX, ParamLayout, Rows};
-use crate::linalg::{Mat, Vecp};
 use crate::modelcheck::{ModelCheck, ModelFit};
 use crate::phase::PhaseDetector;
 use crate::rigid::{ChannelVector, RigidFit};
-use crate::svf::{Decimated, FORCE_COS_LANE, FORCE_LANE, LANES, SvfBank, SvfCoefficients, fill_input};
+use crate::svf::{Decimated, FORCE_COS_LANE, FORCE_LANE, SvfBank};
 use crate::tracker::{BlockStats, ChangeEvent, Tracker};
 
 /// Why an estimator could not be built.
@@ -85,7 +85,7 @@ pub struct EstimatorCore {
     /// Measured channels = channel_map · q̈ for the calibrated sensors.
     channel_map: SMatrix<f64, CHANNELS, DOF>,
     /// Per parameter: the commissioned reference value and σ, relative to nominal.
-    reference: Option<[(f64, f64); PMAX]>,
+    reference: Option<[ReferenceValue; PMAX]>,
     /// Uncommissioned: per parameter, the σ the screen file's stated uncertainty adds
     /// (crate::sensitivity); zero once commissioned.
     model_sigma: [f64; PMAX],
@@ -99,7 +99,6 @@ pub struct EstimatorCore {
     monitor: ChannelMonitor,
     phase: PhaseDetector,
     sample_rate_hz: f64,
-    decimation: usize,
     block_len: usize,
     expected_seq: Option<u64>,
     frames: u64,
@@ -115,7 +114,7 @@ pub struct EstimatorCore {
     lr: Vec<LowRate>,
     raw_scratch: Vec<ChannelVector>,
     psi_scratch: Vec<f64>,
-    facts: FrameChannelFacts,
+    facts: RawFrameCheck,
     next_publish_s: f64,
     out_seq: u64,
     /// Harmonic of each raw channel over the publish interval (steady only).
@@ -127,10 +126,30 @@ pub struct EstimatorCore {
     blocks_ended: u64,
 }
 
+/// What the core knows of the plant beyond the screen file: the one choice `build` makes.
+#[derive(Debug, Clone)]
+pub enum Plant<'a> {
+    /// Uncommissioned: the screen file's model, sensors taken as perfect.
+    Nominal,
+    /// A calibration without a reference yet (commissioning's reference run). Boxed: it is
+    /// ten times the size of the other variants.
+    Calibrated(Box<Calibration>),
+    /// Commissioned: the baseline's calibration, and changes published against its reference;
+    /// `origin` names the baseline in messages.
+    Baseline { baseline: &'a Baseline, origin: &'a str },
+}
+
+/// A commissioned reference value of one parameter and its σ, relative to nominal.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct ReferenceValue {
+    value_rel: f64,
+    sigma_rel: f64,
+}
+
 impl EstimatorCore {
     /// Uncommissioned: the screen file's model, sensors taken as perfect.
     pub fn new(screen: &ScreenParams, cfg: EstimatorConfig) -> Result<EstimatorCore, EstimatorError> {
-        EstimatorCore::build(screen, cfg, None, None)
+        EstimatorCore::build(screen, cfg, Plant::Nominal)
     }
 
     /// Commissioned: the baseline's calibration, and changes published against its reference.
@@ -140,7 +159,7 @@ impl EstimatorCore {
         baseline: &Baseline,
         origin: &str,
     ) -> Result<EstimatorCore, EstimatorError> {
-        EstimatorCore::build(screen, cfg, Some((baseline, origin)), None)
+        EstimatorCore::build(screen, cfg, Plant::Baseline { baseline, origin })
     }
 
     /// A calibration without a reference yet (commissioning's reference run).
@@ -149,45 +168,33 @@ impl EstimatorCore {
         cfg: EstimatorConfig,
         cal: Calibration,
     ) -> Result<EstimatorCore, EstimatorError> {
-        EstimatorCore::build(screen, cfg, None, Some(cal))
+        EstimatorCore::build(screen, cfg, Plant::Calibrated(Box::new(cal)))
     }
 
-    fn build(
+    pub fn build(
         screen: &ScreenParams,
         cfg: EstimatorConfig,
-        baseline: Option<(&Baseline, &str)>,
-        cal: Option<Calibration>,
+        plant: Plant<'_>,
     ) -> Result<EstimatorCore, EstimatorError> {
         let model = ScreenModel::new(screen);
         let mut layout = ParamLayout::new(&model);
         if layout.n > PMAX || layout.groups.len() > MAX_GROUPS {
             return Err(EstimatorError::TooManyParameters(layout.groups.len()));
         }
-        let mut reference = None;
-        let cal = match (baseline, cal) {
-            (Some((b, origin)), _) => {
-                if b.screen != screen.name {
+        let (cal, reference) = match plant {
+            Plant::Baseline { baseline, origin } => {
+                if baseline.screen != screen.name {
                     return Err(BaselineError::Mismatch {
                         origin: origin.to_string(),
-                        message: format!("made for screen `{}`, not `{}`", b.screen, screen.name),
+                        message: format!("made for screen `{}`, not `{}`", baseline.screen, screen.name),
                     }
                     .into());
                 }
-                let mut r = [(1.0, 0.0); PMAX];
-                for (i, g) in layout.groups.iter().enumerate() {
-                    if let Some((k, sd)) = b.reference_of(&g.name) {
-                        r[i] = (k / g.nominal_n_per_m, sd / g.nominal_n_per_m);
-                    }
-                }
-                r[layout.mass_index] = (
-                    b.reference.mass_kg / layout.nominal_mass_kg,
-                    b.reference.mass_sigma_kg / layout.nominal_mass_kg,
-                );
-                reference = Some(r);
-                b.calibration(&layout, origin)?
+                let reference = reference_of(baseline, &layout);
+                (baseline.calibration(&layout, origin)?, Some(reference))
             }
-            (None, Some(c)) => c,
-            (None, None) => Calibration::nominal(&model, &layout, &screen.uncertainty),
+            Plant::Calibrated(c) => (*c, None),
+            Plant::Nominal => (Calibration::nominal(&model, &layout, &screen.uncertainty), None),
         };
         layout.apply(&cal);
         let model_sigma = if reference.is_none() {
@@ -242,7 +249,6 @@ impl EstimatorCore {
             tracker,
             monitor,
             sample_rate_hz: 0.0,
-            decimation: 1,
             block_len: 1,
             expected_seq: None,
             frames: 0,
@@ -257,7 +263,7 @@ impl EstimatorCore {
             lr: vec![LowRate::default(); MAX_LR],
             raw_scratch: vec![ChannelVector::zeros(); MAX_LR],
             psi_scratch: vec![0.0; MAX_LR],
-            facts: FrameChannelFacts::default(),
+            facts: RawFrameCheck::default(),
             next_publish_s: 0.0,
             out_seq: 0,
             harmonic: [Complex::new(0.0, 0.0); CHANNELS],
@@ -288,15 +294,12 @@ impl EstimatorCore {
     /// Sets up the signal chain for the stream's sample rate (first frame, or a rate change).
     fn start_stream(&mut self, sample_rate_hz: f64) -> Result<(), EstimatorError> {
         self.sample_rate_hz = sample_rate_hz;
-        self.decimation = ((sample_rate_hz / self.cfg.regression_rate_hz).round() as usize).max(1);
-        let dt = 1.0 / sample_rate_hz;
-        self.svf = Some(SvfBank::new(
-            SvfCoefficients::new(self.cfg.highpass_hz, dt),
-            self.decimation,
-        ));
-        let dt_low = self.decimation as f64 * dt;
+        let svf = front_end::filter_bank(&self.cfg, sample_rate_hz);
+        let decimation = svf.factor();
+        self.svf = Some(svf);
+        let dt_low = front_end::regression_dt_s(sample_rate_hz, decimation);
         self.block_len = ((self.cfg.block_s / dt_low).round() as usize).max(1);
-        let mut inst = InstrumentModel::new(&self.model, dt_low)?;
+        let mut inst = front_end::instrument_model(&self.model, sample_rate_hz, decimation)?;
         inst.set_parameters(&self.layout, &self.theta)?;
         self.instrument = Some(inst);
         self.acc = BlockAcc::new();
@@ -367,11 +370,7 @@ impl EstimatorCore {
         }
         self.fit.set_in_use(self.monitor.in_use(t0));
         // Operating phase.
-        let mean_speed = frame.tach_speed_rad_s[..frame.len()]
-            .iter()
-            .map(|&s| s as f64)
-            .sum::<f64>()
-            / frame.len() as f64;
+        let mean_speed = front_end::mean_tach_speed_rad_s(frame);
         let transition = self.phase.update(0.5 * (t0 + t_end), mean_speed);
         let blocks_before = self.blocks_ended;
         self.regression_pass(n_lr);
@@ -427,32 +426,30 @@ impl EstimatorCore {
     fn full_rate_pass(&mut self, frame: &SensorFrame) -> usize {
         self.facts.reset();
         let Some(svf) = self.svf.as_mut() else { return 0 };
-        let me = self.model.exciter_static_moment_kg_m;
-        let d = svf.factor();
-        let mut n_lr = 0;
-        let mut u = [0.0f64; LANES];
-        let mut dec = Decimated::default();
+        let centring = Centring::new(svf.factor());
         let fs = frame.sample_rate_hz;
-        let len = frame.len();
-        self.facts.samples = len;
+        let lr = &mut self.lr;
+        let mut n_lr = 0;
         let mut rot = PhaseRotor::default();
-        for i in 0..len {
-            for (c, &x) in frame.accel_m_s2[i].iter().enumerate() {
-                self.facts.add(c, x);
-            }
-            let (w, psi) = fill_input(frame, i, me, |p| rot.advance(p), &mut u);
-            if svf.push(&u, &mut dec) && n_lr < MAX_LR {
-                // The block average is centred (d − 1)/2 samples before the current one.
-                let back = (d as f64 - 1.0) / 2.0;
-                self.lr[n_lr] = LowRate {
-                    dec,
-                    t_s: frame.t0_s + (i as f64 - back) / fs,
-                    psi: psi - w * back / fs,
-                    speed: w,
-                };
-                n_lr += 1;
-            }
-        }
+        let me = self.model.exciter_static_moment_kg_m;
+        front_end::filter_frame(
+            svf,
+            frame,
+            me,
+            &mut self.facts,
+            |p| rot.advance(p),
+            |s| {
+                if n_lr < MAX_LR {
+                    lr[n_lr] = LowRate {
+                        dec: s.dec,
+                        t_s: centring.time_s(frame.t0_s, s.index, fs),
+                        psi: centring.phase_rad(s.phase_rad, s.speed_rad_s, fs),
+                        speed: s.speed_rad_s,
+                    };
+                    n_lr += 1;
+                }
+            },
+        );
         n_lr
     }
 
@@ -643,168 +640,28 @@ impl EstimatorCore {
             self.weight_known = true;
         }
     }
+}
 
-    fn publish(&mut self, why: u32, frame: &SensorFrame, out: &mut StiffnessEstimate) {
-        let post = self.tracker.posterior();
-        let n = self.layout.n;
-        let mut theta = [0.0; PMAX];
-        for i in 0..n {
-            theta[i] = post.theta[i];
-        }
-        // The instruments follow the estimate (refined IV), kept physical.
-        if theta.iter().take(n).all(|t| t.is_finite()) {
-            let moved = (0..n).any(|i| (theta[i] - self.theta[i]).abs() > 1e-3);
-            self.theta = theta;
-            if moved && let Some(inst) = self.instrument.as_mut() {
-                let _ = inst.set_parameters(&self.layout, &theta);
-            }
-        }
-        out.version = STIFFNESS_ESTIMATE_VERSION;
-        out.reason = why;
-        out.seq = self.out_seq;
-        self.out_seq += 1;
-        out.t_s = self.t_s;
-        out.window_end_s = post.end_s;
-        out.phase = self.phase.phase();
-        let floor = self.cfg.sigma_floor_rel;
-        let ident = self.cfg.identifiable_sigma_rel;
-        let changed = self.last_change.map(|c| c.changed).unwrap_or([false; PMAX]);
-        let param = |i: usize, cov: &Mat, th: &Vecp| -> ParamEstimate {
-            let nominal = self.layout.nominal(i);
-            // Uncommissioned and the data not shown to fit the model: the stated uncertainty,
-            // and never less than the estimate's whole departure from nominal (with a model that
-            // does not fit, all of it may be model error; MODEL.md: one sensor 1 % off is
-            // hundreds of points).
-            let model = if self.reference.is_some() || self.check.consistent() {
-                0.0
-            } else {
-                self.model_sigma[i].max((th[i] - 1.0).abs())
-            };
-            let rel_sigma = (cov[(i, i)].max(0.0) + floor * floor + model * model).sqrt();
-            let mut flags = 0;
-            if rel_sigma <= ident {
-                flags |= param_flags::IDENTIFIABLE;
-            }
-            if changed[i] {
-                flags |= param_flags::CHANGED;
-            }
-            // Against the commissioned reference: (θ − θ_ref)/θ_ref, σ from both. Only where
-            // commissioning determined the reference (the z groups at βz = 90° it does not: a
-            // ratio to an undetermined, even negative, reference would be no change at all).
-            let (change, change_sigma) = match self.reference {
-                Some(r) if r[i].0 > 0.0 && r[i].1 <= ident * r[i].0 => {
-                    flags |= param_flags::BASELINE;
-                    let (tr, sr) = r[i];
-                    (th[i] / tr - 1.0, (rel_sigma / tr).hypot(th[i] * sr / (tr * tr)))
-                }
-                Some(_) => {
-                    // Commissioned, but no reference to judge a change against: no verdict.
-                    flags &= !param_flags::IDENTIFIABLE;
-                    (0.0, 0.0)
-                }
-                None => (0.0, 0.0),
-            };
-            ParamEstimate {
-                value: th[i] * nominal,
-                sigma: rel_sigma * nominal,
-                nominal,
-                window_start_s: post.param_start_s[i],
-                change_vs_baseline: change,
-                change_sigma,
-                flags,
-                group: i as u32,
-            }
-        };
-        let ng = self.layout.groups.len();
-        out.n_groups = ng as u32;
-        for g in 0..MAX_GROUPS {
-            if g < ng {
-                out.groups[g] = param(g, &post.cov, &post.theta);
-                out.group_members[g] = self.layout.groups[g].members.iter().map(|s| 1u32 << s.index()).sum();
-            } else {
-                out.groups[g] = ParamEstimate::default();
-                out.group_members[g] = 0;
-            }
-        }
-        for j in 0..CHANNELS {
-            out.springs[j] = match self.layout.spring_group[j] {
-                Some(g) => {
-                    let grp = &self.layout.groups[g];
-                    let gp = out.groups[g];
-                    if grp.members.len() == 1 {
-                        gp
-                    } else {
-                        let share = self.model.nominal_stiffness_n_per_m[j] / grp.nominal_n_per_m;
-                        ParamEstimate {
-                            value: gp.value * share,
-                            sigma: gp.sigma * share,
-                            nominal: gp.nominal * share,
-                            flags: (gp.flags & !param_flags::IDENTIFIABLE) | param_flags::GROUPED,
-                            ..gp
-                        }
-                    }
-                }
-                None => ParamEstimate::default(),
+/// The baseline's reference per parameter, relative to nominal (a group the file does not name:
+/// 1 ± 0).
+fn reference_of(b: &Baseline, layout: &ParamLayout) -> [ReferenceValue; PMAX] {
+    let mut r = [ReferenceValue {
+        value_rel: 1.0,
+        sigma_rel: 0.0,
+    }; PMAX];
+    for (i, g) in layout.groups.iter().enumerate() {
+        if let Some((k, sd)) = b.reference_of(&g.name) {
+            r[i] = ReferenceValue {
+                value_rel: k / g.nominal_n_per_m,
+                sigma_rel: sd / g.nominal_n_per_m,
             };
         }
-        let mi = self.layout.mass_index;
-        let mass = param(mi, &post.cov, &post.theta);
-        out.mass_kg = mass;
-        out.load_mass_kg = ParamEstimate {
-            value: mass.value - mass.nominal,
-            nominal: 0.0,
-            ..mass
-        };
-        out.channels = self.monitor.status();
-        // Support amplitudes from the steady harmonic (acceleration phasor / ω²).
-        if self.harmonic_n > 0 {
-            let w = self.harmonic_speed / self.harmonic_n as f64;
-            let scale = 2.0 / self.harmonic_n as f64 / (w * w).max(1e-9);
-            for c in 0..CHANNELS {
-                out.support_amplitude_m[c] = self.harmonic[c].norm() * scale;
-            }
-        } else {
-            out.support_amplitude_m = [0.0; CHANNELS];
-        }
-        self.harmonic = [Complex::new(0.0, 0.0); CHANNELS];
-        self.harmonic_n = 0;
-        self.harmonic_speed = 0.0;
-        let mut h = 0;
-        if self.gap_since_publish {
-            h |= health::FRAME_GAP;
-        }
-        if self.bad_frame_since_publish {
-            h |= health::BAD_FRAME;
-        }
-        if self.monitor.any_flagged() {
-            h |= health::CHANNEL_FLAGGED;
-        }
-        if !self.fit.is_determined() {
-            h |= health::INSUFFICIENT_CHANNELS;
-        }
-        if frame.tach_speed_rad_s[frame.len().saturating_sub(1)]
-            < (self.cfg.min_speed_frac * self.model.rated_speed_rad_s) as f32
-        {
-            h |= health::NO_EXCITATION;
-        }
-        if self.t_s < self.settle_until_s || !self.weight_known {
-            h |= health::SETTLING;
-        }
-        if self.reference.is_none() {
-            h |= health::NOT_COMMISSIONED;
-            if !self.check.consistent() {
-                h |= health::MODEL_UNVERIFIED;
-            }
-        }
-        out.health = h;
-        self.gap_since_publish = false;
-        self.bad_frame_since_publish = false;
-        out.frames_received = self.frames;
-        out.frames_lost = self.lost;
-        out.changes = self.tracker.changes();
-        out.last_frame_seq = frame.seq;
-        out.input_publish_ns = frame.publish_ns;
     }
+    r[layout.mass_index] = ReferenceValue {
+        value_rel: b.reference.mass_kg / layout.nominal_mass_kg,
+        sigma_rel: b.reference.mass_sigma_kg / layout.nominal_mass_kg,
+    };
+    r
 }
 
 fn log_model_fit(v: ModelFit, check: &ModelCheck, t_s: f64) {
@@ -835,57 +692,4 @@ fn dof_signals(fit: &RigidFit, dec: &Decimated) -> (Vector6<f64>, Vector6<f64>, 
     let v = ChannelVector::from_column_slice(&dec.v[..CHANNELS]);
     let a = ChannelVector::from_column_slice(&dec.a[..CHANNELS]);
     (fit.dof(&d), fit.dof(&v), fit.dof(&a))
-}
-
-/// sin ψ and cos ψ of the tach angle, sample after sample: the angle advances by Ω/fs ≈ 0.01 rad,
-/// so each sample rotates the previous pair by a short series instead of a libm `sin_cos` (a
-/// quarter of the per-frame cost). Exact `sin_cos` at the first sample of a frame and whenever
-/// the step is not small (angle wrap, tach glitch); the series' error is below 1e-16 per step.
-#[derive(Debug, Default, Clone, Copy)]
-struct PhaseRotor {
-    last: Option<(f64, f64, f64)>,
-}
-
-impl PhaseRotor {
-    #[inline]
-    fn advance(&mut self, psi: f64) -> (f64, f64) {
-        let (s, c) = match self.last {
-            Some((p, s0, c0)) if (psi - p).abs() < 0.05 => {
-                let d = psi - p;
-                let d2 = d * d;
-                let sd = d * (1.0 - d2 / 6.0 * (1.0 - d2 / 20.0 * (1.0 - d2 / 42.0)));
-                let cd = 1.0 - d2 / 2.0 * (1.0 - d2 / 12.0 * (1.0 - d2 / 30.0 * (1.0 - d2 / 56.0)));
-                (s0 * cd + c0 * sd, c0 * cd - s0 * sd)
-            }
-            _ => psi.sin_cos(),
-        };
-        self.last = Some((psi, s, c));
-        (s, c)
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::PhaseRotor;
-
-    /// The rotor tracks libm within 1e-13 over a frame, through a 2π wrap and a tach jump.
-    #[test]
-    fn phase_rotor_matches_sin_cos() {
-        let mut rot = PhaseRotor::default();
-        let mut psi: f64 = 6.0;
-        let mut worst = 0.0f64;
-        for i in 0..4096 {
-            psi += 93.12 / 10240.0;
-            if psi > std::f64::consts::TAU {
-                psi -= std::f64::consts::TAU;
-            }
-            if i == 2000 {
-                psi += 1.0;
-            }
-            let (s, c) = rot.advance(psi);
-            let (s0, c0) = psi.sin_cos();
-            worst = worst.max((s - s0).abs()).max((c - c0).abs());
-        }
-        assert!(worst < 1e-13, "worst error {worst:e}");
-    }
 }
