@@ -3,16 +3,18 @@
 //! itself (`springwatch producer|estimator|alarm`, hidden) when the binaries are not installed
 //! beside it.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use anyhow::{Context, bail};
-use springwatch_alarm::process::{AlarmProcessConfig, default_journal};
-use springwatch_estimator::process::{EstimatorProcessConfig, WaitMode};
+use serde::{Deserialize, Deserializer, Serialize};
+use springwatch_alarm::process::{AlarmProcessConfig, AlarmSummary, default_journal};
+use springwatch_estimator::process::{EstimatorProcessConfig, EstimatorSummary, WaitMode};
 use springwatch_producer::Scenario;
-use springwatch_producer::process::{Pacing, ProducerConfig, Source};
+use springwatch_producer::process::{Pacing, ProducerConfig, ProducerSummary, Source};
 use springwatch_wire::ipc::{DEFAULT_PREFIX, IpcSettings};
 
+use crate::args::{DaemonSettings, checked_speed};
 use crate::pipeline::PipelineConfig;
 
 /// Simulates (or replays) the screen and publishes twelve accelerometers and a tachometer.
@@ -56,11 +58,9 @@ pub fn producer(args: &ProducerArgs) -> anyhow::Result<()> {
         (None, None) => (Source::Simulate(Box::new(Scenario::demo()?)), None),
     };
     let screen = crate::commands::load_screen(args.screen.as_deref().or(scenario_screen.as_deref()))?;
-    let pacing = match (args.speed, args.max_speed) {
-        (_, true) => Pacing::MaxSpeed,
-        (Some(s), false) if s.is_finite() && s > 0.0 => Pacing::Paced { speed: s },
-        (Some(s), false) => bail!("--speed {s}: must be a number > 0"),
-        (None, false) => Pacing::Paced { speed: 1.0 },
+    let pacing = match checked_speed(args.speed, args.max_speed, 1.0)? {
+        Some(speed) => Pacing::Paced { speed },
+        None => Pacing::MaxSpeed,
     };
     if !(args.wait_for_subscriber_s.is_finite() && args.wait_for_subscriber_s >= 0.0) {
         bail!("--wait-for-subscriber-s must be >= 0");
@@ -77,18 +77,43 @@ pub fn producer(args: &ProducerArgs) -> anyhow::Result<()> {
         wait_for_subscriber: Duration::from_secs_f64(args.wait_for_subscriber_s),
     };
     let summary = springwatch_producer::process::run(cfg, &shutdown)?;
-    println!(
-        "{}",
-        serde_json::json!({
-            "frames": summary.frames,
-            "simulated_s": summary.simulated_s,
-            "wall_s": summary.wall_s,
-            "real_time_factor": summary.real_time_factor(),
-            "dropped": summary.dropped,
-            "interrupted": summary.interrupted,
-        })
-    );
+    println!("{}", serde_json::to_string(&ProducerSummaryLine::from(&summary))?);
     Ok(())
+}
+
+/// The producer's last stdout line (one JSON object), read back by `springwatch run`.
+/// Fields in alphabetical order, the order of the `json!` object this replaced.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProducerSummaryLine {
+    pub dropped: u64,
+    pub frames: u64,
+    pub interrupted: bool,
+    /// `null` in the JSON when not finite (serde_json's rule), read back as NaN.
+    #[serde(deserialize_with = "f64_or_nan")]
+    pub real_time_factor: f64,
+    #[serde(deserialize_with = "f64_or_nan")]
+    pub simulated_s: f64,
+    #[serde(deserialize_with = "f64_or_nan")]
+    pub wall_s: f64,
+}
+
+impl From<&ProducerSummary> for ProducerSummaryLine {
+    fn from(s: &ProducerSummary) -> ProducerSummaryLine {
+        ProducerSummaryLine {
+            dropped: s.dropped,
+            frames: s.frames,
+            interrupted: s.interrupted,
+            real_time_factor: s.real_time_factor(),
+            simulated_s: s.simulated_s,
+            wall_s: s.wall_s,
+        }
+    }
+}
+
+/// serde_json writes a non-finite f64 as `null`; this reads it back as NaN.
+fn f64_or_nan<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
 }
 
 /// Subscribes to sensor frames and publishes stiffness estimates with uncertainty.
@@ -97,11 +122,8 @@ pub struct EstimatorArgs {
     /// Screen file (nominal geometry, mass, inertia, damping, exciter); the paper's SLK3661W if omitted.
     #[arg(long)]
     pub screen: Option<PathBuf>,
-    /// Pipeline settings (configs/pipeline.toml); defaults if omitted.
-    #[arg(long)]
-    pub config: Option<PathBuf>,
-    #[arg(long, default_value = DEFAULT_PREFIX)]
-    pub prefix: String,
+    #[command(flatten)]
+    pub settings: DaemonSettings,
     /// Spin on the frame subscriber instead of sleeping until the producer's event.
     #[arg(long)]
     pub busy_poll: bool,
@@ -124,14 +146,14 @@ pub struct EstimatorArgs {
 pub fn estimator(args: &EstimatorArgs) -> anyhow::Result<()> {
     let shutdown = crate::proc::shutdown_flag()?;
     let screen = crate::commands::load_screen(args.screen.as_deref())?;
-    let pipeline = PipelineConfig::load_or_default(args.config.as_deref())?;
+    let pipeline = PipelineConfig::load_or_default(args.settings.config.as_deref())?;
     if !(args.stale_after_s.is_finite() && args.stale_after_s > 0.0) {
         bail!("--stale-after-s must be > 0");
     }
     let cfg = EstimatorProcessConfig {
         screen,
         estimator: pipeline.estimator,
-        ipc: IpcSettings::new(&args.prefix)?,
+        ipc: IpcSettings::new(&args.settings.prefix)?,
         wait: if args.busy_poll {
             WaitMode::BusyPoll
         } else {
@@ -150,12 +172,31 @@ pub fn estimator(args: &EstimatorArgs) -> anyhow::Result<()> {
             None => None,
         },
     };
-    let s = springwatch_estimator::process::run(cfg, &shutdown)?;
-    println!(
-        "{}",
-        serde_json::json!({"frames": s.frames, "frames_lost": s.frames_lost, "estimates": s.estimates, "estimates_dropped": s.estimates_dropped})
-    );
+    let summary = springwatch_estimator::process::run(cfg, &shutdown)?;
+    println!("{}", serde_json::to_string(&EstimatorSummaryLine::from(&summary))?);
     Ok(())
+}
+
+/// The estimator's last stdout line (one JSON object), read back by `springwatch run`.
+/// Fields in alphabetical order, the order of the `json!` object this replaced.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EstimatorSummaryLine {
+    pub estimates: u64,
+    pub estimates_dropped: u64,
+    pub frames: u64,
+    pub frames_lost: u64,
+}
+
+impl From<&EstimatorSummary> for EstimatorSummaryLine {
+    fn from(s: &EstimatorSummary) -> EstimatorSummaryLine {
+        EstimatorSummaryLine {
+            estimates: s.estimates,
+            estimates_dropped: s.estimates_dropped,
+            frames: s.frames,
+            frames_lost: s.frames_lost,
+        }
+    }
 }
 
 /// Turns stiffness estimates and stream health into ISA-18.2 alarms, journalled before they
@@ -165,11 +206,8 @@ pub struct AlarmArgs {
     /// Screen file; the paper's SLK3661W if omitted.
     #[arg(long)]
     pub screen: Option<PathBuf>,
-    /// Pipeline settings (configs/pipeline.toml); defaults if omitted.
-    #[arg(long)]
-    pub config: Option<PathBuf>,
-    #[arg(long, default_value = DEFAULT_PREFIX)]
-    pub prefix: String,
+    #[command(flatten)]
+    pub settings: DaemonSettings,
     /// The journal (JSON Lines); default: the user's state directory, per prefix and screen.
     #[arg(long)]
     pub journal: Option<PathBuf>,
@@ -181,23 +219,122 @@ pub struct AlarmArgs {
 pub fn alarm(args: &AlarmArgs) -> anyhow::Result<()> {
     let shutdown = crate::proc::shutdown_flag()?;
     let screen = crate::commands::load_screen(args.screen.as_deref())?;
-    let pipeline = PipelineConfig::load_or_default(args.config.as_deref())?;
+    let pipeline = PipelineConfig::load_or_default(args.settings.config.as_deref())?;
     let journal = args
         .journal
         .clone()
-        .unwrap_or_else(|| default_journal(&args.prefix, &screen.name));
+        .unwrap_or_else(|| default_journal(&args.settings.prefix, &screen.name));
     let cfg = AlarmProcessConfig {
         screen,
         alarm: pipeline.alarm,
-        ipc: IpcSettings::new(&args.prefix)?,
+        ipc: IpcSettings::new(&args.settings.prefix)?,
         journal,
         liveness_every: Duration::from_millis(100),
         latency_json: args.latency_json.clone(),
     };
-    let s = springwatch_alarm::process::run(cfg, &shutdown)?;
-    println!(
-        "{}",
-        serde_json::json!({"estimates": s.estimates, "events": s.events, "restored": s.restored, "commands": s.commands})
-    );
+    let summary = springwatch_alarm::process::run(cfg, &shutdown)?;
+    println!("{}", serde_json::to_string(&AlarmSummaryLine::from(&summary))?);
     Ok(())
+}
+
+/// The alarm process's last stdout line (one JSON object), read back by `springwatch run`.
+/// Fields in alphabetical order, the order of the `json!` object this replaced.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AlarmSummaryLine {
+    pub commands: u64,
+    pub estimates: u64,
+    pub events: u64,
+    pub restored: u64,
+}
+
+impl From<&AlarmSummary> for AlarmSummaryLine {
+    fn from(s: &AlarmSummary) -> AlarmSummaryLine {
+        AlarmSummaryLine {
+            commands: s.commands,
+            estimates: s.estimates,
+            events: s.events,
+            restored: s.restored,
+        }
+    }
+}
+
+/// The last line of `text` that holds a JSON object, deserialized: `Ok(None)` if there is none
+/// (a process that was killed prints no summary); an error naming `path` and serde's message if
+/// the line is not a `T`.
+pub fn read_summary_line<T: serde::de::DeserializeOwned>(text: &str, path: &Path) -> anyhow::Result<Option<T>> {
+    let Some(line) = text.lines().rev().find(|l| l.trim_start().starts_with('{')) else {
+        return Ok(None);
+    };
+    serde_json::from_str(line)
+        .map(Some)
+        .with_context(|| format!("{}: the summary line is not a {}", path.display(), std::any::type_name::<T>()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The structs print the very text the `json!` objects they replaced printed.
+    #[test]
+    fn summary_lines_print_the_same_text_as_before() {
+        let producer = ProducerSummary {
+            frames: 4000,
+            simulated_s: 100.0,
+            wall_s: 25.5,
+            dropped: 3,
+            interrupted: false,
+        };
+        let before = serde_json::json!({
+            "frames": producer.frames,
+            "simulated_s": producer.simulated_s,
+            "wall_s": producer.wall_s,
+            "real_time_factor": producer.real_time_factor(),
+            "dropped": producer.dropped,
+            "interrupted": producer.interrupted,
+        })
+        .to_string();
+        let line = ProducerSummaryLine::from(&producer);
+        assert_eq!(serde_json::to_string(&line).expect("json"), before);
+        let back: Option<ProducerSummaryLine> = read_summary_line(&before, Path::new("p.out")).expect("reads");
+        assert_eq!(back, Some(line));
+
+        let estimator = EstimatorSummary {
+            frames: 10,
+            frames_lost: 1,
+            estimates: 2,
+            estimates_dropped: 0,
+        };
+        let before = serde_json::json!({"frames": estimator.frames, "frames_lost": estimator.frames_lost, "estimates": estimator.estimates, "estimates_dropped": estimator.estimates_dropped}).to_string();
+        assert_eq!(
+            serde_json::to_string(&EstimatorSummaryLine::from(&estimator)).expect("json"),
+            before
+        );
+
+        let alarm = AlarmSummary {
+            estimates: 7,
+            events: 2,
+            restored: 1,
+            commands: 0,
+        };
+        let before = serde_json::json!({"estimates": alarm.estimates, "events": alarm.events, "restored": alarm.restored, "commands": alarm.commands}).to_string();
+        assert_eq!(serde_json::to_string(&AlarmSummaryLine::from(&alarm)).expect("json"), before);
+    }
+
+    #[test]
+    fn a_non_finite_float_reads_back_as_nan() {
+        let text = r#"{"dropped":0,"frames":0,"interrupted":true,"real_time_factor":null,"simulated_s":0.0,"wall_s":0.0}"#;
+        let line: Option<ProducerSummaryLine> = read_summary_line(text, Path::new("p.out")).expect("reads");
+        assert!(line.is_some_and(|l| l.real_time_factor.is_nan()));
+    }
+
+    #[test]
+    fn a_renamed_key_fails_loudly() {
+        let text = "log line\n{\"frames_seen\":1,\"frames_lost\":0,\"estimates\":0,\"estimates_dropped\":0}\n";
+        let err = read_summary_line::<EstimatorSummaryLine>(text, Path::new("/tmp/estimator-1.out"))
+            .expect_err("must fail");
+        let msg = format!("{err:#}");
+        assert!(msg.contains("/tmp/estimator-1.out") && msg.contains("frames_seen"), "{msg}");
+        assert_eq!(read_summary_line::<EstimatorSummaryLine>("no json", Path::new("x")).expect("ok"), None);
+    }
 }

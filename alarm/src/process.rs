@@ -266,14 +266,17 @@ pub fn run(cfg: AlarmProcessConfig, shutdown: &AtomicBool) -> Result<AlarmSummar
         }
     }
     if let Some(path) = &cfg.latency_json {
-        let j = serde_json::json!({
-            "estimator_to_alarm": hop.summary(),
-            "alarm_processing": processing.summary(),
-            "end_to_end": end_to_end.summary(),
-            "pipeline_processing": pipeline_processing.summary(),
-            "estimates_received": summary.estimates,
-        });
-        if let Err(e) = std::fs::write(path, j.to_string()) {
+        let file = AlarmLatencyFile {
+            alarm_processing: processing.summary(),
+            end_to_end: end_to_end.summary(),
+            estimates_received: summary.estimates,
+            estimator_to_alarm: hop.summary(),
+            pipeline_processing: pipeline_processing.summary(),
+        };
+        let written = serde_json::to_string(&file)
+            .map_err(std::io::Error::other)
+            .and_then(|j| std::fs::write(path, j));
+        if let Err(e) = written {
             tracing::warn!(path = %path.display(), error = %e, "cannot write the latency summary");
         }
     }
@@ -283,6 +286,18 @@ pub fn run(cfg: AlarmProcessConfig, shutdown: &AtomicBool) -> Result<AlarmSummar
         "alarm process finished"
     );
     Ok(summary)
+}
+
+/// The `--latency-json` file (read by `springwatch bench latency`). Fields in alphabetical
+/// order, the order of the `json!` object this replaced.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AlarmLatencyFile {
+    pub alarm_processing: springwatch_wire::latency::LatencySummary,
+    pub end_to_end: springwatch_wire::latency::LatencySummary,
+    pub estimates_received: u64,
+    pub estimator_to_alarm: springwatch_wire::latency::LatencySummary,
+    pub pipeline_processing: springwatch_wire::latency::LatencySummary,
 }
 
 /// Journal (fsync) each transition, then publish it.

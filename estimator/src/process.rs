@@ -228,14 +228,16 @@ pub fn run(cfg: EstimatorProcessConfig, shutdown: &AtomicBool) -> Result<Estimat
     summary.frames = core.frames();
     summary.frames_lost = core.frames_lost();
     if let Some(path) = &cfg.latency_json {
-        let j = serde_json::json!({
-            "producer_to_estimator": hop.summary(),
-            "estimator_processing": processing.summary(),
-            "frames_lost": core.frames_lost(),
-            "estimates_published": summary.estimates,
-        })
-        .to_string();
-        if let Err(e) = std::fs::write(path, j) {
+        let file = EstimatorLatencyFile {
+            estimates_published: summary.estimates,
+            estimator_processing: processing.summary(),
+            frames_lost: core.frames_lost(),
+            producer_to_estimator: hop.summary(),
+        };
+        let written = serde_json::to_string(&file)
+            .map_err(std::io::Error::other)
+            .and_then(|j| std::fs::write(path, j));
+        if let Err(e) = written {
             tracing::warn!(path = %path.display(), error = %e, "cannot write the latency summary");
         }
     }
@@ -247,4 +249,15 @@ pub fn run(cfg: EstimatorProcessConfig, shutdown: &AtomicBool) -> Result<Estimat
         "estimator finished"
     );
     Ok(summary)
+}
+
+/// The `--latency-json` file (read by `springwatch bench latency`). Fields in alphabetical
+/// order, the order of the `json!` object this replaced.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EstimatorLatencyFile {
+    pub estimates_published: u64,
+    pub estimator_processing: springwatch_wire::latency::LatencySummary,
+    pub frames_lost: u64,
+    pub producer_to_estimator: springwatch_wire::latency::LatencySummary,
 }

@@ -1,0 +1,155 @@
+//! What `springwatch run` shows while the pipeline runs: it listens to the estimates and the
+//! alarm events itself, and draws a progress bar on a terminal, else a plain line every 2 s.
+
+use std::collections::BTreeMap;
+use std::io::IsTerminal;
+use std::time::{Duration, Instant};
+
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::service::ipc;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
+use springwatch_model::SpringId;
+use springwatch_wire::alarm::{AlarmEvent, get_str, kind, priority, state};
+use springwatch_wire::estimate::StiffnessEstimate;
+use springwatch_wire::ipc::{self as wire_ipc, IpcError, IpcSettings, ServiceNames};
+
+/// The launcher's own subscriptions to the estimates and the alarm events.
+pub struct PipelineTap {
+    // Dropped in this order (ports, services, node) before the run's resources are removed.
+    estimates: Subscriber<ipc::Service, StiffnessEstimate, ()>,
+    alarm_events: Subscriber<ipc::Service, AlarmEvent, ()>,
+    _estimates_service: PortFactory<ipc::Service, StiffnessEstimate, ()>,
+    _alarms_service: PortFactory<ipc::Service, AlarmEvent, ()>,
+    _node: iceoryx2::node::Node<ipc::Service>,
+    /// The newest estimate received.
+    pub last_estimate: Option<StiffnessEstimate>,
+    /// Active alarms (not notices) by source: (priority, state).
+    active: BTreeMap<String, (u32, u32)>,
+}
+
+impl PipelineTap {
+    pub fn subscribe(settings: &IpcSettings, screen: &str) -> Result<PipelineTap, IpcError> {
+        let names = ServiceNames::new(screen);
+        let node = settings.node("springwatch-run")?;
+        let estimates_service = wire_ipc::pubsub::<StiffnessEstimate>(&node, &names.estimates()?)?;
+        let estimates = estimates_service
+            .subscriber_builder()
+            .buffer_size(wire_ipc::SUBSCRIBER_BUFFER)
+            .create()
+            .map_err(|e| IpcError::iox("subscribe to estimates", e))?;
+        let alarms_service = wire_ipc::pubsub::<AlarmEvent>(&node, &names.alarms()?)?;
+        let alarm_events = alarms_service
+            .subscriber_builder()
+            .buffer_size(wire_ipc::SUBSCRIBER_BUFFER)
+            .create()
+            .map_err(|e| IpcError::iox("subscribe to alarms", e))?;
+        Ok(PipelineTap {
+            estimates,
+            alarm_events,
+            _estimates_service: estimates_service,
+            _alarms_service: alarms_service,
+            _node: node,
+            last_estimate: None,
+            active: BTreeMap::new(),
+        })
+    }
+
+    /// Takes every estimate waiting (keeping the newest).
+    pub fn drain_estimates(&mut self) {
+        while let Ok(Some(e)) = self.estimates.receive() {
+            self.last_estimate = Some(*e);
+        }
+    }
+
+    /// Takes every alarm event waiting into the set of active alarms.
+    fn drain_alarm_events(&mut self) {
+        while let Ok(Some(a)) = self.alarm_events.receive() {
+            let source = get_str(&a.source);
+            let is_active = matches!(a.state, state::UNACKNOWLEDGED | state::ACKNOWLEDGED);
+            if is_active && a.kind != kind::NOTICE {
+                self.active.insert(source, (a.priority, a.state));
+            } else {
+                self.active.remove(&source);
+            }
+        }
+    }
+}
+
+/// The progress bar (on a terminal) or the plain lines.
+pub struct Progress {
+    bar: Option<indicatif::ProgressBar>,
+    last_line: Instant,
+    total_s: f64,
+}
+
+impl Progress {
+    pub fn new(total_s: f64) -> Progress {
+        let bar = std::io::stdout().is_terminal().then(|| {
+            let b = indicatif::ProgressBar::new((total_s * 10.0).round() as u64);
+            let style = indicatif::ProgressStyle::with_template("{bar:24.cyan/blue} {msg}")
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar());
+            b.set_style(style);
+            b
+        });
+        Progress {
+            bar,
+            last_line: Instant::now(),
+            total_s,
+        }
+    }
+
+    /// Reads what the tap has waiting and shows it.
+    pub fn update(&mut self, tap: &mut PipelineTap, wall_s: f64) {
+        tap.drain_estimates();
+        tap.drain_alarm_events();
+        let last = tap.last_estimate.as_ref();
+        let line = progress_line(last, &tap.active, wall_s, self.total_s);
+        if let Some(b) = &self.bar {
+            b.set_position(last.map(|e| (e.t_s * 10.0) as u64).unwrap_or(0));
+            b.set_message(line);
+        } else if self.last_line.elapsed() >= Duration::from_secs(2) {
+            println!("{line}");
+            self.last_line = Instant::now();
+        }
+    }
+
+    pub fn finish(&self) {
+        if let Some(b) = &self.bar {
+            b.finish_and_clear();
+        }
+    }
+}
+
+fn progress_line(
+    estimate: Option<&StiffnessEstimate>,
+    active: &BTreeMap<String, (u32, u32)>,
+    wall_s: f64,
+    total_s: f64,
+) -> String {
+    let Some(e) = estimate else {
+        return format!("{wall_s:5.1} s: waiting for the first estimate…");
+    };
+    let springs: Vec<String> = SpringId::vertical()
+        .map(|s| {
+            let p = e.springs[s.index()];
+            format!("{s} {:5.1}%", 100.0 * p.value / p.nominal.max(1.0))
+        })
+        .collect();
+    let alarms = if active.is_empty() {
+        "no alarms".to_string()
+    } else {
+        active
+            .iter()
+            .map(|(s, (p, _))| format!("{s}({})", priority::name(*p)))
+            .collect::<Vec<_>>()
+            .join(" ")
+    };
+    format!(
+        "sim {:6.1}/{:.0} s  {:5.1}× rt  {}  | {}",
+        e.t_s,
+        total_s,
+        e.t_s / wall_s.max(1e-9),
+        springs.join(" "),
+        alarms
+    )
+}

@@ -1,0 +1,302 @@
+//! The launcher's supervisor: the pipeline's three processes as [`Child`]ren of one
+//! [`Supervisor`]. A child that dies is restarted with backoff (0.25 s doubling to 8 s) after the
+//! run's stale iceoryx2 resources are cleaned up; a child that finished its work stays finished;
+//! at the end they are stopped one after the other, the alarm first, and each run's summary line
+//! is read back typed.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Command, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use serde::de::DeserializeOwned;
+use springwatch_wire::ipc::{self, IpcSettings};
+
+use crate::daemons::read_summary_line;
+
+/// The three children.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Role {
+    Producer,
+    Estimator,
+    Alarm,
+}
+
+impl Role {
+    pub fn name(self) -> &'static str {
+        match self {
+            Role::Producer => "producer",
+            Role::Estimator => "estimator",
+            Role::Alarm => "alarm",
+        }
+    }
+
+    /// The producer ends at the end of its scenario and the estimator after the last frame,
+    /// both with success; the alarm process exits only when told to, so any exit of it is a
+    /// death.
+    fn finishes_on_its_own(self) -> bool {
+        self != Role::Alarm
+    }
+}
+
+/// The wait before restart number `restarts + 1`: 0.25 s, doubling, at most 8 s.
+pub fn restart_backoff(restarts: u32) -> Duration {
+    Duration::from_millis((250u64 << restarts.min(5)).min(8000))
+}
+
+/// One supervised process and its history.
+#[derive(Debug)]
+pub struct Child {
+    role: Role,
+    args: Vec<String>,
+    process: Option<std::process::Child>,
+    restarts: u32,
+    /// When to start again after a death (backoff).
+    restart_at: Option<Instant>,
+    /// Finished for good (the producer's scenario ended; the estimator saw the end).
+    finished: bool,
+    log_dir: PathBuf,
+    /// Runs started so far; run `n` writes `<role>-<n>.out` and `<role>-<n>.log`.
+    runs: u32,
+}
+
+impl Child {
+    pub fn new(role: Role, args: Vec<String>, log_dir: &Path) -> Child {
+        Child {
+            role,
+            args,
+            process: None,
+            restarts: 0,
+            restart_at: None,
+            finished: false,
+            log_dir: log_dir.to_path_buf(),
+            runs: 0,
+        }
+    }
+
+    pub fn role(&self) -> Role {
+        self.role
+    }
+
+    pub fn restarts(&self) -> u32 {
+        self.restarts
+    }
+
+    pub fn is_finished(&self) -> bool {
+        self.finished
+    }
+
+    pub fn pid(&self) -> Option<u32> {
+        self.process.as_ref().map(|p| p.id())
+    }
+
+    fn log_path(&self, run: u32, ext: &str) -> PathBuf {
+        self.log_dir.join(format!("{}-{run}.{ext}", self.role.name()))
+    }
+
+    /// Starts a new run: stdout to `<role>-<n>.out`, stderr to `<role>-<n>.log`.
+    pub fn spawn(&mut self) -> anyhow::Result<()> {
+        self.runs += 1;
+        let out = std::fs::File::create(self.log_path(self.runs, "out")).context("creating a child log")?;
+        let err = std::fs::File::create(self.log_path(self.runs, "log")).context("creating a child log")?;
+        let process = child_command(self.role)?
+            .args(&self.args)
+            .stdin(Stdio::null())
+            .stdout(out)
+            .stderr(err)
+            .spawn()
+            .with_context(|| format!("starting the {}", self.role.name()))?;
+        tracing::info!(child = self.role.name(), pid = process.id(), run = self.runs, "started");
+        self.process = Some(process);
+        self.restart_at = None;
+        Ok(())
+    }
+
+    /// Reaps an exit (finished, or died: cleanup and restart scheduled), and restarts when the
+    /// backoff is over.
+    pub fn supervise(&mut self, settings: &IpcSettings) -> anyhow::Result<()> {
+        if self.finished {
+            return Ok(());
+        }
+        if let Some(status) = self.try_reap() {
+            if status.success() && self.role.finishes_on_its_own() {
+                self.finished = true;
+                tracing::info!(child = self.role.name(), "finished");
+                return Ok(());
+            }
+            self.schedule_restart(status, settings);
+        }
+        if self.process.is_none() && self.restart_at.is_some_and(|t| Instant::now() >= t) {
+            self.spawn()?;
+        }
+        Ok(())
+    }
+
+    fn try_reap(&mut self) -> Option<ExitStatus> {
+        let status = self.process.as_mut()?.try_wait().ok().flatten()?;
+        self.process = None;
+        Some(status)
+    }
+
+    /// Died: clean up what it left in shared memory, restart with backoff.
+    fn schedule_restart(&mut self, status: ExitStatus, settings: &IpcSettings) {
+        let _ = ipc::cleanup_dead_nodes(settings);
+        let backoff = restart_backoff(self.restarts);
+        self.restarts += 1;
+        self.restart_at = Some(Instant::now() + backoff);
+        tracing::warn!(
+            child = self.role.name(),
+            status = %status,
+            restart_in_ms = backoff.as_millis() as u64,
+            "child died: restarting"
+        );
+    }
+
+    /// SIGTERM, then SIGKILL once `deadline` has passed.
+    pub fn stop(&mut self, deadline: Instant) {
+        let Some(process) = self.process.as_mut() else { return };
+        // SAFETY: kill(2) on our own, not yet reaped child.
+        unsafe {
+            libc::kill(process.id() as libc::pid_t, libc::SIGTERM);
+        }
+        while Instant::now() < deadline {
+            if let Ok(Some(_)) = process.try_wait() {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let _ = process.kill();
+        let _ = process.wait();
+        self.process = None;
+    }
+
+    /// The summary line of every run that printed one (a killed run prints none), typed; an
+    /// error names the file if a line is not a `T`.
+    pub fn summaries<T: DeserializeOwned>(&self) -> anyhow::Result<Vec<T>> {
+        let mut summaries = Vec::new();
+        for run in 1..=self.runs {
+            let path = self.log_path(run, "out");
+            let text = std::fs::read_to_string(&path)
+                .with_context(|| format!("reading the {}'s output {}", self.role.name(), path.display()))?;
+            let summary = read_summary_line(&text, &path).with_context(|| format!("the {}", self.role.name()))?;
+            summaries.extend(summary);
+        }
+        Ok(summaries)
+    }
+}
+
+/// The command that starts a child: the dedicated binary beside this one if it is from the same
+/// build, else this executable with the hidden subcommand (`cargo run` builds only `springwatch`).
+fn child_command(role: Role) -> anyhow::Result<Command> {
+    let me = std::env::current_exe().context("locating the springwatch executable")?;
+    let sibling = me.with_file_name(format!("springwatch-{}", role.name()));
+    let fresh = |p: &Path| -> bool {
+        let (Ok(a), Ok(b)) = (
+            std::fs::metadata(p).and_then(|m| m.modified()),
+            std::fs::metadata(&me).and_then(|m| m.modified()),
+        ) else {
+            return false;
+        };
+        // Built together: within a minute of the launcher (or newer).
+        a + Duration::from_secs(60) >= b
+    };
+    if sibling.is_file() && fresh(&sibling) {
+        Ok(Command::new(sibling))
+    } else {
+        let mut c = Command::new(me);
+        c.arg(role.name());
+        Ok(c)
+    }
+}
+
+/// The children of one run, in start order (consumers first), and where their pids go.
+#[derive(Debug)]
+pub struct Supervisor {
+    children: Vec<Child>,
+    settings: IpcSettings,
+    pid_file: Option<PathBuf>,
+}
+
+impl Supervisor {
+    /// Starts the alarm and the estimator, then, after 300 ms, the producer: its first frame has
+    /// somebody to go to.
+    pub fn start(
+        alarm: Child,
+        estimator: Child,
+        producer: Child,
+        settings: IpcSettings,
+        pid_file: Option<PathBuf>,
+    ) -> anyhow::Result<Supervisor> {
+        let mut supervisor = Supervisor {
+            children: vec![alarm, estimator, producer],
+            settings,
+            pid_file,
+        };
+        supervisor.children[0].spawn()?;
+        supervisor.children[1].spawn()?;
+        std::thread::sleep(Duration::from_millis(300));
+        supervisor.children[2].spawn()?;
+        supervisor.write_pids();
+        Ok(supervisor)
+    }
+
+    /// One round of supervision over every child; the pid file follows.
+    pub fn supervise(&mut self) -> anyhow::Result<()> {
+        for child in &mut self.children {
+            child.supervise(&self.settings)?;
+        }
+        self.write_pids();
+        Ok(())
+    }
+
+    pub fn child(&self, role: Role) -> Option<&Child> {
+        self.children.iter().find(|c| c.role() == role)
+    }
+
+    pub fn is_finished(&self, role: Role) -> bool {
+        self.child(role).is_some_and(Child::is_finished)
+    }
+
+    /// Restarts per child, by name.
+    pub fn restarts(&self) -> BTreeMap<String, u32> {
+        self.children
+            .iter()
+            .map(|c| (c.role().name().to_string(), c.restarts()))
+            .collect()
+    }
+
+    /// Stops what is still running (SIGTERM, then SIGKILL 5 s after the first), one after the
+    /// other in start order: the alarm goes first, so an orderly stop of the estimator and the
+    /// producer is not journalled as dead processes.
+    pub fn stop(&mut self) {
+        let deadline = Instant::now() + Duration::from_secs(5);
+        for child in &mut self.children {
+            child.stop(deadline);
+        }
+    }
+
+    /// `{"alarm": pid, "estimator": pid, "producer": pid}` (`null` while one is down), replaced
+    /// atomically.
+    fn write_pids(&self) {
+        let Some(path) = &self.pid_file else { return };
+        let map: BTreeMap<&str, Option<u32>> = self.children.iter().map(|c| (c.role().name(), c.pid())).collect();
+        if let Ok(text) = serde_json::to_string(&map) {
+            let tmp = path.with_extension("tmp");
+            if std::fs::write(&tmp, text).is_ok() {
+                let _ = std::fs::rename(&tmp, path);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn backoff_doubles_from_a_quarter_second_to_eight() {
+        let ms: Vec<u128> = (0..8).map(|n| restart_backoff(n).as_millis()).collect();
+        assert_eq!(ms, [250, 500, 1000, 2000, 4000, 8000, 8000, 8000]);
+    }
+}
