@@ -296,8 +296,12 @@ mod tests {
         .to_string();
         let line = ProducerSummaryLine::from(&producer);
         assert_eq!(serde_json::to_string(&line).expect("json"), before);
-        let back: Option<ProducerSummaryLine> = read_summary_line(&before, Path::new("p.out")).expect("reads");
-        assert_eq!(back, Some(line));
+        let back: ProducerSummaryLine = read_summary_line(&before, Path::new("p.out"))
+            .expect("reads")
+            .expect("a line");
+        // serde_json parses floats to within an ulp, not always exactly.
+        assert_eq!((back.frames, back.dropped, back.interrupted), (4000, 3, false));
+        assert!((back.real_time_factor - line.real_time_factor).abs() < 1e-12);
 
         let estimator = EstimatorSummary {
             frames: 10,

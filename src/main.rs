@@ -50,7 +50,7 @@ enum Command {
     Bench(BenchCommand),
     /// The receiving side of a transport latency measurement (started by `bench latency`).
     #[command(hide = true)]
-    BenchPeer(springwatch::latency::transports::PeerArgs),
+    BenchPeer(springwatch::latency::protocol::PeerArgs),
 }
 
 #[derive(Debug, Subcommand)]

@@ -10,6 +10,8 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
 use serde::Serialize;
+use springwatch_alarm::process::AlarmLatencyFile;
+use springwatch_estimator::process::EstimatorLatencyFile;
 use springwatch_wire::latency::LatencySummary;
 
 use super::transports::{PAYLOAD_12K, PAYLOAD_48K, RunOptions, TransportKind, TransportRun, measure};
@@ -269,27 +271,24 @@ pub fn pipeline(
             log.display()
         );
     }
-    let read = |p: &Path| -> anyhow::Result<serde_json::Value> {
-        let t = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-        Ok(serde_json::from_str(&t)?)
-    };
-    let e = read(&est_json)?;
-    let a = read(&alarm_json)?;
-    let get =
-        |v: &serde_json::Value, k: &str| -> LatencySummary { serde_json::from_value(v[k].clone()).unwrap_or_default() };
+    let e: EstimatorLatencyFile = read_latency_file(&est_json)?;
+    let a: AlarmLatencyFile = read_latency_file(&alarm_json)?;
     Ok(PipelineLatency {
-        producer_to_estimator: get(&e, "producer_to_estimator"),
-        estimator_processing: get(&e, "estimator_processing"),
-        estimator_to_alarm: get(&a, "estimator_to_alarm"),
-        alarm_processing: get(&a, "alarm_processing"),
-        end_to_end: get(&a, "end_to_end"),
-        pipeline_processing: get(&a, "pipeline_processing"),
-        frames_lost: e["frames_lost"].as_u64().unwrap_or(0),
-        estimates_lost: e["estimates_published"]
-            .as_u64()
-            .unwrap_or(0)
-            .saturating_sub(a["estimates_received"].as_u64().unwrap_or(0)),
+        producer_to_estimator: e.producer_to_estimator,
+        estimator_processing: e.estimator_processing,
+        estimator_to_alarm: a.estimator_to_alarm,
+        alarm_processing: a.alarm_processing,
+        end_to_end: a.end_to_end,
+        pipeline_processing: a.pipeline_processing,
+        frames_lost: e.frames_lost,
+        estimates_lost: e.estimates_published.saturating_sub(a.estimates_received),
     })
+}
+
+/// A process's `--latency-json` file; an error names the file and serde's message.
+fn read_latency_file<T: serde::de::DeserializeOwned>(path: &Path) -> anyhow::Result<T> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{}: not a {}", path.display(), std::any::type_name::<T>()))
 }
 
 fn us(ns: u64) -> String {
