@@ -5,17 +5,16 @@ use std::path::PathBuf;
 use springwatch_alarm::journal;
 use springwatch_alarm::process::default_journal;
 use springwatch_alarm::{AlarmConfig, AlarmCore};
-use springwatch_wire::ipc::DEFAULT_PREFIX;
+
+use crate::args::PipelineTarget;
 
 #[derive(Debug, clap::Args)]
 pub struct AlarmsArgs {
     /// The journal; default: the one of --prefix and --screen.
     #[arg(long)]
     pub journal: Option<PathBuf>,
-    #[arg(long, default_value = DEFAULT_PREFIX)]
-    pub prefix: String,
-    #[arg(long)]
-    pub screen: Option<PathBuf>,
+    #[command(flatten)]
+    pub target: PipelineTarget,
     /// How many history events to show (most recent).
     #[arg(long, default_value_t = 20)]
     pub history: usize,
@@ -51,11 +50,11 @@ fn when(unix_ms: u64) -> String {
 }
 
 pub fn run(args: &AlarmsArgs) -> anyhow::Result<()> {
-    let screen = super::load_screen(args.screen.as_deref())?;
+    let screen = super::load_screen(args.target.screen.as_deref())?;
     let path = args
         .journal
         .clone()
-        .unwrap_or_else(|| default_journal(&args.prefix, &screen.name));
+        .unwrap_or_else(|| default_journal(&args.target.prefix, &screen.name));
     let contents = journal::read(&path)?;
     if let Some((line, bytes)) = contents.torn {
         eprintln!(

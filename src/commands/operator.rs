@@ -1,7 +1,6 @@
 //! Operator actions sent to the running alarm process over iceoryx2 request-response:
 //! `springwatch ack k1y`, `shelve k1y --for 8h`, `unshelve`, `out-of-service`, `in-service`.
 
-use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
@@ -9,7 +8,9 @@ use springwatch_alarm::process::unix_ms;
 use springwatch_wire::alarm::{
     CommandReply, OPERATOR_COMMAND_VERSION, OperatorCommand, action, get_str, put_str, state,
 };
-use springwatch_wire::ipc::{DEFAULT_PREFIX, IpcError, IpcSettings, ServiceNames};
+use springwatch_wire::ipc::{IpcError, IpcSettings, ServiceNames};
+
+use crate::args::PipelineTarget;
 
 #[derive(Debug, clap::Args)]
 pub struct OperatorArgs {
@@ -18,10 +19,8 @@ pub struct OperatorArgs {
     /// Who acts (journalled); default: $USER.
     #[arg(long)]
     pub operator: Option<String>,
-    #[arg(long, default_value = DEFAULT_PREFIX)]
-    pub prefix: String,
-    #[arg(long)]
-    pub screen: Option<PathBuf>,
+    #[command(flatten)]
+    pub target: PipelineTarget,
     /// How long to wait for the alarm process, s.
     #[arg(long, default_value_t = 3.0)]
     pub timeout_s: f64,
@@ -63,8 +62,8 @@ pub fn parse_duration(s: &str) -> Result<Duration, String> {
 
 /// Sends one command and waits for the reply.
 pub fn send(args: &OperatorArgs, code: u32, duration_s: f64) -> anyhow::Result<()> {
-    let screen = super::load_screen(args.screen.as_deref())?;
-    let settings = IpcSettings::new(&args.prefix)?;
+    let screen = super::load_screen(args.target.screen.as_deref())?;
+    let settings = IpcSettings::new(&args.target.prefix)?;
     let names = ServiceNames::new(&screen.name);
     let node = settings.node("springwatch-operator")?;
     let svc = node
@@ -120,7 +119,7 @@ pub fn send(args: &OperatorArgs, code: u32, duration_s: f64) -> anyhow::Result<(
         if start.elapsed() > timeout {
             bail!(
                 "no alarm process answered on prefix `{}` within {:.1} s (is springwatch-alarm running?)",
-                args.prefix,
+                args.target.prefix,
                 args.timeout_s
             );
         }

@@ -9,7 +9,9 @@ use anyhow::Context;
 use springwatch_producer::recording::RecordingWriter;
 use springwatch_wire::SensorFrame;
 use springwatch_wire::frame::frame_flags;
-use springwatch_wire::ipc::{self, DEFAULT_PREFIX, IpcSettings, ServiceNames};
+use springwatch_wire::ipc::{self, IpcSettings, ServiceNames};
+
+use crate::args::PrefixArg;
 
 #[derive(Debug, clap::Args)]
 pub struct RecordArgs {
@@ -19,8 +21,8 @@ pub struct RecordArgs {
     /// Screen file (its name selects the services); the paper's SLK3661W if omitted.
     #[arg(long)]
     pub screen: Option<PathBuf>,
-    #[arg(long, default_value = DEFAULT_PREFIX)]
-    pub prefix: String,
+    #[command(flatten)]
+    pub ipc: PrefixArg,
     /// Stop after this many frames.
     #[arg(long)]
     pub frames: Option<u64>,
@@ -33,7 +35,7 @@ pub fn run(args: &RecordArgs) -> anyhow::Result<()> {
     let screen = super::load_screen(args.screen.as_deref())?;
     let (frames, lost) = record_live(
         &screen,
-        &args.prefix,
+        &args.ipc.prefix,
         &args.out,
         LiveStop {
             frames: args.frames,

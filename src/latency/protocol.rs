@@ -42,7 +42,7 @@ pub const END_MARK: u64 = u64::MAX;
 #[derive(Debug, Clone, clap::Args)]
 pub struct PeerArgs {
     /// Transport name (`iceoryx2-poll`, `iceoryx2-event`, `uds`, `tcp`).
-    #[arg(long, value_enum)]
+    #[arg(long, value_enum, hide_possible_values = true)]
     pub transport: TransportKind,
     /// Message size, bytes.
     #[arg(long)]
