@@ -266,9 +266,13 @@ pub fn read_summary_line<T: serde::de::DeserializeOwned>(text: &str, path: &Path
     let Some(line) = text.lines().rev().find(|l| l.trim_start().starts_with('{')) else {
         return Ok(None);
     };
-    serde_json::from_str(line)
-        .map(Some)
-        .with_context(|| format!("{}: the summary line is not a {}", path.display(), std::any::type_name::<T>()))
+    serde_json::from_str(line).map(Some).with_context(|| {
+        format!(
+            "{}: the summary line is not a {}",
+            path.display(),
+            std::any::type_name::<T>()
+        )
+    })
 }
 
 #[cfg(test)]
@@ -322,12 +326,16 @@ mod tests {
             commands: 0,
         };
         let before = serde_json::json!({"estimates": alarm.estimates, "events": alarm.events, "restored": alarm.restored, "commands": alarm.commands}).to_string();
-        assert_eq!(serde_json::to_string(&AlarmSummaryLine::from(&alarm)).expect("json"), before);
+        assert_eq!(
+            serde_json::to_string(&AlarmSummaryLine::from(&alarm)).expect("json"),
+            before
+        );
     }
 
     #[test]
     fn a_non_finite_float_reads_back_as_nan() {
-        let text = r#"{"dropped":0,"frames":0,"interrupted":true,"real_time_factor":null,"simulated_s":0.0,"wall_s":0.0}"#;
+        let text =
+            r#"{"dropped":0,"frames":0,"interrupted":true,"real_time_factor":null,"simulated_s":0.0,"wall_s":0.0}"#;
         let line: Option<ProducerSummaryLine> = read_summary_line(text, Path::new("p.out")).expect("reads");
         assert!(line.is_some_and(|l| l.real_time_factor.is_nan()));
     }
@@ -335,10 +343,16 @@ mod tests {
     #[test]
     fn a_renamed_key_fails_loudly() {
         let text = "log line\n{\"frames_seen\":1,\"frames_lost\":0,\"estimates\":0,\"estimates_dropped\":0}\n";
-        let err = read_summary_line::<EstimatorSummaryLine>(text, Path::new("/tmp/estimator-1.out"))
-            .expect_err("must fail");
+        let err =
+            read_summary_line::<EstimatorSummaryLine>(text, Path::new("/tmp/estimator-1.out")).expect_err("must fail");
         let msg = format!("{err:#}");
-        assert!(msg.contains("/tmp/estimator-1.out") && msg.contains("frames_seen"), "{msg}");
-        assert_eq!(read_summary_line::<EstimatorSummaryLine>("no json", Path::new("x")).expect("ok"), None);
+        assert!(
+            msg.contains("/tmp/estimator-1.out") && msg.contains("frames_seen"),
+            "{msg}"
+        );
+        assert_eq!(
+            read_summary_line::<EstimatorSummaryLine>("no json", Path::new("x")).expect("ok"),
+            None
+        );
     }
 }

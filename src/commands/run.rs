@@ -82,7 +82,6 @@ impl RunArgs {
     }
 }
 
-
 /// What one run is: the scenario and screen, where it keeps its files, and each child's
 /// command line.
 struct RunPlan {

@@ -28,7 +28,6 @@ fn iox<E: std::fmt::Debug>(what: &'static str) -> impl FnOnce(E) -> anyhow::Erro
     move |e| anyhow!("iceoryx2: {what}: {e:?}")
 }
 
-
 /// The messages' service.
 const MESSAGES_SERVICE: &str = "springwatch/latency/messages";
 /// The wake-up events' service (event mode only).
@@ -373,4 +372,3 @@ fn send_stream(
     }
     Ok(sent)
 }
-

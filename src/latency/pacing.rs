@@ -89,4 +89,3 @@ pub fn paced(opt: &RunOptions, mut send_one: impl FnMut(u64) -> anyhow::Result<(
     }
     Ok(total)
 }
-

@@ -238,9 +238,15 @@ mod tests {
 
     #[test]
     fn report_names_the_transport_as_before() {
-        let r = Recorder::new(0).expect("rec").report(TransportKind::Iceoryx2Event, 16).expect("report");
+        let r = Recorder::new(0)
+            .expect("rec")
+            .report(TransportKind::Iceoryx2Event, 16)
+            .expect("report");
         let json = serde_json::to_string(&r).expect("json");
-        assert!(json.starts_with(r#"{"transport":"iceoryx2-event","payload":16,"#), "{json}");
+        assert!(
+            json.starts_with(r#"{"transport":"iceoryx2-event","payload":16,"#),
+            "{json}"
+        );
     }
 
     #[test]
