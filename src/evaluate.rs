@@ -5,7 +5,7 @@ use serde::Serialize;
 use springwatch_alarm::{AlarmConfig, AlarmCore, Now, Transition};
 use springwatch_estimator::baseline::Baseline;
 use springwatch_estimator::{EstimatorConfig, EstimatorCore};
-use springwatch_model::{ChannelId, ScreenParams, SpringId};
+use springwatch_model::{ChannelId, SPRINGS, ScreenParams, SpringId};
 use springwatch_producer::{PlantSim, Scenario};
 use springwatch_wire::SensorFrame;
 use springwatch_wire::estimate::StiffnessEstimate;
@@ -305,9 +305,69 @@ fn score(
         _ => screen.stiffness_n_per_m(),
     };
     let simulated_s = truth.last().map(|p| p.t_s).unwrap_or(0.0);
-    let mut final_ = std::collections::BTreeMap::new();
     let last = published.last();
     let end_truth = truth.last();
+    let final_ = final_springs(last, end_truth, &nominal, commissioned);
+    let load_mass_kg = LoadMass {
+        estimate: last.map(|e| e.load_mass_kg.value).unwrap_or(f64::NAN),
+        sigma: last.map(|e| e.load_mass_kg.sigma).unwrap_or(f64::NAN),
+        truth: end_truth.map(|p| p.load_kg).unwrap_or(0.0),
+    };
+    // Which vertical springs ever change.
+    let changed: Vec<usize> = VERTICAL
+        .iter()
+        .copied()
+        .filter(|&j| {
+            truth
+                .iter()
+                .any(|p| (p.stiffness[j] - nominal[j]).abs() > 1e-9 * nominal[j])
+        })
+        .collect();
+    let detections = detections(scenario, truth, published, &nominal);
+    let max_false_loss = max_false_loss(published, &changed);
+    let (inside, total) = inside_3sigma(truth, published, &nominal, commissioned);
+    let flagged = flagged_channels(published);
+    Report {
+        scenario: scenario.name.clone(),
+        simulated_s,
+        wall_s,
+        real_time_factor: if wall_s > 0.0 {
+            simulated_s / wall_s
+        } else {
+            f64::INFINITY
+        },
+        final_,
+        load_mass_kg,
+        detections,
+        max_false_loss: if max_false_loss.is_finite() {
+            max_false_loss
+        } else {
+            0.0
+        },
+        coverage_3sigma: if total > 0 { inside as f64 / total as f64 } else { 1.0 },
+        estimates: published.len(),
+        flagged_channels: flagged
+            .iter()
+            .filter_map(|&c| ChannelId::from_index(c).map(|c| c.to_string()))
+            .collect(),
+        frames,
+        frames_lost,
+        changes_detected: published.last().map(|e| e.changes).unwrap_or(0),
+        alarms: Vec::new(),
+        notices: Vec::new(),
+        commissioned: commissioned.cloned(),
+    }
+}
+
+/// Every spring's last estimate beside the truth at the end (and, commissioned, the change
+/// against the baseline beside the true change).
+fn final_springs(
+    last: Option<&StiffnessEstimate>,
+    end_truth: Option<&TruthPoint>,
+    nominal: &[f64; SPRINGS],
+    commissioned: Option<&Commissioned>,
+) -> std::collections::BTreeMap<String, FinalSpring> {
+    let mut final_ = std::collections::BTreeMap::new();
     for s in SpringId::all() {
         let j = s.index();
         let (estimate, sigma, identifiable) = match last {
@@ -329,21 +389,17 @@ fn score(
             },
         );
     }
-    let load_mass_kg = LoadMass {
-        estimate: last.map(|e| e.load_mass_kg.value).unwrap_or(f64::NAN),
-        sigma: last.map(|e| e.load_mass_kg.sigma).unwrap_or(f64::NAN),
-        truth: end_truth.map(|p| p.load_kg).unwrap_or(0.0),
-    };
-    // Which vertical springs ever change.
-    let changed: Vec<usize> = VERTICAL
-        .iter()
-        .copied()
-        .filter(|&j| {
-            truth
-                .iter()
-                .any(|p| (p.stiffness[j] - nominal[j]).abs() > 1e-9 * nominal[j])
-        })
-        .collect();
+    final_
+}
+
+/// Per injected change: the first estimate after it from which every estimate (until this
+/// spring's next change) is within 2 points of the true loss at its time.
+fn detections(
+    scenario: &Scenario,
+    truth: &[TruthPoint],
+    published: &[StiffnessEstimate],
+    nominal: &[f64; SPRINGS],
+) -> Vec<Detection> {
     let mut detections = Vec::new();
     for ch in &scenario.spring_changes {
         let j = ch.spring.index();
@@ -383,9 +439,13 @@ fn score(
             detected_at_s,
         });
     }
+    detections
+}
+
+/// The largest loss estimated in steady operation for a vertical spring that never changes
+/// (NEG_INFINITY if none was).
+fn max_false_loss(published: &[StiffnessEstimate], changed: &[usize]) -> f64 {
     let mut max_false_loss = f64::NEG_INFINITY;
-    let mut inside = 0usize;
-    let mut total = 0usize;
     // Verdicts are given in steady operation only (the alarm suppresses them by design in
     // transients), so that is where a false loss counts.
     for e in published
@@ -399,6 +459,18 @@ fn score(
             }
         }
     }
+    max_false_loss
+}
+
+/// (Estimates within 3σ of the truth, all estimates), vertical springs.
+fn inside_3sigma(
+    truth: &[TruthPoint],
+    published: &[StiffnessEstimate],
+    nominal: &[f64; SPRINGS],
+    commissioned: Option<&Commissioned>,
+) -> (usize, usize) {
+    let mut inside = 0usize;
+    let mut total = 0usize;
     for e in published {
         for &j in &VERTICAL {
             let p = &e.springs[j];
@@ -415,6 +487,11 @@ fn score(
             }
         }
     }
+    (inside, total)
+}
+
+/// Channels any estimate flagged faulty.
+fn flagged_channels(published: &[StiffnessEstimate]) -> std::collections::BTreeSet<usize> {
     let mut flagged = std::collections::BTreeSet::new();
     for e in published {
         for (c, st) in e.channels.iter().enumerate() {
@@ -423,34 +500,5 @@ fn score(
             }
         }
     }
-    Report {
-        scenario: scenario.name.clone(),
-        simulated_s,
-        wall_s,
-        real_time_factor: if wall_s > 0.0 {
-            simulated_s / wall_s
-        } else {
-            f64::INFINITY
-        },
-        final_,
-        load_mass_kg,
-        detections,
-        max_false_loss: if max_false_loss.is_finite() {
-            max_false_loss
-        } else {
-            0.0
-        },
-        coverage_3sigma: if total > 0 { inside as f64 / total as f64 } else { 1.0 },
-        estimates: published.len(),
-        flagged_channels: flagged
-            .iter()
-            .filter_map(|&c| ChannelId::from_index(c).map(|c| c.to_string()))
-            .collect(),
-        frames,
-        frames_lost,
-        changes_detected: published.last().map(|e| e.changes).unwrap_or(0),
-        alarms: Vec::new(),
-        notices: Vec::new(),
-        commissioned: commissioned.cloned(),
-    }
+    flagged
 }

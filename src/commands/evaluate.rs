@@ -8,7 +8,7 @@ use springwatch_producer::Scenario;
 use springwatch_estimator::baseline::Baseline;
 use springwatch_estimator::commission::{CommissionConfig, FrameSource, commission};
 
-use crate::evaluate::{Commissioned, EvalOptions, evaluate};
+use crate::evaluate::{Commissioned, EvalOptions, Report, evaluate};
 use crate::sources::SimSource;
 
 #[derive(Debug, clap::Args)]
@@ -88,6 +88,12 @@ pub fn run(args: &EvaluateArgs) -> anyhow::Result<()> {
         println!("{}", serde_json::to_string(r)?);
         return Ok(());
     }
+    print_report(r);
+    Ok(())
+}
+
+/// The report as text (without `--json`).
+fn print_report(r: &Report) {
     println!(
         "scenario {}: {:.1} s simulated in {:.2} s ({:.0}× real time), {} estimates, {} changes detected",
         r.scenario, r.simulated_s, r.wall_s, r.real_time_factor, r.estimates, r.changes_detected
@@ -187,5 +193,4 @@ pub fn run(args: &EvaluateArgs) -> anyhow::Result<()> {
             r.flagged_channels.join(", ")
         }
     );
-    Ok(())
 }
