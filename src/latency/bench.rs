@@ -235,41 +235,10 @@ pub fn pipeline(
     }
     let mut prod = spawn(&pargs, &dir.join(format!("{tag}-producer.log")))?;
     let deadline = Instant::now() + Duration::from_secs_f64(plant_s / speed.unwrap_or(50.0) + 60.0);
-    let wait = |c: &mut std::process::Child, until: Instant| -> bool {
-        while Instant::now() < until {
-            if let Ok(Some(_)) = c.try_wait() {
-                return true;
-            }
-            std::thread::sleep(Duration::from_millis(10));
-        }
-        false
-    };
-    let ok = wait(&mut prod, deadline) && wait(&mut est, Instant::now() + Duration::from_secs(20));
-    let est_failed = matches!(est.try_wait(), Ok(Some(st)) if !st.success());
-    // Let the alarm process decide on the last estimate, then stop it (it writes its figures).
-    std::thread::sleep(Duration::from_millis(300));
-    // SAFETY: kill(2) on our own child.
-    unsafe {
-        libc::kill(alarm.id() as libc::pid_t, libc::SIGTERM);
-    }
-    let _ = wait(&mut alarm, Instant::now() + Duration::from_secs(10));
-    for c in [&mut prod, &mut est, &mut alarm] {
-        let _ = c.kill();
-        let _ = c.wait();
-    }
+    let finished = wait_then_stop(&mut prod, &mut est, &mut alarm, deadline);
     let _ = springwatch_wire::ipc::remove_run_resources(&settings);
-    if est_failed || !ok {
-        let log = dir.join(format!("{tag}-estimator.log"));
-        let first = std::fs::read_to_string(&log)
-            .unwrap_or_default()
-            .lines()
-            .take(3)
-            .collect::<Vec<_>>()
-            .join("\n");
-        bail!(
-            "the pipeline did not finish (estimator log {}):\n{first}",
-            log.display()
-        );
+    if !finished {
+        return Err(pipeline_failed(dir, tag));
     }
     let e: EstimatorLatencyFile = read_latency_file(&est_json)?;
     let a: AlarmLatencyFile = read_latency_file(&alarm_json)?;
@@ -283,6 +252,55 @@ pub fn pipeline(
         frames_lost: e.frames_lost,
         estimates_lost: e.estimates_published.saturating_sub(a.estimates_received),
     })
+}
+
+/// Waits for the producer (until `deadline`) and then the estimator (20 s) to finish, stops the
+/// alarm process (it writes its figures at exit), then kills what is left; true if the producer
+/// and the estimator finished, the estimator with success.
+fn wait_then_stop(
+    prod: &mut std::process::Child,
+    est: &mut std::process::Child,
+    alarm: &mut std::process::Child,
+    deadline: Instant,
+) -> bool {
+    let wait = |c: &mut std::process::Child, until: Instant| -> bool {
+        while Instant::now() < until {
+            if let Ok(Some(_)) = c.try_wait() {
+                return true;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        false
+    };
+    let ok = wait(prod, deadline) && wait(est, Instant::now() + Duration::from_secs(20));
+    let est_failed = matches!(est.try_wait(), Ok(Some(st)) if !st.success());
+    // Let the alarm process decide on the last estimate, then stop it (it writes its figures).
+    std::thread::sleep(Duration::from_millis(300));
+    // SAFETY: kill(2) on our own child.
+    unsafe {
+        libc::kill(alarm.id() as libc::pid_t, libc::SIGTERM);
+    }
+    let _ = wait(alarm, Instant::now() + Duration::from_secs(10));
+    for c in [prod, est, alarm] {
+        let _ = c.kill();
+        let _ = c.wait();
+    }
+    ok && !est_failed
+}
+
+/// The error of a pipeline that did not finish, with the start of the estimator's log.
+fn pipeline_failed(dir: &Path, tag: &str) -> anyhow::Error {
+    let log = dir.join(format!("{tag}-estimator.log"));
+    let first = std::fs::read_to_string(&log)
+        .unwrap_or_default()
+        .lines()
+        .take(3)
+        .collect::<Vec<_>>()
+        .join("\n");
+    anyhow::anyhow!(
+        "the pipeline did not finish (estimator log {}):\n{first}",
+        log.display()
+    )
 }
 
 /// A process's `--latency-json` file; an error names the file and serde's message.
