@@ -3,7 +3,7 @@
 //! child that dies is restarted with backoff after its stale resources are cleaned up), forwards
 //! SIGINT/SIGTERM, shows progress, and ends with a summary.
 //!
-//! [`run`] reads as: arguments → [`RunPlan`] → [`Supervisor`] → [`RunSummary`].
+//! [`run`] reads as: arguments → `RunPlan` → [`Supervisor`] → [`RunSummary`].
 
 mod progress;
 
