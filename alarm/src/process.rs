@@ -273,9 +273,10 @@ pub fn run(cfg: AlarmProcessConfig, shutdown: &AtomicBool) -> Result<AlarmSummar
             estimator_to_alarm: hop.summary(),
             pipeline_processing: pipeline_processing.summary(),
         };
-        let written = serde_json::to_string(&file)
+        // Through a `Value`, whose keys are sorted at every level: the same text as before.
+        let written = serde_json::to_value(file)
             .map_err(std::io::Error::other)
-            .and_then(|j| std::fs::write(path, j));
+            .and_then(|j| std::fs::write(path, j.to_string()));
         if let Err(e) = written {
             tracing::warn!(path = %path.display(), error = %e, "cannot write the latency summary");
         }
@@ -288,8 +289,7 @@ pub fn run(cfg: AlarmProcessConfig, shutdown: &AtomicBool) -> Result<AlarmSummar
     Ok(summary)
 }
 
-/// The `--latency-json` file (read by `springwatch bench latency`). Fields in alphabetical
-/// order, the order of the `json!` object this replaced.
+/// The `--latency-json` file (read by `springwatch bench latency`).
 #[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct AlarmLatencyFile {

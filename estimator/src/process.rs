@@ -234,9 +234,10 @@ pub fn run(cfg: EstimatorProcessConfig, shutdown: &AtomicBool) -> Result<Estimat
             frames_lost: core.frames_lost(),
             producer_to_estimator: hop.summary(),
         };
-        let written = serde_json::to_string(&file)
+        // Through a `Value`, whose keys are sorted at every level: the same text as before.
+        let written = serde_json::to_value(file)
             .map_err(std::io::Error::other)
-            .and_then(|j| std::fs::write(path, j));
+            .and_then(|j| std::fs::write(path, j.to_string()));
         if let Err(e) = written {
             tracing::warn!(path = %path.display(), error = %e, "cannot write the latency summary");
         }
@@ -251,8 +252,7 @@ pub fn run(cfg: EstimatorProcessConfig, shutdown: &AtomicBool) -> Result<Estimat
     Ok(summary)
 }
 
-/// The `--latency-json` file (read by `springwatch bench latency`). Fields in alphabetical
-/// order, the order of the `json!` object this replaced.
+/// The `--latency-json` file (read by `springwatch bench latency`).
 #[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct EstimatorLatencyFile {
