@@ -10,6 +10,8 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
 use serde::Serialize;
+use springwatch_alarm::process::AlarmLatencyFile;
+use springwatch_estimator::process::EstimatorLatencyFile;
 use springwatch_wire::latency::LatencySummary;
 
 use super::transports::{PAYLOAD_12K, PAYLOAD_48K, RunOptions, TransportKind, TransportRun, measure};
@@ -233,6 +235,34 @@ pub fn pipeline(
     }
     let mut prod = spawn(&pargs, &dir.join(format!("{tag}-producer.log")))?;
     let deadline = Instant::now() + Duration::from_secs_f64(plant_s / speed.unwrap_or(50.0) + 60.0);
+    let finished = wait_then_stop(&mut prod, &mut est, &mut alarm, deadline);
+    let _ = springwatch_wire::ipc::remove_run_resources(&settings);
+    if !finished {
+        return Err(pipeline_failed(dir, tag));
+    }
+    let e: EstimatorLatencyFile = read_latency_file(&est_json)?;
+    let a: AlarmLatencyFile = read_latency_file(&alarm_json)?;
+    Ok(PipelineLatency {
+        producer_to_estimator: e.producer_to_estimator,
+        estimator_processing: e.estimator_processing,
+        estimator_to_alarm: a.estimator_to_alarm,
+        alarm_processing: a.alarm_processing,
+        end_to_end: a.end_to_end,
+        pipeline_processing: a.pipeline_processing,
+        frames_lost: e.frames_lost,
+        estimates_lost: e.estimates_published.saturating_sub(a.estimates_received),
+    })
+}
+
+/// Waits for the producer (until `deadline`) and then the estimator (20 s) to finish, stops the
+/// alarm process (it writes its figures at exit), then kills what is left; true if the producer
+/// and the estimator finished, the estimator with success.
+fn wait_then_stop(
+    prod: &mut std::process::Child,
+    est: &mut std::process::Child,
+    alarm: &mut std::process::Child,
+    deadline: Instant,
+) -> bool {
     let wait = |c: &mut std::process::Child, until: Instant| -> bool {
         while Instant::now() < until {
             if let Ok(Some(_)) = c.try_wait() {
@@ -242,7 +272,7 @@ pub fn pipeline(
         }
         false
     };
-    let ok = wait(&mut prod, deadline) && wait(&mut est, Instant::now() + Duration::from_secs(20));
+    let ok = wait(prod, deadline) && wait(est, Instant::now() + Duration::from_secs(20));
     let est_failed = matches!(est.try_wait(), Ok(Some(st)) if !st.success());
     // Let the alarm process decide on the last estimate, then stop it (it writes its figures).
     std::thread::sleep(Duration::from_millis(300));
@@ -250,46 +280,33 @@ pub fn pipeline(
     unsafe {
         libc::kill(alarm.id() as libc::pid_t, libc::SIGTERM);
     }
-    let _ = wait(&mut alarm, Instant::now() + Duration::from_secs(10));
-    for c in [&mut prod, &mut est, &mut alarm] {
+    let _ = wait(alarm, Instant::now() + Duration::from_secs(10));
+    for c in [prod, est, alarm] {
         let _ = c.kill();
         let _ = c.wait();
     }
-    let _ = springwatch_wire::ipc::remove_run_resources(&settings);
-    if est_failed || !ok {
-        let log = dir.join(format!("{tag}-estimator.log"));
-        let first = std::fs::read_to_string(&log)
-            .unwrap_or_default()
-            .lines()
-            .take(3)
-            .collect::<Vec<_>>()
-            .join("\n");
-        bail!(
-            "the pipeline did not finish (estimator log {}):\n{first}",
-            log.display()
-        );
-    }
-    let read = |p: &Path| -> anyhow::Result<serde_json::Value> {
-        let t = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-        Ok(serde_json::from_str(&t)?)
-    };
-    let e = read(&est_json)?;
-    let a = read(&alarm_json)?;
-    let get =
-        |v: &serde_json::Value, k: &str| -> LatencySummary { serde_json::from_value(v[k].clone()).unwrap_or_default() };
-    Ok(PipelineLatency {
-        producer_to_estimator: get(&e, "producer_to_estimator"),
-        estimator_processing: get(&e, "estimator_processing"),
-        estimator_to_alarm: get(&a, "estimator_to_alarm"),
-        alarm_processing: get(&a, "alarm_processing"),
-        end_to_end: get(&a, "end_to_end"),
-        pipeline_processing: get(&a, "pipeline_processing"),
-        frames_lost: e["frames_lost"].as_u64().unwrap_or(0),
-        estimates_lost: e["estimates_published"]
-            .as_u64()
-            .unwrap_or(0)
-            .saturating_sub(a["estimates_received"].as_u64().unwrap_or(0)),
-    })
+    ok && !est_failed
+}
+
+/// The error of a pipeline that did not finish, with the start of the estimator's log.
+fn pipeline_failed(dir: &Path, tag: &str) -> anyhow::Error {
+    let log = dir.join(format!("{tag}-estimator.log"));
+    let first = std::fs::read_to_string(&log)
+        .unwrap_or_default()
+        .lines()
+        .take(3)
+        .collect::<Vec<_>>()
+        .join("\n");
+    anyhow::anyhow!(
+        "the pipeline did not finish (estimator log {}):\n{first}",
+        log.display()
+    )
+}
+
+/// A process's `--latency-json` file; an error names the file and serde's message.
+fn read_latency_file<T: serde::de::DeserializeOwned>(path: &Path) -> anyhow::Result<T> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{}: not a {}", path.display(), std::any::type_name::<T>()))
 }
 
 fn us(ns: u64) -> String {
