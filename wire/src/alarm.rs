@@ -1,6 +1,13 @@
 //! `AlarmEvent` (every state change of an alarm) and the operator command service types.
+//!
+//! The messages carry `u32` codes (the modules [`state`], [`priority`], [`kind`], [`action`]);
+//! Rust code works with the enums [`AlarmState`], [`Priority`], [`AlarmKind`] and
+//! [`OperatorAction`], converted once where a message is read (`TryFrom<u32>`, an unknown code
+//! is an error) or written (`u32::from`).
 
 use iceoryx2::prelude::ZeroCopySend;
+
+use crate::codes::wire_enum;
 
 pub const ALARM_EVENT_VERSION: u32 = 1;
 pub const OPERATOR_COMMAND_VERSION: u32 = 1;
@@ -26,6 +33,9 @@ pub mod state {
     /// Taken out of service by an operator.
     pub const OUT_OF_SERVICE: u32 = 6;
 
+    /// The name of a state code, "unknown" for a code there is none for. To be replaced by
+    /// [`AlarmState`](super::AlarmState) (`AlarmState::try_from(code)`, which names an unknown
+    /// code instead of hiding it); kept while the launcher still uses it.
     pub fn name(code: u32) -> &'static str {
         match code {
             NORMAL => "normal",
@@ -47,6 +57,9 @@ pub mod priority {
     pub const ALARM: u32 = 2;
     pub const CRITICAL: u32 = 3;
 
+    /// The name of a priority code, "none" for NONE and for any unknown code. To be replaced by
+    /// [`Priority`](super::Priority) (`Priority::try_from(code)`); kept while the launcher still
+    /// uses it.
     pub fn name(code: u32) -> &'static str {
         match code {
             WARNING => "warning",
@@ -81,6 +94,9 @@ pub mod action {
     pub const OUT_OF_SERVICE: u32 = 7;
     pub const IN_SERVICE: u32 = 8;
 
+    /// The name of an action code, "unknown" for a code there is none for. To be replaced by
+    /// [`OperatorAction`](super::OperatorAction) (`OperatorAction::try_from(code)`); kept while
+    /// the launcher still uses it.
     pub fn name(code: u32) -> &'static str {
         match code {
             CONDITION => "condition",
@@ -94,6 +110,68 @@ pub mod action {
             IN_SERVICE => "in-service",
             _ => "unknown",
         }
+    }
+}
+
+wire_enum! {
+    /// ISA-18.2 alarm state (codes: [`state`]).
+    pub enum AlarmState ("alarm state") {
+        /// Inactive and acknowledged.
+        Normal = state::NORMAL => "normal",
+        /// Active, not yet acknowledged.
+        Unacknowledged = state::UNACKNOWLEDGED => "unacknowledged",
+        /// Active and acknowledged.
+        Acknowledged = state::ACKNOWLEDGED => "acknowledged",
+        /// Returned to normal before it was acknowledged.
+        ReturnedUnacknowledged = state::RETURNED_UNACKNOWLEDGED => "returned-to-normal-unacknowledged",
+        /// Hidden by an operator until an expiry.
+        Shelved = state::SHELVED => "shelved",
+        /// Suppressed by design (run-up, coast-down, stopped, or the data it depends on are bad).
+        Suppressed = state::SUPPRESSED => "suppressed",
+        /// Taken out of service by an operator.
+        OutOfService = state::OUT_OF_SERVICE => "out-of-service",
+    }
+}
+
+wire_enum! {
+    /// Alarm priority, lowest first (codes: [`priority`]); `None` is an inactive alarm or a
+    /// notice.
+    pub enum Priority ("priority") {
+        None = priority::NONE => "none",
+        Warning = priority::WARNING => "warning",
+        Alarm = priority::ALARM => "alarm",
+        Critical = priority::CRITICAL => "critical",
+    }
+}
+
+wire_enum! {
+    /// What an alarm is about (codes: [`kind`]).
+    pub enum AlarmKind ("alarm kind") {
+        /// A spring's stiffness loss.
+        Spring = kind::SPRING => "spring",
+        /// Stream, process or sensor health.
+        Health = kind::HEALTH => "health",
+        /// Information for the crew (not commissioned, …), no action required.
+        Notice = kind::NOTICE => "notice",
+    }
+}
+
+wire_enum! {
+    /// What caused an alarm event: the condition, or an operator's (or a shelf's) action
+    /// (codes: [`action`]). An operator command carries one of `Ack`, `Shelve`, `Unshelve`,
+    /// `OutOfService`, `InService`.
+    pub enum OperatorAction ("action") {
+        /// The condition changed (no operator).
+        Condition = action::CONDITION => "condition",
+        Ack = action::ACK => "ack",
+        Shelve = action::SHELVE => "shelve",
+        Unshelve = action::UNSHELVE => "unshelve",
+        /// A shelve ran out.
+        ShelveExpired = action::SHELVE_EXPIRED => "shelve-expired",
+        Suppress = action::SUPPRESS => "suppress",
+        Unsuppress = action::UNSUPPRESS => "unsuppress",
+        OutOfService = action::OUT_OF_SERVICE => "out-of-service",
+        InService = action::IN_SERVICE => "in-service",
     }
 }
 
@@ -222,4 +300,67 @@ pub struct CommandReply {
     pub state: u32,
     pub _pad: u32,
     pub message: [u8; TEXT_LEN],
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_code_round_trips_and_keeps_its_old_name() {
+        for &s in AlarmState::ALL {
+            assert_eq!(AlarmState::try_from(u32::from(s)), Ok(s));
+            assert_eq!(s.as_str(), state::name(s.code()));
+            assert_eq!(s.to_string().parse::<AlarmState>(), Ok(s));
+        }
+        for &p in Priority::ALL {
+            assert_eq!(Priority::try_from(u32::from(p)), Ok(p));
+            assert_eq!(p.as_str(), priority::name(p.code()));
+        }
+        for &a in OperatorAction::ALL {
+            assert_eq!(OperatorAction::try_from(u32::from(a)), Ok(a));
+            assert_eq!(a.as_str(), action::name(a.code()));
+        }
+        for &k in AlarmKind::ALL {
+            assert_eq!(AlarmKind::try_from(u32::from(k)), Ok(k));
+        }
+        assert_eq!(AlarmKind::Notice.as_str(), "notice");
+        assert!(Priority::None < Priority::Warning && Priority::Alarm < Priority::Critical);
+    }
+
+    #[test]
+    fn an_unknown_code_is_an_error_naming_it() {
+        let e = AlarmState::try_from(7).expect_err("7 is no state");
+        assert_eq!(e, crate::codes::UnknownCode { what: "alarm state", code: 7 });
+        assert_eq!(e.to_string(), "unknown alarm state code 7");
+        assert_eq!(
+            Priority::try_from(4).map_err(|e| e.to_string()),
+            Err("unknown priority code 4".to_string())
+        );
+        assert_eq!(
+            OperatorAction::try_from(99).map_err(|e| e.to_string()),
+            Err("unknown action code 99".to_string())
+        );
+        assert_eq!(
+            AlarmKind::try_from(3).map_err(|e| e.to_string()),
+            Err("unknown alarm kind code 3".to_string())
+        );
+        let e = "sleeping".parse::<AlarmState>().expect_err("no such state");
+        assert!(e.to_string().contains("`sleeping`") && e.to_string().contains("shelved"), "{e}");
+    }
+
+    #[test]
+    fn names_are_padded_like_strings_and_serde_uses_them() {
+        assert_eq!(format!("[{:<9}]", Priority::Warning), "[warning  ]");
+        assert_eq!(
+            serde_json::to_string(&AlarmState::ReturnedUnacknowledged).ok().as_deref(),
+            Some("\"returned-to-normal-unacknowledged\"")
+        );
+        assert_eq!(
+            serde_json::from_str::<OperatorAction>("\"shelve-expired\"").ok(),
+            Some(OperatorAction::ShelveExpired)
+        );
+        assert!(serde_json::from_str::<AlarmKind>("\"gossip\"").is_err());
+        assert!(AlarmState::Normal == "normal" && AlarmState::Shelved != "normal");
+    }
 }

@@ -2,6 +2,7 @@
 
 use iceoryx2::prelude::ZeroCopySend;
 
+use crate::codes::wire_enum;
 use crate::frame::CHANNELS;
 
 /// Layout version of [`StiffnessEstimate`].
@@ -20,6 +21,9 @@ pub mod phase {
     /// Speed neither steady nor clearly ramping (or not enough data yet).
     pub const UNKNOWN: u32 = 4;
 
+    /// The name of a phase code, "unknown" for UNKNOWN and for any code there is none for. To
+    /// be replaced by [`OperatingPhase`](super::OperatingPhase) (`OperatingPhase::try_from`,
+    /// which names an unknown code instead of hiding it).
     pub fn name(code: u32) -> &'static str {
         match code {
             STOPPED => "stopped",
@@ -28,6 +32,18 @@ pub mod phase {
             COAST_DOWN => "coast-down",
             _ => "unknown",
         }
+    }
+}
+
+wire_enum! {
+    /// Operating phase of the screen (codes: [`phase`]).
+    pub enum OperatingPhase ("operating phase") {
+        Stopped = phase::STOPPED => "stopped",
+        RunUp = phase::RUN_UP => "run-up",
+        Steady = phase::STEADY => "steady",
+        CoastDown = phase::COAST_DOWN => "coast-down",
+        /// Speed neither steady nor clearly ramping (or not enough data yet).
+        Unknown = phase::UNKNOWN => "unknown",
     }
 }
 
@@ -238,5 +254,22 @@ impl StiffnessEstimate {
             processing_ns: 0,
             publish_ns: 0,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn phases_round_trip_and_an_unknown_code_is_an_error() {
+        for &p in OperatingPhase::ALL {
+            assert_eq!(OperatingPhase::try_from(u32::from(p)), Ok(p));
+            assert_eq!(p.as_str(), phase::name(p.code()));
+        }
+        let e = OperatingPhase::try_from(5).expect_err("5 is no phase");
+        assert_eq!(e.to_string(), "unknown operating phase code 5");
+        // The old helper hid it: the reason for the enum.
+        assert_eq!(phase::name(5), "unknown");
     }
 }

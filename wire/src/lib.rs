@@ -3,6 +3,7 @@
 
 pub mod alarm;
 pub mod clock;
+pub mod codes;
 pub mod estimate;
 pub mod frame;
 pub mod ipc;
@@ -11,4 +12,7 @@ pub mod status;
 #[cfg(feature = "ground-truth")]
 pub mod truth;
 
+pub use alarm::{AlarmKind, AlarmState, OperatorAction, Priority};
+pub use codes::{UnknownCode, UnknownName};
+pub use estimate::OperatingPhase;
 pub use frame::{CHANNELS, FrameError, MAX_FRAME_LEN, SENSOR_FRAME_VERSION, SensorFrame};
