@@ -9,7 +9,7 @@ use iceoryx2::prelude::*;
 use springwatch_model::ScreenParams;
 use springwatch_wire::clock::monotonic_ns;
 use springwatch_wire::frame::{SENSOR_FRAME_VERSION, SensorFrame};
-use springwatch_wire::ipc::{self, Delivery, IpcError, IpcSettings, ServiceNames};
+use springwatch_wire::ipc::{self, Delivery, IoxResultExt, IpcError, IpcSettings, ServiceNames};
 use springwatch_wire::truth::{GROUND_TRUTH_VERSION, GroundTruth};
 
 use crate::recording::{RecordingError, RecordingReader};
@@ -82,7 +82,7 @@ pub const BACKPRESSURE_TIMEOUT: Duration = Duration::from_millis(200);
 /// Runs until the scenario or recording ends, or `shutdown` is set.
 pub fn run(cfg: ProducerConfig, shutdown: &AtomicBool) -> Result<ProducerSummary, ProducerError> {
     let names = ServiceNames::new(&cfg.screen.name);
-    let node = cfg.ipc.node("springwatch-producer")?;
+    let node = cfg.ipc.node(ipc::node_names::PRODUCER)?;
     let frames_svc = ipc::pubsub::<SensorFrame>(&node, &names.frames()?)?;
     let delivery = match cfg.pacing {
         Pacing::MaxSpeed => Delivery::Backpressure(BACKPRESSURE_TIMEOUT),
@@ -90,25 +90,9 @@ pub fn run(cfg: ProducerConfig, shutdown: &AtomicBool) -> Result<ProducerSummary
     };
     let publisher = ipc::publisher(&frames_svc, delivery)?;
     let ready = ipc::event(&node, &names.frames_ready()?)?;
-    let notifier = ready
-        .notifier_builder()
-        .default_event_id(EventId::new(ipc::events::SENT))
-        .create()
-        .map_err(|e| IpcError::iox("create notifier", e))?;
-    let truth_svc = node
-        .service_builder(&names.truth()?)
-        .publish_subscribe::<GroundTruth>()
-        .max_publishers(ipc::MAX_PUBLISHERS)
-        .max_subscribers(ipc::MAX_SUBSCRIBERS)
-        .max_nodes(ipc::MAX_NODES)
-        .subscriber_max_buffer_size(1024)
-        .enable_safe_overflow(true)
-        .open_or_create()
-        .map_err(|e| IpcError::iox("open truth service", e))?;
-    let truth_pub = truth_svc
-        .publisher_builder()
-        .create()
-        .map_err(|e| IpcError::iox("create truth publisher", e))?;
+    let notifier = ipc::notifier(&ready, "create notifier")?;
+    let truth_svc = ipc::truth_pubsub(&node, &names)?;
+    let truth_pub = truth_svc.publisher_builder().create().iox("create truth publisher")?;
 
     let mut sim = match &cfg.source {
         Source::Simulate(sc) => Some(PlantSim::new(&cfg.screen, sc)?),
@@ -139,8 +123,7 @@ pub fn run(cfg: ProducerConfig, shutdown: &AtomicBool) -> Result<ProducerSummary
             summary.interrupted = true;
             break;
         }
-        let sample = publisher.loan_uninit().map_err(|e| IpcError::iox("loan frame", e))?;
-        let mut sample = sample;
+        let mut sample = publisher.loan_uninit().iox("loan frame")?;
         let ptr: *mut SensorFrame = sample.payload_mut().as_mut_ptr();
         // SAFETY: the loaned payload is valid for writes and aligned for SensorFrame; only the
         // header is written here, the frame's fields are all plain numbers.
@@ -174,7 +157,7 @@ pub fn run(cfg: ProducerConfig, shutdown: &AtomicBool) -> Result<ProducerSummary
         let t_end = frame.t_end_s();
         frame.publish_ns = monotonic_ns();
         let subscribers = frames_svc.dynamic_config().number_of_subscribers();
-        let delivered = sample.send().map_err(|e| IpcError::iox("send frame", e))?;
+        let delivered = sample.send().iox("send frame")?;
         summary.dropped += subscribers.saturating_sub(delivered) as u64;
         // A missed deadline is reported but the notification is still delivered.
         let _ = notifier.notify();

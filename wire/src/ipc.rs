@@ -14,8 +14,15 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use iceoryx2::config::Config;
-use iceoryx2::port::{BackpressureAction, BackpressureInfo};
 use iceoryx2::prelude::*;
+
+pub use crate::ports::{
+    CommandClient, CommandServer, CommandService, EventService, IoxResultExt, Listener, Notifier, PubSubService,
+    Publisher, Subscriber, WaitSet, command_client, command_server, command_service, listener, notifier, publisher,
+    subscriber, waitset,
+};
+#[cfg(feature = "ground-truth")]
+pub use crate::ports::truth_pubsub;
 
 /// Why the IPC layer could not be set up.
 #[derive(Debug, thiserror::Error)]
@@ -97,6 +104,20 @@ impl IpcSettings {
     pub fn root(&self) -> &Path {
         &self.root
     }
+}
+
+/// Node names of the springwatch processes: how they find each other in the node list (the
+/// alarm process watches the producer's and the estimator's liveness by these names).
+pub mod node_names {
+    pub const PRODUCER: &str = "springwatch-producer";
+    pub const ESTIMATOR: &str = "springwatch-estimator";
+    pub const ALARM: &str = "springwatch-alarm";
+    /// `springwatch ack|shelve|…` (one command, then gone).
+    pub const OPERATOR: &str = "springwatch-operator";
+    /// `springwatch record --live`.
+    pub const RECORD: &str = "springwatch-record";
+    /// `springwatch run`, the launcher listening for its progress display.
+    pub const RUN: &str = "springwatch-run";
 }
 
 /// Hierarchical service names, all under `springwatch/<screen>/`.
@@ -198,7 +219,7 @@ pub const MAX_NODES: usize = 16;
 pub fn pubsub<T: std::fmt::Debug + ZeroCopySend + 'static>(
     node: &Node<ipc::Service>,
     name: &ServiceName,
-) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>, IpcError> {
+) -> Result<PubSubService<T>, IpcError> {
     node.service_builder(name)
         .publish_subscribe::<T>()
         .max_publishers(MAX_PUBLISHERS)
@@ -213,10 +234,7 @@ pub fn pubsub<T: std::fmt::Debug + ZeroCopySend + 'static>(
 }
 
 /// Opens (or creates) an event service with the sender lifecycle events.
-pub fn event(
-    node: &Node<ipc::Service>,
-    name: &ServiceName,
-) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, IpcError> {
+pub fn event(node: &Node<ipc::Service>, name: &ServiceName) -> Result<EventService, IpcError> {
     node.service_builder(name)
         .event()
         .max_notifiers(MAX_PUBLISHERS + 2)
@@ -227,47 +245,6 @@ pub fn event(
         .notifier_dead_event(EventId::new(events::SENDER_DEAD))
         .open_or_create()
         .map_err(|e| IpcError::iox("open event service", e))
-}
-
-/// A publisher with the delivery mode applied.
-pub fn publisher<T: std::fmt::Debug + ZeroCopySend + 'static>(
-    service: &iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
-    delivery: Delivery,
-) -> Result<iceoryx2::port::publisher::Publisher<ipc::Service, T, ()>, IpcError> {
-    let builder = service.publisher_builder().max_loaned_samples(2);
-    let builder = match delivery {
-        Delivery::RealTime => builder.backpressure_strategy(BackpressureStrategy::DiscardData),
-        Delivery::Backpressure(timeout) => {
-            // A subscriber that made us wait the whole timeout is slow or stalled: for the
-            // next SLOW_HOLD it gets no more waiting (its samples are dropped and counted), so
-            // one stuck consumer cannot throttle the stream for the others. Only reached when
-            // a buffer is full, never on the normal send path.
-            let slow: std::sync::Mutex<Vec<(u128, std::time::Instant)>> = std::sync::Mutex::new(Vec::new());
-            builder.set_backpressure_handler(move |info: &BackpressureInfo| {
-                let now = std::time::Instant::now();
-                let Ok(mut slow) = slow.lock() else {
-                    return BackpressureAction::DiscardData;
-                };
-                slow.retain(|(_, until)| *until > now);
-                if slow.iter().any(|(id, _)| *id == info.receiver_port_id) {
-                    return BackpressureAction::DiscardData;
-                }
-                if info.elapsed_time >= timeout {
-                    slow.push((info.receiver_port_id, now + SLOW_HOLD));
-                    tracing::warn!(
-                        waited_ms = info.elapsed_time.as_millis() as u64,
-                        "subscriber not taking samples: dropping for it"
-                    );
-                    return BackpressureAction::DiscardData;
-                }
-                drop(slow);
-                // Yield the core to the consumer we wait for (2-core machines).
-                std::thread::sleep(Duration::from_micros(20));
-                BackpressureAction::Retry
-            })
-        }
-    };
-    builder.create().map_err(|e| IpcError::iox("create publisher", e))
 }
 
 /// Removes the stale resources of dead processes of this run; returns how many nodes.

@@ -8,6 +8,7 @@ pub mod estimate;
 pub mod frame;
 pub mod ipc;
 pub mod latency;
+pub mod ports;
 pub mod status;
 #[cfg(feature = "ground-truth")]
 pub mod truth;
