@@ -248,15 +248,15 @@ pub fn episodes(ts: &[Transition]) -> (Vec<AlarmEpisode>, Vec<AlarmEpisode>) {
                     t.kind == "notice",
                     AlarmEpisode {
                         source: t.source.clone(),
-                        priority: t.priority.clone(),
+                        priority: t.priority.to_string(),
                         raised_at_s: t.t_s,
                         cleared_at_s: None,
                     },
                 ));
             }
             (Some(i), true) => {
-                if rank(&t.priority) > rank(&all[i].1.priority) {
-                    all[i].1.priority = t.priority.clone();
+                if rank(t.priority.as_str()) > rank(&all[i].1.priority) {
+                    all[i].1.priority = t.priority.to_string();
                 }
             }
             (Some(i), false) => {

@@ -2,6 +2,7 @@
 
 use serde::Deserialize;
 use springwatch_model::config::Checker;
+use springwatch_wire::alarm::Priority;
 
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -74,12 +75,14 @@ impl AlarmConfig {
         c.within(k("frames_lost_hold_s"), self.frames_lost_hold_s, 0.0, 86400.0, "s");
     }
 
-    /// Loss limit of a priority (1..=3), as the bound is compared with it (less the tolerance).
-    pub fn limit(&self, priority: u32) -> f64 {
+    /// Loss limit of a priority, as the bound is compared with it (less the tolerance).
+    /// Priority none has no limit (no bound reaches it).
+    pub fn limit(&self, priority: Priority) -> f64 {
         let l = match priority {
-            1 => self.warning_loss,
-            2 => self.alarm_loss,
-            _ => self.critical_loss,
+            Priority::None => return f64::INFINITY,
+            Priority::Warning => self.warning_loss,
+            Priority::Alarm => self.alarm_loss,
+            Priority::Critical => self.critical_loss,
         };
         l - self.limit_tolerance
     }

@@ -209,24 +209,27 @@ impl SecondOpinion {
             };
             return;
         }
-        let mut best = (usize::MAX, f64::NEG_INFINITY);
-        for (i, p) in self.patterns.iter().enumerate() {
+        // The best-matching pattern, if any cosine beats −∞ (none does with no patterns or NaN).
+        let mut best: Option<&Pattern> = None;
+        let mut best_cosine = f64::NEG_INFINITY;
+        for p in &self.patterns {
             let cos = (0..12).map(|c| p.dir[c] * d[c]).sum::<f64>() / change;
-            if cos > best.1 {
-                best = (i, cos);
+            if cos > best_cosine {
+                best = Some(p);
+                best_cosine = cos;
             }
         }
-        self.current = match self.patterns.get(best.0) {
-            Some(p) if best.1 >= MIN_COSINE => Opinion {
+        self.current = match best {
+            Some(p) if best_cosine >= MIN_COSINE => Opinion {
                 name: p.name.clone(),
                 springs: p.springs,
-                cosine: best.1,
+                cosine: best_cosine,
                 change,
             },
             _ => Opinion {
                 name: self.unexplained_name.clone(),
                 springs: 0,
-                cosine: best.1,
+                cosine: best_cosine,
                 change,
             },
         };

@@ -11,15 +11,20 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use iceoryx2::prelude::*;
 use springwatch_model::ScreenParams;
 use springwatch_wire::alarm::{
-    ALARM_EVENT_VERSION, AlarmEvent, CommandReply, OPERATOR_COMMAND_VERSION, OperatorCommand, get_str, put_str,
+    ALARM_EVENT_VERSION, AlarmEvent, CommandReply, OPERATOR_COMMAND_VERSION, OperatorAction, OperatorCommand, TEXT_LEN,
+    get_str, put_str,
 };
 use springwatch_wire::clock::monotonic_ns;
 use springwatch_wire::estimate::StiffnessEstimate;
-use springwatch_wire::ipc::{self, Delivery, IpcError, IpcSettings, ServiceNames};
+use springwatch_wire::ipc::{
+    self, CommandServer, CommandService, Delivery, EventService, IoxResultExt, IpcError, IpcNode, IpcSettings, Listener,
+    Notifier, PubSubService, Publisher, ServiceNames, Subscriber,
+};
+use springwatch_wire::latency::LatencyHistogram;
 use springwatch_wire::status::StreamStatus;
 
 use crate::config::AlarmConfig;
-use crate::core::{AlarmCore, Command, Now, Transition, action_code, priority_code, state_code};
+use crate::core::{AlarmCore, Command, Now, Transition};
 use crate::journal::{Journal, JournalError};
 
 #[derive(Debug, Clone)]
@@ -48,6 +53,10 @@ pub struct AlarmSummary {
     pub events: u64,
     pub restored: u64,
     pub commands: u64,
+    /// Commands refused for an action code no action has (each logged).
+    pub refused_commands: u64,
+    /// Estimates refused for a phase code no phase has (each logged).
+    pub refused_estimates: u64,
 }
 
 /// The default journal of a run (no root-only path): the user's state directory.
@@ -66,19 +75,15 @@ pub fn unix_ms() -> u64 {
         .unwrap_or(0)
 }
 
-/// The wire form of a transition.
+/// The wire form of a transition: the enums become their codes here.
 pub fn to_event(t: &Transition, out: &mut AlarmEvent) {
     out.version = ALARM_EVENT_VERSION;
-    out.kind = match t.kind.as_str() {
-        "spring" => springwatch_wire::alarm::kind::SPRING,
-        "health" => springwatch_wire::alarm::kind::HEALTH,
-        _ => springwatch_wire::alarm::kind::NOTICE,
-    };
+    out.kind = t.kind.into();
     out.seq = t.seq;
-    out.state = state_code(&t.state);
-    out.previous_state = state_code(&t.previous_state);
-    out.priority = priority_code(&t.priority);
-    out.action = action_code(&t.action);
+    out.state = t.state.into();
+    out.previous_state = t.previous_state.into();
+    out.priority = t.priority.into();
+    out.action = t.action.into();
     put_str(&mut out.source, &t.source);
     put_str(&mut out.operator, &t.operator);
     put_str(&mut out.message, &t.message);
@@ -95,51 +100,246 @@ pub fn to_event(t: &Transition, out: &mut AlarmEvent) {
     out.input_seq = t.input_seq;
 }
 
-pub fn run(cfg: AlarmProcessConfig, shutdown: &AtomicBool) -> Result<AlarmSummary, AlarmProcessError> {
-    let names = ServiceNames::new(&cfg.screen.name);
-    let node = cfg.ipc.node("springwatch-alarm")?;
-    let est_svc = ipc::pubsub::<StiffnessEstimate>(&node, &names.estimates()?)?;
-    let estimates = est_svc
-        .subscriber_builder()
-        .buffer_size(ipc::SUBSCRIBER_BUFFER)
-        .create()
-        .map_err(|e| IpcError::iox("create estimate subscriber", e))?;
-    let est_ready = ipc::event(&node, &names.estimates_ready()?)?;
-    let listener = est_ready
-        .listener_builder()
-        .create()
-        .map_err(|e| IpcError::iox("create listener", e))?;
-    let status_svc = ipc::pubsub::<StreamStatus>(&node, &names.status()?)?;
-    let status = status_svc
-        .subscriber_builder()
-        .buffer_size(ipc::SUBSCRIBER_BUFFER)
-        .create()
-        .map_err(|e| IpcError::iox("create status subscriber", e))?;
-    let alarm_svc = ipc::pubsub::<AlarmEvent>(&node, &names.alarms()?)?;
-    let alarm_pub = ipc::publisher(&alarm_svc, Delivery::RealTime)?;
-    let alarm_ready = ipc::event(&node, &names.alarms_ready()?)?;
-    let alarm_notifier = alarm_ready
-        .notifier_builder()
-        .default_event_id(EventId::new(ipc::events::SENT))
-        .create()
-        .map_err(|e| IpcError::iox("create notifier", e))?;
-    let cmd_svc = node
-        .service_builder(&names.commands()?)
-        .request_response::<OperatorCommand, CommandReply>()
-        .max_clients(8)
-        .max_servers(2)
-        .max_nodes(ipc::MAX_NODES)
-        .open_or_create()
-        .map_err(|e| IpcError::iox("open command service", e))?;
-    let server = cmd_svc
-        .server_builder()
-        .create()
-        .map_err(|e| IpcError::iox("create command server", e))?;
+/// The alarm process's services and ports. Fields are in the reverse order of opening, so they
+/// drop (in declaration order) as the process's locals always did: ports before their services,
+/// the node last.
+struct Ports {
+    server: CommandServer,
+    _commands: CommandService,
+    alarm_notifier: Notifier,
+    _alarms_ready: EventService,
+    alarm_pub: Publisher<AlarmEvent>,
+    _alarms: PubSubService<AlarmEvent>,
+    status: Subscriber<StreamStatus>,
+    _status: PubSubService<StreamStatus>,
+    listener: Listener,
+    _estimates_ready: EventService,
+    estimates: Subscriber<StiffnessEstimate>,
+    _estimates: PubSubService<StiffnessEstimate>,
+    node: IpcNode,
+}
 
-    let (mut journal, contents) = Journal::open(&cfg.journal)?;
+impl Ports {
+    fn open(cfg: &AlarmProcessConfig) -> Result<Ports, IpcError> {
+        let names = ServiceNames::new(&cfg.screen.name);
+        let node = cfg.ipc.node(ipc::node_names::ALARM)?;
+        let estimates_service = ipc::pubsub::<StiffnessEstimate>(&node, &names.estimates()?)?;
+        let estimates = ipc::subscriber(&estimates_service, "create estimate subscriber")?;
+        let estimates_ready = ipc::event(&node, &names.estimates_ready()?)?;
+        let listener = ipc::listener(&estimates_ready, "create listener")?;
+        let status_service = ipc::pubsub::<StreamStatus>(&node, &names.status()?)?;
+        let status = ipc::subscriber(&status_service, "create status subscriber")?;
+        let alarms = ipc::pubsub::<AlarmEvent>(&node, &names.alarms()?)?;
+        let alarm_pub = ipc::publisher(&alarms, Delivery::RealTime)?;
+        let alarms_ready = ipc::event(&node, &names.alarms_ready()?)?;
+        let alarm_notifier = ipc::notifier(&alarms_ready, "create notifier")?;
+        let commands = ipc::command_service(&node, &names)?;
+        let server = ipc::command_server(&commands)?;
+        Ok(Ports {
+            server,
+            _commands: commands,
+            alarm_notifier,
+            _alarms_ready: alarms_ready,
+            alarm_pub,
+            _alarms: alarms,
+            status,
+            _status: status_service,
+            listener,
+            _estimates_ready: estimates_ready,
+            estimates,
+            _estimates: estimates_service,
+            node,
+        })
+    }
+}
+
+/// The latency histograms the process writes at exit.
+struct Latencies {
+    hop: LatencyHistogram,
+    processing: LatencyHistogram,
+    end_to_end: LatencyHistogram,
+    /// Per decision: the estimator's processing of the frame that completed the estimate plus
+    /// ours — the pipeline's own compute, without the estimator's averaging window or transport.
+    pipeline_processing: LatencyHistogram,
+}
+
+impl Latencies {
+    fn new() -> Latencies {
+        Latencies {
+            hop: LatencyHistogram::new(),
+            processing: LatencyHistogram::new(),
+            end_to_end: LatencyHistogram::new(),
+            pipeline_processing: LatencyHistogram::new(),
+        }
+    }
+
+    /// The decision on `e` is made: its hop, our processing, and the way from the newest frame
+    /// it used to here.
+    fn record(&mut self, e: &StiffnessEstimate, received_ns: u64, decided_ns: u64) {
+        self.hop.record(received_ns.saturating_sub(e.publish_ns));
+        self.processing.record(decided_ns.saturating_sub(received_ns));
+        self.end_to_end.record(decided_ns.saturating_sub(e.input_publish_ns));
+        self.pipeline_processing
+            .record(e.processing_ns.saturating_add(decided_ns.saturating_sub(received_ns)));
+    }
+
+    fn write(&self, path: &std::path::Path, estimates: u64) {
+        let j = serde_json::json!({
+            "estimator_to_alarm": self.hop.summary(),
+            "alarm_processing": self.processing.summary(),
+            "end_to_end": self.end_to_end.summary(),
+            "pipeline_processing": self.pipeline_processing.summary(),
+            "estimates_received": estimates,
+        });
+        if let Err(e) = std::fs::write(path, j.to_string()) {
+            tracing::warn!(path = %path.display(), error = %e, "cannot write the latency summary");
+        }
+    }
+}
+
+/// The estimate a batch of transitions was decided on: its publish time, when we received it,
+/// and when we started on it.
+type Input = (u64, u64, Instant);
+
+/// What the process loop works on besides its ports.
+struct Shell {
+    journal: Journal,
+    core: AlarmCore,
+    summary: AlarmSummary,
+    latencies: Latencies,
+    /// The event being published (boxed once, reused).
+    event: Box<AlarmEvent>,
+    mono0: Instant,
+    /// Stream time of the newest estimate.
+    stream_s: f64,
+}
+
+impl Shell {
+    fn now(&self) -> Now {
+        Now {
+            stream_s: self.stream_s,
+            unix_ms: unix_ms(),
+            mono_s: self.mono0.elapsed().as_secs_f64(),
+        }
+    }
+
+    /// Decides on every estimate waiting; returns the last one's input times.
+    fn receive_estimates(&mut self, ports: &Ports) -> Result<Option<Input>, IpcError> {
+        let mut input = None;
+        while let Some(e) = ports.estimates.receive().iox("receive estimate")? {
+            let received = monotonic_ns();
+            let t0 = Instant::now();
+            self.stream_s = e.t_s;
+            self.core.on_estimate(&e, self.now());
+            self.summary.estimates += 1;
+            let decided = monotonic_ns();
+            if self.summary.estimates > 5 {
+                self.latencies.record(&e, received, decided);
+            }
+            input = Some((e.publish_ns, received, t0));
+        }
+        self.summary.refused_estimates = self.core.refused_estimates();
+        Ok(input)
+    }
+
+    fn receive_status(&mut self, ports: &Ports) -> Result<(), IpcError> {
+        while let Some(s) = ports.status.receive().iox("receive status")? {
+            self.core.on_status(&s, self.now());
+        }
+        Ok(())
+    }
+
+    /// Looks which peers are alive, after cleaning up dead nodes so that a killed peer shows as
+    /// gone at once.
+    fn check_liveness(&mut self, ports: &Ports, settings: &IpcSettings) {
+        let _ = ports.node.try_cleanup_dead_nodes();
+        if let Ok((alive, _dead)) = ipc::node_census(settings) {
+            let producer = alive.iter().any(|n| n == ipc::node_names::PRODUCER);
+            let estimator = alive.iter().any(|n| n == ipc::node_names::ESTIMATOR);
+            self.core.on_liveness(producer, estimator, self.now());
+        }
+    }
+
+    /// Answers every operator command waiting; each one's event is journalled and published
+    /// before its reply is sent.
+    fn serve_commands(&mut self, ports: &Ports) -> Result<(), AlarmProcessError> {
+        while let Some(req) = ports.server.receive().iox("receive command")? {
+            self.summary.commands += 1;
+            let reply = self.answer(req.payload());
+            self.publish(ports, None)?;
+            let _ = req.send_copy(reply);
+        }
+        Ok(())
+    }
+
+    /// The reply to one command. The action code is converted here, once; an unknown one is
+    /// refused (logged and counted), never guessed.
+    fn answer(&mut self, c: &OperatorCommand) -> CommandReply {
+        let mut reply = CommandReply {
+            version: OPERATOR_COMMAND_VERSION,
+            ok: 0,
+            state: 0,
+            _pad: 0,
+            message: [0; TEXT_LEN],
+        };
+        if c.version != OPERATOR_COMMAND_VERSION {
+            put_str(
+                &mut reply.message,
+                &format!("command version {} not understood", c.version),
+            );
+            return reply;
+        }
+        let action = match OperatorAction::try_from(c.action) {
+            Ok(action) => action,
+            Err(error) => {
+                self.summary.refused_commands += 1;
+                tracing::warn!(%error, source = %get_str(&c.source), "operator command refused");
+                put_str(&mut reply.message, &format!("unknown command code {}", error.code));
+                return reply;
+            }
+        };
+        let cmd = Command {
+            action,
+            source: get_str(&c.source),
+            operator: get_str(&c.operator),
+            duration_s: c.duration_s,
+        };
+        match self.core.command(&cmd, self.now()) {
+            Ok(state) => {
+                reply.ok = 1;
+                reply.state = state.into();
+                put_str(&mut reply.message, state.as_str());
+            }
+            Err(msg) => put_str(&mut reply.message, &msg),
+        }
+        reply
+    }
+
+    /// Journals (fsync) each new transition, then publishes it.
+    fn publish(&mut self, ports: &Ports, input: Option<Input>) -> Result<(), AlarmProcessError> {
+        for t in self.core.take_transitions() {
+            self.journal.append(&t)?;
+            to_event(&t, &mut self.event);
+            if let Some((pub_ns, recv_ns, t0)) = input {
+                self.event.input_publish_ns = pub_ns;
+                self.event.input_receive_ns = recv_ns;
+                self.event.processing_ns = t0.elapsed().as_nanos() as u64;
+            }
+            self.event.publish_ns = monotonic_ns();
+            let _ = ports.alarm_pub.send_copy(*self.event);
+            let _ = ports.alarm_notifier.notify();
+            self.summary.events += 1;
+        }
+        Ok(())
+    }
+}
+
+pub fn run(cfg: AlarmProcessConfig, shutdown: &AtomicBool) -> Result<AlarmSummary, AlarmProcessError> {
+    let ports = Ports::open(&cfg)?;
+    let (journal, contents) = Journal::open(&cfg.journal)?;
     let mut core = AlarmCore::new(&cfg.screen, cfg.alarm);
     core.restore(&contents.entries);
-    let mut summary = AlarmSummary {
+    let summary = AlarmSummary {
         restored: contents.entries.len() as u64,
         ..Default::default()
     };
@@ -149,164 +349,42 @@ pub fn run(cfg: AlarmProcessConfig, shutdown: &AtomicBool) -> Result<AlarmSummar
         next_seq = core.next_seq(),
         "alarm process started"
     );
-    let mono0 = Instant::now();
-    let now = |stream_s: f64| Now {
-        stream_s,
-        unix_ms: unix_ms(),
-        mono_s: mono0.elapsed().as_secs_f64(),
+    let mut shell = Shell {
+        journal,
+        core,
+        summary,
+        latencies: Latencies::new(),
+        event: Box::new(AlarmEvent::zeroed()),
+        mono0: Instant::now(),
+        stream_s: 0.0,
     };
-    let mut stream_s = 0.0;
     let mut last_liveness = Instant::now() - cfg.liveness_every;
-    let mut event = Box::new(AlarmEvent::zeroed());
-    let mut hop = springwatch_wire::latency::LatencyHistogram::new();
-    let mut processing = springwatch_wire::latency::LatencyHistogram::new();
-    let mut end_to_end = springwatch_wire::latency::LatencyHistogram::new();
-    // Per decision: the estimator's processing of the frame that completed the estimate plus
-    // ours — the pipeline's own compute, without the estimator's averaging window or transport.
-    let mut pipeline_processing = springwatch_wire::latency::LatencyHistogram::new();
-    let waitset = WaitSetBuilder::new()
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<iceoryx2::service::ipc::Service>()
-        .map_err(|e| IpcError::iox("create waitset", e))?;
-    let _guard = waitset
-        .attach_notification(&listener)
-        .map_err(|e| IpcError::iox("attach listener", e))?;
+    let waitset = ipc::waitset()?;
+    let _guard = waitset.attach_notification(&ports.listener).iox("attach listener")?;
 
     while !shutdown.load(Ordering::Relaxed) {
         let _ =
             waitset.wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, Duration::from_millis(50));
-        let _ = listener.try_wait(|_| {});
-        let mut input: Option<(u64, u64, Instant)> = None;
-        while let Some(e) = estimates.receive().map_err(|e| IpcError::iox("receive estimate", e))? {
-            let received = monotonic_ns();
-            let t0 = Instant::now();
-            stream_s = e.t_s;
-            core.on_estimate(&e, now(stream_s));
-            summary.estimates += 1;
-            // The decision on this estimate is made: its hop, our processing, and the way from
-            // the newest frame it used to here.
-            let decided = monotonic_ns();
-            if summary.estimates > 5 {
-                hop.record(received.saturating_sub(e.publish_ns));
-                processing.record(decided.saturating_sub(received));
-                end_to_end.record(decided.saturating_sub(e.input_publish_ns));
-                pipeline_processing.record(e.processing_ns.saturating_add(decided.saturating_sub(received)));
-            }
-            input = Some((e.publish_ns, received, t0));
-        }
-        while let Some(s) = status.receive().map_err(|e| IpcError::iox("receive status", e))? {
-            core.on_status(&s, now(stream_s));
-        }
+        let _ = ports.listener.try_wait(|_| {});
+        let input = shell.receive_estimates(&ports)?;
+        shell.receive_status(&ports)?;
         if last_liveness.elapsed() >= cfg.liveness_every {
             last_liveness = Instant::now();
-            // Clean up dead nodes first, so that a killed peer shows as gone at once.
-            let _ = node.try_cleanup_dead_nodes();
-            if let Ok((alive, _dead)) = ipc::node_census(&cfg.ipc) {
-                let producer = alive.iter().any(|n| n == "springwatch-producer");
-                let estimator = alive.iter().any(|n| n == "springwatch-estimator");
-                core.on_liveness(producer, estimator, now(stream_s));
-            }
+            shell.check_liveness(&ports, &cfg.ipc);
         }
-        core.tick(now(stream_s));
-        while let Some(req) = server.receive().map_err(|e| IpcError::iox("receive command", e))? {
-            let c: &OperatorCommand = req.payload();
-            summary.commands += 1;
-            let mut reply = CommandReply {
-                version: OPERATOR_COMMAND_VERSION,
-                ok: 0,
-                state: 0,
-                _pad: 0,
-                message: [0; springwatch_wire::alarm::TEXT_LEN],
-            };
-            if c.version != OPERATOR_COMMAND_VERSION {
-                put_str(
-                    &mut reply.message,
-                    &format!("command version {} not understood", c.version),
-                );
-            } else {
-                let cmd = Command {
-                    action: c.action,
-                    source: get_str(&c.source),
-                    operator: get_str(&c.operator),
-                    duration_s: c.duration_s,
-                };
-                match core.command(&cmd, now(stream_s)) {
-                    Ok(st) => {
-                        reply.ok = 1;
-                        reply.state = st;
-                        put_str(&mut reply.message, springwatch_wire::alarm::state::name(st));
-                    }
-                    Err(msg) => put_str(&mut reply.message, &msg),
-                }
-            }
-            // The event (if any) is journalled below, before this reply is sent.
-            let transitions: Vec<Transition> = core.take_transitions().collect();
-            publish_all(
-                &mut journal,
-                &transitions,
-                &alarm_pub,
-                &alarm_notifier,
-                &mut event,
-                None,
-                &mut summary,
-            )?;
-            let _ = req.send_copy(reply);
-        }
-        let transitions: Vec<Transition> = core.take_transitions().collect();
-        if !transitions.is_empty() {
-            publish_all(
-                &mut journal,
-                &transitions,
-                &alarm_pub,
-                &alarm_notifier,
-                &mut event,
-                input,
-                &mut summary,
-            )?;
-        }
+        shell.core.tick(shell.now());
+        shell.serve_commands(&ports)?;
+        shell.publish(&ports, input)?;
     }
     if let Some(path) = &cfg.latency_json {
-        let j = serde_json::json!({
-            "estimator_to_alarm": hop.summary(),
-            "alarm_processing": processing.summary(),
-            "end_to_end": end_to_end.summary(),
-            "pipeline_processing": pipeline_processing.summary(),
-            "estimates_received": summary.estimates,
-        });
-        if let Err(e) = std::fs::write(path, j.to_string()) {
-            tracing::warn!(path = %path.display(), error = %e, "cannot write the latency summary");
-        }
+        shell.latencies.write(path, shell.summary.estimates);
     }
     tracing::info!(
-        events = summary.events,
-        estimates = summary.estimates,
+        events = shell.summary.events,
+        estimates = shell.summary.estimates,
+        refused_estimates = shell.summary.refused_estimates,
+        refused_commands = shell.summary.refused_commands,
         "alarm process finished"
     );
-    Ok(summary)
-}
-
-/// Journal (fsync) each transition, then publish it.
-fn publish_all(
-    journal: &mut Journal,
-    transitions: &[Transition],
-    publisher: &iceoryx2::port::publisher::Publisher<iceoryx2::service::ipc::Service, AlarmEvent, ()>,
-    notifier: &iceoryx2::port::notifier::Notifier<iceoryx2::service::ipc::Service>,
-    event: &mut AlarmEvent,
-    input: Option<(u64, u64, Instant)>,
-    summary: &mut AlarmSummary,
-) -> Result<(), AlarmProcessError> {
-    for t in transitions {
-        journal.append(t)?;
-        to_event(t, event);
-        if let Some((pub_ns, recv_ns, t0)) = input {
-            event.input_publish_ns = pub_ns;
-            event.input_receive_ns = recv_ns;
-            event.processing_ns = t0.elapsed().as_nanos() as u64;
-        }
-        event.publish_ns = monotonic_ns();
-        let _ = publisher.send_copy(*event);
-        let _ = notifier.notify();
-        summary.events += 1;
-    }
-    Ok(())
+    Ok(shell.summary)
 }

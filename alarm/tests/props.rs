@@ -6,7 +6,7 @@ use springwatch_alarm::core::Command;
 use springwatch_alarm::journal::Journal;
 use springwatch_alarm::{AlarmConfig, AlarmCore, Now, Transition};
 use springwatch_model::ScreenParams;
-use springwatch_wire::alarm::action;
+use springwatch_wire::alarm::OperatorAction;
 use springwatch_wire::estimate::{ParamEstimate, StiffnessEstimate, param_flags, phase};
 
 fn estimate(t: f64, loss_k1y: f64, sigma: f64, ph: u32) -> StiffnessEstimate {
@@ -101,7 +101,7 @@ proptest! {
             let ph = if phases[k] == 0 { phase::COAST_DOWN } else { phase::STEADY };
             c.on_estimate(&estimate(t, losses[k], 0.005, ph), now(t));
             if acks[k] {
-                let _ = c.command(&Command { action: action::ACK, source: "k1y".into(), operator: "p".into(), duration_s: 0.0 }, now(t));
+                let _ = c.command(&Command { action: OperatorAction::Ack, source: "k1y".into(), operator: "p".into(), duration_s: 0.0 }, now(t));
             }
             let new: Vec<Transition> = c.take_transitions().collect();
             for e in &new {
@@ -157,7 +157,7 @@ fn a_torn_last_line_is_skipped_with_a_warning_and_never_fatal() {
     c.on_estimate(&estimate(6.0, 0.0, 0.005, phase::STEADY), now(20.0));
     let ack = c.command(
         &Command {
-            action: action::ACK,
+            action: OperatorAction::Ack,
             source: "k1y".into(),
             operator: "p".into(),
             duration_s: 0.0,

@@ -1,9 +1,9 @@
 //! Every state transition of the alarm core, the health alarms, and the journal round trip.
 
-use springwatch_alarm::core::{Command, state_code};
+use springwatch_alarm::core::Command;
 use springwatch_alarm::{AlarmConfig, AlarmCore, Now, Transition};
 use springwatch_model::ScreenParams;
-use springwatch_wire::alarm::{action, state};
+use springwatch_wire::alarm::{AlarmState, OperatorAction, state};
 use springwatch_wire::estimate::{ParamEstimate, StiffnessEstimate, channel_fault, health, param_flags, phase};
 use springwatch_wire::status::StreamStatus;
 
@@ -60,7 +60,7 @@ fn view(c: &AlarmCore, source: &str) -> springwatch_alarm::AlarmView {
     c.snapshot().into_iter().find(|v| v.source == source).expect("source")
 }
 
-fn cmd(c: &mut AlarmCore, a: u32, source: &str, t: f64) -> Result<u32, String> {
+fn cmd(c: &mut AlarmCore, a: OperatorAction, source: &str, t: f64) -> Result<AlarmState, String> {
     c.command(
         &Command {
             action: a,
@@ -92,7 +92,7 @@ fn normal_to_unacknowledged_after_the_on_delay_then_acknowledged_then_normal() {
         t.first_crossed_s, 10.5,
         "first crossing is when the bound crossed, not when annunciated"
     );
-    assert_eq!(cmd(&mut c, action::ACK, "k1y", 14.0), Ok(state::ACKNOWLEDGED));
+    assert_eq!(cmd(&mut c, OperatorAction::Ack, "k1y", 14.0), Ok(AlarmState::Acknowledged));
     let ack = c.take_transitions().next().expect("ack event");
     assert_eq!((ack.action.as_str(), ack.operator.as_str()), ("ack", "tester"));
     // Back to healthy: normal only after the 10 s off-delay.
@@ -118,14 +118,14 @@ fn returned_to_normal_unacknowledged_then_ack_or_reactivation() {
     assert_eq!(tr.last().expect("raise").state, "unacknowledged");
     feed(&mut c, 19.5, 31.0, 0.0, 0.001);
     assert_eq!(view(&c, "k1y").state, "returned-to-normal-unacknowledged");
-    assert_eq!(cmd(&mut c, action::ACK, "k1y", 31.5), Ok(state::NORMAL));
+    assert_eq!(cmd(&mut c, OperatorAction::Ack, "k1y", 31.5), Ok(AlarmState::Normal));
 }
 
 #[test]
 fn priorities_follow_the_bound_and_an_escalation_needs_a_new_acknowledgement() {
     let mut c = core();
     feed(&mut c, 0.0, 3.0, 0.15, 0.005);
-    cmd(&mut c, action::ACK, "k1y", 3.2).expect("ack");
+    cmd(&mut c, OperatorAction::Ack, "k1y", 3.2).expect("ack");
     let tr = feed(&mut c, 3.5, 6.0, 0.25, 0.005);
     let last = tr.last().expect("escalation");
     assert_eq!(
@@ -134,7 +134,7 @@ fn priorities_follow_the_bound_and_an_escalation_needs_a_new_acknowledgement() {
     );
     let tr = feed(&mut c, 6.5, 9.0, 0.40, 0.005);
     assert_eq!(tr.last().expect("critical").priority, "critical");
-    cmd(&mut c, action::ACK, "k1y", 9.2).expect("ack");
+    cmd(&mut c, OperatorAction::Ack, "k1y", 9.2).expect("ack");
     // Down a level (after the off-delay): still active, still acknowledged.
     let tr = feed(&mut c, 9.5, 21.0, 0.25, 0.005);
     let last = tr.last().expect("de-escalation");
@@ -167,7 +167,7 @@ fn a_deadband_holds_a_level_against_small_dips() {
 fn shelving_hides_an_alarm_until_it_expires_or_is_unshelved() {
     let mut c = core();
     feed(&mut c, 0.0, 3.0, 0.15, 0.005);
-    assert_eq!(cmd(&mut c, action::SHELVE, "k1y", 3.5), Ok(state::SHELVED));
+    assert_eq!(cmd(&mut c, OperatorAction::Shelve, "k1y", 3.5), Ok(AlarmState::Shelved));
     let t = c.take_transitions().next().expect("shelve event");
     assert_eq!(t.shelved_until_unix_ms, now(3.5).unix_ms + 3_600_000);
     // While shelved it clears and comes back: no annunciation.
@@ -182,9 +182,9 @@ fn shelving_hides_an_alarm_until_it_expires_or_is_unshelved() {
         (t.action.as_str(), t.state.as_str()),
         ("shelve-expired", "unacknowledged")
     );
-    assert_eq!(cmd(&mut c, action::SHELVE, "k1y", 41.0), Ok(state::SHELVED));
-    assert_eq!(cmd(&mut c, action::UNSHELVE, "k1y", 42.0), Ok(state::UNACKNOWLEDGED));
-    assert!(cmd(&mut c, action::UNSHELVE, "k1y", 43.0).is_err());
+    assert_eq!(cmd(&mut c, OperatorAction::Shelve, "k1y", 41.0), Ok(AlarmState::Shelved));
+    assert_eq!(cmd(&mut c, OperatorAction::Unshelve, "k1y", 42.0), Ok(AlarmState::Unacknowledged));
+    assert!(cmd(&mut c, OperatorAction::Unshelve, "k1y", 43.0).is_err());
 }
 
 #[test]
@@ -217,27 +217,27 @@ fn spring_alarms_are_suppressed_by_design_outside_steady_operation() {
 fn out_of_service_and_back() {
     let mut c = core();
     assert_eq!(
-        cmd(&mut c, action::OUT_OF_SERVICE, "k3y", 0.0),
-        Ok(state::OUT_OF_SERVICE)
+        cmd(&mut c, OperatorAction::OutOfService, "k3y", 0.0),
+        Ok(AlarmState::OutOfService)
     );
     assert_eq!(c.take_transitions().next().expect("event").state, "out-of-service");
-    assert_eq!(cmd(&mut c, action::IN_SERVICE, "k3y", 1.0), Ok(state::NORMAL));
-    assert!(cmd(&mut c, action::IN_SERVICE, "k3y", 2.0).is_err());
+    assert_eq!(cmd(&mut c, OperatorAction::InService, "k3y", 1.0), Ok(AlarmState::Normal));
+    assert!(cmd(&mut c, OperatorAction::InService, "k3y", 2.0).is_err());
 }
 
 #[test]
 fn operator_mistakes_are_refused_with_a_reason() {
     let mut c = core();
     feed(&mut c, 0.0, 0.0, 0.0, 0.001);
-    let e = cmd(&mut c, action::ACK, "k9y", 1.0).expect_err("unknown");
+    let e = cmd(&mut c, OperatorAction::Ack, "k9y", 1.0).expect_err("unknown");
     assert!(e.contains("k9y") && e.contains("k1y"), "{e}");
     assert!(
-        cmd(&mut c, action::ACK, "k1y", 1.0)
+        cmd(&mut c, OperatorAction::Ack, "k1y", 1.0)
             .expect_err("normal")
             .contains("nothing to acknowledge")
     );
     let bad = Command {
-        action: action::SHELVE,
+        action: OperatorAction::Shelve,
         source: "k1y".into(),
         operator: "x".into(),
         duration_s: -1.0,
@@ -328,8 +328,8 @@ fn a_restored_core_resumes_the_exact_states() {
     let mut a = core();
     let mut log = Vec::new();
     log.extend(feed(&mut a, 0.0, 5.0, 0.25, 0.005));
-    cmd(&mut a, action::ACK, "k1y", 5.2).expect("ack");
-    cmd(&mut a, action::SHELVE, "k3y", 5.3).expect("shelve");
+    cmd(&mut a, OperatorAction::Ack, "k1y", 5.2).expect("ack");
+    cmd(&mut a, OperatorAction::Shelve, "k3y", 5.3).expect("shelve");
     log.extend(a.take_transitions());
     let mut e = estimate(5.5, [0.25, 0.0, 0.0, 0.0], 0.005);
     e.channels[0].fault = channel_fault::STUCK;
@@ -348,7 +348,7 @@ fn a_restored_core_resumes_the_exact_states() {
     assert_eq!(va, vb);
     b.on_estimate(&e, now(6.0));
     assert!(b.take_transitions().next().is_none(), "restarted core raised again");
-    assert_eq!(state_code("shelved"), state::SHELVED);
+    assert_eq!("shelved".parse::<AlarmState>().map(u32::from), Ok(state::SHELVED));
 }
 
 #[test]

@@ -17,7 +17,7 @@ use iceoryx2::config::Config;
 use iceoryx2::prelude::*;
 
 pub use crate::ports::{
-    CommandClient, CommandServer, CommandService, EventService, IoxResultExt, Listener, Notifier, PubSubService,
+    CommandClient, CommandServer, CommandService, EventService, IoxResultExt, IpcNode, Listener, Notifier, PubSubService,
     Publisher, Subscriber, WaitSet, command_client, command_server, command_service, listener, notifier, publisher,
     subscriber, waitset,
 };

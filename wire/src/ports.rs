@@ -24,6 +24,8 @@ use iceoryx2::service::port_factory::{event, publish_subscribe, request_response
 use crate::alarm::{CommandReply, OperatorCommand};
 use crate::ipc::{Delivery, IpcError, MAX_NODES, SLOW_HOLD, SUBSCRIBER_BUFFER, ServiceNames};
 
+/// A node of a springwatch process (from [`IpcSettings::node`](crate::ipc::IpcSettings::node)).
+pub type IpcNode = Node<ipc::Service>;
 /// A pub/sub service of payload `T` (from [`crate::ipc::pubsub`]).
 pub type PubSubService<T> = publish_subscribe::PortFactory<ipc::Service, T, ()>;
 /// An event service (from [`crate::ipc::event`]).
