@@ -3,7 +3,7 @@
 use springwatch_alarm::core::Command;
 use springwatch_alarm::{AlarmConfig, AlarmCore, Now, Transition};
 use springwatch_model::ScreenParams;
-use springwatch_wire::alarm::{AlarmState, OperatorAction, state};
+use springwatch_wire::alarm::{AlarmKind, AlarmState, OperatorAction, state};
 use springwatch_wire::estimate::{ParamEstimate, StiffnessEstimate, channel_fault, health, param_flags, phase};
 use springwatch_wire::status::StreamStatus;
 
@@ -442,4 +442,32 @@ fn the_model_free_opinion_rides_with_every_spring_event_and_disagreement_is_repo
     let other = k1y_raise_with_amplitudes([1.0, 1.0, 0.75, 1.0]);
     assert_eq!(other.opinion, "k3y", "{other:?}");
     assert!(!other.opinion_agrees, "{other:?}");
+}
+
+#[test]
+fn a_journal_line_written_before_the_enums_reads_back_and_is_written_again_byte_for_byte() {
+    // As the string-typed `Transition` wrote it.
+    let line = r#"{"seq":7,"kind":"spring","source":"k1y","state":"returned-to-normal-unacknowledged","previous_state":"unacknowledged","priority":"none","action":"condition","operator":"","message":"returned to normal","loss":0.001,"loss_sigma":0.005,"loss_bound":-0.009,"first_crossed_s":10.5,"first_crossed_unix_ms":1800000010500,"t_s":26.0,"unix_ms":1800000026000,"shelved_until_unix_ms":0,"opinion":"none","opinion_agrees":true,"active":false,"acknowledged":false,"input_seq":52}"#;
+    let t: Transition = serde_json::from_str(line).expect("old line");
+    assert_eq!((t.state, t.previous_state), (AlarmState::ReturnedUnacknowledged, AlarmState::Unacknowledged));
+    assert_eq!((t.kind, t.action), (AlarmKind::Spring, OperatorAction::Condition));
+    assert_eq!(serde_json::to_string(&t).expect("write"), line);
+    // A name no state has is not read as "normal".
+    let bad = line.replace("\"state\":\"returned-to-normal-unacknowledged\"", "\"state\":\"dozing\"");
+    assert!(serde_json::from_str::<Transition>(&bad).is_err());
+}
+
+#[test]
+fn an_estimate_with_an_unknown_phase_code_is_refused_not_guessed() {
+    let mut c = core();
+    feed(&mut c, 0.0, 5.0, 0.15, 0.005);
+    assert_eq!(view(&c, "k1y").state, "unacknowledged");
+    let before = c.snapshot();
+    let mut e = estimate(5.5, [0.0; 4], 0.005);
+    e.phase = 9;
+    e.channels[4].fault = channel_fault::STUCK;
+    c.on_estimate(&e, now(5.5));
+    assert!(c.take_transitions().next().is_none(), "an estimate with phase 9 changed a state");
+    assert_eq!(c.snapshot(), before);
+    assert_eq!(c.refused_estimates(), 1);
 }

@@ -49,51 +49,6 @@ impl Axis {
     }
 }
 
-/// One spring, `k{support}{axis}`: `SpringId::new(1, Axis::Y)` is `k1y`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
-pub struct SpringId(u8);
-
-impl SpringId {
-    /// `support` is 1-based (1..=4), as in the paper and on the plant.
-    pub fn new(support: usize, axis: Axis) -> Option<SpringId> {
-        (1..=SUPPORTS)
-            .contains(&support)
-            .then(|| SpringId(((support - 1) * 3 + axis.index()) as u8))
-    }
-
-    pub fn from_index(index: usize) -> Option<SpringId> {
-        (index < SPRINGS).then_some(SpringId(index as u8))
-    }
-
-    pub fn all() -> impl Iterator<Item = SpringId> {
-        (0..SPRINGS as u8).map(SpringId)
-    }
-
-    /// The four vertical springs k1y..k4y.
-    pub fn vertical() -> impl Iterator<Item = SpringId> {
-        (0..SUPPORTS as u8).map(|i| SpringId(i * 3 + 1))
-    }
-
-    pub fn index(self) -> usize {
-        self.0 as usize
-    }
-
-    /// 1-based support number.
-    pub fn support(self) -> usize {
-        self.0 as usize / 3 + 1
-    }
-
-    pub fn axis(self) -> Axis {
-        Axis::ALL[self.0 as usize % 3]
-    }
-}
-
-impl fmt::Display for SpringId {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "k{}{}", self.support(), self.axis().letter())
-    }
-}
-
 /// A spring or channel name that is not `k1x`..`k4z` / `1x`..`4z`.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 #[error("`{given}` is not a {what} name (expected {expected})")]
@@ -113,18 +68,79 @@ fn parse_support_axis(s: &str) -> Option<(usize, Axis)> {
     Some((support, axis))
 }
 
-impl FromStr for SpringId {
-    type Err = BadName;
+/// The part of a name after its prefix (any of `prefixes`; none to strip when empty).
+fn strip_name_prefix<'a>(s: &'a str, prefixes: &[char]) -> Option<&'a str> {
+    if prefixes.is_empty() { Some(s) } else { s.strip_prefix(prefixes) }
+}
 
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        s.strip_prefix(['k', 'K'])
-            .and_then(parse_support_axis)
-            .and_then(|(support, axis)| SpringId::new(support, axis))
-            .ok_or_else(|| BadName {
-                given: s.to_string(),
-                what: "spring",
-                expected: "k1x..k4z",
-            })
+/// The shared implementation of the "support i (1..4) × axis" identifiers ([`SpringId`],
+/// [`ChannelId`]): constructors, index, support, axis, and the name (`Display`/`FromStr`)
+/// `{prefix}{support}{axis}`. `accepted` are the prefixes a parsed name may start with.
+macro_rules! support_axis_id {
+    ($id:ident, count: $count:expr, prefix: $prefix:literal, accepted: $accepted:expr, what: $what:literal, expected: $expected:literal) => {
+        impl $id {
+            /// `support` is 1-based (1..=4), as in the paper and on the plant.
+            pub fn new(support: usize, axis: Axis) -> Option<$id> {
+                (1..=SUPPORTS)
+                    .contains(&support)
+                    .then(|| $id(((support - 1) * 3 + axis.index()) as u8))
+            }
+
+            pub fn from_index(index: usize) -> Option<$id> {
+                (index < $count).then_some($id(index as u8))
+            }
+
+            pub fn all() -> impl Iterator<Item = $id> {
+                (0..$count as u8).map($id)
+            }
+
+            pub fn index(self) -> usize {
+                self.0 as usize
+            }
+
+            /// 1-based support number.
+            pub fn support(self) -> usize {
+                self.0 as usize / 3 + 1
+            }
+
+            pub fn axis(self) -> Axis {
+                Axis::ALL[self.0 as usize % 3]
+            }
+        }
+
+        impl fmt::Display for $id {
+            fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+                write!(f, "{}{}{}", $prefix, self.support(), self.axis().letter())
+            }
+        }
+
+        impl FromStr for $id {
+            type Err = BadName;
+
+            fn from_str(s: &str) -> Result<Self, Self::Err> {
+                strip_name_prefix(s, $accepted)
+                    .and_then(parse_support_axis)
+                    .and_then(|(support, axis)| $id::new(support, axis))
+                    .ok_or_else(|| BadName {
+                        given: s.to_string(),
+                        what: $what,
+                        expected: $expected,
+                    })
+            }
+        }
+    };
+}
+
+/// One spring, `k{support}{axis}`: `SpringId::new(1, Axis::Y)` is `k1y`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct SpringId(u8);
+
+support_axis_id!(SpringId, count: SPRINGS, prefix: "k", accepted: &['k', 'K'], what: "spring", expected: "k1x..k4z");
+
+impl SpringId {
+    /// The four vertical springs k1y..k4y.
+    pub fn vertical() -> impl Iterator<Item = SpringId> {
+        (0..SUPPORTS as u8).map(|i| SpringId(i * 3 + 1))
     }
 }
 
@@ -132,53 +148,7 @@ impl FromStr for SpringId {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub struct ChannelId(u8);
 
-impl ChannelId {
-    pub fn new(support: usize, axis: Axis) -> Option<ChannelId> {
-        (1..=SUPPORTS)
-            .contains(&support)
-            .then(|| ChannelId(((support - 1) * 3 + axis.index()) as u8))
-    }
-
-    pub fn from_index(index: usize) -> Option<ChannelId> {
-        (index < CHANNELS).then_some(ChannelId(index as u8))
-    }
-
-    pub fn all() -> impl Iterator<Item = ChannelId> {
-        (0..CHANNELS as u8).map(ChannelId)
-    }
-
-    pub fn index(self) -> usize {
-        self.0 as usize
-    }
-
-    pub fn support(self) -> usize {
-        self.0 as usize / 3 + 1
-    }
-
-    pub fn axis(self) -> Axis {
-        Axis::ALL[self.0 as usize % 3]
-    }
-}
-
-impl fmt::Display for ChannelId {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "{}{}", self.support(), self.axis().letter())
-    }
-}
-
-impl FromStr for ChannelId {
-    type Err = BadName;
-
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        parse_support_axis(s)
-            .and_then(|(support, axis)| ChannelId::new(support, axis))
-            .ok_or_else(|| BadName {
-                given: s.to_string(),
-                what: "channel",
-                expected: "1x..4z",
-            })
-    }
-}
+support_axis_id!(ChannelId, count: CHANNELS, prefix: "", accepted: &[], what: "channel", expected: "1x..4z");
 
 /// Names of the rigid-body degrees of freedom, in `q` order.
 pub const DOF_NAMES: [&str; DOF] = ["x", "y", "z", "gamma", "phi", "theta"];
@@ -207,6 +177,22 @@ mod tests {
         }
         assert_eq!("2y".parse::<ChannelId>().map(|c| c.index()), Ok(4));
         assert!("0x".parse::<ChannelId>().is_err());
+    }
+
+    #[test]
+    fn names_and_errors_are_as_before() {
+        assert_eq!("K3z".parse::<SpringId>().map(|s| s.to_string()), Ok("k3z".to_string()));
+        assert_eq!(
+            "k5y".parse::<SpringId>().map_err(|e| e.to_string()),
+            Err("`k5y` is not a spring name (expected k1x..k4z)".to_string())
+        );
+        assert_eq!(
+            "k2y".parse::<ChannelId>().map_err(|e| e.to_string()),
+            Err("`k2y` is not a channel name (expected 1x..4z)".to_string())
+        );
+        assert_eq!(ChannelId::from_index(12), None);
+        assert_eq!(SpringId::from_index(11).map(|s| (s.support(), s.axis())), Some((4, Axis::Z)));
+        assert_eq!(ChannelId::new(3, Axis::X).map(|c| c.to_string()), Some("3x".to_string()));
     }
 
     #[test]
