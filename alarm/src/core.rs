@@ -83,8 +83,16 @@ impl AlarmCore {
             ));
         }
         alarms.push(Alarm::new("stream".into(), Watch::Stream, AlarmKind::Health));
-        alarms.push(Alarm::new("process:producer".into(), Watch::Producer, AlarmKind::Health));
-        alarms.push(Alarm::new("process:estimator".into(), Watch::Estimator, AlarmKind::Health));
+        alarms.push(Alarm::new(
+            "process:producer".into(),
+            Watch::Producer,
+            AlarmKind::Health,
+        ));
+        alarms.push(Alarm::new(
+            "process:estimator".into(),
+            Watch::Estimator,
+            AlarmKind::Health,
+        ));
         alarms.push(Alarm::new("frames".into(), Watch::Frames, AlarmKind::Health));
         alarms.push(Alarm::new(
             "notice:not-commissioned".into(),

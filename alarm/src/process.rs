@@ -17,8 +17,8 @@ use springwatch_wire::alarm::{
 use springwatch_wire::clock::monotonic_ns;
 use springwatch_wire::estimate::StiffnessEstimate;
 use springwatch_wire::ipc::{
-    self, CommandServer, CommandService, Delivery, EventService, IoxResultExt, IpcError, IpcNode, IpcSettings, Listener,
-    Notifier, PubSubService, Publisher, ServiceNames, Subscriber,
+    self, CommandServer, CommandService, Delivery, EventService, IoxResultExt, IpcError, IpcNode, IpcSettings,
+    Listener, Notifier, PubSubService, Publisher, ServiceNames, Subscriber,
 };
 use springwatch_wire::latency::LatencyHistogram;
 use springwatch_wire::status::StreamStatus;

@@ -92,7 +92,10 @@ fn normal_to_unacknowledged_after_the_on_delay_then_acknowledged_then_normal() {
         t.first_crossed_s, 10.5,
         "first crossing is when the bound crossed, not when annunciated"
     );
-    assert_eq!(cmd(&mut c, OperatorAction::Ack, "k1y", 14.0), Ok(AlarmState::Acknowledged));
+    assert_eq!(
+        cmd(&mut c, OperatorAction::Ack, "k1y", 14.0),
+        Ok(AlarmState::Acknowledged)
+    );
     let ack = c.take_transitions().next().expect("ack event");
     assert_eq!((ack.action.as_str(), ack.operator.as_str()), ("ack", "tester"));
     // Back to healthy: normal only after the 10 s off-delay.
@@ -182,8 +185,14 @@ fn shelving_hides_an_alarm_until_it_expires_or_is_unshelved() {
         (t.action.as_str(), t.state.as_str()),
         ("shelve-expired", "unacknowledged")
     );
-    assert_eq!(cmd(&mut c, OperatorAction::Shelve, "k1y", 41.0), Ok(AlarmState::Shelved));
-    assert_eq!(cmd(&mut c, OperatorAction::Unshelve, "k1y", 42.0), Ok(AlarmState::Unacknowledged));
+    assert_eq!(
+        cmd(&mut c, OperatorAction::Shelve, "k1y", 41.0),
+        Ok(AlarmState::Shelved)
+    );
+    assert_eq!(
+        cmd(&mut c, OperatorAction::Unshelve, "k1y", 42.0),
+        Ok(AlarmState::Unacknowledged)
+    );
     assert!(cmd(&mut c, OperatorAction::Unshelve, "k1y", 43.0).is_err());
 }
 
@@ -221,7 +230,10 @@ fn out_of_service_and_back() {
         Ok(AlarmState::OutOfService)
     );
     assert_eq!(c.take_transitions().next().expect("event").state, "out-of-service");
-    assert_eq!(cmd(&mut c, OperatorAction::InService, "k3y", 1.0), Ok(AlarmState::Normal));
+    assert_eq!(
+        cmd(&mut c, OperatorAction::InService, "k3y", 1.0),
+        Ok(AlarmState::Normal)
+    );
     assert!(cmd(&mut c, OperatorAction::InService, "k3y", 2.0).is_err());
 }
 
@@ -449,11 +461,17 @@ fn a_journal_line_written_before_the_enums_reads_back_and_is_written_again_byte_
     // As the string-typed `Transition` wrote it.
     let line = r#"{"seq":7,"kind":"spring","source":"k1y","state":"returned-to-normal-unacknowledged","previous_state":"unacknowledged","priority":"none","action":"condition","operator":"","message":"returned to normal","loss":0.001,"loss_sigma":0.005,"loss_bound":-0.009,"first_crossed_s":10.5,"first_crossed_unix_ms":1800000010500,"t_s":26.0,"unix_ms":1800000026000,"shelved_until_unix_ms":0,"opinion":"none","opinion_agrees":true,"active":false,"acknowledged":false,"input_seq":52}"#;
     let t: Transition = serde_json::from_str(line).expect("old line");
-    assert_eq!((t.state, t.previous_state), (AlarmState::ReturnedUnacknowledged, AlarmState::Unacknowledged));
+    assert_eq!(
+        (t.state, t.previous_state),
+        (AlarmState::ReturnedUnacknowledged, AlarmState::Unacknowledged)
+    );
     assert_eq!((t.kind, t.action), (AlarmKind::Spring, OperatorAction::Condition));
     assert_eq!(serde_json::to_string(&t).expect("write"), line);
     // A name no state has is not read as "normal".
-    let bad = line.replace("\"state\":\"returned-to-normal-unacknowledged\"", "\"state\":\"dozing\"");
+    let bad = line.replace(
+        "\"state\":\"returned-to-normal-unacknowledged\"",
+        "\"state\":\"dozing\"",
+    );
     assert!(serde_json::from_str::<Transition>(&bad).is_err());
 }
 
@@ -467,7 +485,10 @@ fn an_estimate_with_an_unknown_phase_code_is_refused_not_guessed() {
     e.phase = 9;
     e.channels[4].fault = channel_fault::STUCK;
     c.on_estimate(&e, now(5.5));
-    assert!(c.take_transitions().next().is_none(), "an estimate with phase 9 changed a state");
+    assert!(
+        c.take_transitions().next().is_none(),
+        "an estimate with phase 9 changed a state"
+    );
     assert_eq!(c.snapshot(), before);
     assert_eq!(c.refused_estimates(), 1);
 }

@@ -70,7 +70,11 @@ fn parse_support_axis(s: &str) -> Option<(usize, Axis)> {
 
 /// The part of a name after its prefix (any of `prefixes`; none to strip when empty).
 fn strip_name_prefix<'a>(s: &'a str, prefixes: &[char]) -> Option<&'a str> {
-    if prefixes.is_empty() { Some(s) } else { s.strip_prefix(prefixes) }
+    if prefixes.is_empty() {
+        Some(s)
+    } else {
+        s.strip_prefix(prefixes)
+    }
 }
 
 /// The shared implementation of the "support i (1..4) × axis" identifiers ([`SpringId`],
@@ -191,8 +195,14 @@ mod tests {
             Err("`k2y` is not a channel name (expected 1x..4z)".to_string())
         );
         assert_eq!(ChannelId::from_index(12), None);
-        assert_eq!(SpringId::from_index(11).map(|s| (s.support(), s.axis())), Some((4, Axis::Z)));
-        assert_eq!(ChannelId::new(3, Axis::X).map(|c| c.to_string()), Some("3x".to_string()));
+        assert_eq!(
+            SpringId::from_index(11).map(|s| (s.support(), s.axis())),
+            Some((4, Axis::Z))
+        );
+        assert_eq!(
+            ChannelId::new(3, Axis::X).map(|c| c.to_string()),
+            Some("3x".to_string())
+        );
     }
 
     #[test]

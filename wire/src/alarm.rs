@@ -331,7 +331,13 @@ mod tests {
     #[test]
     fn an_unknown_code_is_an_error_naming_it() {
         let e = AlarmState::try_from(7).expect_err("7 is no state");
-        assert_eq!(e, crate::codes::UnknownCode { what: "alarm state", code: 7 });
+        assert_eq!(
+            e,
+            crate::codes::UnknownCode {
+                what: "alarm state",
+                code: 7
+            }
+        );
         assert_eq!(e.to_string(), "unknown alarm state code 7");
         assert_eq!(
             Priority::try_from(4).map_err(|e| e.to_string()),
@@ -346,14 +352,19 @@ mod tests {
             Err("unknown alarm kind code 3".to_string())
         );
         let e = "sleeping".parse::<AlarmState>().expect_err("no such state");
-        assert!(e.to_string().contains("`sleeping`") && e.to_string().contains("shelved"), "{e}");
+        assert!(
+            e.to_string().contains("`sleeping`") && e.to_string().contains("shelved"),
+            "{e}"
+        );
     }
 
     #[test]
     fn names_are_padded_like_strings_and_serde_uses_them() {
         assert_eq!(format!("[{:<9}]", Priority::Warning), "[warning  ]");
         assert_eq!(
-            serde_json::to_string(&AlarmState::ReturnedUnacknowledged).ok().as_deref(),
+            serde_json::to_string(&AlarmState::ReturnedUnacknowledged)
+                .ok()
+                .as_deref(),
             Some("\"returned-to-normal-unacknowledged\"")
         );
         assert_eq!(

@@ -16,13 +16,13 @@ use std::time::Duration;
 use iceoryx2::config::Config;
 use iceoryx2::prelude::*;
 
-pub use crate::ports::{
-    CommandClient, CommandServer, CommandService, EventService, IoxResultExt, IpcNode, Listener, Notifier, PubSubService,
-    Publisher, Subscriber, WaitSet, command_client, command_server, command_service, listener, notifier, publisher,
-    subscriber, waitset,
-};
 #[cfg(feature = "ground-truth")]
 pub use crate::ports::truth_pubsub;
+pub use crate::ports::{
+    CommandClient, CommandServer, CommandService, EventService, IoxResultExt, IpcNode, Listener, Notifier,
+    PubSubService, Publisher, Subscriber, WaitSet, command_client, command_server, command_service, listener, notifier,
+    publisher, subscriber, waitset,
+};
 
 /// Why the IPC layer could not be set up.
 #[derive(Debug, thiserror::Error)]

@@ -182,4 +182,3 @@ pub fn publisher<T: std::fmt::Debug + ZeroCopySend + 'static>(
     };
     builder.create().iox("create publisher")
 }
-
