@@ -91,14 +91,14 @@ impl IpcSettings {
     /// Creates a node of this run (no config-file lookup, so no warning about one).
     pub fn node(&self, name: &str) -> Result<Node<ipc::Service>, IpcError> {
         let cfg = self.config()?;
-        let node_name = NodeName::new(name).map_err(|e| IpcError::iox("node name", e))?;
+        let node_name = NodeName::new(name).iox("node name")?;
         NodeBuilder::new()
             .name(&node_name)
             .config(&cfg)
             // Processes handle SIGINT/SIGTERM themselves (signal-hook flags).
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
-            .map_err(|e| IpcError::iox("create node", e))
+            .iox("create node")
     }
 
     pub fn root(&self) -> &Path {
@@ -230,7 +230,7 @@ pub fn pubsub<T: std::fmt::Debug + ZeroCopySend + 'static>(
         .history_size(0)
         .enable_safe_overflow(false)
         .open_or_create()
-        .map_err(|e| IpcError::iox("open pub/sub service", e))
+        .iox("open pub/sub service")
 }
 
 /// Opens (or creates) an event service with the sender lifecycle events.
@@ -244,7 +244,7 @@ pub fn event(node: &Node<ipc::Service>, name: &ServiceName) -> Result<EventServi
         .notifier_dropped_event(EventId::new(events::SENDER_DROPPED))
         .notifier_dead_event(EventId::new(events::SENDER_DEAD))
         .open_or_create()
-        .map_err(|e| IpcError::iox("open event service", e))
+        .iox("open event service")
 }
 
 /// Removes the stale resources of dead processes of this run; returns how many nodes.
@@ -259,7 +259,7 @@ pub fn cleanup_dead_nodes(settings: &IpcSettings) -> Result<u64, IpcError> {
         }
         CallbackProgression::Continue
     })
-    .map_err(|e| IpcError::iox("list nodes", e))?;
+    .iox("list nodes")?;
     Ok(cleaned)
 }
 
@@ -281,7 +281,7 @@ pub fn node_census(settings: &IpcSettings) -> Result<(Vec<String>, usize), IpcEr
         }
         CallbackProgression::Continue
     })
-    .map_err(|e| IpcError::iox("list nodes", e))?;
+    .iox("list nodes")?;
     Ok((alive, dead))
 }
 

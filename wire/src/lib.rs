@@ -1,5 +1,7 @@
 //! springwatch-wire: everything two springwatch processes must agree on. Message types are
 //! plain `#[repr(C)]` data with fixed-size fields, a layout version, `seq` and timestamps.
+//! Their `u32` codes have Rust enums ([`codes`]: converted once where a message is read or
+//! written); [`ipc`] and [`ports`] set up the node, the services and the ports.
 
 pub mod alarm;
 pub mod clock;
