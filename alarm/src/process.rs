@@ -10,6 +10,7 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use iceoryx2::prelude::*;
 use springwatch_model::ScreenParams;
+use springwatch_wire::UnknownCode;
 use springwatch_wire::alarm::{
     ALARM_EVENT_VERSION, AlarmEvent, CommandReply, OPERATOR_COMMAND_VERSION, OperatorAction, OperatorCommand, TEXT_LEN,
     get_str, put_str,
@@ -272,8 +273,8 @@ impl Shell {
         Ok(())
     }
 
-    /// The reply to one command. The action code is converted here, once; an unknown one is
-    /// refused (logged and counted), never guessed.
+    /// The reply to one command; one with an unknown action code is refused (logged and
+    /// counted), never guessed.
     fn answer(&mut self, c: &OperatorCommand) -> CommandReply {
         let mut reply = CommandReply {
             version: OPERATOR_COMMAND_VERSION,
@@ -282,27 +283,16 @@ impl Shell {
             _pad: 0,
             message: [0; TEXT_LEN],
         };
-        if c.version != OPERATOR_COMMAND_VERSION {
-            put_str(
-                &mut reply.message,
-                &format!("command version {} not understood", c.version),
-            );
-            return reply;
-        }
-        let action = match OperatorAction::try_from(c.action) {
-            Ok(action) => action,
-            Err(error) => {
-                self.summary.refused_commands += 1;
-                tracing::warn!(%error, source = %get_str(&c.source), "operator command refused");
-                put_str(&mut reply.message, &format!("unknown command code {}", error.code));
+        let cmd = match command_from(c) {
+            Ok(cmd) => cmd,
+            Err(refusal) => {
+                if let Refusal::Action(error) = refusal {
+                    self.summary.refused_commands += 1;
+                    tracing::warn!(%error, source = %get_str(&c.source), "operator command refused");
+                }
+                put_str(&mut reply.message, &refusal.to_string());
                 return reply;
             }
-        };
-        let cmd = Command {
-            action,
-            source: get_str(&c.source),
-            operator: get_str(&c.operator),
-            duration_s: c.duration_s,
         };
         match self.core.command(&cmd, self.now()) {
             Ok(state) => {
@@ -332,6 +322,30 @@ impl Shell {
         }
         Ok(())
     }
+}
+
+/// Why a command request was not passed to the core (the reply's message).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+enum Refusal {
+    #[error("command version {0} not understood")]
+    Version(u32),
+    /// The text the operator has always seen for a code no action has.
+    #[error("unknown command code {}", .0.code)]
+    Action(UnknownCode),
+}
+
+/// The core's command from a request: the action code is converted here, once.
+fn command_from(c: &OperatorCommand) -> Result<Command, Refusal> {
+    if c.version != OPERATOR_COMMAND_VERSION {
+        return Err(Refusal::Version(c.version));
+    }
+    let action = OperatorAction::try_from(c.action).map_err(Refusal::Action)?;
+    Ok(Command {
+        action,
+        source: get_str(&c.source),
+        operator: get_str(&c.operator),
+        duration_s: c.duration_s,
+    })
 }
 
 pub fn run(cfg: AlarmProcessConfig, shutdown: &AtomicBool) -> Result<AlarmSummary, AlarmProcessError> {
@@ -387,4 +401,52 @@ pub fn run(cfg: AlarmProcessConfig, shutdown: &AtomicBool) -> Result<AlarmSummar
         "alarm process finished"
     );
     Ok(shell.summary)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn request(version: u32, action: u32) -> OperatorCommand {
+        let mut c = OperatorCommand {
+            version,
+            action,
+            source: [0; springwatch_wire::alarm::NAME_LEN],
+            operator: [0; springwatch_wire::alarm::NAME_LEN],
+            duration_s: 60.0,
+            issued_unix_ms: 0,
+            reason: [0; 64],
+        };
+        put_str(&mut c.source, "k1y");
+        put_str(&mut c.operator, "tester");
+        c
+    }
+
+    #[test]
+    fn a_command_with_an_unknown_action_code_is_refused_naming_the_code() {
+        let refusal = command_from(&request(OPERATOR_COMMAND_VERSION, 42)).expect_err("code 42");
+        assert_eq!(
+            refusal,
+            Refusal::Action(UnknownCode {
+                what: "action",
+                code: 42
+            })
+        );
+        assert_eq!(refusal.to_string(), "unknown command code 42");
+        assert_eq!(
+            command_from(&request(9, springwatch_wire::alarm::action::ACK)).map_err(|r| r.to_string()),
+            Err("command version 9 not understood".to_string())
+        );
+    }
+
+    #[test]
+    fn a_known_command_reaches_the_core_as_its_enum() {
+        let cmd = command_from(&request(
+            OPERATOR_COMMAND_VERSION,
+            springwatch_wire::alarm::action::SHELVE,
+        ))
+        .expect("shelve");
+        assert_eq!(cmd.action, OperatorAction::Shelve);
+        assert_eq!((cmd.source.as_str(), cmd.operator.as_str()), ("k1y", "tester"));
+    }
 }
