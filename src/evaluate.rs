@@ -59,7 +59,7 @@ pub struct LoadMass {
 pub struct AlarmEpisode {
     pub source: String,
     /// The highest priority reached.
-    pub priority: String,
+    pub priority: springwatch_wire::alarm::Priority,
     pub raised_at_s: f64,
     pub cleared_at_s: Option<f64>,
 }
@@ -237,7 +237,6 @@ pub fn estimates_csv(ev: &Evaluation) -> String {
 /// Alarm episodes from the transitions: raised when a source goes active, cleared when it goes
 /// inactive; the highest priority in between.
 pub fn episodes(ts: &[Transition]) -> (Vec<AlarmEpisode>, Vec<AlarmEpisode>) {
-    let rank = |p: &str| springwatch_alarm::core::priority_code(p);
     let mut open: std::collections::BTreeMap<String, usize> = std::collections::BTreeMap::new();
     let mut all: Vec<(bool, AlarmEpisode)> = Vec::new();
     for t in ts {
@@ -248,16 +247,15 @@ pub fn episodes(ts: &[Transition]) -> (Vec<AlarmEpisode>, Vec<AlarmEpisode>) {
                     t.kind == "notice",
                     AlarmEpisode {
                         source: t.source.clone(),
-                        priority: t.priority.to_string(),
+                        priority: t.priority,
                         raised_at_s: t.t_s,
                         cleared_at_s: None,
                     },
                 ));
             }
             (Some(i), true) => {
-                if rank(t.priority.as_str()) > rank(&all[i].1.priority) {
-                    all[i].1.priority = t.priority.to_string();
-                }
+                // Priorities are ordered by rank.
+                all[i].1.priority = all[i].1.priority.max(t.priority);
             }
             (Some(i), false) => {
                 all[i].1.cleared_at_s = Some(t.t_s);
@@ -450,7 +448,7 @@ fn max_false_loss(published: &[StiffnessEstimate], changed: &[usize]) -> f64 {
     // transients), so that is where a false loss counts.
     for e in published
         .iter()
-        .filter(|e| e.phase == springwatch_wire::estimate::phase::STEADY)
+        .filter(|e| e.phase == u32::from(springwatch_wire::estimate::OperatingPhase::Steady))
     {
         for &j in &VERTICAL {
             let p = &e.springs[j];

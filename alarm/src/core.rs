@@ -39,12 +39,6 @@ pub struct Now {
     pub mono_s: f64,
 }
 
-/// The rank of a priority name, 0 ("none") for a name that is none. To be replaced by
-/// [`Priority`] (`FromStr`, ordered by rank); kept while the launcher still uses it.
-pub fn priority_code(s: &str) -> u32 {
-    s.parse::<Priority>().map_or(Priority::None.code(), Priority::code)
-}
-
 /// The alarm core.
 pub struct AlarmCore {
     cfg: AlarmConfig,

@@ -2,7 +2,7 @@
 //! suppresses spring verdicts by design outside steady operation, and an estimate is published
 //! at the end of every run-up and coast-down.
 
-use springwatch_wire::estimate::phase;
+use springwatch_wire::estimate::OperatingPhase;
 
 /// Frame-mean speeds over about half a second give the slope.
 const HISTORY: usize = 32;
@@ -13,8 +13,8 @@ pub struct PhaseDetector {
     history: [(f64, f64); HISTORY],
     len: usize,
     next: usize,
-    phase: u32,
-    candidate: u32,
+    phase: OperatingPhase,
+    candidate: OperatingPhase,
     candidate_frames: u32,
 }
 
@@ -25,13 +25,13 @@ impl PhaseDetector {
             history: [(0.0, 0.0); HISTORY],
             len: 0,
             next: 0,
-            phase: phase::UNKNOWN,
-            candidate: phase::UNKNOWN,
+            phase: OperatingPhase::Unknown,
+            candidate: OperatingPhase::Unknown,
             candidate_frames: 0,
         }
     }
 
-    pub fn phase(&self) -> u32 {
+    pub fn phase(&self) -> OperatingPhase {
         self.phase
     }
 
@@ -41,7 +41,7 @@ impl PhaseDetector {
 
     /// Feeds one frame's mean speed at its mid time. Returns the previous phase when the phase
     /// changed.
-    pub fn update(&mut self, t_s: f64, mean_speed_rad_s: f64) -> Option<u32> {
+    pub fn update(&mut self, t_s: f64, mean_speed_rad_s: f64) -> Option<OperatingPhase> {
         self.history[self.next] = (t_s, mean_speed_rad_s);
         self.next = (self.next + 1) % HISTORY;
         self.len = (self.len + 1).min(HISTORY);
@@ -55,15 +55,15 @@ impl PhaseDetector {
         let w = self.rated_rad_s;
         let ramp = 0.02 * w; // rad/s per s: a ramp of 50 s or faster from 0 to rated
         let raw = if mean_speed_rad_s < 0.05 * w && slope.abs() < ramp {
-            phase::STOPPED
+            OperatingPhase::Stopped
         } else if slope > ramp {
-            phase::RUN_UP
+            OperatingPhase::RunUp
         } else if slope < -ramp {
-            phase::COAST_DOWN
+            OperatingPhase::CoastDown
         } else if (mean_speed_rad_s - w).abs() < 0.03 * w {
-            phase::STEADY
+            OperatingPhase::Steady
         } else {
-            phase::UNKNOWN
+            OperatingPhase::Unknown
         };
         // Three frames of agreement before a change (a noisy tach must not flap).
         if raw == self.candidate {

@@ -6,7 +6,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, bail};
 use springwatch_alarm::process::unix_ms;
 use springwatch_wire::alarm::{
-    CommandReply, OPERATOR_COMMAND_VERSION, OperatorCommand, action, get_str, put_str, state,
+    AlarmState, CommandReply, OPERATOR_COMMAND_VERSION, OperatorAction, OperatorCommand, get_str, put_str,
 };
 use springwatch_wire::ipc::{IpcError, IpcSettings, ServiceNames};
 
@@ -61,7 +61,7 @@ pub fn parse_duration(s: &str) -> Result<Duration, String> {
 }
 
 /// Sends one command and waits for the reply.
-pub fn send(args: &OperatorArgs, code: u32, duration_s: f64) -> anyhow::Result<()> {
+pub fn send(args: &OperatorArgs, action: OperatorAction, duration_s: f64) -> anyhow::Result<()> {
     let screen = super::load_screen(args.target.screen.as_deref())?;
     let settings = IpcSettings::new(&args.target.prefix)?;
     let names = ServiceNames::new(&screen.name);
@@ -85,7 +85,7 @@ pub fn send(args: &OperatorArgs, code: u32, duration_s: f64) -> anyhow::Result<(
         .unwrap_or_else(|| "operator".into());
     let mut cmd = OperatorCommand {
         version: OPERATOR_COMMAND_VERSION,
-        action: code,
+        action: action.into(),
         source: [0; 32],
         operator: [0; 32],
         duration_s,
@@ -104,15 +104,15 @@ pub fn send(args: &OperatorArgs, code: u32, duration_s: f64) -> anyhow::Result<(
             if let Some(reply) = pending.receive().map_err(|e| IpcError::iox("receive reply", e))? {
                 let msg = get_str(&reply.message);
                 if reply.ok == 1 {
-                    println!(
-                        "{} {}: {} (by {operator})",
-                        action::name(code),
-                        args.source,
-                        state::name(reply.state)
-                    );
+                    // The reply's state code is read once, here; one this build does not know is
+                    // named as such, not shown as a state.
+                    let state = AlarmState::try_from(reply.state)
+                        .map(|s| s.to_string())
+                        .unwrap_or_else(|e| e.to_string());
+                    println!("{action} {}: {state} (by {operator})", args.source);
                     return Ok(());
                 }
-                bail!("{} {}: refused: {msg}", action::name(code), args.source);
+                bail!("{action} {}: refused: {msg}", args.source);
             }
             std::thread::sleep(Duration::from_millis(5));
         }
@@ -127,21 +127,21 @@ pub fn send(args: &OperatorArgs, code: u32, duration_s: f64) -> anyhow::Result<(
 }
 
 pub fn ack(a: &OperatorArgs) -> anyhow::Result<()> {
-    send(a, action::ACK, 0.0)
+    send(a, OperatorAction::Ack, 0.0)
 }
 
 pub fn shelve(a: &ShelveArgs) -> anyhow::Result<()> {
-    send(&a.common, action::SHELVE, a.duration.as_secs_f64()).context("shelve")
+    send(&a.common, OperatorAction::Shelve, a.duration.as_secs_f64()).context("shelve")
 }
 
 pub fn unshelve(a: &OperatorArgs) -> anyhow::Result<()> {
-    send(a, action::UNSHELVE, 0.0)
+    send(a, OperatorAction::Unshelve, 0.0)
 }
 
 pub fn out_of_service(a: &OperatorArgs) -> anyhow::Result<()> {
-    send(a, action::OUT_OF_SERVICE, 0.0)
+    send(a, OperatorAction::OutOfService, 0.0)
 }
 
 pub fn in_service(a: &OperatorArgs) -> anyhow::Result<()> {
-    send(a, action::IN_SERVICE, 0.0)
+    send(a, OperatorAction::InService, 0.0)
 }

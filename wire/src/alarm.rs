@@ -32,22 +32,6 @@ pub mod state {
     pub const SUPPRESSED: u32 = 5;
     /// Taken out of service by an operator.
     pub const OUT_OF_SERVICE: u32 = 6;
-
-    /// The name of a state code, "unknown" for a code there is none for. To be replaced by
-    /// [`AlarmState`](super::AlarmState) (`AlarmState::try_from(code)`, which names an unknown
-    /// code instead of hiding it); kept while the launcher still uses it.
-    pub fn name(code: u32) -> &'static str {
-        match code {
-            NORMAL => "normal",
-            UNACKNOWLEDGED => "unacknowledged",
-            ACKNOWLEDGED => "acknowledged",
-            RETURNED_UNACKNOWLEDGED => "returned-to-normal-unacknowledged",
-            SHELVED => "shelved",
-            SUPPRESSED => "suppressed",
-            OUT_OF_SERVICE => "out-of-service",
-            _ => "unknown",
-        }
-    }
 }
 
 /// Alarm priorities.
@@ -56,18 +40,6 @@ pub mod priority {
     pub const WARNING: u32 = 1;
     pub const ALARM: u32 = 2;
     pub const CRITICAL: u32 = 3;
-
-    /// The name of a priority code, "none" for NONE and for any unknown code. To be replaced by
-    /// [`Priority`](super::Priority) (`Priority::try_from(code)`); kept while the launcher still
-    /// uses it.
-    pub fn name(code: u32) -> &'static str {
-        match code {
-            WARNING => "warning",
-            ALARM => "alarm",
-            CRITICAL => "critical",
-            _ => "none",
-        }
-    }
 }
 
 /// What an alarm is about.
@@ -93,24 +65,6 @@ pub mod action {
     pub const UNSUPPRESS: u32 = 6;
     pub const OUT_OF_SERVICE: u32 = 7;
     pub const IN_SERVICE: u32 = 8;
-
-    /// The name of an action code, "unknown" for a code there is none for. To be replaced by
-    /// [`OperatorAction`](super::OperatorAction) (`OperatorAction::try_from(code)`); kept while
-    /// the launcher still uses it.
-    pub fn name(code: u32) -> &'static str {
-        match code {
-            CONDITION => "condition",
-            ACK => "ack",
-            SHELVE => "shelve",
-            UNSHELVE => "unshelve",
-            SHELVE_EXPIRED => "shelve-expired",
-            SUPPRESS => "suppress",
-            UNSUPPRESS => "unsuppress",
-            OUT_OF_SERVICE => "out-of-service",
-            IN_SERVICE => "in-service",
-            _ => "unknown",
-        }
-    }
 }
 
 wire_enum! {
@@ -310,21 +264,32 @@ mod tests {
     fn every_code_round_trips_and_keeps_its_old_name() {
         for &s in AlarmState::ALL {
             assert_eq!(AlarmState::try_from(u32::from(s)), Ok(s));
-            assert_eq!(s.as_str(), state::name(s.code()));
             assert_eq!(s.to_string().parse::<AlarmState>(), Ok(s));
         }
         for &p in Priority::ALL {
             assert_eq!(Priority::try_from(u32::from(p)), Ok(p));
-            assert_eq!(p.as_str(), priority::name(p.code()));
         }
         for &a in OperatorAction::ALL {
             assert_eq!(OperatorAction::try_from(u32::from(a)), Ok(a));
-            assert_eq!(a.as_str(), action::name(a.code()));
         }
         for &k in AlarmKind::ALL {
             assert_eq!(AlarmKind::try_from(u32::from(k)), Ok(k));
         }
         assert_eq!(AlarmKind::Notice.as_str(), "notice");
+        // The names the journal and the CLI have always used.
+        let names = |all: &[&str]| all.join(" ");
+        assert_eq!(
+            names(&AlarmState::ALL.iter().map(|s| s.as_str()).collect::<Vec<_>>()),
+            "normal unacknowledged acknowledged returned-to-normal-unacknowledged shelved suppressed out-of-service"
+        );
+        assert_eq!(
+            names(&Priority::ALL.iter().map(|p| p.as_str()).collect::<Vec<_>>()),
+            "none warning alarm critical"
+        );
+        assert_eq!(
+            names(&OperatorAction::ALL.iter().map(|a| a.as_str()).collect::<Vec<_>>()),
+            "condition ack shelve unshelve shelve-expired suppress unsuppress out-of-service in-service"
+        );
         assert!(Priority::None < Priority::Warning && Priority::Alarm < Priority::Critical);
     }
 

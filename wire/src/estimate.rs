@@ -20,19 +20,6 @@ pub mod phase {
     pub const COAST_DOWN: u32 = 3;
     /// Speed neither steady nor clearly ramping (or not enough data yet).
     pub const UNKNOWN: u32 = 4;
-
-    /// The name of a phase code, "unknown" for UNKNOWN and for any code there is none for. To
-    /// be replaced by [`OperatingPhase`](super::OperatingPhase) (`OperatingPhase::try_from`,
-    /// which names an unknown code instead of hiding it).
-    pub fn name(code: u32) -> &'static str {
-        match code {
-            STOPPED => "stopped",
-            RUN_UP => "run-up",
-            STEADY => "steady",
-            COAST_DOWN => "coast-down",
-            _ => "unknown",
-        }
-    }
 }
 
 wire_enum! {
@@ -265,11 +252,10 @@ mod tests {
     fn phases_round_trip_and_an_unknown_code_is_an_error() {
         for &p in OperatingPhase::ALL {
             assert_eq!(OperatingPhase::try_from(u32::from(p)), Ok(p));
-            assert_eq!(p.as_str(), phase::name(p.code()));
         }
         let e = OperatingPhase::try_from(5).expect_err("5 is no phase");
         assert_eq!(e.to_string(), "unknown operating phase code 5");
-        // The old helper hid it: the reason for the enum.
-        assert_eq!(phase::name(5), "unknown");
+        let names: Vec<&str> = OperatingPhase::ALL.iter().map(|p| p.as_str()).collect();
+        assert_eq!(names, ["stopped", "run-up", "steady", "coast-down", "unknown"]);
     }
 }

@@ -4,7 +4,7 @@
 use nalgebra::Vector6;
 use springwatch_model::{CHANNELS, ScreenModel, ScreenParams, UncertaintyParams};
 use springwatch_wire::SensorFrame;
-use springwatch_wire::estimate::phase;
+use springwatch_wire::estimate::OperatingPhase;
 
 use super::refusal::{ChannelTrouble, PartialTransients, Refusal};
 use super::{CommissionConfig, CommissionError, Commissioning, FitSummary};
@@ -37,7 +37,7 @@ pub(crate) struct Sample {
 /// A run-up or coast-down seen in the data.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Transient {
-    pub kind: u32,
+    pub kind: OperatingPhase,
     pub start_s: f64,
     pub end_s: f64,
     pub min_speed_rad_s: f64,
@@ -175,10 +175,10 @@ impl Collector {
         self.phase.update(0.5 * (t0 + t_end), mean_speed);
         let ph = self.phase.phase();
         let frame_s = frame.len() as f64 / frame.sample_rate_hz;
-        if ph == phase::STEADY {
+        if ph == OperatingPhase::Steady {
             self.steady_s += frame_s;
         }
-        let ramping = ph == phase::RUN_UP || ph == phase::COAST_DOWN;
+        let ramping = matches!(ph, OperatingPhase::RunUp | OperatingPhase::CoastDown);
         if ramping {
             self.transient_s += frame_s;
             let cur = self.current.get_or_insert(Transient {
@@ -200,7 +200,7 @@ impl Collector {
             self.transients.push(t);
         }
         Operating {
-            steady: ph == phase::STEADY,
+            steady: ph == OperatingPhase::Steady,
             ramping,
         }
     }

@@ -34,7 +34,7 @@ mod solve;
 
 use springwatch_model::{CHANNELS, ScreenModel, ScreenParams};
 use springwatch_wire::SensorFrame;
-use springwatch_wire::estimate::{StiffnessEstimate, channel_fault, health, phase};
+use springwatch_wire::estimate::{OperatingPhase, StiffnessEstimate, channel_fault, health};
 
 pub use collect::{Collector, Transient};
 pub use parameters::{Parameter, ParameterIndex};
@@ -144,7 +144,10 @@ pub fn commission(
     let mut out = StiffnessEstimate::zeroed();
     let mut last: Option<StiffnessEstimate> = None;
     source.replay(&mut |f| {
-        if core.step(f, &mut out) && out.phase == phase::STEADY && out.health & health::SETTLING == 0 {
+        if core.step(f, &mut out)
+            && out.phase == u32::from(OperatingPhase::Steady)
+            && out.health & health::SETTLING == 0
+        {
             last = Some(out);
         }
         Ok(())

@@ -6,7 +6,7 @@ mod publish;
 use nalgebra::{Complex, SMatrix, Vector6};
 use springwatch_model::{CHANNELS, DOF, ScreenModel, ScreenParams};
 use springwatch_wire::SensorFrame;
-use springwatch_wire::estimate::{MAX_GROUPS, StiffnessEstimate, phase, reason};
+use springwatch_wire::estimate::{MAX_GROUPS, OperatingPhase, StiffnessEstimate, reason};
 use springwatch_wire::frame::MAX_FRAME_LEN;
 
 use crate::baseline::{Baseline, BaselineError, Calibration, MIN_COMMISSIONED_TOLERANCE};
@@ -374,7 +374,7 @@ impl EstimatorCore {
         let transition = self.phase.update(0.5 * (t0 + t_end), mean_speed);
         let blocks_before = self.blocks_ended;
         self.regression_pass(n_lr);
-        let ended_transient = matches!(transition, Some(old) if old == phase::RUN_UP || old == phase::COAST_DOWN);
+        let ended_transient = matches!(transition, Some(OperatingPhase::RunUp | OperatingPhase::CoastDown));
         let end_of_stream = frame.flags & springwatch_wire::frame::frame_flags::END_OF_STREAM != 0;
         let publish_now = t_end + 1e-9 >= self.next_publish_s || ended_transient || end_of_stream;
         // One queued detector test per frame, in a frame that neither ended a block nor
@@ -511,7 +511,7 @@ impl EstimatorCore {
         let n = self.layout.n;
         let mut phi: Rows = [[0.0; PMAX]; DOF];
         let mut z: Rows = [[0.0; PMAX]; DOF];
-        let steady = self.phase.phase() == phase::STEADY;
+        let steady = self.phase.phase() == OperatingPhase::Steady;
         if !steady {
             self.check.interrupt();
         }

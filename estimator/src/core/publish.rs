@@ -22,7 +22,7 @@ impl EstimatorCore {
         self.out_seq += 1;
         out.t_s = self.t_s;
         out.window_end_s = post.end_s;
-        out.phase = self.phase.phase();
+        out.phase = self.phase.phase().into();
         self.fill_parameters(&post, out);
         out.channels = self.monitor.status();
         self.fill_support_amplitudes(out);

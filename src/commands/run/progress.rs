@@ -9,7 +9,7 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::service::ipc;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
 use springwatch_model::SpringId;
-use springwatch_wire::alarm::{AlarmEvent, get_str, kind, priority, state};
+use springwatch_wire::alarm::{AlarmEvent, AlarmKind, AlarmState, Priority, get_str};
 use springwatch_wire::estimate::StiffnessEstimate;
 use springwatch_wire::ipc::{self as wire_ipc, IpcError, IpcSettings, ServiceNames};
 
@@ -24,7 +24,7 @@ pub struct PipelineTap {
     /// The newest estimate received.
     pub last_estimate: Option<StiffnessEstimate>,
     /// Active alarms (not notices) by source: (priority, state).
-    active: BTreeMap<String, (u32, u32)>,
+    active: BTreeMap<String, (Priority, AlarmState)>,
 }
 
 impl PipelineTap {
@@ -65,9 +65,20 @@ impl PipelineTap {
     fn drain_alarm_events(&mut self) {
         while let Ok(Some(a)) = self.alarm_events.receive() {
             let source = get_str(&a.source);
-            let is_active = matches!(a.state, state::UNACKNOWLEDGED | state::ACKNOWLEDGED);
-            if is_active && a.kind != kind::NOTICE {
-                self.active.insert(source, (a.priority, a.state));
+            // The event's codes are read once, here; an event this build cannot read is shown
+            // as nothing rather than guessed (the alarm process and its journal have it).
+            let codes = (
+                AlarmState::try_from(a.state),
+                AlarmKind::try_from(a.kind),
+                Priority::try_from(a.priority),
+            );
+            let (Ok(state), Ok(kind), Ok(priority)) = codes else {
+                tracing::warn!(source = %source, ?codes, "alarm event with an unknown code");
+                continue;
+            };
+            let is_active = matches!(state, AlarmState::Unacknowledged | AlarmState::Acknowledged);
+            if is_active && kind != AlarmKind::Notice {
+                self.active.insert(source, (priority, state));
             } else {
                 self.active.remove(&source);
             }
@@ -122,7 +133,7 @@ impl Progress {
 
 fn progress_line(
     estimate: Option<&StiffnessEstimate>,
-    active: &BTreeMap<String, (u32, u32)>,
+    active: &BTreeMap<String, (Priority, AlarmState)>,
     wall_s: f64,
     total_s: f64,
 ) -> String {
@@ -140,7 +151,7 @@ fn progress_line(
     } else {
         active
             .iter()
-            .map(|(s, (p, _))| format!("{s}({})", priority::name(*p)))
+            .map(|(s, (p, _))| format!("{s}({p})"))
             .collect::<Vec<_>>()
             .join(" ")
     };
