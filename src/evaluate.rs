@@ -145,7 +145,10 @@ pub enum EvalError {
     Newmark(#[from] springwatch_model::NewmarkError),
 }
 
-const VERTICAL: [usize; 4] = [1, 4, 7, 10];
+/// The vertical springs k1y..k4y, by index: what the scores are about.
+fn vertical() -> impl Iterator<Item = usize> {
+    SpringId::vertical().map(SpringId::index)
+}
 
 /// Runs a scenario through the simulation and the estimator core.
 pub fn evaluate(screen: &ScreenParams, scenario: &Scenario, opt: &EvalOptions) -> Result<Evaluation, EvalError> {
@@ -209,11 +212,12 @@ pub fn estimates_csv(ev: &Evaluation) -> String {
         "t_s,window_end_s,spring,value_n_per_m,sigma_n_per_m,window_start_s,truth_window_mean_n_per_m,truth_now_n_per_m,z,identifiable,phase,health\n",
     );
     for e in &ev.published {
-        for &j in &VERTICAL {
+        for spring in SpringId::vertical() {
+            let j = spring.index();
             let p = &e.springs[j];
             let tm = truth_mean(&ev.truth, p.window_start_s, e.window_end_s, j);
             let now = truth_at(&ev.truth, e.t_s).stiffness[j];
-            let name = SpringId::from_index(j).map(|s| s.to_string()).unwrap_or_default();
+            let name = spring.to_string();
             out += &format!(
                 "{:.3},{:.3},{},{:.1},{:.1},{:.3},{:.1},{:.1},{:.3},{},{},{:#x}\n",
                 e.t_s,
@@ -312,9 +316,7 @@ fn score(
         truth: end_truth.map(|p| p.load_kg).unwrap_or(0.0),
     };
     // Which vertical springs ever change.
-    let changed: Vec<usize> = VERTICAL
-        .iter()
-        .copied()
+    let changed: Vec<usize> = vertical()
         .filter(|&j| {
             truth
                 .iter()
@@ -450,7 +452,7 @@ fn max_false_loss(published: &[StiffnessEstimate], changed: &[usize]) -> f64 {
         .iter()
         .filter(|e| e.phase == u32::from(springwatch_wire::estimate::OperatingPhase::Steady))
     {
-        for &j in &VERTICAL {
+        for j in vertical() {
             let p = &e.springs[j];
             if !changed.contains(&j) && p.identifiable() {
                 max_false_loss = max_false_loss.max(p.loss());
@@ -470,7 +472,7 @@ fn inside_3sigma(
     let mut inside = 0usize;
     let mut total = 0usize;
     for e in published {
-        for &j in &VERTICAL {
+        for j in vertical() {
             let p = &e.springs[j];
             let t = truth_mean(truth, p.window_start_s, e.window_end_s, j);
             total += 1;
