@@ -306,57 +306,11 @@ impl Scenario {
         (self.duration_s() * self.sample_rate_hz).round() as u64
     }
 
+    /// Validates every key (all errors at once, in file order) and builds the scenario.
     fn from_file(f: ScenarioFile, origin: &str, fallback_name: String) -> Result<Scenario, ConfigError> {
         let mut c = Checker::new();
-        c.within("sample_rate_hz", f.sample_rate_hz, 100.0, 1.0e6, "Hz");
-        if f.frame_len == 0 || f.frame_len as usize > MAX_FRAME_LEN {
-            c.fail(
-                "frame_len",
-                format!("an integer in 1..={MAX_FRAME_LEN} (samples)"),
-                f.frame_len,
-            );
-        }
-        if f.phase.is_empty() {
-            c.fail("phase", "at least one [[phase]] table", "none");
-        }
-        for (i, p) in f.phase.iter().enumerate() {
-            c.within(format!("phase[{i}].duration_s"), p.duration_s, 0.0, MAX_DURATION_S, "s");
-        }
-        let duration: f64 = f.phase.iter().map(|p| p.duration_s).sum();
-        if duration.is_finite() && duration <= 0.0 {
-            c.fail("phase", "phases whose durations add up to more than 0 s", duration);
-        }
-        if duration.is_finite() && duration > MAX_DURATION_S {
-            c.fail("phase", format!("a total duration <= {MAX_DURATION_S} s"), duration);
-        }
-        let mut spring_changes = Vec::new();
-        for (i, s) in f.spring_change.iter().enumerate() {
-            let spring = match s.spring.parse::<SpringId>() {
-                Ok(id) => Some(id),
-                Err(e) => {
-                    c.fail(format!("spring_change[{i}].spring"), "one of k1x..k4z", e.given);
-                    None
-                }
-            };
-            c.within(format!("spring_change[{i}].at_s"), s.at_s, 0.0, MAX_DURATION_S, "s");
-            c.within(
-                format!("spring_change[{i}].factor"),
-                s.factor,
-                0.0,
-                2.0,
-                "fraction of nominal",
-            );
-            c.within(format!("spring_change[{i}].ramp_s"), s.ramp_s, 0.0, MAX_DURATION_S, "s");
-            if let Some(spring) = spring {
-                spring_changes.push(SpringChange {
-                    spring,
-                    at_s: s.at_s,
-                    factor: s.factor,
-                    ramp_s: s.ramp_s,
-                });
-            }
-        }
-        spring_changes.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
+        check_stream_and_phases(&mut c, &f);
+        let spring_changes = spring_changes(&mut c, &f.spring_change);
         for (i, l) in f.load_change.iter().enumerate() {
             c.within(format!("load_change[{i}].at_s"), l.at_s, 0.0, MAX_DURATION_S, "s");
             c.within(format!("load_change[{i}].delta_kg"), l.delta_kg, -1.0e6, 1.0e6, "kg");
@@ -375,84 +329,8 @@ impl Scenario {
             1.0,
             "g/√Hz",
         );
-        let mut sensor_faults = Vec::new();
-        for (i, s) in f.sensors.fault.iter().enumerate() {
-            let key = |k: &str| format!("sensors.fault[{i}].{k}");
-            let channel = match s.channel.parse::<ChannelId>() {
-                Ok(ch) => Some(ch),
-                Err(e) => {
-                    c.fail(key("channel"), "one of 1x..4z (support, axis)", e.given);
-                    None
-                }
-            };
-            c.within(key("at_s"), s.at_s, 0.0, MAX_DURATION_S, "s");
-            let value = match (s.kind, s.value) {
-                (FaultKind::Gain, Some(v)) => {
-                    c.within(key("value"), v, 0.0, 100.0, "gain factor");
-                    v
-                }
-                (FaultKind::Bias, Some(v)) => {
-                    c.within(key("value"), v, -1.0e4, 1.0e4, "m/s²");
-                    v
-                }
-                (FaultKind::Gain | FaultKind::Bias, None) => {
-                    c.fail(key("value"), "a number (gain factor, or bias in m/s²)", "missing");
-                    0.0
-                }
-                (FaultKind::Stuck | FaultKind::Dropout, v) => v.unwrap_or(0.0),
-            };
-            if let Some(d) = s.duration_s {
-                c.within(key("duration_s"), d, 0.0, MAX_DURATION_S, "s");
-            }
-            if let Some(channel) = channel {
-                sensor_faults.push(SensorFault {
-                    channel,
-                    at_s: s.at_s,
-                    kind: s.kind,
-                    value,
-                    duration_s: s.duration_s,
-                });
-            }
-        }
-        sensor_faults.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
-        let p = &f.plant;
-        c.within("plant.force_factor", p.force_factor, 0.5, 1.5, "factor of nominal");
-        c.within("plant.damping_factor", p.damping_factor, 0.0, 10.0, "factor of nominal");
-        let inertia_factor = match p.inertia_factor {
-            InertiaFactor::All(x) => [x; 3],
-            InertiaFactor::PerAxis(a) => a,
-        };
-        for (a, x) in inertia_factor.iter().enumerate() {
-            c.within(format!("plant.inertia_factor[{a}]"), *x, 0.5, 1.5, "factor of nominal");
-        }
-        c.within("plant.tach_phase_deg", p.tach_phase_deg, -180.0, 180.0, "degrees");
-        let sensor_gain = match &p.sensor_gain {
-            None => None,
-            Some(g) if g.len() != CHANNELS => {
-                c.fail(
-                    "plant.sensor_gain",
-                    format!("{CHANNELS} gains, channel order 1x 1y 1z 2x … 4z"),
-                    format!("{} value(s)", g.len()),
-                );
-                None
-            }
-            Some(g) => {
-                for (i, x) in g.iter().enumerate() {
-                    c.within(format!("plant.sensor_gain[{i}]"), *x, 0.5, 1.5, "gain factor");
-                }
-                let mut a = [1.0; CHANNELS];
-                a.copy_from_slice(g);
-                Some(a)
-            }
-        };
-        c.within("plant.sensor_gain_sigma", p.sensor_gain_sigma, 0.0, 0.2, "relative");
-        c.within(
-            "plant.sensor_misalignment_deg",
-            p.sensor_misalignment_deg,
-            0.0,
-            10.0,
-            "degrees",
-        );
+        let sensor_faults = sensor_faults(&mut c, &f.sensors.fault);
+        let plant = plant(&mut c, &f.plant);
         let name = f.name.clone().unwrap_or(fallback_name);
         c.finish(origin)?;
         Ok(Scenario {
@@ -468,15 +346,160 @@ impl Scenario {
             ambient: f.ambient,
             noise_density_g_per_sqrt_hz: f.sensors.noise_density_g_per_sqrt_hz,
             sensor_faults,
-            plant: Plant {
-                force_factor: p.force_factor,
-                damping_factor: p.damping_factor,
-                inertia_factor,
-                tach_phase_deg: p.tach_phase_deg,
-                sensor_gain,
-                sensor_gain_sigma: p.sensor_gain_sigma,
-                sensor_misalignment_deg: p.sensor_misalignment_deg,
-            },
+            plant,
         })
+    }
+}
+
+/// The stream's sample rate and frame length, and the operating cycle's phases.
+fn check_stream_and_phases(c: &mut Checker, f: &ScenarioFile) {
+    c.within("sample_rate_hz", f.sample_rate_hz, 100.0, 1.0e6, "Hz");
+    if f.frame_len == 0 || f.frame_len as usize > MAX_FRAME_LEN {
+        c.fail(
+            "frame_len",
+            format!("an integer in 1..={MAX_FRAME_LEN} (samples)"),
+            f.frame_len,
+        );
+    }
+    if f.phase.is_empty() {
+        c.fail("phase", "at least one [[phase]] table", "none");
+    }
+    for (i, p) in f.phase.iter().enumerate() {
+        c.within(format!("phase[{i}].duration_s"), p.duration_s, 0.0, MAX_DURATION_S, "s");
+    }
+    let duration: f64 = f.phase.iter().map(|p| p.duration_s).sum();
+    if duration.is_finite() && duration <= 0.0 {
+        c.fail("phase", "phases whose durations add up to more than 0 s", duration);
+    }
+    if duration.is_finite() && duration > MAX_DURATION_S {
+        c.fail("phase", format!("a total duration <= {MAX_DURATION_S} s"), duration);
+    }
+}
+
+/// `[[spring_change]]`: the valid ones, sorted by time.
+fn spring_changes(c: &mut Checker, changes: &[SpringChangeFile]) -> Vec<SpringChange> {
+    let mut spring_changes = Vec::new();
+    for (i, s) in changes.iter().enumerate() {
+        let spring = match s.spring.parse::<SpringId>() {
+            Ok(id) => Some(id),
+            Err(e) => {
+                c.fail(format!("spring_change[{i}].spring"), "one of k1x..k4z", e.given);
+                None
+            }
+        };
+        c.within(format!("spring_change[{i}].at_s"), s.at_s, 0.0, MAX_DURATION_S, "s");
+        c.within(
+            format!("spring_change[{i}].factor"),
+            s.factor,
+            0.0,
+            2.0,
+            "fraction of nominal",
+        );
+        c.within(format!("spring_change[{i}].ramp_s"), s.ramp_s, 0.0, MAX_DURATION_S, "s");
+        if let Some(spring) = spring {
+            spring_changes.push(SpringChange {
+                spring,
+                at_s: s.at_s,
+                factor: s.factor,
+                ramp_s: s.ramp_s,
+            });
+        }
+    }
+    spring_changes.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
+    spring_changes
+}
+
+/// `[[sensors.fault]]`: the valid ones, sorted by time.
+fn sensor_faults(c: &mut Checker, faults: &[SensorFaultFile]) -> Vec<SensorFault> {
+    let mut sensor_faults = Vec::new();
+    for (i, s) in faults.iter().enumerate() {
+        let key = |k: &str| format!("sensors.fault[{i}].{k}");
+        let channel = match s.channel.parse::<ChannelId>() {
+            Ok(ch) => Some(ch),
+            Err(e) => {
+                c.fail(key("channel"), "one of 1x..4z (support, axis)", e.given);
+                None
+            }
+        };
+        c.within(key("at_s"), s.at_s, 0.0, MAX_DURATION_S, "s");
+        let value = match (s.kind, s.value) {
+            (FaultKind::Gain, Some(v)) => {
+                c.within(key("value"), v, 0.0, 100.0, "gain factor");
+                v
+            }
+            (FaultKind::Bias, Some(v)) => {
+                c.within(key("value"), v, -1.0e4, 1.0e4, "m/s²");
+                v
+            }
+            (FaultKind::Gain | FaultKind::Bias, None) => {
+                c.fail(key("value"), "a number (gain factor, or bias in m/s²)", "missing");
+                0.0
+            }
+            (FaultKind::Stuck | FaultKind::Dropout, v) => v.unwrap_or(0.0),
+        };
+        if let Some(d) = s.duration_s {
+            c.within(key("duration_s"), d, 0.0, MAX_DURATION_S, "s");
+        }
+        if let Some(channel) = channel {
+            sensor_faults.push(SensorFault {
+                channel,
+                at_s: s.at_s,
+                kind: s.kind,
+                value,
+                duration_s: s.duration_s,
+            });
+        }
+    }
+    sensor_faults.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
+    sensor_faults
+}
+
+/// `[plant]`: how the simulated plant departs from its screen file.
+fn plant(c: &mut Checker, p: &PlantFile) -> Plant {
+    c.within("plant.force_factor", p.force_factor, 0.5, 1.5, "factor of nominal");
+    c.within("plant.damping_factor", p.damping_factor, 0.0, 10.0, "factor of nominal");
+    let inertia_factor = match p.inertia_factor {
+        InertiaFactor::All(x) => [x; 3],
+        InertiaFactor::PerAxis(a) => a,
+    };
+    for (a, x) in inertia_factor.iter().enumerate() {
+        c.within(format!("plant.inertia_factor[{a}]"), *x, 0.5, 1.5, "factor of nominal");
+    }
+    c.within("plant.tach_phase_deg", p.tach_phase_deg, -180.0, 180.0, "degrees");
+    let sensor_gain = match &p.sensor_gain {
+        None => None,
+        Some(g) if g.len() != CHANNELS => {
+            c.fail(
+                "plant.sensor_gain",
+                format!("{CHANNELS} gains, channel order 1x 1y 1z 2x … 4z"),
+                format!("{} value(s)", g.len()),
+            );
+            None
+        }
+        Some(g) => {
+            for (i, x) in g.iter().enumerate() {
+                c.within(format!("plant.sensor_gain[{i}]"), *x, 0.5, 1.5, "gain factor");
+            }
+            let mut a = [1.0; CHANNELS];
+            a.copy_from_slice(g);
+            Some(a)
+        }
+    };
+    c.within("plant.sensor_gain_sigma", p.sensor_gain_sigma, 0.0, 0.2, "relative");
+    c.within(
+        "plant.sensor_misalignment_deg",
+        p.sensor_misalignment_deg,
+        0.0,
+        10.0,
+        "degrees",
+    );
+    Plant {
+        force_factor: p.force_factor,
+        damping_factor: p.damping_factor,
+        inertia_factor,
+        tach_phase_deg: p.tach_phase_deg,
+        sensor_gain,
+        sensor_gain_sigma: p.sensor_gain_sigma,
+        sensor_misalignment_deg: p.sensor_misalignment_deg,
     }
 }
