@@ -2,6 +2,7 @@
 //! a recording) and publishes what twelve accelerometers and a tachometer measure.
 
 pub mod process;
+pub mod random_screen;
 pub mod recording;
 pub mod scenario;
 pub mod sim;
