@@ -324,6 +324,9 @@ mod tests {
             events: 2,
             restored: 1,
             commands: 0,
+            // Counted by the alarm process, not (yet) part of its summary line.
+            refused_commands: 3,
+            refused_estimates: 4,
         };
         let before = serde_json::json!({"estimates": alarm.estimates, "events": alarm.events, "restored": alarm.restored, "commands": alarm.commands}).to_string();
         assert_eq!(

@@ -10,7 +10,11 @@ use springwatch_wire::SensorFrame;
 use springwatch_wire::clock::monotonic_ns;
 use springwatch_wire::estimate::{StiffnessEstimate, health};
 use springwatch_wire::frame::frame_flags;
-use springwatch_wire::ipc::{self, Delivery, IpcError, IpcSettings, ServiceNames};
+use springwatch_wire::ipc::{
+    self, Delivery, EventService, IoxResultExt, IpcError, IpcNode, IpcSettings, Listener, Notifier, PubSubService,
+    Publisher, ServiceNames, Subscriber, WaitSet,
+};
+use springwatch_wire::latency::LatencyHistogram;
 use springwatch_wire::status::{STREAM_STATUS_VERSION, StreamStatus};
 
 use crate::config::EstimatorConfig;
@@ -62,177 +66,288 @@ pub enum EstimatorProcessError {
     Core(#[from] EstimatorError),
 }
 
-pub fn run(cfg: EstimatorProcessConfig, shutdown: &AtomicBool) -> Result<EstimatorSummary, EstimatorProcessError> {
-    let names = ServiceNames::new(&cfg.screen.name);
-    let node = cfg.ipc.node("springwatch-estimator")?;
-    let frames_svc = ipc::pubsub::<SensorFrame>(&node, &names.frames()?)?;
-    let frames = frames_svc
-        .subscriber_builder()
-        .buffer_size(ipc::SUBSCRIBER_BUFFER)
-        .create()
-        .map_err(|e| IpcError::iox("create frame subscriber", e))?;
-    let frames_ready = ipc::event(&node, &names.frames_ready()?)?;
-    let listener = frames_ready
-        .listener_builder()
-        .create()
-        .map_err(|e| IpcError::iox("create listener", e))?;
-    let est_svc = ipc::pubsub::<StiffnessEstimate>(&node, &names.estimates()?)?;
-    let est_pub = ipc::publisher(&est_svc, Delivery::RealTime)?;
-    let est_ready = ipc::event(&node, &names.estimates_ready()?)?;
-    let est_notifier = est_ready
-        .notifier_builder()
-        .default_event_id(EventId::new(ipc::events::SENT))
-        .create()
-        .map_err(|e| IpcError::iox("create notifier", e))?;
-    let status_svc = ipc::pubsub::<StreamStatus>(&node, &names.status()?)?;
-    let status_pub = ipc::publisher(&status_svc, Delivery::RealTime)?;
+/// The estimator process's services and ports. Fields are in the reverse order of opening, so
+/// they drop (in declaration order) as the process's locals always did: ports before their
+/// services, the node last.
+struct Ports {
+    status_pub: Publisher<StreamStatus>,
+    _status: PubSubService<StreamStatus>,
+    estimate_notifier: Notifier,
+    _estimates_ready: EventService,
+    estimate_pub: Publisher<StiffnessEstimate>,
+    estimates: PubSubService<StiffnessEstimate>,
+    listener: Listener,
+    _frames_ready: EventService,
+    frames: Subscriber<SensorFrame>,
+    frames_service: PubSubService<SensorFrame>,
+    node: IpcNode,
+}
 
-    let mut core = match &cfg.baseline {
-        Some((b, origin)) => EstimatorCore::with_baseline(&cfg.screen, cfg.estimator, b, origin)?,
-        None => EstimatorCore::new(&cfg.screen, cfg.estimator)?,
-    };
-    let mut out = Box::new(StiffnessEstimate::zeroed());
-    let mut hop = springwatch_wire::latency::LatencyHistogram::new();
-    let mut processing = springwatch_wire::latency::LatencyHistogram::new();
-    let mut summary = EstimatorSummary::default();
-    let started = Instant::now();
-    let mut last_frame_at: Option<Instant> = None;
-    let mut last_status = Instant::now() - cfg.status_every;
-    let mut last_cleanup = Instant::now();
-    let mut status_seq = 0u64;
-    let mut last_health = 0u32;
-    let mut ended = false;
-    let mut stream_time_s = 0.0;
-    let mut last_seq = 0u64;
-    let mut last_listen = Instant::now();
-    // Set by the producer's death; cleared by the first frame after a heartbeat reported it.
-    let mut producer_died = false;
-    let mut died_reported = false;
+impl Ports {
+    fn open(cfg: &EstimatorProcessConfig) -> Result<Ports, IpcError> {
+        let names = ServiceNames::new(&cfg.screen.name);
+        let node = cfg.ipc.node(ipc::node_names::ESTIMATOR)?;
+        let frames_service = ipc::pubsub::<SensorFrame>(&node, &names.frames()?)?;
+        let frames = ipc::subscriber(&frames_service, "create frame subscriber")?;
+        let frames_ready = ipc::event(&node, &names.frames_ready()?)?;
+        let listener = ipc::listener(&frames_ready, "create listener")?;
+        let estimates = ipc::pubsub::<StiffnessEstimate>(&node, &names.estimates()?)?;
+        let estimate_pub = ipc::publisher(&estimates, Delivery::RealTime)?;
+        let estimates_ready = ipc::event(&node, &names.estimates_ready()?)?;
+        let estimate_notifier = ipc::notifier(&estimates_ready, "create notifier")?;
+        let status = ipc::pubsub::<StreamStatus>(&node, &names.status()?)?;
+        let status_pub = ipc::publisher(&status, Delivery::RealTime)?;
+        Ok(Ports {
+            status_pub,
+            _status: status,
+            estimate_notifier,
+            _estimates_ready: estimates_ready,
+            estimate_pub,
+            estimates,
+            listener,
+            _frames_ready: frames_ready,
+            frames,
+            frames_service,
+            node,
+        })
+    }
+}
 
-    let waitset = WaitSetBuilder::new()
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<iceoryx2::service::ipc::Service>()
-        .map_err(|e| IpcError::iox("create waitset", e))?;
-    let _guard = match cfg.wait {
-        WaitMode::Event => Some(
-            waitset
-                .attach_notification(&listener)
-                .map_err(|e| IpcError::iox("attach listener", e))?,
-        ),
-        WaitMode::BusyPoll => None,
-    };
-    tracing::info!(screen = %cfg.screen.name, prefix = %cfg.ipc.prefix, wait = ?cfg.wait, "estimator started");
+/// What the heartbeats know of the producer's death: set by its dead-node event, reported
+/// (stale) by the next heartbeat, forgotten at the first frame after that.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum ProducerDeath {
+    /// No death seen since the last frame (or the start).
+    NotSeen,
+    /// The producer died and no heartbeat has said so yet.
+    Unreported,
+    /// A heartbeat has reported it; the stream stays stale until a frame arrives.
+    Reported,
+}
 
-    while !shutdown.load(Ordering::Relaxed) {
-        match cfg.wait {
-            WaitMode::Event => {
-                let timeout = cfg.status_every.min(Duration::from_millis(50));
-                // Interrupt (a signal) and timeouts both just return to the loop.
-                let _ = waitset.wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, timeout);
-            }
-            WaitMode::BusyPoll => std::hint::spin_loop(),
+impl ProducerDeath {
+    fn died(self) -> bool {
+        self != ProducerDeath::NotSeen
+    }
+
+    fn on_dead_event(&mut self) {
+        if *self == ProducerDeath::NotSeen {
+            *self = ProducerDeath::Unreported;
         }
-        // The producer's lifecycle events: a dead producer (its node cleaned up by anyone) is a
-        // stale stream at once, whatever the frame timing says.
-        if cfg.wait == WaitMode::Event || last_listen.elapsed() >= Duration::from_millis(1) {
-            last_listen = Instant::now();
-            let _ = listener.try_wait(|ev| {
+    }
+
+    fn on_frame(&mut self) {
+        if *self == ProducerDeath::Reported {
+            *self = ProducerDeath::NotSeen;
+        }
+    }
+}
+
+/// The latency histograms the process writes at exit.
+struct Latencies {
+    /// Producer to us, per frame.
+    hop: LatencyHistogram,
+    /// Our processing, per frame.
+    processing: LatencyHistogram,
+}
+
+/// What the process loop works on besides its ports.
+struct Shell {
+    core: EstimatorCore,
+    /// The estimate being published (boxed once, reused).
+    out: Box<StiffnessEstimate>,
+    latencies: Latencies,
+    summary: EstimatorSummary,
+    started: Instant,
+    last_frame_at: Option<Instant>,
+    last_status: Instant,
+    last_cleanup: Instant,
+    last_listen: Instant,
+    status_seq: u64,
+    /// Health of the newest published estimate.
+    last_health: u32,
+    /// A frame flagged END_OF_STREAM has been processed.
+    ended: bool,
+    stream_time_s: f64,
+    last_seq: u64,
+    producer: ProducerDeath,
+}
+
+impl Shell {
+    fn new(cfg: &EstimatorProcessConfig) -> Result<Shell, EstimatorError> {
+        let core = match &cfg.baseline {
+            Some((b, origin)) => EstimatorCore::with_baseline(&cfg.screen, cfg.estimator, b, origin)?,
+            None => EstimatorCore::new(&cfg.screen, cfg.estimator)?,
+        };
+        Ok(Shell {
+            core,
+            out: Box::new(StiffnessEstimate::zeroed()),
+            latencies: Latencies {
+                hop: LatencyHistogram::new(),
+                processing: LatencyHistogram::new(),
+            },
+            summary: EstimatorSummary::default(),
+            started: Instant::now(),
+            last_frame_at: None,
+            last_status: Instant::now() - cfg.status_every,
+            last_cleanup: Instant::now(),
+            last_listen: Instant::now(),
+            status_seq: 0,
+            last_health: 0,
+            ended: false,
+            stream_time_s: 0.0,
+            last_seq: 0,
+            producer: ProducerDeath::NotSeen,
+        })
+    }
+
+    /// The producer's lifecycle events: a dead producer (its node cleaned up by anyone) is a
+    /// stale stream at once, whatever the frame timing says. Busy-polling looks every 1 ms.
+    fn listen(&mut self, ports: &Ports, wait: WaitMode) {
+        if wait == WaitMode::Event || self.last_listen.elapsed() >= Duration::from_millis(1) {
+            self.last_listen = Instant::now();
+            let producer = &mut self.producer;
+            let _ = ports.listener.try_wait(|ev| {
                 if ev.id.as_value() == ipc::events::SENDER_DEAD {
-                    producer_died = true;
+                    producer.on_dead_event();
                 }
             });
         }
-        while let Some(sample) = frames.receive().map_err(|e| IpcError::iox("receive frame", e))? {
+    }
+
+    /// Steps the core on every frame waiting, publishing each estimate it completes.
+    fn receive_frames(&mut self, ports: &Ports) -> Result<(), IpcError> {
+        while let Some(sample) = ports.frames.receive().iox("receive frame")? {
             let receive_ns = monotonic_ns();
             let t = Instant::now();
-            let published = core.step(&sample, &mut out);
-            // After a second's worth of frames: start-up (first allocations, cold caches) is not
-            // what the latency figures are about.
-            if core.frames() > 40 {
-                hop.record(receive_ns.saturating_sub(sample.publish_ns));
-                processing.record(t.elapsed().as_nanos() as u64);
-            }
-            last_frame_at = Some(t);
-            last_seq = sample.seq;
-            stream_time_s = sample.t_end_s();
-            if sample.flags & frame_flags::END_OF_STREAM != 0 {
-                ended = true;
-            }
+            let published = self.step(&sample, t, receive_ns);
             drop(sample);
-            if producer_died && died_reported {
-                producer_died = false;
-                died_reported = false;
-            }
+            self.producer.on_frame();
             if published {
-                out.input_receive_ns = receive_ns;
-                out.processing_ns = t.elapsed().as_nanos() as u64;
-                last_health = out.health;
-                let subscribers = est_svc.dynamic_config().number_of_subscribers();
-                let s = est_pub.loan_uninit().map_err(|e| IpcError::iox("loan estimate", e))?;
-                out.publish_ns = monotonic_ns();
-                let s = s.write_payload(*out);
-                let delivered = s.send().map_err(|e| IpcError::iox("send estimate", e))?;
-                summary.estimates_dropped += subscribers.saturating_sub(delivered) as u64;
-                summary.estimates += 1;
-                let _ = est_notifier.notify();
+                self.publish_estimate(ports, t, receive_ns)?;
             }
         }
-        let now = Instant::now();
-        if now.duration_since(last_cleanup) >= Duration::from_millis(500) {
-            // A killed producer leaves its node behind until someone cleans it up.
-            let _ = node.try_cleanup_dead_nodes();
-            last_cleanup = now;
+        Ok(())
+    }
+
+    /// One frame through the core, received at `t` (`receive_ns`); true if an estimate is out.
+    fn step(&mut self, frame: &SensorFrame, t: Instant, receive_ns: u64) -> bool {
+        let published = self.core.step(frame, &mut self.out);
+        // After a second's worth of frames: start-up (first allocations, cold caches) is not
+        // what the latency figures are about.
+        if self.core.frames() > 40 {
+            self.latencies.hop.record(receive_ns.saturating_sub(frame.publish_ns));
+            self.latencies.processing.record(t.elapsed().as_nanos() as u64);
         }
-        // The last heartbeat before exiting at the end says so (silence is then expected).
-        let exiting = ended && cfg.exit_on_end;
-        if exiting || (producer_died && !died_reported) || now.duration_since(last_status) >= cfg.status_every {
-            last_status = now;
-            let age = last_frame_at.map(|t| now.duration_since(t));
-            let stale = producer_died
-                || (!ended
-                    && match age {
-                        Some(a) => a > cfg.stale_after,
-                        None => now.duration_since(started) > cfg.startup_grace,
-                    });
-            if producer_died {
-                died_reported = true;
-                tracing::warn!("producer died: stream stale");
-            }
-            let mut h = last_health;
-            if stale {
-                h |= health::STREAM_STALE;
-            }
-            let st = StreamStatus {
-                version: STREAM_STATUS_VERSION,
-                health: h,
-                seq: status_seq,
-                publish_ns: monotonic_ns(),
-                frames_received: core.frames(),
-                frames_lost: core.frames_lost(),
-                last_frame_seq: last_seq,
-                last_frame_age_ns: age.map(|a| a.as_nanos() as u64).unwrap_or(u64::MAX),
-                stream_time_s,
-                channel_fault: out.channels.map(|c| c.fault),
-                producer_connected: (frames_svc.dynamic_config().number_of_publishers() > 0) as u32,
-                phase: out.phase,
-                ended: ended as u32,
-                _pad: 0,
-            };
-            status_seq += 1;
-            let _ = status_pub.send_copy(st);
+        self.last_frame_at = Some(t);
+        self.last_seq = frame.seq;
+        self.stream_time_s = frame.t_end_s();
+        if frame.flags & frame_flags::END_OF_STREAM != 0 {
+            self.ended = true;
         }
-        if exiting {
-            break;
+        published
+    }
+
+    /// Sends the estimate completed by the frame received at `t`, counting the subscribers it
+    /// missed, and notifies.
+    fn publish_estimate(&mut self, ports: &Ports, t: Instant, receive_ns: u64) -> Result<(), IpcError> {
+        self.out.input_receive_ns = receive_ns;
+        self.out.processing_ns = t.elapsed().as_nanos() as u64;
+        self.last_health = self.out.health;
+        let subscribers = ports.estimates.dynamic_config().number_of_subscribers();
+        let s = ports.estimate_pub.loan_uninit().iox("loan estimate")?;
+        self.out.publish_ns = monotonic_ns();
+        let s = s.write_payload(*self.out);
+        let delivered = s.send().iox("send estimate")?;
+        self.summary.estimates_dropped += subscribers.saturating_sub(delivered) as u64;
+        self.summary.estimates += 1;
+        let _ = ports.estimate_notifier.notify();
+        Ok(())
+    }
+
+    /// A killed producer leaves its node behind until someone cleans it up: every 500 ms, we do.
+    fn clean_up_dead_nodes(&mut self, ports: &Ports, now: Instant) {
+        if now.duration_since(self.last_cleanup) >= Duration::from_millis(500) {
+            let _ = ports.node.try_cleanup_dead_nodes();
+            self.last_cleanup = now;
         }
     }
-    summary.frames = core.frames();
-    summary.frames_lost = core.frames_lost();
-    if let Some(path) = &cfg.latency_json {
+
+    /// Sends a heartbeat if one is due: every `status_every`, at once when the producer's death
+    /// is news, and as the last word before exiting at the end (silence is then expected).
+    fn heartbeat(&mut self, ports: &Ports, cfg: &EstimatorProcessConfig, now: Instant, exiting: bool) {
+        let due = exiting
+            || self.producer == ProducerDeath::Unreported
+            || now.duration_since(self.last_status) >= cfg.status_every;
+        if !due {
+            return;
+        }
+        self.last_status = now;
+        if self.producer.died() {
+            self.producer = ProducerDeath::Reported;
+            tracing::warn!("producer died: stream stale");
+        }
+        let status = self.stream_status(ports, cfg, now);
+        self.status_seq += 1;
+        let _ = ports.status_pub.send_copy(status);
+    }
+
+    /// The stream's health now: the newest estimate's, stale if the producer died or frames
+    /// stopped (before the end) for longer than allowed.
+    fn stream_status(&self, ports: &Ports, cfg: &EstimatorProcessConfig, now: Instant) -> StreamStatus {
+        let age = self.last_frame_at.map(|t| now.duration_since(t));
+        let stale = self.producer.died()
+            || (!self.ended
+                && match age {
+                    Some(a) => a > cfg.stale_after,
+                    None => now.duration_since(self.started) > cfg.startup_grace,
+                });
+        let mut h = self.last_health;
+        if stale {
+            h |= health::STREAM_STALE;
+        }
+        StreamStatus {
+            version: STREAM_STATUS_VERSION,
+            health: h,
+            seq: self.status_seq,
+            publish_ns: monotonic_ns(),
+            frames_received: self.core.frames(),
+            frames_lost: self.core.frames_lost(),
+            last_frame_seq: self.last_seq,
+            last_frame_age_ns: age.map(|a| a.as_nanos() as u64).unwrap_or(u64::MAX),
+            stream_time_s: self.stream_time_s,
+            channel_fault: self.out.channels.map(|c| c.fault),
+            producer_connected: (ports.frames_service.dynamic_config().number_of_publishers() > 0) as u32,
+            phase: self.out.phase,
+            ended: self.ended as u32,
+            _pad: 0,
+        }
+    }
+
+    /// The run's summary; the latency file written if asked for.
+    fn finish(mut self, cfg: &EstimatorProcessConfig) -> EstimatorSummary {
+        self.summary.frames = self.core.frames();
+        self.summary.frames_lost = self.core.frames_lost();
+        if let Some(path) = &cfg.latency_json {
+            self.write_latencies(path);
+        }
+        let summary = self.summary;
+        tracing::info!(
+            frames = summary.frames,
+            frames_lost = summary.frames_lost,
+            estimates = summary.estimates,
+            estimates_dropped = summary.estimates_dropped,
+            "estimator finished"
+        );
+        summary
+    }
+
+    fn write_latencies(&self, path: &std::path::Path) {
         let file = EstimatorLatencyFile {
-            estimates_published: summary.estimates,
-            estimator_processing: processing.summary(),
-            frames_lost: core.frames_lost(),
-            producer_to_estimator: hop.summary(),
+            estimates_published: self.summary.estimates,
+            estimator_processing: self.latencies.processing.summary(),
+            frames_lost: self.core.frames_lost(),
+            producer_to_estimator: self.latencies.hop.summary(),
         };
         // Through a `Value`, whose keys are sorted at every level: the same text as before.
         let written = serde_json::to_value(file)
@@ -242,14 +357,44 @@ pub fn run(cfg: EstimatorProcessConfig, shutdown: &AtomicBool) -> Result<Estimat
             tracing::warn!(path = %path.display(), error = %e, "cannot write the latency summary");
         }
     }
-    tracing::info!(
-        frames = summary.frames,
-        frames_lost = summary.frames_lost,
-        estimates = summary.estimates,
-        estimates_dropped = summary.estimates_dropped,
-        "estimator finished"
-    );
-    Ok(summary)
+}
+
+/// Waits for the next wake-up: in the WaitSet (a frame's event, a signal, or the timeout), or
+/// one spin.
+fn wait(waitset: &WaitSet, cfg: &EstimatorProcessConfig) {
+    match cfg.wait {
+        WaitMode::Event => {
+            let timeout = cfg.status_every.min(Duration::from_millis(50));
+            // Interrupt (a signal) and timeouts both just return to the loop.
+            let _ = waitset.wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, timeout);
+        }
+        WaitMode::BusyPoll => std::hint::spin_loop(),
+    }
+}
+
+pub fn run(cfg: EstimatorProcessConfig, shutdown: &AtomicBool) -> Result<EstimatorSummary, EstimatorProcessError> {
+    let ports = Ports::open(&cfg)?;
+    let mut shell = Shell::new(&cfg)?;
+    let waitset = ipc::waitset()?;
+    let _guard = match cfg.wait {
+        WaitMode::Event => Some(waitset.attach_notification(&ports.listener).iox("attach listener")?),
+        WaitMode::BusyPoll => None,
+    };
+    tracing::info!(screen = %cfg.screen.name, prefix = %cfg.ipc.prefix, wait = ?cfg.wait, "estimator started");
+
+    while !shutdown.load(Ordering::Relaxed) {
+        wait(&waitset, &cfg);
+        shell.listen(&ports, cfg.wait);
+        shell.receive_frames(&ports)?;
+        let now = Instant::now();
+        shell.clean_up_dead_nodes(&ports, now);
+        let exiting = shell.ended && cfg.exit_on_end;
+        shell.heartbeat(&ports, &cfg, now, exiting);
+        if exiting {
+            break;
+        }
+    }
+    Ok(shell.finish(&cfg))
 }
 
 /// The `--latency-json` file (read by `springwatch bench latency`).

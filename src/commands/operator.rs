@@ -6,9 +6,9 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, bail};
 use springwatch_alarm::process::unix_ms;
 use springwatch_wire::alarm::{
-    AlarmState, CommandReply, OPERATOR_COMMAND_VERSION, OperatorAction, OperatorCommand, get_str, put_str,
+    AlarmState, OPERATOR_COMMAND_VERSION, OperatorAction, OperatorCommand, get_str, put_str,
 };
-use springwatch_wire::ipc::{IpcError, IpcSettings, ServiceNames};
+use springwatch_wire::ipc::{self, IoxResultExt, IpcSettings, ServiceNames};
 
 use crate::args::PipelineTarget;
 
@@ -65,19 +65,9 @@ pub fn send(args: &OperatorArgs, action: OperatorAction, duration_s: f64) -> any
     let screen = super::load_screen(args.target.screen.as_deref())?;
     let settings = IpcSettings::new(&args.target.prefix)?;
     let names = ServiceNames::new(&screen.name);
-    let node = settings.node("springwatch-operator")?;
-    let svc = node
-        .service_builder(&names.commands()?)
-        .request_response::<OperatorCommand, CommandReply>()
-        .max_clients(8)
-        .max_servers(2)
-        .max_nodes(springwatch_wire::ipc::MAX_NODES)
-        .open_or_create()
-        .map_err(|e| IpcError::iox("open command service", e))?;
-    let client = svc
-        .client_builder()
-        .create()
-        .map_err(|e| IpcError::iox("create client", e))?;
+    let node = settings.node(ipc::node_names::OPERATOR)?;
+    let service = ipc::command_service(&node, &names)?;
+    let client = ipc::command_client(&service)?;
     let operator = args
         .operator
         .clone()
@@ -98,10 +88,10 @@ pub fn send(args: &OperatorArgs, action: OperatorAction, duration_s: f64) -> any
     let timeout = Duration::from_secs_f64(args.timeout_s.max(0.1));
     // The server may not be connected to a fresh client at once: retry until it answers.
     loop {
-        let pending = client.send_copy(cmd).map_err(|e| IpcError::iox("send command", e))?;
+        let pending = client.send_copy(cmd).iox("send command")?;
         let attempt = Instant::now();
         while attempt.elapsed() < Duration::from_millis(500) {
-            if let Some(reply) = pending.receive().map_err(|e| IpcError::iox("receive reply", e))? {
+            if let Some(reply) = pending.receive().iox("receive reply")? {
                 let msg = get_str(&reply.message);
                 if reply.ok == 1 {
                     // The reply's state code is read once, here; one this build does not know is

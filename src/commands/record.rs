@@ -9,7 +9,7 @@ use anyhow::Context;
 use springwatch_producer::recording::RecordingWriter;
 use springwatch_wire::SensorFrame;
 use springwatch_wire::frame::frame_flags;
-use springwatch_wire::ipc::{self, IpcSettings, ServiceNames};
+use springwatch_wire::ipc::{self, IoxResultExt, IpcSettings, ServiceNames};
 
 use crate::args::PrefixArg;
 
@@ -70,13 +70,9 @@ pub fn record_live(
     let shutdown = crate::proc::shutdown_flag()?;
     let settings = IpcSettings::new(prefix)?;
     let names = ServiceNames::new(&screen.name);
-    let node = settings.node("springwatch-record")?;
+    let node = settings.node(ipc::node_names::RECORD)?;
     let svc = ipc::pubsub::<SensorFrame>(&node, &names.frames()?)?;
-    let sub = svc
-        .subscriber_builder()
-        .buffer_size(ipc::SUBSCRIBER_BUFFER)
-        .create()
-        .map_err(|e| ipc::IpcError::iox("create subscriber", e))?;
+    let sub = ipc::subscriber(&svc, "create subscriber")?;
     let mut w = RecordingWriter::create(out, &screen.name).with_context(|| format!("creating {}", out.display()))?;
     let mut expected: Option<u64> = None;
     let mut lost = 0u64;
@@ -94,7 +90,7 @@ pub fn record_live(
             break;
         }
         let mut got = false;
-        while let Some(s) = sub.receive().map_err(|e| ipc::IpcError::iox("receive", e))? {
+        while let Some(s) = sub.receive().iox("receive")? {
             got = true;
             seen_any = true;
             last_frame = Instant::now();

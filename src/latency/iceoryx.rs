@@ -5,28 +5,22 @@
 
 use std::time::{Duration, Instant};
 
-use anyhow::{anyhow, bail};
-use iceoryx2::port::listener::Listener;
-use iceoryx2::port::publisher::Publisher;
-use iceoryx2::port::subscriber::Subscriber;
+use anyhow::bail;
 use iceoryx2::prelude::*;
-use iceoryx2::service::port_factory::event::PortFactory as EventService;
-use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubService;
 use springwatch_wire::clock::monotonic_ns;
-use springwatch_wire::ipc::IpcSettings;
+use springwatch_wire::ipc::{
+    self as wire_ipc, Delivery, EventService, IoxResultExt, IpcError, IpcNode, IpcSettings, Listener, PubSubService,
+    Publisher, Subscriber,
+};
 
 use super::pacing::paced;
 use super::peer::Watchdog;
 use super::protocol::{END_MARK, HEADER_BYTES, Recorder};
 use super::transports::{PAYLOAD_12K, PAYLOAD_48K, RunOptions};
 
-const IOX_BUFFER: usize = 64;
-const EVENT_SENT: usize = springwatch_wire::ipc::events::SENT;
-const EVENT_SENDER_DROPPED: usize = springwatch_wire::ipc::events::SENDER_DROPPED;
-
-fn iox<E: std::fmt::Debug>(what: &'static str) -> impl FnOnce(E) -> anyhow::Error {
-    move |e| anyhow!("iceoryx2: {what}: {e:?}")
-}
+/// The service's subscriber buffer: the one [`wire_ipc::subscriber`] gives its subscriber.
+const IOX_BUFFER: usize = wire_ipc::SUBSCRIBER_BUFFER;
+const EVENT_SENDER_DROPPED: usize = wire_ipc::events::SENDER_DROPPED;
 
 /// The messages' service.
 const MESSAGES_SERVICE: &str = "springwatch/latency/messages";
@@ -95,29 +89,44 @@ fn size_of_val_raw_len<const N: usize>(_: *mut [u8; N]) -> usize {
 impl_iox_payload!(Payload12k);
 impl_iox_payload!(Payload48k);
 
-fn pubsub_service<T: IoxPayload>(node: &Node<ipc::Service>) -> anyhow::Result<PubSubService<ipc::Service, T, ()>> {
-    node.service_builder(&ServiceName::new(MESSAGES_SERVICE).map_err(iox("service name"))?)
-        .publish_subscribe::<T>()
-        .max_publishers(1)
-        .max_subscribers(1)
-        .max_nodes(2)
-        .subscriber_max_buffer_size(IOX_BUFFER)
-        .subscriber_max_borrowed_samples(2)
-        .history_size(0)
-        .enable_safe_overflow(false)
-        .open_or_create()
-        .map_err(iox("open pub/sub service"))
+/// A side's node and the messages' service, opened alike by the receiver and the sender.
+struct Messages<T: IoxPayload> {
+    // Field order is drop order: the service before its node.
+    service: PubSubService<T>,
+    node: IpcNode,
 }
 
-fn event_service(node: &Node<ipc::Service>) -> anyhow::Result<EventService<ipc::Service>> {
-    node.service_builder(&ServiceName::new(READY_SERVICE).map_err(iox("service name"))?)
+impl<T: IoxPayload> Messages<T> {
+    // The bench's services keep their own QoS (one publisher, one subscriber, two nodes, two
+    // borrowed samples; on the event service no lifecycle event but the sender's drop), not the
+    // pipeline's `wire_ipc::pubsub`/`event`.
+    fn open(settings: &IpcSettings, node_name: &str) -> Result<Messages<T>, IpcError> {
+        let node = settings.node(node_name)?;
+        let service = node
+            .service_builder(&ServiceName::new(MESSAGES_SERVICE).iox("service name")?)
+            .publish_subscribe::<T>()
+            .max_publishers(1)
+            .max_subscribers(1)
+            .max_nodes(2)
+            .subscriber_max_buffer_size(IOX_BUFFER)
+            .subscriber_max_borrowed_samples(2)
+            .history_size(0)
+            .enable_safe_overflow(false)
+            .open_or_create()
+            .iox("open pub/sub service")?;
+        Ok(Messages { service, node })
+    }
+}
+
+fn event_service(node: &IpcNode) -> Result<EventService, IpcError> {
+    node.service_builder(&ServiceName::new(READY_SERVICE).iox("service name")?)
         .event()
         .max_notifiers(1)
         .max_listeners(1)
         .max_nodes(2)
         .notifier_dropped_event(EventId::new(EVENT_SENDER_DROPPED))
         .open_or_create()
-        .map_err(iox("open event service"))
+        .iox("open event service")
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -126,30 +135,20 @@ fn event_service(node: &Node<ipc::Service>) -> anyhow::Result<EventService<ipc::
 /// The child's subscriber.
 struct Receiver<T: IoxPayload> {
     // Field order is drop order: the port before its service and node.
-    subscriber: Subscriber<ipc::Service, T, ()>,
-    service: PubSubService<ipc::Service, T, ()>,
-    node: Node<ipc::Service>,
+    subscriber: Subscriber<T>,
+    messages: Messages<T>,
 }
 
 impl<T: IoxPayload> Receiver<T> {
     fn open(settings: &IpcSettings) -> anyhow::Result<Receiver<T>> {
-        let node = settings.node("lat-receiver")?;
-        let service = pubsub_service::<T>(&node)?;
-        let subscriber = service
-            .subscriber_builder()
-            .buffer_size(IOX_BUFFER)
-            .create()
-            .map_err(iox("create subscriber"))?;
-        Ok(Receiver {
-            subscriber,
-            service,
-            node,
-        })
+        let messages = Messages::<T>::open(settings, "lat-receiver")?;
+        let subscriber = wire_ipc::subscriber(&messages.service, "create subscriber")?;
+        Ok(Receiver { subscriber, messages })
     }
 
     /// Takes one sample; `Some(true)` at the terminator.
     fn take(&self, rec: &mut Recorder) -> anyhow::Result<Option<bool>> {
-        let Some(sample) = self.subscriber.receive().map_err(iox("receive"))? else {
+        let Some(sample) = self.subscriber.receive().iox("receive")? else {
             return Ok(None);
         };
         let now = monotonic_ns();
@@ -185,7 +184,7 @@ pub fn receive_polling<T: IoxPayload>(
                 if idle.is_multiple_of(4096) {
                     wd.check()?;
                     // A publisher that went away cleanly: take what is left, then stop.
-                    if receiver.service.dynamic_config().number_of_publishers() > 0 {
+                    if receiver.messages.service.dynamic_config().number_of_publishers() > 0 {
                         had_publisher = true;
                     } else if had_publisher {
                         return receiver.drain(rec);
@@ -213,13 +212,10 @@ pub fn receive_on_event<T: IoxPayload>(
     ready: &mut dyn FnMut(&str) -> anyhow::Result<()>,
 ) -> anyhow::Result<()> {
     let receiver = Receiver::<T>::open(settings)?;
-    let events = event_service(&receiver.node)?;
-    let listener = events.listener_builder().create().map_err(iox("create listener"))?;
-    let ws = WaitSetBuilder::new()
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<ipc::Service>()
-        .map_err(iox("create waitset"))?;
-    let guard = ws.attach_notification(&listener).map_err(iox("attach listener"))?;
+    let events = event_service(&receiver.messages.node)?;
+    let listener = wire_ipc::listener(&events, "create listener")?;
+    let ws = wire_ipc::waitset()?;
+    let guard = ws.attach_notification(&listener).iox("attach listener")?;
     ready("ready -")?;
     let mut wake = WakeUp::default();
     loop {
@@ -233,7 +229,7 @@ pub fn receive_on_event<T: IoxPayload>(
                 },
                 Duration::from_millis(50),
             )
-            .map_err(iox("wait"))?;
+            .iox("wait")?;
         if let Some(e) = wake.failure.take() {
             return Err(e);
         }
@@ -254,7 +250,7 @@ pub fn receive_on_event<T: IoxPayload>(
 /// notification of its own.
 fn on_wake_up<T: IoxPayload>(
     receiver: &Receiver<T>,
-    listener: &Listener<ipc::Service>,
+    listener: &Listener,
     rec: &mut Recorder,
     wake: &mut WakeUp,
 ) -> CallbackProgression {
@@ -263,8 +259,8 @@ fn on_wake_up<T: IoxPayload>(
             wake.sender_gone = true;
         }
     });
-    if let Err(e) = drained {
-        wake.failure = Some(iox("drain listener")(e));
+    if let Err(e) = drained.iox("drain listener") {
+        wake.failure = Some(e.into());
         return CallbackProgression::Stop;
     }
     loop {
@@ -288,33 +284,24 @@ fn on_wake_up<T: IoxPayload>(
 
 /// The parent's publisher.
 struct Sender<T: IoxPayload> {
-    publisher: Publisher<ipc::Service, T, ()>,
-    service: PubSubService<ipc::Service, T, ()>,
-    node: Node<ipc::Service>,
+    // Field order is drop order: the port before its service and node.
+    publisher: Publisher<T>,
+    messages: Messages<T>,
 }
 
 impl<T: IoxPayload> Sender<T> {
     fn open(settings: &IpcSettings) -> anyhow::Result<Sender<T>> {
-        let node = settings.node("lat-sender")?;
-        let service = pubsub_service::<T>(&node)?;
-        let publisher = service
-            .publisher_builder()
-            .backpressure_strategy(BackpressureStrategy::DiscardData)
-            .max_loaned_samples(2)
-            .create()
-            .map_err(iox("create publisher"))?;
-        Ok(Sender {
-            publisher,
-            service,
-            node,
-        })
+        let messages = Messages::<T>::open(settings, "lat-sender")?;
+        // DiscardData, two loans: the pipeline's real-time publisher.
+        let publisher = wire_ipc::publisher(&messages.service, Delivery::RealTime)?;
+        Ok(Sender { publisher, messages })
     }
 
     /// Waits (10 s at most) until the receiver's subscriber and whatever `more_connected` checks
     /// are there.
     fn wait_for_receiver(&self, more_connected: impl Fn() -> bool) -> anyhow::Result<()> {
         let t0 = Instant::now();
-        while self.service.dynamic_config().number_of_subscribers() == 0 || !more_connected() {
+        while self.messages.service.dynamic_config().number_of_subscribers() == 0 || !more_connected() {
             if t0.elapsed() > Duration::from_secs(10) {
                 bail!("iceoryx2: the receiver did not connect within 10 s");
             }
@@ -325,13 +312,13 @@ impl<T: IoxPayload> Sender<T> {
 
     /// Writes one message in place and sends it; returns to how many subscribers it went.
     fn send_one(&self, seq: u64, send_ns_at: &dyn Fn() -> u64) -> anyhow::Result<usize> {
-        let mut s = self.publisher.loan_uninit().map_err(iox("loan"))?;
+        let mut s = self.publisher.loan_uninit().iox("loan")?;
         // SAFETY: a loaned sample is valid for writes of one T; `write` initialises every byte.
         let s = unsafe {
             T::write(s.payload_mut().as_mut_ptr(), seq, send_ns_at);
             s.assume_init()
         };
-        s.send().map_err(iox("send"))
+        Ok(s.send().iox("send")?)
     }
 }
 
@@ -345,16 +332,12 @@ pub fn send_polled<T: IoxPayload>(settings: &IpcSettings, opt: &RunOptions) -> a
 /// The parent's side for a receiver that sleeps on events: notifies after each send.
 pub fn send_notifying<T: IoxPayload>(settings: &IpcSettings, opt: &RunOptions) -> anyhow::Result<u64> {
     let sender = Sender::<T>::open(settings)?;
-    let events = event_service(&sender.node)?;
-    let notifier = events
-        .notifier_builder()
-        .default_event_id(EventId::new(EVENT_SENT))
-        .create()
-        .map_err(iox("create notifier"))?;
+    let events = event_service(&sender.messages.node)?;
+    let notifier = wire_ipc::notifier(&events, "create notifier")?;
     sender.wait_for_receiver(|| events.dynamic_config().number_of_listeners() > 0)?;
     send_stream(opt, |seq, send_ns_at| {
         let delivered = sender.send_one(seq, send_ns_at)?;
-        notifier.notify().map_err(iox("notify"))?;
+        notifier.notify().iox("notify")?;
         Ok(delivered)
     })
 }

@@ -5,22 +5,19 @@ use std::collections::BTreeMap;
 use std::io::IsTerminal;
 use std::time::{Duration, Instant};
 
-use iceoryx2::port::subscriber::Subscriber;
-use iceoryx2::service::ipc;
-use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
 use springwatch_model::SpringId;
 use springwatch_wire::alarm::{AlarmEvent, AlarmKind, AlarmState, Priority, get_str};
 use springwatch_wire::estimate::StiffnessEstimate;
-use springwatch_wire::ipc::{self as wire_ipc, IpcError, IpcSettings, ServiceNames};
+use springwatch_wire::ipc::{self, IpcError, IpcNode, IpcSettings, PubSubService, ServiceNames, Subscriber};
 
 /// The launcher's own subscriptions to the estimates and the alarm events.
 pub struct PipelineTap {
     // Dropped in this order (ports, services, node) before the run's resources are removed.
-    estimates: Subscriber<ipc::Service, StiffnessEstimate, ()>,
-    alarm_events: Subscriber<ipc::Service, AlarmEvent, ()>,
-    _estimates_service: PortFactory<ipc::Service, StiffnessEstimate, ()>,
-    _alarms_service: PortFactory<ipc::Service, AlarmEvent, ()>,
-    _node: iceoryx2::node::Node<ipc::Service>,
+    estimates: Subscriber<StiffnessEstimate>,
+    alarm_events: Subscriber<AlarmEvent>,
+    _estimates_service: PubSubService<StiffnessEstimate>,
+    _alarms_service: PubSubService<AlarmEvent>,
+    _node: IpcNode,
     /// The newest estimate received.
     pub last_estimate: Option<StiffnessEstimate>,
     /// Active alarms (not notices) by source: (priority, state).
@@ -30,19 +27,11 @@ pub struct PipelineTap {
 impl PipelineTap {
     pub fn subscribe(settings: &IpcSettings, screen: &str) -> Result<PipelineTap, IpcError> {
         let names = ServiceNames::new(screen);
-        let node = settings.node("springwatch-run")?;
-        let estimates_service = wire_ipc::pubsub::<StiffnessEstimate>(&node, &names.estimates()?)?;
-        let estimates = estimates_service
-            .subscriber_builder()
-            .buffer_size(wire_ipc::SUBSCRIBER_BUFFER)
-            .create()
-            .map_err(|e| IpcError::iox("subscribe to estimates", e))?;
-        let alarms_service = wire_ipc::pubsub::<AlarmEvent>(&node, &names.alarms()?)?;
-        let alarm_events = alarms_service
-            .subscriber_builder()
-            .buffer_size(wire_ipc::SUBSCRIBER_BUFFER)
-            .create()
-            .map_err(|e| IpcError::iox("subscribe to alarms", e))?;
+        let node = settings.node(ipc::node_names::RUN)?;
+        let estimates_service = ipc::pubsub::<StiffnessEstimate>(&node, &names.estimates()?)?;
+        let estimates = ipc::subscriber(&estimates_service, "subscribe to estimates")?;
+        let alarms_service = ipc::pubsub::<AlarmEvent>(&node, &names.alarms()?)?;
+        let alarm_events = ipc::subscriber(&alarms_service, "subscribe to alarms")?;
         Ok(PipelineTap {
             estimates,
             alarm_events,
