@@ -7,9 +7,17 @@
 //! operation at the exciter harmonic:
 //! - a gain or axis error of one sensor breaks rigid-body consistency: the residual of the twelve
 //!   channels against the six-DOF fit has a component at the harmonic far above the noise;
-//! - a wrong force, phase, damping or inertia leaves the equation of motion unsatisfiable at the
-//!   harmonic by any stiffness and mass (six complex equations, fewer visible parameters): the
-//!   best fit over a window still misses by far more than the noise.
+//! - a wrong force, phase, damping or inertia leaves the equation of motion at the harmonic
+//!   unsatisfied by the running estimate of the stiffnesses and the mass, by more than the noise
+//!   and the estimate's own uncertainty explain.
+//!
+//! The second test is predictive: the harmonic's residual at the running estimate θ̂ has, for a
+//! plant the model describes, the covariance of the noise plus J·Σθ·Jᵀ (J the harmonic's
+//! regressors, Σθ the estimate's covariance), and χ² = rᵀS⁻¹r has 12 degrees of freedom. It is
+//! the same as refitting the harmonic with the estimate as prior: directions the estimate
+//! leaves open are refitted freely, determined ones are held. It therefore works on any
+//! geometry, also where the springs the geometry leaves apart outnumber the harmonic's twelve
+//! real equations and a free refit would fit anything (issue 13).
 //!
 //! Over windows of steady operation both are tested against the noise (χ², p = 1e-6). A plant
 //! whose data pass is one the nominal model describes as well as the data can tell: the stated
@@ -20,7 +28,7 @@ use nalgebra::Complex;
 use springwatch_model::{CHANNELS, DOF};
 
 use crate::layout::PMAX;
-use crate::linalg::{Mat, Vecp, chi2_quantile, inverse, mul_vec};
+use crate::linalg::{Mat, Vecp, chi2_quantile, inverse};
 use crate::rigid::ChannelVector;
 
 /// Steady operation one verdict rests on, s.
@@ -43,11 +51,18 @@ pub enum ModelFit {
     Inconsistent { channel: Option<usize> },
 }
 
-/// Accumulates one window. `visible` parameters are the ones the harmonic determines.
+/// How far, relative, a parameter may have moved since the estimate it is checked against (a
+/// slow degradation is tracked with a lag): added to the estimate's variance. A model error an
+/// adjustment this small absorbs is one no verdict (10 % limits) can rest on either.
+const DRIFT_REL: f64 = 0.01;
+
+/// Real equations of the harmonic: re and im of each of the six DOF rows.
+const HARMONIC_EQUATIONS: usize = 2 * DOF;
+
+/// Accumulates one window.
 #[derive(Debug, Clone)]
 pub struct ModelCheck {
     n_params: usize,
-    visible: [bool; PMAX],
     window_samples: usize,
     n: usize,
     phi: [[Complex<f64>; PMAX]; DOF],
@@ -65,10 +80,9 @@ pub struct ModelCheck {
 }
 
 impl ModelCheck {
-    pub fn new(n_params: usize, visible: [bool; PMAX], regression_rate_hz: f64) -> ModelCheck {
+    pub fn new(n_params: usize, regression_rate_hz: f64) -> ModelCheck {
         ModelCheck {
             n_params,
-            visible,
             window_samples: (WINDOW_S * regression_rate_hz).round().max(16.0) as usize,
             n: 0,
             phi: [[Complex::new(0.0, 0.0); PMAX]; DOF],
@@ -104,7 +118,8 @@ impl ModelCheck {
 
     /// One steady regression sample: the equation's rows `phi`·θ = `y` with `e` its error at the
     /// current estimate, the rigid-body residual of the channels (`in_use`: those with a
-    /// residual to test), and e^{−iψ}. Returns the new verdict when a window completes.
+    /// residual to test), and e^{−iψ}. Returns true when the window is complete: then
+    /// [`ModelCheck::judge`] gives the verdict.
     #[allow(clippy::too_many_arguments)]
     pub fn push(
         &mut self,
@@ -114,7 +129,7 @@ impl ModelCheck {
         residual: &ChannelVector,
         in_use: &[bool; CHANNELS],
         rot: Complex<f64>,
-    ) -> Option<ModelFit> {
+    ) -> bool {
         if *in_use != self.in_use {
             self.in_use = *in_use;
             self.interrupt();
@@ -132,16 +147,18 @@ impl ModelCheck {
             self.kin2[c] += residual[c] * residual[c];
         }
         self.n += 1;
-        if self.n < self.window_samples {
-            return None;
-        }
-        let verdict = self.judge();
-        self.interrupt();
-        Some(verdict)
+        self.n >= self.window_samples
     }
 
-    fn judge(&mut self) -> ModelFit {
-        let m = self.n as f64;
+    /// The verdict on the completed window, given the running estimate (relative to nominal)
+    /// and its covariance; the next window starts.
+    pub fn judge(&mut self, theta: &Vecp, cov: &Mat) -> ModelFit {
+        let verdict = self.verdict(theta, cov);
+        self.interrupt();
+        verdict
+    }
+
+    fn verdict(&mut self, theta: &Vecp, cov: &Mat) -> ModelFit {
         let limit1 = -P_VALUE.ln();
         // Rigid-body consistency: |Σ r e^{−iψ}|² / Σ r² is χ²₂/2 for noise.
         let mut worst = (None, 0.0f64);
@@ -155,55 +172,7 @@ impl ModelCheck {
             }
         }
         self.last_kinematic = worst.1 / limit1;
-        // The equation at the harmonic, best real θ over the visible parameters (weighted by
-        // each row's noise), and what it misses.
-        let n = self.n_params;
-        let mut a = Mat::zeros();
-        let mut b = Vecp::zeros();
-        let mut w = [0.0; DOF];
-        for r in 0..DOF {
-            // Noise per sample of the row (equation error at the running estimate, a bound).
-            let var = self.e2[r] / m;
-            w[r] = if var > 0.0 { 1.0 / var } else { 0.0 };
-        }
-        for r in 0..DOF {
-            for i in 0..n {
-                if !self.visible[i] {
-                    continue;
-                }
-                b[i] += w[r] * (self.phi[r][i].conj() * self.y[r]).re;
-                for j in 0..n {
-                    if self.visible[j] {
-                        a[(i, j)] += w[r] * (self.phi[r][i].conj() * self.phi[r][j]).re;
-                    }
-                }
-            }
-        }
-        for i in 0..n {
-            if !self.visible[i] {
-                a[(i, i)] = 1.0;
-            }
-        }
-        let rank = (0..n).filter(|&i| self.visible[i]).count();
-        let dof = (2 * DOF).saturating_sub(rank).max(1);
-        let dynamic = match inverse(&a, n) {
-            Some(inv) => {
-                let theta = mul_vec(&inv, &b, n);
-                let mut chi2 = 0.0;
-                for r in 0..DOF {
-                    let mut res = self.y[r];
-                    for j in 0..n {
-                        if self.visible[j] {
-                            res -= self.phi[r][j] * theta[j];
-                        }
-                    }
-                    // Each of re and im of Σ e e^{−iψ} has variance m·σ²/2.
-                    chi2 += w[r] * res.norm_sqr() * 2.0 / m;
-                }
-                chi2 / chi2_quantile(dof, P_VALUE)
-            }
-            None => f64::INFINITY,
-        };
+        let dynamic = self.dynamic_statistic(theta, cov);
         self.last_dynamic = dynamic;
         let kinematic_bad = worst.1 > limit1;
         let dynamic_bad = dynamic.is_nan() || dynamic > 1.0;
@@ -220,5 +189,75 @@ impl ModelCheck {
             }
         }
         self.state
+    }
+
+    /// χ² of the harmonic's residual at `theta` against noise plus the estimate's uncertainty,
+    /// over its threshold (> 1: inconsistent). Rows without a noise estimate are left out.
+    fn dynamic_statistic(&self, theta: &Vecp, cov: &Mat) -> f64 {
+        let n = self.n_params;
+        // Residual r, regressors J and noise variance of each real equation used.
+        let mut residual = [0.0; HARMONIC_EQUATIONS];
+        let mut regressors = [[0.0; PMAX]; HARMONIC_EQUATIONS];
+        let mut noise_var = [0.0; HARMONIC_EQUATIONS];
+        let mut k = 0;
+        for r in 0..DOF {
+            if self.e2[r].is_nan() || self.e2[r] <= 0.0 {
+                continue;
+            }
+            let mut res = self.y[r];
+            for j in 0..n {
+                res -= self.phi[r][j] * theta[j];
+            }
+            // Each of re and im of Σ e·e^{−iψ} has variance Σ e²/2.
+            for (part, value) in [(0usize, res.re), (1, res.im)] {
+                residual[k] = value;
+                noise_var[k] = self.e2[r] / 2.0;
+                for j in 0..n {
+                    let p = self.phi[r][j];
+                    regressors[k][j] = if part == 0 { p.re } else { p.im };
+                }
+                k += 1;
+            }
+        }
+        if k == 0 {
+            return f64::INFINITY;
+        }
+        // S = N + J Σ Jᵀ, scaled to unit diagonal so rows in N and in N·m weigh alike.
+        let mut s = Mat::zeros();
+        for a in 0..k {
+            for b in 0..k {
+                let mut v = if a == b { noise_var[a] } else { 0.0 };
+                for i in 0..n {
+                    let ji = regressors[a][i];
+                    if ji == 0.0 {
+                        continue;
+                    }
+                    for j in 0..n {
+                        let drift = if i == j { (DRIFT_REL * theta[i]).powi(2) } else { 0.0 };
+                        v += ji * (cov[(i, j)] + drift) * regressors[b][j];
+                    }
+                }
+                s[(a, b)] = v;
+            }
+        }
+        let scale: [f64; HARMONIC_EQUATIONS] =
+            std::array::from_fn(|a| if a < k { 1.0 / s[(a, a)].sqrt() } else { 0.0 });
+        let mut scaled_residual = Vecp::zeros();
+        for a in 0..k {
+            scaled_residual[a] = residual[a] * scale[a];
+            for b in 0..k {
+                s[(a, b)] *= scale[a] * scale[b];
+            }
+        }
+        let Some(s_inv) = inverse(&s, k) else {
+            return f64::INFINITY;
+        };
+        let mut chi2 = 0.0;
+        for a in 0..k {
+            for b in 0..k {
+                chi2 += scaled_residual[a] * s_inv[(a, b)] * scaled_residual[b];
+            }
+        }
+        chi2 / chi2_quantile(k, P_VALUE)
     }
 }

@@ -90,20 +90,6 @@ fn through_sensors(model: &ScreenModel, q: &CVec6, d: &[Matrix3<f64>; SUPPORTS])
     p.map(|x| Complex::new(x, 0.0)) * meas
 }
 
-/// Which parameters steady operation at rated speed determines at all.
-pub fn visible(model: &ScreenModel, layout: &ParamLayout) -> [bool; PMAX] {
-    let mut out = [false; PMAX];
-    let op = OperatingPoint::rated(model);
-    if let Ok(q0) = steady_state(model, &op).map(|s| s.dof)
-        && let Some((_, vis)) = invert(model, layout, &q0, &q0, op.speed_rad_s)
-    {
-        for i in 0..layout.n {
-            out[i] = vis[i] >= MIN_VISIBILITY;
-        }
-    }
-    out
-}
-
 /// Model σ of each parameter (relative to nominal), zero where nothing could be computed.
 pub fn model_sigma(model: &ScreenModel, layout: &ParamLayout, u: &UncertaintyParams) -> [f64; PMAX] {
     let mut out = [0.0; PMAX];

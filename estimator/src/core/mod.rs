@@ -202,11 +202,7 @@ impl EstimatorCore {
         } else {
             [0.0; PMAX]
         };
-        let check = ModelCheck::new(
-            layout.n,
-            crate::sensitivity::visible(&model, &layout),
-            cfg.regression_rate_hz,
-        );
+        let check = ModelCheck::new(layout.n, cfg.regression_rate_hz);
         let channel_map = cal.channel_map(&model).ok_or(EstimatorError::Geometry)?;
         let fit = RigidFit::with_map(channel_map);
         if !fit.is_determined() {
@@ -549,7 +545,13 @@ impl EstimatorCore {
                 let fit = &self.fit;
                 let testable: [bool; CHANNELS] =
                     std::array::from_fn(|c| fit.in_use()[c] && fit.residual_gain(c) > 1e-3);
-                if let Some(v) = self.check.push(&phi, &y, &eq_err, &resid, &testable, rot)
+                let window_complete = self.check.push(&phi, &y, &eq_err, &resid, &testable, rot);
+                // Once per window: the verdict against the running estimate and its covariance.
+                let verdict = window_complete.then(|| {
+                    let post = self.tracker.posterior();
+                    self.check.judge(&post.theta, &post.cov)
+                });
+                if let Some(v) = verdict
                     && (v == ModelFit::Consistent) != (before == ModelFit::Consistent)
                 {
                     log_model_fit(v, &self.check, s.t_s);
