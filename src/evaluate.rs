@@ -64,6 +64,13 @@ pub struct AlarmEpisode {
     pub cleared_at_s: Option<f64>,
 }
 
+/// 3σ coverage of one class of published parameters.
+#[derive(Debug, Clone, Copy, Default, Serialize, PartialEq)]
+pub struct ClassCoverage {
+    pub fraction: f64,
+    pub estimates: usize,
+}
+
 #[derive(Debug, Clone, Serialize)]
 pub struct Detection {
     pub spring: String,
@@ -90,6 +97,11 @@ pub struct Report {
     /// Fraction of published k_iy estimates within 3σ of the truth averaged over the data window
     /// that estimate used.
     pub coverage_3sigma: f64,
+    /// Per class of published parameter (`y`, `x`, `z` spring groups by their axis, `mixed`
+    /// for a group across axes, `load_mass`): the fraction of the *identifiable* estimates
+    /// within 3σ of the truth averaged over their window, and how many there were. Commissioned,
+    /// a group with a baseline is scored on its change.
+    pub coverage_3sigma_by_class: std::collections::BTreeMap<String, ClassCoverage>,
     pub estimates: usize,
     pub flagged_channels: Vec<String>,
     pub frames: u64,
@@ -345,6 +357,7 @@ fn score(
             0.0
         },
         coverage_3sigma: if total > 0 { inside as f64 / total as f64 } else { 1.0 },
+        coverage_3sigma_by_class: coverage_by_class(truth, published, &nominal, commissioned),
         estimates: published.len(),
         flagged_channels: flagged
             .iter()
@@ -488,6 +501,85 @@ fn inside_3sigma(
         }
     }
     (inside, total)
+}
+
+/// The class a spring group is scored in: the axis its members share, else "mixed".
+fn group_class(members_mask: u32) -> &'static str {
+    let axes: std::collections::BTreeSet<char> = SpringId::all()
+        .filter(|s| members_mask & (1 << s.index()) != 0)
+        .filter_map(|s| s.to_string().chars().last())
+        .collect();
+    match (axes.len(), axes.iter().next()) {
+        (1, Some('x')) => "x",
+        (1, Some('y')) => "y",
+        (1, Some('z')) => "z",
+        _ => "mixed",
+    }
+}
+
+/// Mean true load over [a, b], kg (as `truth_mean`).
+fn truth_mean_load(truth: &[TruthPoint], a: f64, b: f64) -> f64 {
+    let lo = truth.partition_point(|p| p.t_s < a);
+    let hi = truth.partition_point(|p| p.t_s <= b);
+    if hi > lo {
+        truth[lo..hi].iter().map(|p| p.load_kg).sum::<f64>() / (hi - lo) as f64
+    } else {
+        truth_at(truth, b).load_kg
+    }
+}
+
+/// Coverage of every identifiable published group and of the load mass, by class.
+fn coverage_by_class(
+    truth: &[TruthPoint],
+    published: &[StiffnessEstimate],
+    nominal: &[f64; SPRINGS],
+    commissioned: Option<&Commissioned>,
+) -> std::collections::BTreeMap<String, ClassCoverage> {
+    let mut counts: std::collections::BTreeMap<String, (usize, usize)> = std::collections::BTreeMap::new();
+    let mut count = |class: &str, inside: bool| {
+        let c = counts.entry(class.to_string()).or_default();
+        c.0 += usize::from(inside);
+        c.1 += 1;
+    };
+    for e in published {
+        for g in 0..(e.n_groups as usize).min(e.groups.len()) {
+            let p = &e.groups[g];
+            if !p.identifiable() {
+                continue;
+            }
+            let members = e.group_members[g];
+            let in_group = |j: usize| members & (1 << j) != 0;
+            let t: f64 = (0..SPRINGS)
+                .filter(|&j| in_group(j))
+                .map(|j| truth_mean(truth, p.window_start_s, e.window_end_s, j))
+                .sum();
+            let inside = if commissioned.is_some() && p.has_baseline() {
+                let t0: f64 = (0..SPRINGS).filter(|&j| in_group(j)).map(|j| nominal[j]).sum();
+                (p.change_vs_baseline - (t / t0 - 1.0)).abs() <= 3.0 * p.change_sigma
+            } else {
+                (p.value - t).abs() <= 3.0 * p.sigma
+            };
+            count(group_class(members), inside);
+        }
+        let m = &e.load_mass_kg;
+        if m.identifiable() {
+            let t = truth_mean_load(truth, m.window_start_s, e.window_end_s);
+            count("load_mass", (m.value - t).abs() <= 3.0 * m.sigma);
+        }
+    }
+    counts
+        .into_iter()
+        .map(|(class, (inside, total))| {
+            let fraction = if total > 0 { inside as f64 / total as f64 } else { 1.0 };
+            (
+                class,
+                ClassCoverage {
+                    fraction,
+                    estimates: total,
+                },
+            )
+        })
+        .collect()
 }
 
 /// Channels any estimate flagged faulty.

@@ -157,6 +157,15 @@ fn print_report(r: &Report) {
         100.0 * r.max_false_loss,
         r.coverage_3sigma
     );
+    let classes: Vec<String> = r
+        .coverage_3sigma_by_class
+        .iter()
+        .map(|(class, c)| format!("{class} {:.3} ({} estimates)", c.fraction, c.estimates))
+        .collect();
+    println!(
+        "  3σ coverage of identifiable estimates by class: {}",
+        classes.join(", ")
+    );
     match &r.commissioned {
         Some(c) => println!(
             "  commissioned: baseline from {} (plant at {:.0} s)",
