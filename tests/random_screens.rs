@@ -11,8 +11,14 @@
 //!   break, or within 10 s after the end of the next transient;
 //! - nominal and imperfect plant with ±5 % load swings: no spring alarm; 3σ coverage ≥ 0.99 of the
 //!   k_iy and of every class of identifiable published parameter.
+//!
+//! And commissioned, on the imperfect plant: commissioning on the run-up and 600 s of steady
+//! operation succeeds, and a 10 % break of a k_iy is then alarmed alone (never a wrong spring),
+//! within 30 s of the break or within 10 s after the end of the next transient.
 
-use springwatch::evaluate::{EvalOptions, Report, evaluate};
+use springwatch::evaluate::{Commissioned, EvalOptions, Report, evaluate};
+use springwatch::sources::SimSource;
+use springwatch_estimator::commission::{CommissionConfig, commission};
 use springwatch_producer::Scenario;
 use springwatch_producer::random_screen::{ScreenDraw, draw, nominal_plant, plant_toml};
 
@@ -164,6 +170,66 @@ fn healthy_load_swings_raise_no_spring_alarm_and_sigma_covers() {
                 });
             }
         }
+    }
+    failures.assert_none();
+}
+
+/// Healthy seconds commissioning uses: the 8 s run-up and 600 s of steady operation.
+const COMMISSION_S: f64 = 608.0;
+
+#[test]
+fn imperfect_plant_commissioned_a_10_percent_break_of_a_k_iy_is_alarmed_alone() {
+    let mut failures = Failures::default();
+    for seed in draws() {
+        let d = draw(seed).expect("draw");
+        let spring = ["k1y", "k2y", "k3y", "k4y"][(seed % 4) as usize];
+        let break_at_s = 640.0;
+        // Steady until 680 s, then a coast-down and a new run-up (ends at 706 s).
+        let text = format!(
+            "seed = {seed}\n[[phase]]\nkind = \"run-up\"\nduration_s = 8.0\n[[phase]]\nkind = \"steady\"\nduration_s = 672.0\n\
+             [[phase]]\nkind = \"coast-down\"\nduration_s = 8.0\n[[phase]]\nkind = \"stopped\"\nduration_s = 2.0\n\
+             [[phase]]\nkind = \"run-up\"\nduration_s = 8.0\n[[phase]]\nkind = \"steady\"\nduration_s = 30.0\n\
+             [[spring_change]]\nspring = \"{spring}\"\nat_s = {break_at_s}\nfactor = 0.9\n{}",
+            d.plant_toml()
+        );
+        let sc = Scenario::from_toml_str(&text, &format!("random screen {seed}")).expect("scenario");
+        let mut source = SimSource {
+            screen: &d.screen,
+            scenario: &sc,
+            until_s: COMMISSION_S,
+        };
+        let baseline = match commission(&d.screen, Default::default(), CommissionConfig::default(), &mut source) {
+            Ok((b, _)) => b,
+            Err(e) => {
+                failures.check(false, || format!("draw {seed}: commissioning refused: {e}"));
+                continue;
+            }
+        };
+        let opt = EvalOptions {
+            baseline: Some((
+                baseline,
+                Commissioned {
+                    source: "test".into(),
+                    reference_s: COMMISSION_S,
+                },
+            )),
+            ..EvalOptions::default()
+        };
+        let r = evaluate(&d.screen, &sc, &opt).expect("evaluate").report;
+        let alarms = spring_alarms(&r);
+        println!(
+            "draw {seed} (b = {:.4}), commissioned: {spring} −10 % at {break_at_s} s: {:?}",
+            d.screen.damping.beta,
+            alarms
+                .iter()
+                .map(|a| (&a.source, a.priority.as_str(), a.raised_at_s))
+                .collect::<Vec<_>>()
+        );
+        let timely = |t: f64| t <= break_at_s + 30.0 || (698.0..=706.0 + 10.0).contains(&t);
+        failures.check(
+            alarms.len() == 1 && alarms[0].source == spring && timely(alarms[0].raised_at_s),
+            || format!("draw {seed}, commissioned: {spring} −10 %: spring alarms {alarms:?}"),
+        );
     }
     failures.assert_none();
 }

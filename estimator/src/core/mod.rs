@@ -86,9 +86,11 @@ pub struct EstimatorCore {
     channel_map: SMatrix<f64, CHANNELS, DOF>,
     /// Per parameter: the commissioned reference value and σ, relative to nominal.
     reference: Option<[ReferenceValue; PMAX]>,
-    /// Uncommissioned: per parameter, the σ the screen file's stated uncertainty adds
-    /// (crate::sensitivity); zero once commissioned.
-    model_sigma: [f64; PMAX],
+    /// Uncommissioned (`Plant::Nominal` only): per parameter, the σ the screen file's stated
+    /// uncertainty adds (crate::sensitivity). None with a calibration: commissioning determined
+    /// what the stated uncertainty is about, and its reference run must not carry the widening
+    /// into the baseline (issue 13).
+    model_sigma: Option<[f64; PMAX]>,
     /// Uncommissioned: whether the data show the nominal model fits (then `model_sigma` is not
     /// applied).
     check: ModelCheck,
@@ -181,6 +183,7 @@ impl EstimatorCore {
         if layout.n > PMAX || layout.groups.len() > MAX_GROUPS {
             return Err(EstimatorError::TooManyParameters(layout.groups.len()));
         }
+        let uncommissioned = matches!(plant, Plant::Nominal);
         let (cal, reference) = match plant {
             Plant::Baseline { baseline, origin } => {
                 if baseline.screen != screen.name {
@@ -197,11 +200,7 @@ impl EstimatorCore {
             Plant::Nominal => (Calibration::nominal(&model, &layout, &screen.uncertainty), None),
         };
         layout.apply(&cal);
-        let model_sigma = if reference.is_none() {
-            crate::sensitivity::model_sigma(&model, &layout, &screen.uncertainty)
-        } else {
-            [0.0; PMAX]
-        };
+        let model_sigma = uncommissioned.then(|| crate::sensitivity::model_sigma(&model, &layout, &screen.uncertainty));
         let check = ModelCheck::new(layout.n, cfg.regression_rate_hz);
         let channel_map = cal.channel_map(&model).ok_or(EstimatorError::Geometry)?;
         let fit = RigidFit::with_map(channel_map);

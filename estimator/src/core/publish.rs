@@ -105,10 +105,9 @@ impl EstimatorCore {
         // and never less than the estimate's whole departure from nominal (with a model that
         // does not fit, all of it may be model error; MODEL.md: one sensor 1 % off is
         // hundreds of points).
-        let model = if self.reference.is_some() || self.check.consistent() {
-            0.0
-        } else {
-            self.model_sigma[i].max((th[i] - 1.0).abs())
+        let model = match &self.model_sigma {
+            Some(model_sigma) if !self.check.consistent() => model_sigma[i].max((th[i] - 1.0).abs()),
+            _ => 0.0,
         };
         let rel_sigma = (cov[(i, i)].max(0.0) + floor * floor + model * model).sqrt();
         let mut flags = 0;
