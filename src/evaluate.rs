@@ -30,6 +30,8 @@ pub struct FinalSpring {
     pub sigma: f64,
     pub truth: f64,
     pub identifiable: bool,
+    /// A member of a group: only the group's sum is estimated, and this is its nominal share.
+    pub grouped: bool,
     /// Commissioned: the change against the baseline and its σ (relative), and the true change
     /// against the plant as it was when the baseline was taken.
     pub change: Option<f64>,
@@ -383,9 +385,13 @@ fn final_springs(
     let mut final_ = std::collections::BTreeMap::new();
     for s in SpringId::all() {
         let j = s.index();
-        let (estimate, sigma, identifiable) = match last {
-            Some(e) => (e.springs[j].value, e.springs[j].sigma, e.springs[j].identifiable()),
-            None => (f64::NAN, f64::NAN, false),
+        let (estimate, sigma, identifiable, grouped) = match last {
+            Some(e) => {
+                let p = &e.springs[j];
+                let grouped = p.flags & springwatch_wire::estimate::param_flags::GROUPED != 0;
+                (p.value, p.sigma, p.identifiable(), grouped)
+            }
+            None => (f64::NAN, f64::NAN, false, false),
         };
         let truth_end = end_truth.map(|p| p.stiffness[j]).unwrap_or(nominal[j]);
         let commissioned_last = last.filter(|e| commissioned.is_some() && e.springs[j].has_baseline());
@@ -396,6 +402,7 @@ fn final_springs(
                 sigma,
                 truth: truth_end,
                 identifiable,
+                grouped,
                 change: commissioned_last.map(|e| e.springs[j].change_vs_baseline),
                 change_sigma: commissioned_last.map(|e| e.springs[j].change_sigma),
                 true_change: commissioned_last.map(|_| truth_end / nominal[j] - 1.0),

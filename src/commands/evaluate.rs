@@ -103,10 +103,12 @@ fn print_report(r: &Report) {
         "spring", "estimate N/m", "σ N/m", "truth N/m", "error"
     );
     for (name, f) in &r.final_ {
-        let flag = if f.identifiable {
-            ""
-        } else {
-            " (not identifiable individually)"
+        // Why a value carries no verdict: its group's sum is what is estimated, or the data
+        // leave it open (σ above the identifiable limit, or no determined reference).
+        let flag = match (f.identifiable, f.grouped) {
+            (true, _) => "",
+            (false, true) => " (not identifiable individually: only its group's sum is)",
+            (false, false) => " (not determined by the data so far)",
         };
         let change = match (f.change, f.change_sigma, f.true_change) {
             (Some(c), Some(s), Some(t)) => {
