@@ -5,12 +5,13 @@
 use std::process::Command;
 
 /// The workspace's own manifests as cargo reads them (`--no-deps`: the declared dependencies with
-/// their features, without resolving the lock file, so nothing has to be in cargo's cache — a
-/// full `cargo metadata` needs every locked crate, other platforms' included).
+/// their features, without resolving the lock file, so nothing has to be in cargo's cache and
+/// nothing is fetched — a full `cargo metadata` needs every locked crate, other platforms'
+/// included).
 fn metadata() -> serde_json::Value {
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".to_string());
     let out = Command::new(cargo)
-        .args(["metadata", "--format-version", "1", "--no-deps", "--offline"])
+        .args(["metadata", "--format-version", "1", "--no-deps"])
         .current_dir(env!("CARGO_MANIFEST_DIR"))
         .output()
         .expect("cargo metadata");
