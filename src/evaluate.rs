@@ -512,14 +512,16 @@ fn inside_3sigma(
 
 /// The class a spring group is scored in: the axis its members share, else "mixed".
 fn group_class(members_mask: u32) -> &'static str {
-    let axes: std::collections::BTreeSet<char> = SpringId::all()
+    let mut axes = SpringId::all()
         .filter(|s| members_mask & (1 << s.index()) != 0)
-        .filter_map(|s| s.to_string().chars().last())
-        .collect();
-    match (axes.len(), axes.iter().next()) {
-        (1, Some('x')) => "x",
-        (1, Some('y')) => "y",
-        (1, Some('z')) => "z",
+        .map(SpringId::axis);
+    let first = axes.next();
+    match first {
+        Some(axis) if axes.all(|a| a == axis) => match axis {
+            springwatch_model::Axis::X => "x",
+            springwatch_model::Axis::Y => "y",
+            springwatch_model::Axis::Z => "z",
+        },
         _ => "mixed",
     }
 }
