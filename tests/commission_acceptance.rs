@@ -314,3 +314,49 @@ fn undetermined_z_groups_never_raise_an_alarm() {
         assert_eq!(names, vec![spring], "seed {seed}: {:?}", ev.report.alarms);
     }
 }
+
+/// Issue 13's light-damping case (`configs/scenarios/plant-light-break-k2y.toml`): the paper's
+/// screen at b = 0.002 with plant errors inside the stated limits, commissioned on its run-up and
+/// 600 s, then k2y −15 % in steady operation, a coast-down, a stop, a run-up and steady operation
+/// again. Once sized, the break stays sized through the transient and after (a later steady-state
+/// estimate does not replace it by a worse one), only k2y is alarmed, and σ covers every class.
+#[test]
+fn light_damping_real_plant_a_break_stays_sized_through_a_stop_and_a_run_up() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let screen = ScreenParams::load(&root.join("configs/slk3661w-light.toml")).expect("screen");
+    let text = std::fs::read_to_string(root.join("configs/scenarios/plant-light-break-k2y.toml")).expect("scenario");
+    for seed in [77u64, 78] {
+        let sc =
+            Scenario::from_toml_str(&text.replace("seed = 77", &format!("seed = {seed}")), "light").expect("scenario");
+        let b = commission_first(&screen, &sc, 608.0).unwrap_or_else(|e| panic!("seed {seed}: {e}"));
+        let opt = EvalOptions {
+            baseline: Some((
+                b,
+                Commissioned {
+                    source: "test".into(),
+                    reference_s: 608.0,
+                },
+            )),
+            ..EvalOptions::default()
+        };
+        let ev = evaluate(&screen, &sc, &opt).expect("evaluate");
+        let r = &ev.report;
+        let alarms: Vec<(&str, f64)> = spring_alarms(&ev)
+            .iter()
+            .map(|a| (a.source.as_str(), a.raised_at_s))
+            .collect();
+        assert!(
+            alarms.len() == 1 && alarms[0].0 == "k2y" && alarms[0].1 <= 640.0 + 30.0,
+            "seed {seed}: {alarms:?}"
+        );
+        let sized = r.detections[0].detected_at_s;
+        assert!(
+            sized.is_some_and(|t| t <= 640.0 + 30.0),
+            "seed {seed}: k2y sized from {sized:?}"
+        );
+        assert!(r.coverage_3sigma >= 0.99, "seed {seed}: coverage {}", r.coverage_3sigma);
+        for (class, c) in &r.coverage_3sigma_by_class {
+            assert!(c.fraction >= 0.99, "seed {seed}: {class} coverage {c:?}");
+        }
+    }
+}

@@ -15,7 +15,7 @@ mod operator;
 mod record;
 mod spring;
 
-use springwatch_model::{CHANNELS, ChannelId, ScreenParams};
+use springwatch_model::{CHANNELS, ChannelId, SPRINGS, ScreenParams};
 use springwatch_wire::alarm::{AlarmKind, AlarmState, OperatorAction, Priority};
 use springwatch_wire::estimate::{OperatingPhase, StiffnessEstimate, health};
 use springwatch_wire::status::StreamStatus;
@@ -101,9 +101,10 @@ impl AlarmCore {
             AlarmKind::Notice,
         ));
         alarms.push(Alarm::new("notice:alarm-flood".into(), Watch::Flood, AlarmKind::Notice));
-        // One alarm per identifiable spring group of this screen, named by its springs; the
-        // first estimate maps them to its groups.
-        for members in springwatch_model::ScreenModel::new(screen).spring_groups() {
+        // One alarm per published spring combination of this screen (a spring, or springs the
+        // data determine only as a sum), named by its springs; the first estimate maps them to
+        // its groups.
+        for members in springwatch_model::ScreenModel::new(screen).spring_combinations() {
             let name = members.iter().map(|s| s.to_string()).collect::<Vec<_>>().join("+");
             alarms.push(Alarm::new(name, Watch::Spring(None), AlarmKind::Spring));
         }
@@ -246,7 +247,9 @@ impl AlarmCore {
                     // a reference commissioning determined, which the estimator folds into the
                     // flag); otherwise the condition keeps its state (no evidence either way).
                     if !suppress && p.identifiable() {
-                        self.spring_condition(i, p.loss(), p.loss_sigma(), now);
+                        let scale = one_spring_scale(e, g);
+                        self.alarms[i].one_spring_scale = scale;
+                        self.spring_condition(i, p.loss() * scale, p.loss_sigma() * scale, now);
                     }
                 }
                 Watch::Sensor(c) if c < CHANNELS => {
@@ -318,5 +321,50 @@ impl AlarmCore {
         }
         // Spring alarms restored before their groups are known wait for the first estimate.
         self.springs_known = false;
+    }
+}
+
+/// How a combination's relative loss is judged: as the loss of its smallest member had that
+/// spring alone lost it (combination nominal / smallest member's nominal; 1 for a single spring).
+/// Springs fail one at a time, and the data do not say which member lost it: judged on the sum,
+/// a 20 % loss of one spring of an equal pair would sit at the warning limit (10 % of the sum)
+/// and one of a lighter member below it. Judged so, any one spring's loss reaches at least its
+/// own size; a loss of a larger member, or one spread over the members, is overstated by up to
+/// the ratio of the members' stiffnesses (the message gives the sum's loss as well).
+fn one_spring_scale(e: &StiffnessEstimate, g: usize) -> f64 {
+    let members = e.group_members[g];
+    let smallest = (0..SPRINGS)
+        .filter(|j| members & (1 << j) != 0)
+        .map(|j| e.springs[j].nominal)
+        .fold(f64::INFINITY, f64::min);
+    let sum = e.groups[g].nominal;
+    if smallest > 0.0 && smallest.is_finite() && sum.is_finite() && sum >= smallest {
+        sum / smallest
+    } else {
+        1.0
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_combination_is_judged_as_its_smallest_spring_alone() {
+        let mut e = StiffnessEstimate::zeroed();
+        // k1x (300 kN/m) + k2x (600 kN/m): 10 % of the sum is 30 % of k1x.
+        e.group_members[0] = 1 << 0 | 1 << 3;
+        e.springs[0].nominal = 300e3;
+        e.springs[3].nominal = 600e3;
+        e.groups[0].nominal = 900e3;
+        assert!((one_spring_scale(&e, 0) - 3.0).abs() < 1e-12);
+        // A single spring is judged as itself.
+        e.group_members[1] = 1 << 1;
+        e.springs[1].nominal = 900e3;
+        e.groups[1].nominal = 900e3;
+        assert_eq!(one_spring_scale(&e, 1), 1.0);
+        // No nominal known: no scaling.
+        e.group_members[2] = 1 << 2;
+        assert_eq!(one_spring_scale(&e, 2), 1.0);
     }
 }

@@ -6,6 +6,7 @@
 //! `estimator/README.md`.
 
 pub mod baseline;
+pub mod combination;
 pub mod commission;
 pub mod config;
 pub mod core;

@@ -101,6 +101,8 @@ pub(super) struct Alarm {
     pub(super) loss: f64,
     pub(super) sigma: f64,
     pub(super) bound: f64,
+    /// A combination's loss is judged as one spring's: this times the sum's (core::one_spring_scale).
+    pub(super) one_spring_scale: f64,
 }
 
 impl Alarm {
@@ -123,6 +125,7 @@ impl Alarm {
             loss: 0.0,
             sigma: 0.0,
             bound: 0.0,
+            one_spring_scale: 1.0,
         }
     }
 

@@ -146,8 +146,17 @@ impl AlarmCore {
             }
             a.pending_up = None;
             message = if a.kind == AlarmKind::Spring {
+                // A combination is judged as its smallest spring, had it alone lost the sum's loss.
+                let of = if a.one_spring_scale > 1.0 {
+                    format!(
+                        " as its smallest spring alone; {:.1} % of the sum",
+                        100.0 * a.loss / a.one_spring_scale
+                    )
+                } else {
+                    String::new()
+                };
                 format!(
-                    "{}: loss {:.1} % ± {:.1} % (bound {:.1} %)",
+                    "{}: loss {:.1} % ± {:.1} % (bound {:.1} %){of}",
                     a.source,
                     100.0 * a.loss,
                     100.0 * a.sigma,

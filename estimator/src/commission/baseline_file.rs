@@ -2,7 +2,7 @@
 //! (configs/README.md "Baseline file") from the fit and the reference run.
 
 use springwatch_model::{CHANNELS, SUPPORTS, ScreenModel, ScreenParams};
-use springwatch_wire::estimate::StiffnessEstimate;
+use springwatch_wire::estimate::{ParamEstimate, StiffnessEstimate};
 
 use super::Commissioning;
 use super::parameters::Parameter;
@@ -42,13 +42,15 @@ impl Fit {
 }
 
 impl Commissioning {
-    /// The baseline file from the fit and the reference run's final estimate.
+    /// The baseline file from the fit and the reference run's final estimate: `est` as
+    /// published (the mass), `groups` each of the layout's groups (the references).
     pub fn baseline(
         &self,
         model: &ScreenModel,
         layout: &ParamLayout,
         screen: &ScreenParams,
         est: &StiffnessEstimate,
+        groups: &[ParamEstimate],
         source: &str,
     ) -> Baseline {
         let fit = &self.fit;
@@ -96,8 +98,8 @@ impl Commissioning {
                     let k = fit.parameter(Parameter::Stiffness(gi));
                     GroupReference {
                         group: g.name.clone(),
-                        stiffness_n_per_m: est.groups[gi].value,
-                        sigma_n_per_m: est.groups[gi].sigma,
+                        stiffness_n_per_m: groups[gi].value,
+                        sigma_n_per_m: groups[gi].sigma,
                         fit_stiffness_n_per_m: k.value * g.nominal_n_per_m,
                         fit_sigma_n_per_m: k.sigma * g.nominal_n_per_m,
                     }

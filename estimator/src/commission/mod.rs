@@ -34,7 +34,7 @@ mod solve;
 
 use springwatch_model::{CHANNELS, ScreenModel, ScreenParams};
 use springwatch_wire::SensorFrame;
-use springwatch_wire::estimate::{OperatingPhase, StiffnessEstimate, channel_fault, health};
+use springwatch_wire::estimate::{OperatingPhase, ParamEstimate, StiffnessEstimate, channel_fault, health};
 
 pub use collect::{Collector, Transient};
 pub use parameters::{Parameter, ParameterIndex};
@@ -142,22 +142,25 @@ pub fn commission(
     };
     let mut core = EstimatorCore::with_calibration(screen, cfg, com.calibration.clone())?;
     let mut out = StiffnessEstimate::zeroed();
-    let mut last: Option<StiffnessEstimate> = None;
+    let mut last: Option<(StiffnessEstimate, Vec<ParamEstimate>)> = None;
     source.replay(&mut |f| {
         if core.step(f, &mut out)
             && out.phase == u32::from(OperatingPhase::Steady)
             && out.health & health::SETTLING == 0
         {
-            last = Some(out);
+            last = Some((out, core.group_estimates()));
         }
         Ok(())
     })?;
-    let Some(est) = last else {
+    let Some((est, groups)) = last else {
         return Err(Refusal::NoSteadyEstimate.into());
     };
     let model = ScreenModel::new(screen);
     let layout = ParamLayout::new(&model);
-    Ok((com.baseline(&model, &layout, screen, &est, &source.describe()), com))
+    Ok((
+        com.baseline(&model, &layout, screen, &est, &groups, &source.describe()),
+        com,
+    ))
 }
 
 /// When no calibration fits, the channels the online estimator's fault monitor flags on the

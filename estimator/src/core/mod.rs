@@ -10,6 +10,7 @@ use springwatch_wire::estimate::{MAX_GROUPS, OperatingPhase, StiffnessEstimate, 
 use springwatch_wire::frame::MAX_FRAME_LEN;
 
 use crate::baseline::{Baseline, BaselineError, Calibration, MIN_COMMISSIONED_TOLERANCE};
+use crate::combination::Combination;
 use crate::config::EstimatorConfig;
 use crate::faults::{ChannelMonitor, MonitorConfig};
 use crate::front_end::{self, Centring, PhaseRotor, RawFrameCheck};
@@ -80,6 +81,8 @@ pub struct EstimatorCore {
     cfg: EstimatorConfig,
     model: ScreenModel,
     layout: ParamLayout,
+    /// What is published: sums of the layout's groups (crate::combination).
+    combinations: Vec<Combination>,
     /// The plant as commissioned (or the screen file's, sensors taken as perfect).
     cal: Calibration,
     /// Measured channels = channel_map · q̈ for the calibrated sensors.
@@ -230,6 +233,7 @@ impl EstimatorCore {
         }
         Ok(EstimatorCore {
             phase: PhaseDetector::new(model.rated_speed_rad_s),
+            combinations: crate::combination::combinations(&model, &layout),
             cfg,
             model,
             layout,

@@ -50,42 +50,60 @@ impl EstimatorCore {
         }
     }
 
-    /// Groups, springs (a member of a group gets its nominal share), mass and load.
+    /// Each of the layout's spring groups as the tracker estimates it now, whether or not it is
+    /// published alone (commissioning's reference is per group: crate::commission).
+    pub fn group_estimates(&self) -> Vec<ParamEstimate> {
+        let post = self.tracker.posterior();
+        let changed = self.last_change.map(|c| c.changed).unwrap_or([false; PMAX]);
+        (0..self.layout.groups.len())
+            .map(|i| ParamEstimate {
+                group: i as u32,
+                ..self.combined_estimate(&[(i, 1.0)], self.layout.nominal(i), &post, &changed)
+            })
+            .collect()
+    }
+
+    /// Combinations, springs (a member of a combination gets its nominal share), mass and load.
     fn fill_parameters(&self, post: &Posterior, out: &mut StiffnessEstimate) {
         let changed = self.last_change.map(|c| c.changed).unwrap_or([false; PMAX]);
-        let groups = self.layout.groups.len();
-        out.n_groups = groups as u32;
+        let published = self.combinations.len();
+        out.n_groups = published as u32;
         for g in 0..MAX_GROUPS {
-            if g < groups {
-                out.groups[g] = self.param_estimate(g, post, &changed);
-                out.group_members[g] = self.layout.groups[g].members.iter().map(|s| 1u32 << s.index()).sum();
+            if let Some(c) = self.combinations.get(g) {
+                out.groups[g] = ParamEstimate {
+                    group: g as u32,
+                    ..self.combined_estimate(&c.params, c.nominal_n_per_m, post, &changed)
+                };
+                out.group_members[g] = c.members.iter().map(|s| 1u32 << s.index()).sum();
             } else {
                 out.groups[g] = ParamEstimate::default();
                 out.group_members[g] = 0;
             }
         }
-        for j in 0..CHANNELS {
-            out.springs[j] = match self.layout.spring_group[j] {
-                Some(g) => {
-                    let grp = &self.layout.groups[g];
-                    let gp = out.groups[g];
-                    if grp.members.len() == 1 {
-                        gp
-                    } else {
-                        let share = self.model.nominal_stiffness_n_per_m[j] / grp.nominal_n_per_m;
-                        ParamEstimate {
-                            value: gp.value * share,
-                            sigma: gp.sigma * share,
-                            nominal: gp.nominal * share,
-                            flags: (gp.flags & !param_flags::IDENTIFIABLE) | param_flags::GROUPED,
-                            ..gp
-                        }
+        out.springs = [ParamEstimate::default(); CHANNELS];
+        for (g, c) in self.combinations.iter().enumerate() {
+            let gp = out.groups[g];
+            for s in &c.members {
+                let j = s.index();
+                out.springs[j] = if c.members.len() == 1 {
+                    gp
+                } else {
+                    let share = self.model.nominal_stiffness_n_per_m[j] / c.nominal_n_per_m;
+                    ParamEstimate {
+                        value: gp.value * share,
+                        sigma: gp.sigma * share,
+                        nominal: gp.nominal * share,
+                        flags: (gp.flags & !param_flags::IDENTIFIABLE) | param_flags::GROUPED,
+                        ..gp
                     }
-                }
-                None => ParamEstimate::default(),
-            };
+                };
+            }
         }
-        let mass = self.param_estimate(self.layout.mass_index, post, &changed);
+        let m = self.layout.mass_index;
+        let mass = ParamEstimate {
+            group: published as u32,
+            ..self.combined_estimate(&[(m, 1.0)], self.layout.nominal(m), post, &changed)
+        };
         out.mass_kg = mass;
         out.load_mass_kg = ParamEstimate {
             value: mass.value - mass.nominal,
@@ -94,57 +112,83 @@ impl EstimatorCore {
         };
     }
 
-    /// Parameter `i` as published: value, σ (with the floor and, uncommissioned, the model's
-    /// stated uncertainty), flags, and the change against the commissioned reference.
-    fn param_estimate(&self, i: usize, post: &Posterior, changed: &[bool; PMAX]) -> ParamEstimate {
+    /// A sum of parameters as published (`params`: index and weight, relative θ = Σ w·θ_i;
+    /// `nominal` in N/m or kg): value, σ from the joint covariance (with the floor and,
+    /// uncommissioned, the model's stated uncertainty), flags, and the change against the
+    /// commissioned reference.
+    fn combined_estimate(
+        &self,
+        params: &[(usize, f64)],
+        nominal: f64,
+        post: &Posterior,
+        changed: &[bool; PMAX],
+    ) -> ParamEstimate {
         let (cov, th) = (&post.cov, &post.theta);
         let floor = self.cfg.sigma_floor_rel;
         let ident = self.cfg.identifiable_sigma_rel;
-        let nominal = self.layout.nominal(i);
-        // Uncommissioned and the data not shown to fit the model: the stated uncertainty,
-        // and never less than the estimate's whole departure from nominal (with a model that
-        // does not fit, all of it may be model error; MODEL.md: one sensor 1 % off is
-        // hundreds of points).
+        let theta: f64 = params.iter().map(|&(i, w)| w * th[i]).sum();
+        let mut var = 0.0;
+        for &(i, wi) in params {
+            for &(j, wj) in params {
+                var += wi * wj * cov[(i, j)];
+            }
+        }
+        // Uncommissioned and the data not shown to fit the model: the effect of the screen
+        // file's stated uncertainty on this parameter, propagated through the estimator's own
+        // regression (crate::sensitivity; MODEL.md "Model errors dominate noise"); summed over
+        // a combination's groups (their correlation is not known: the bound).
         let model = match &self.model_sigma {
-            Some(model_sigma) if !self.check.consistent() => model_sigma[i].max((th[i] - 1.0).abs()),
+            Some(model_sigma) if !self.check.consistent() => {
+                model_error_sigma(params.iter().map(|&(i, w)| w * model_sigma[i]).sum(), theta)
+            }
             _ => 0.0,
         };
-        let rel_sigma = (cov[(i, i)].max(0.0) + floor * floor + model * model).sqrt();
+        let rel_sigma = (var.max(0.0) + floor * floor + model * model).sqrt();
         let mut flags = 0;
         if rel_sigma <= ident {
             flags |= param_flags::IDENTIFIABLE;
         }
-        if changed[i] {
+        if params.iter().any(|&(i, _)| changed[i]) {
             flags |= param_flags::CHANGED;
         }
         // Against the commissioned reference: (θ − θ_ref)/θ_ref, σ from both. Only where
         // commissioning determined the reference (the z groups at βz = 90° it does not: a
         // ratio to an undetermined, even negative, reference would be no change at all).
-        let (change, change_sigma) = match self.reference {
-            Some(r) if r[i].value_rel > 0.0 && r[i].sigma_rel <= ident * r[i].value_rel => {
+        let reference = self.reference.map(|r| {
+            let all_positive = params.iter().all(|&(i, _)| r[i].value_rel > 0.0);
+            let value_rel: f64 = params.iter().map(|&(i, w)| w * r[i].value_rel).sum();
+            let sigma_rel: f64 = params.iter().map(|&(i, w)| w * r[i].sigma_rel).sum();
+            (all_positive && sigma_rel <= ident * value_rel).then_some(ReferenceValue { value_rel, sigma_rel })
+        });
+        let (change, change_sigma) = match reference {
+            Some(Some(ReferenceValue {
+                value_rel: tr,
+                sigma_rel: sr,
+            })) => {
                 flags |= param_flags::BASELINE;
-                let ReferenceValue {
-                    value_rel: tr,
-                    sigma_rel: sr,
-                } = r[i];
-                (th[i] / tr - 1.0, (rel_sigma / tr).hypot(th[i] * sr / (tr * tr)))
+                (theta / tr - 1.0, (rel_sigma / tr).hypot(theta * sr / (tr * tr)))
             }
-            Some(_) => {
+            Some(None) => {
                 // Commissioned, but no reference to judge a change against: no verdict.
                 flags &= !param_flags::IDENTIFIABLE;
                 (0.0, 0.0)
             }
             None => (0.0, 0.0),
         };
+        // The newest data any of its parameters rests on.
+        let window_start_s = params
+            .iter()
+            .map(|&(i, _)| post.param_start_s[i])
+            .fold(f64::NEG_INFINITY, f64::max);
         ParamEstimate {
-            value: th[i] * nominal,
+            value: theta * nominal,
             sigma: rel_sigma * nominal,
             nominal,
-            window_start_s: post.param_start_s[i],
+            window_start_s,
             change_vs_baseline: change,
             change_sigma,
             flags,
-            group: i as u32,
+            group: 0,
         }
     }
 
@@ -194,5 +238,34 @@ impl EstimatorCore {
             }
         }
         h
+    }
+}
+
+/// The model-error σ (relative) of an uncommissioned estimate `theta_rel` whose linearised
+/// propagation of the stated uncertainty is `linear_rel`. An estimate more than 3 of those from
+/// nominal is outside the range where the linearisation holds (one sensor 2 % off moves k_iy by
+/// hundreds of points, and nonlinearly): there the stated uncertainty cannot bound the error, and
+/// the whole departure from nominal is counted as possible model error (measured: without this
+/// the shipped plant-paper-4-k1y-k3y scenario's uncommissioned k_iy were 17× nominal with 3σ
+/// coverage 0.91).
+fn model_error_sigma(linear_rel: f64, theta_rel: f64) -> f64 {
+    let departure = (theta_rel - 1.0).abs();
+    if departure > 3.0 * linear_rel {
+        departure
+    } else {
+        linear_rel
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::model_error_sigma;
+
+    #[test]
+    fn model_error_is_the_propagation_inside_its_range_and_the_departure_outside() {
+        assert_eq!(model_error_sigma(0.05, 1.02), 0.05);
+        assert_eq!(model_error_sigma(0.05, 0.9), 0.05);
+        assert!((model_error_sigma(0.05, 0.8) - 0.2).abs() < 1e-12);
+        assert!((model_error_sigma(2.0, -17.0) - 18.0).abs() < 1e-12);
     }
 }
