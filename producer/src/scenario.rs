@@ -353,7 +353,13 @@ impl Scenario {
 
 /// The stream's sample rate and frame length, and the operating cycle's phases.
 fn check_stream_and_phases(c: &mut Checker, f: &ScenarioFile) {
-    c.within("sample_rate_hz", f.sample_rate_hz, 100.0, 1.0e6, "Hz");
+    c.within(
+        "sample_rate_hz",
+        f.sample_rate_hz,
+        springwatch_wire::frame::MIN_SAMPLE_RATE_HZ,
+        springwatch_wire::frame::MAX_SAMPLE_RATE_HZ,
+        "Hz",
+    );
     if f.frame_len == 0 || f.frame_len as usize > MAX_FRAME_LEN {
         c.fail(
             "frame_len",

@@ -81,7 +81,7 @@ impl SensorFrame {
         if self.frame_len == 0 || self.frame_len as usize > MAX_FRAME_LEN {
             return Err(FrameError::Length(self.frame_len));
         }
-        if !(self.sample_rate_hz.is_finite() && self.sample_rate_hz > 0.0) {
+        if !(MIN_SAMPLE_RATE_HZ..=MAX_SAMPLE_RATE_HZ).contains(&self.sample_rate_hz) {
             return Err(FrameError::SampleRate(self.sample_rate_hz));
         }
         if !self.t0_s.is_finite() {
@@ -119,6 +119,11 @@ impl SensorFrame {
     }
 }
 
+/// The sample rates a frame may carry, Hz (the scenario's and the recording's limits): below,
+/// the estimator's filters cannot run; a tiny rate would make one frame span years.
+pub const MIN_SAMPLE_RATE_HZ: f64 = 100.0;
+pub const MAX_SAMPLE_RATE_HZ: f64 = 1.0e6;
+
 /// A frame a reader cannot use.
 #[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
 pub enum FrameError {
@@ -126,7 +131,7 @@ pub enum FrameError {
     Version(u32),
     #[error("frame_len {0} outside 1..={MAX_FRAME_LEN}")]
     Length(u32),
-    #[error("sample_rate_hz {0} is not a positive number")]
+    #[error("sample_rate_hz {0} outside {MIN_SAMPLE_RATE_HZ}..={MAX_SAMPLE_RATE_HZ} Hz")]
     SampleRate(f64),
     #[error("t0_s {0} is not finite")]
     Time(f64),

@@ -106,6 +106,8 @@ pub struct EstimatorCore {
     sample_rate_hz: f64,
     block_len: usize,
     expected_seq: Option<u64>,
+    /// Stream time the next frame should start at (the last frame's end).
+    expected_t0_s: Option<f64>,
     frames: u64,
     lost: u64,
     gap_since_publish: bool,
@@ -250,6 +252,7 @@ impl EstimatorCore {
             sample_rate_hz: 0.0,
             block_len: 1,
             expected_seq: None,
+            expected_t0_s: None,
             frames: 0,
             lost: 0,
             gap_since_publish: false,
@@ -346,10 +349,21 @@ impl EstimatorCore {
             }
             _ => {}
         }
-        self.expected_seq = Some(frame.seq + 1);
+        self.expected_seq = Some(frame.seq.wrapping_add(1));
+        let t_end = frame.t_end_s();
+        if let Some(expected) = self.expected_t0_s
+            && (t0 - expected).abs() > TIME_JUMP_S
+        {
+            // The clock jumped (a forged or restarted stream): resynchronise as after a gap,
+            // so that nothing catches up over the jump.
+            self.gap_since_publish = true;
+            self.restart_signals(t0);
+            self.next_publish_s = t0 + self.cfg.publish_interval_s;
+            tracing::warn!(expected_s = expected, got_s = t0, "stream time jumped: filters restart");
+        }
+        self.expected_t0_s = Some(t_end);
         self.frames += 1;
         let n_lr = self.full_rate_pass(frame);
-        let t_end = frame.t_end_s();
         self.t_s = t_end;
         // Channel decisions for this frame, before its data are used.
         let restart = self.monitor.check_raw(&self.facts, t0);
@@ -384,9 +398,7 @@ impl EstimatorCore {
             self.on_change(ch);
         }
         if publish_now {
-            while self.next_publish_s <= t_end + 1e-9 {
-                self.next_publish_s += self.cfg.publish_interval_s;
-            }
+            self.next_publish_s = next_publish_after(self.next_publish_s, t_end, self.cfg.publish_interval_s);
             let why = if end_of_stream {
                 reason::END_OF_STREAM
             } else if ended_transient {
@@ -644,6 +656,28 @@ impl EstimatorCore {
             }
             self.weight_known = true;
         }
+    }
+}
+
+/// A frame starting further than this from where the last one ended is a time jump, s (a
+/// sequence gap moves the time too, by the frames lost; a jump of more than this without one is
+/// a clock that cannot be followed).
+const TIME_JUMP_S: f64 = 1.0;
+
+/// The first publish time after `t_end_s` on the grid `next_s + k·interval_s`, in bounded work:
+/// a stream time far ahead (a forged frame) starts the grid again at `t_end_s`.
+fn next_publish_after(next_s: f64, t_end_s: f64, interval_s: f64) -> f64 {
+    let behind = t_end_s + 1e-9 - next_s;
+    if behind < 0.0 {
+        return next_s;
+    }
+    let steps = (behind / interval_s).floor() + 1.0;
+    let next = next_s + steps * interval_s;
+    // Far from zero (or with a huge step count) the sum may not move past t_end.
+    if next > t_end_s + 1e-9 && steps < 1e6 {
+        next
+    } else {
+        t_end_s + interval_s
     }
 }
 
