@@ -17,7 +17,7 @@ mod spring;
 
 use springwatch_model::{CHANNELS, ChannelId, SPRINGS, ScreenParams};
 use springwatch_wire::alarm::{AlarmKind, AlarmState, OperatorAction, Priority};
-use springwatch_wire::estimate::{OperatingPhase, StiffnessEstimate, health};
+use springwatch_wire::estimate::{OperatingPhase, STIFFNESS_ESTIMATE_VERSION, StiffnessEstimate, health};
 use springwatch_wire::status::StreamStatus;
 
 use crate::config::AlarmConfig;
@@ -176,7 +176,7 @@ impl AlarmCore {
             return;
         }
         let verdict = self.verdict_springs();
-        let t = Transition {
+        let mut t = Transition {
             seq: self.seq,
             kind: a.kind,
             source: a.source.clone(),
@@ -201,6 +201,20 @@ impl AlarmCore {
             input_seq: self.input_seq,
         };
         self.seq += 1;
+        // The last line of defence: an event is persistent state, and JSON has no NaN (it
+        // would be written as null and the journal could not be read back).
+        for (name, x) in [
+            ("loss", &mut t.loss),
+            ("loss_sigma", &mut t.loss_sigma),
+            ("loss_bound", &mut t.loss_bound),
+            ("first_crossed_s", &mut t.first_crossed_s),
+            ("t_s", &mut t.t_s),
+        ] {
+            if !x.is_finite() {
+                tracing::error!(source = %t.source, field = name, value = *x, "non-finite value in an alarm event: written as 0");
+                *x = 0.0;
+            }
+        }
         tracing::info!(
             source = %t.source,
             state = %t.state,
@@ -217,6 +231,20 @@ impl AlarmCore {
     /// A new estimate. One whose phase code is unknown is refused (logged and counted, no
     /// state changes): a verdict is never guessed from a code this build does not know.
     pub fn on_estimate(&mut self, e: &StiffnessEstimate, now: Now) {
+        // An estimate of another layout version, or one whose times are not numbers, is not
+        // read at all: its fields may mean something else (issue 14: a forged estimate of an
+        // unknown version raised a critical).
+        if e.version != STIFFNESS_ESTIMATE_VERSION || !(e.t_s.is_finite() && now.stream_s.is_finite()) {
+            self.refused_estimates += 1;
+            tracing::warn!(
+                seq = e.seq,
+                version = e.version,
+                t_s = e.t_s,
+                "estimate refused: layout version {} expected, stream time must be finite",
+                STIFFNESS_ESTIMATE_VERSION
+            );
+            return;
+        }
         let phase = match OperatingPhase::try_from(e.phase) {
             Ok(phase) => phase,
             Err(error) => {
@@ -246,7 +274,13 @@ impl AlarmCore {
                     // A verdict needs a value the data determine (commissioned: a change against
                     // a reference commissioning determined, which the estimator folds into the
                     // flag); otherwise the condition keeps its state (no evidence either way).
-                    if !suppress && p.identifiable() {
+                    // A loss that is not a number is no evidence: the condition keeps its
+                    // state, and nothing non-finite reaches an event or the journal.
+                    let finite = p.loss().is_finite() && p.loss_sigma().is_finite() && p.loss_sigma() >= 0.0;
+                    if !finite && p.identifiable() {
+                        tracing::warn!(source = %self.alarms[i].source, loss = p.loss(), sigma = p.loss_sigma(), "non-finite loss ignored");
+                    }
+                    if !suppress && p.identifiable() && finite {
                         let scale = one_spring_scale(e, g);
                         self.alarms[i].one_spring_scale = scale;
                         self.spring_condition(i, p.loss() * scale, p.loss_sigma() * scale, now);

@@ -1,7 +1,9 @@
 //! The durable journal: every state change appended as one JSON line and fsynced before the event
 //! is published, read back at start-up so that a restarted alarm process resumes the exact
-//! states. A torn last line (the process or the PC died mid-write) is detected, reported and cut
-//! off; it was never fsynced, so it was never published either.
+//! states. A damaged tail (the process or the PC died mid-write: a partial line, a complete but
+//! corrupt last line, NUL or binary bytes) is detected, reported with its line and byte offset,
+//! and cut off exactly at the end of the last good line; it was never fsynced, so it was never
+//! published either. CRLF line ends and a UTF-8 byte-order mark are read as the text they are.
 
 use std::fs::{File, OpenOptions};
 use std::io::{BufRead, BufReader, Seek, SeekFrom, Write};
@@ -17,10 +19,13 @@ pub enum JournalError {
         #[source]
         source: std::io::Error,
     },
-    #[error("journal {path}: line {line} is not an alarm event ({message}); only the last line may be torn")]
+    #[error(
+        "journal {path}: line {line} (byte {offset}) is not an alarm event ({message}); only the end of the file may be torn"
+    )]
     Corrupt {
         path: PathBuf,
         line: usize,
+        offset: u64,
         message: String,
     },
 }
@@ -29,11 +34,23 @@ pub enum JournalError {
 #[derive(Debug, Default)]
 pub struct Contents {
     pub entries: Vec<Transition>,
-    /// A torn last line that was dropped: its line number and bytes.
-    pub torn: Option<(usize, usize)>,
+    /// A damaged tail that was dropped: where it starts and how long it is.
+    pub torn: Option<TornTail>,
 }
 
-/// Reads a journal without changing it (for listings). A torn last line is reported, not fatal.
+/// The damaged end of a journal: from its first bad line to the end of the file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TornTail {
+    /// Line number of its first line (1-based).
+    pub line: usize,
+    /// Byte offset of the end of the last good line, where the file is cut (blank lines between
+    /// it and the first bad line go with the tail).
+    pub offset: u64,
+    pub bytes: u64,
+}
+
+/// Reads a journal without changing it (for listings). A damaged tail is reported, not fatal; a
+/// bad line followed by good ones is an error naming its line and byte offset.
 pub fn read(path: &Path) -> Result<Contents, JournalError> {
     let io = |source| JournalError::Io {
         path: path.to_path_buf(),
@@ -44,30 +61,66 @@ pub fn read(path: &Path) -> Result<Contents, JournalError> {
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Contents::default()),
         Err(e) => return Err(io(e)),
     };
+    let mut reader = BufReader::new(file);
     let mut out = Contents::default();
-    let mut lines = BufReader::new(file).lines().enumerate().peekable();
-    while let Some((n, line)) = lines.next() {
-        let line = line.map_err(io)?;
-        if line.trim().is_empty() {
+    // The first bad line since the last good one: (line, offset, message).
+    let mut bad: Option<(usize, u64, String)> = None;
+    let mut line = Vec::new();
+    let (mut offset, mut n) = (0u64, 0usize);
+    // Where the last good line ends: a damaged tail is cut there.
+    let mut good_end = 0u64;
+    loop {
+        line.clear();
+        let len = reader.read_until(b'\n', &mut line).map_err(io)?;
+        if len == 0 {
+            break;
+        }
+        n += 1;
+        let start = offset;
+        offset += len as u64;
+        let text = record_bytes(&line, start == 0);
+        if text.iter().all(|b| b.is_ascii_whitespace()) {
             continue;
         }
-        match serde_json::from_str::<Transition>(&line) {
-            Ok(t) => out.entries.push(t),
-            Err(e) => {
-                let last = lines.peek().is_none();
-                if last {
-                    out.torn = Some((n + 1, line.len()));
-                } else {
+        match serde_json::from_slice::<Transition>(text) {
+            Ok(t) => {
+                if let Some((line, offset, message)) = bad.take() {
                     return Err(JournalError::Corrupt {
                         path: path.to_path_buf(),
-                        line: n + 1,
-                        message: e.to_string(),
+                        line,
+                        offset,
+                        message,
                     });
                 }
+                out.entries.push(t);
+                good_end = offset;
+            }
+            Err(e) => {
+                bad.get_or_insert((n, start, e.to_string()));
             }
         }
     }
+    out.torn = bad.map(|(line, _, _)| TornTail {
+        line,
+        offset: good_end,
+        bytes: offset - good_end,
+    });
     Ok(out)
+}
+
+/// One line's record: without its line end (LF or CRLF) and, on the first line, a UTF-8 BOM.
+fn record_bytes(line: &[u8], first: bool) -> &[u8] {
+    let mut r = line;
+    if first && r.starts_with(&[0xEF, 0xBB, 0xBF]) {
+        r = &r[3..];
+    }
+    if let [rest @ .., b'\n'] = r {
+        r = rest;
+    }
+    if let [rest @ .., b'\r'] = r {
+        r = rest;
+    }
+    r
 }
 
 /// An open journal for appending.
@@ -97,12 +150,15 @@ impl Journal {
             .append(true)
             .open(path)
             .map_err(io)?;
-        if let Some((line, bytes)) = contents.torn {
-            tracing::warn!(journal = %path.display(), line, bytes, "torn last line in the alarm journal: skipped");
-            let len = file.metadata().map_err(io)?.len();
-            // Cut the file back to the end of the last complete line.
-            let keep = len.saturating_sub(bytes as u64);
-            file.set_len(keep).map_err(io)?;
+        if let Some(TornTail { line, offset, bytes }) = contents.torn {
+            tracing::warn!(
+                journal = %path.display(),
+                line,
+                offset,
+                bytes,
+                "damaged tail of the alarm journal: cut off at the end of the last good line"
+            );
+            file.set_len(offset).map_err(io)?;
             file.seek(SeekFrom::End(0)).map_err(io)?;
             file.sync_all().map_err(io)?;
         }

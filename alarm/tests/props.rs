@@ -179,3 +179,79 @@ fn a_torn_last_line_is_skipped_with_a_warning_and_never_fatal() {
     assert!(err.to_string().contains("line 1"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Every kind of damaged tail (issue 14) is cut exactly at the end of the last good line, named
+/// by line and byte offset; appending afterwards gives a journal that reads back whole.
+#[test]
+fn any_damaged_tail_is_cut_exactly_at_the_last_good_line() {
+    let dir = std::env::temp_dir().join(format!("sw-alarm-tails-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let path = dir.join("alarms.jsonl");
+    let screen = ScreenParams::slk3661w();
+    let mut c = AlarmCore::new(&screen, AlarmConfig::default());
+    let mut events = Vec::new();
+    for k in 0..10 {
+        let t = k as f64 * 0.5;
+        c.on_estimate(&estimate(t, 0.25, 0.005, phase::STEADY), now(t));
+        events.extend(c.take_transitions());
+    }
+    assert!(!events.is_empty());
+    while events.len() < 3 {
+        let mut e = events[events.len() - 1].clone();
+        e.seq += 1;
+        events.push(e);
+    }
+    let lines: Vec<String> = events.iter().map(|e| serde_json::to_string(e).expect("json")).collect();
+    let good_lf = lines.join("\n") + "\n";
+    let good_crlf = lines.join("\r\n") + "\r\n";
+    let tails: [&[u8]; 6] = [
+        br#"{"seq":99,"kind":"spring","sour"#,
+        b"{\"not\": \"an event\"}\n",
+        b"\0\0\0\0\0\0\0\0",
+        b"\xff\xfe\x00garbage\n\x01\x02",
+        b"\n\n  \n{\"half",
+        b"{\"seq\":1}\r\n",
+    ];
+    for (body, what) in [
+        (good_lf.as_bytes().to_vec(), "LF"),
+        (good_crlf.as_bytes().to_vec(), "CRLF"),
+    ] {
+        for bom in [false, true] {
+            for tail in tails {
+                let mut file = if bom { vec![0xEF, 0xBB, 0xBF] } else { Vec::new() };
+                file.extend_from_slice(&body);
+                let good_len = file.len() as u64;
+                file.extend_from_slice(tail);
+                std::fs::create_dir_all(&dir).expect("dir");
+                std::fs::write(&path, &file).expect("write");
+                let read = springwatch_alarm::journal::read(&path).expect("a damaged tail is not fatal");
+                assert_eq!(read.entries, events, "{what}, bom {bom}, tail {tail:?}");
+                let torn = read.torn.expect("the tail is reported");
+                assert_eq!(torn.offset, good_len, "{what}, bom {bom}, tail {tail:?}");
+                let blank = tail
+                    .iter()
+                    .take_while(|b| b.is_ascii_whitespace())
+                    .filter(|b| **b == b'\n')
+                    .count();
+                assert_eq!(torn.line, lines.len() + 1 + blank, "{what}, bom {bom}, tail {tail:?}");
+                let (mut j, _) = Journal::open(&path).expect("open cuts the tail");
+                assert_eq!(std::fs::metadata(&path).expect("meta").len(), good_len);
+                j.append(&events[0]).expect("append");
+                drop(j);
+                let after = springwatch_alarm::journal::read(&path).expect("whole again");
+                assert!(after.torn.is_none(), "{what}, bom {bom}, tail {tail:?}");
+                assert_eq!(after.entries.len(), events.len() + 1);
+            }
+        }
+    }
+    // A bad line with good lines after it is an error naming its line and byte offset.
+    let mut file = lines[0].clone().into_bytes();
+    file.extend_from_slice(b"\n\xff\xfe\n");
+    file.extend_from_slice(lines[1].as_bytes());
+    file.push(b'\n');
+    std::fs::write(&path, &file).expect("write");
+    let err = springwatch_alarm::journal::read(&path).expect_err("corrupt middle line");
+    let at = lines[0].len() + 1;
+    assert!(err.to_string().contains(&format!("line 2 (byte {at})")), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -492,3 +492,62 @@ fn an_estimate_with_an_unknown_phase_code_is_refused_not_guessed() {
     assert_eq!(c.snapshot(), before);
     assert_eq!(c.refused_estimates(), 1);
 }
+
+/// A forged estimate: another layout version, or losses that are not numbers (issue 14). The
+/// first is refused and counted; the second is no evidence. Nothing non-finite reaches an event,
+/// and the journal of the run reads back.
+#[test]
+fn forged_estimates_are_refused_and_nothing_non_finite_reaches_the_journal() {
+    let mut c = core();
+    // Another version with a 90 % loss: refused, no alarm.
+    for k in 0..20 {
+        let t = 0.5 * k as f64;
+        let mut e = estimate(t, [0.9, 0.0, 0.0, 0.0], 0.001);
+        e.version = 77;
+        c.on_estimate(&e, now(t));
+    }
+    assert!(c.take_transitions().all(|t| !t.source.starts_with('k')));
+    assert_eq!(c.refused_estimates(), 20);
+    // NaN and infinite losses and σ: no state change.
+    let mut events = Vec::new();
+    for (k, (v, s)) in [
+        (f64::NAN, 0.001),
+        (f64::INFINITY, 0.001),
+        (0.5, f64::NAN),
+        (f64::NEG_INFINITY, f64::INFINITY),
+    ]
+    .into_iter()
+    .cycle()
+    .take(40)
+    .enumerate()
+    {
+        let t = 10.0 + 0.5 * k as f64;
+        let mut e = estimate(t, [0.0; 4], 0.001);
+        e.groups[0].value = v * 1e6;
+        e.groups[0].sigma = s * 1e6;
+        c.on_estimate(&e, now(t));
+        events.extend(c.take_transitions());
+    }
+    assert!(events.iter().all(|t| !t.source.starts_with('k')), "{events:?}");
+    // A real loss afterwards still raises, and every event is finite and reads back from a journal.
+    events.extend(feed(&mut c, 30.0, 40.0, 0.25, 0.005));
+    assert!(events.iter().any(|t| t.source == "k1y" && t.active));
+    let dir = std::env::temp_dir().join(format!("springwatch-forged-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("dir");
+    let path = dir.join("journal.jsonl");
+    let _ = std::fs::remove_file(&path);
+    {
+        let (mut j, _) = springwatch_alarm::journal::Journal::open(&path).expect("journal");
+        for t in &events {
+            assert!(
+                [t.loss, t.loss_sigma, t.loss_bound, t.first_crossed_s, t.t_s]
+                    .iter()
+                    .all(|x| x.is_finite())
+            );
+            j.append(t).expect("append");
+        }
+    }
+    let back = springwatch_alarm::journal::read(&path).expect("the journal reads back");
+    let _ = std::fs::remove_dir_all(&dir);
+    assert!(!format!("{back:?}").is_empty());
+}

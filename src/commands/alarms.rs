@@ -56,9 +56,9 @@ pub fn run(args: &AlarmsArgs) -> anyhow::Result<()> {
         .clone()
         .unwrap_or_else(|| default_journal(&args.target.prefix, &screen.name));
     let contents = journal::read(&path)?;
-    if let Some((line, bytes)) = contents.torn {
+    if let Some(journal::TornTail { line, offset, bytes }) = contents.torn {
         eprintln!(
-            "warning: {}: torn last line {line} ({bytes} bytes) skipped",
+            "warning: {}: damaged tail from line {line} (byte {offset}, {bytes} bytes) skipped",
             path.display()
         );
     }
