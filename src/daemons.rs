@@ -6,7 +6,7 @@
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use anyhow::{Context, bail};
+use anyhow::Context;
 use serde::{Deserialize, Deserializer, Serialize};
 use springwatch_alarm::process::{AlarmProcessConfig, AlarmSummary, default_journal};
 use springwatch_estimator::process::{EstimatorProcessConfig, EstimatorSummary, WaitMode};
@@ -14,7 +14,7 @@ use springwatch_producer::Scenario;
 use springwatch_producer::process::{Pacing, ProducerConfig, ProducerSummary, Source};
 use springwatch_wire::ipc::{DEFAULT_PREFIX, IpcSettings};
 
-use crate::args::{DaemonSettings, checked_speed};
+use crate::args::{DaemonSettings, checked_speed, duration_option};
 use crate::pipeline::PipelineConfig;
 
 /// Simulates (or replays) the screen and publishes twelve accelerometers and a tachometer.
@@ -62,19 +62,15 @@ pub fn producer(args: &ProducerArgs) -> anyhow::Result<()> {
         Some(speed) => Pacing::Paced { speed },
         None => Pacing::MaxSpeed,
     };
-    if !(args.wait_for_subscriber_s.is_finite() && args.wait_for_subscriber_s >= 0.0) {
-        bail!("--wait-for-subscriber-s must be >= 0");
-    }
-    if !(args.summary_s.is_finite() && args.summary_s > 0.0) {
-        bail!("--summary-s must be > 0");
-    }
+    let wait_for_subscriber = duration_option("--wait-for-subscriber-s", args.wait_for_subscriber_s, 0.0)?;
+    let summary_every = duration_option("--summary-s", args.summary_s, 1e-3)?;
     let cfg = ProducerConfig {
         screen,
         source,
         pacing,
         ipc: IpcSettings::new(&args.prefix)?,
-        summary_every: Duration::from_secs_f64(args.summary_s),
-        wait_for_subscriber: Duration::from_secs_f64(args.wait_for_subscriber_s),
+        summary_every,
+        wait_for_subscriber,
     };
     let summary = springwatch_producer::process::run(cfg, &shutdown)?;
     println!("{}", serde_json::to_string(&ProducerSummaryLine::from(&summary))?);
@@ -147,9 +143,7 @@ pub fn estimator(args: &EstimatorArgs) -> anyhow::Result<()> {
     let shutdown = crate::proc::shutdown_flag()?;
     let screen = crate::commands::load_screen(args.screen.as_deref())?;
     let pipeline = PipelineConfig::load_or_default(args.settings.config.as_deref())?;
-    if !(args.stale_after_s.is_finite() && args.stale_after_s > 0.0) {
-        bail!("--stale-after-s must be > 0");
-    }
+    let stale_after = duration_option("--stale-after-s", args.stale_after_s, 1e-3)?;
     let cfg = EstimatorProcessConfig {
         screen,
         estimator: pipeline.estimator,
@@ -160,7 +154,7 @@ pub fn estimator(args: &EstimatorArgs) -> anyhow::Result<()> {
             WaitMode::Event
         },
         status_every: Duration::from_millis(100),
-        stale_after: Duration::from_secs_f64(args.stale_after_s),
+        stale_after,
         startup_grace: Duration::from_secs(5),
         exit_on_end: args.exit_on_end,
         latency_json: args.latency_json.clone(),

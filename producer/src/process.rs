@@ -73,6 +73,8 @@ pub enum ProducerError {
     Step(#[from] springwatch_model::NewmarkError),
     #[error(transparent)]
     Recording(#[from] RecordingError),
+    #[error("frame {seq} at t0_s = {t0_s} cannot be paced: its time is too far from the first frame's")]
+    Pacing { seq: u64, t0_s: f64 },
 }
 
 /// Longest a publisher waits for a full subscriber in backpressure mode before dropping the
@@ -150,7 +152,15 @@ pub fn run(cfg: ProducerConfig, shutdown: &AtomicBool) -> Result<ProducerSummary
         let t0 = frame.t0_s;
         let t_first = *first_t0.get_or_insert(t0);
         if let Pacing::Paced { speed } = cfg.pacing {
-            let due = start + Duration::from_secs_f64(((t0 - t_first) / speed).max(0.0));
+            // A recording's times are data: one that cannot be paced (decades ahead of the
+            // first) is an error naming the frame, not a panic in the clock arithmetic.
+            let due = Duration::try_from_secs_f64(((t0 - t_first) / speed).max(0.0))
+                .ok()
+                .and_then(|d| start.checked_add(d))
+                .ok_or(ProducerError::Pacing {
+                    seq: frame.seq,
+                    t0_s: t0,
+                })?;
             sleep_until(due, shutdown);
         }
         let seq = frame.seq;

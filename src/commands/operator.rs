@@ -54,14 +54,15 @@ pub fn parse_duration(s: &str) -> Result<Duration, String> {
         _ => return Err(format!("`{s}`: unit must be s, m, h or d")),
     };
     let secs = n * scale;
-    if !(secs.is_finite() && secs > 0.0) {
-        return Err(format!("`{s}`: must be longer than zero"));
+    if !(secs.is_finite() && secs > 0.0 && secs <= crate::args::MAX_DURATION_S) {
+        return Err(format!("`{s}`: must be longer than zero and at most a year"));
     }
     Ok(Duration::from_secs_f64(secs))
 }
 
 /// Sends one command and waits for the reply.
 pub fn send(args: &OperatorArgs, action: OperatorAction, duration_s: f64) -> anyhow::Result<()> {
+    let timeout = crate::args::duration_option("--timeout-s", args.timeout_s, 0.1)?;
     let screen = super::load_screen(args.target.screen.as_deref())?;
     let settings = IpcSettings::new(&args.target.prefix)?;
     let names = ServiceNames::new(&screen.name);
@@ -85,7 +86,6 @@ pub fn send(args: &OperatorArgs, action: OperatorAction, duration_s: f64) -> any
     put_str(&mut cmd.source, &args.source);
     put_str(&mut cmd.operator, &operator);
     let start = Instant::now();
-    let timeout = Duration::from_secs_f64(args.timeout_s.max(0.1));
     // The server may not be connected to a fresh client at once: retry until it answers.
     loop {
         let pending = client.send_copy(cmd).iox("send command")?;

@@ -67,6 +67,7 @@ pub fn record_live(
     out: &std::path::Path,
     stop: LiveStop,
 ) -> anyhow::Result<(u64, u64)> {
+    let idle_timeout = crate::args::duration_option("--idle-timeout-s", stop.idle_timeout_s, 0.0)?;
     let shutdown = crate::proc::shutdown_flag()?;
     let settings = IpcSettings::new(prefix)?;
     let names = ServiceNames::new(&screen.name);
@@ -111,7 +112,7 @@ pub fn record_live(
             }
         }
         if !got {
-            if seen_any && last_frame.elapsed() > Duration::from_secs_f64(stop.idle_timeout_s.max(0.0)) {
+            if seen_any && last_frame.elapsed() > idle_timeout {
                 eprintln!("no frame for {} s: stopping", stop.idle_timeout_s);
                 break;
             }
