@@ -256,8 +256,11 @@ fn a_baseline_round_trips_through_its_file_and_bad_files_are_refused_by_key() {
     assert_eq!(back.to_toml(), text);
 
     // Each edit breaks one key; the error names it.
-    let edits: [(&str, &str, &str); 4] = [
+    let edits: [(&str, &str, &str); 6] = [
         ("format = 1", "format = 7", "format"),
+        // Fixed-length arrays: an extra element, or an extra entry in a row (issue 14).
+        ("gain = [", "gain = [1.0, ", "sensor[0].gain"),
+        ("correction = [[", "correction = [[1.0, ", "sensor[0].correction"),
         ("force_factor = ", "force_factor = -", "force_factor"),
         (
             "force_factor_sigma = ",

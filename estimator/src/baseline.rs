@@ -31,12 +31,16 @@ pub struct SensorCalibration {
     /// Support number, 1..4.
     pub support: u32,
     /// Body-frame acceleration = correction · measured (rows x', y', z').
+    #[serde(deserialize_with = "springwatch_model::config::exact_nested")]
     pub correction: [[f64; 3]; 3],
     /// For reading: each channel's gain (measured / true along its own axis), x, y, z.
+    #[serde(deserialize_with = "springwatch_model::config::exact")]
     pub gain: [f64; 3],
     /// 1σ of the gains.
+    #[serde(deserialize_with = "springwatch_model::config::exact")]
     pub gain_sigma: [f64; 3],
     /// For reading: the angle between each channel's measuring axis and the body axis, degrees.
+    #[serde(deserialize_with = "springwatch_model::config::exact")]
     pub misalignment_deg: [f64; 3],
 }
 
@@ -79,8 +83,11 @@ pub struct DampingCalibration {
 #[serde(deny_unknown_fields)]
 pub struct InertiaCalibration {
     /// Jx, Jy, Jz, kg·m².
+    #[serde(deserialize_with = "springwatch_model::config::exact")]
     pub inertia_kg_m2: [f64; 3],
+    #[serde(deserialize_with = "springwatch_model::config::exact")]
     pub sigma_kg_m2: [f64; 3],
+    #[serde(deserialize_with = "springwatch_model::config::exact")]
     pub determined: [bool; 3],
 }
 

@@ -77,6 +77,39 @@ pub fn parse_toml<T: DeserializeOwned>(text: &str, origin: &str) -> Result<T, Co
     })
 }
 
+/// A fixed-length array from a file, refusing extra or missing elements (the TOML reader fills
+/// `[T; N]` from the first N and ignores the rest): `#[serde(deserialize_with = "exact")]`.
+pub fn exact<'de, D, T, const N: usize>(d: D) -> Result<[T; N], D::Error>
+where
+    D: serde::Deserializer<'de>,
+    T: serde::Deserialize<'de>,
+{
+    let v: Vec<T> = serde::Deserialize::deserialize(d)?;
+    let len = v.len();
+    v.try_into()
+        .map_err(|_| serde::de::Error::invalid_length(len, &format!("exactly {N} elements").as_str()))
+}
+
+/// [`exact`] for an array of arrays (`[[f64; 3]; 3]`): every level has its exact length.
+pub fn exact_nested<'de, D, T, const N: usize, const M: usize>(d: D) -> Result<[[T; M]; N], D::Error>
+where
+    D: serde::Deserializer<'de>,
+    T: serde::Deserialize<'de>,
+{
+    let rows: Vec<Vec<T>> = serde::Deserialize::deserialize(d)?;
+    let n = rows.len();
+    let mut out = Vec::with_capacity(n);
+    for row in rows {
+        let m = row.len();
+        let row: [T; M] = row
+            .try_into()
+            .map_err(|_| serde::de::Error::invalid_length(m, &format!("rows of exactly {M} elements").as_str()))?;
+        out.push(row);
+    }
+    out.try_into()
+        .map_err(|_| serde::de::Error::invalid_length(n, &format!("exactly {N} rows").as_str()))
+}
+
 /// Reads and parses a TOML file.
 pub fn load_toml<T: DeserializeOwned>(path: &Path) -> Result<T, ConfigError> {
     let origin = path.display().to_string();

@@ -15,8 +15,10 @@ use crate::springs::{SUPPORTS, SpringId};
 #[serde(deny_unknown_fields)]
 pub struct SupportParams {
     /// Support point in the body frame (origin at the centre of mass), m.
+    #[serde(deserialize_with = "crate::config::exact")]
     pub position_m: [f64; 3],
     /// Nominal stiffness of the springs along x', y', z', N/m.
+    #[serde(deserialize_with = "crate::config::exact")]
     pub stiffness_n_per_m: [f64; 3],
 }
 
@@ -26,6 +28,7 @@ pub struct SupportParams {
 pub struct BodyParams {
     pub mass_kg: f64,
     /// Jx, Jy, Jz about the body axes through the centre of mass, kg·m².
+    #[serde(deserialize_with = "crate::config::exact")]
     pub inertia_kg_m2: [f64; 3],
 }
 
@@ -39,8 +42,10 @@ pub struct ExciterParams {
     pub speed_rad_s: f64,
     /// Angles βx, βy, βz of the force line to the body axes x', y', z', degrees. The force is
     /// `f·(cos βx, cos βy, cos βz)` as MODEL.md writes it (not renormalised).
+    #[serde(deserialize_with = "crate::config::exact")]
     pub direction_deg: [f64; 3],
     /// Body-frame point the force acts at, m.
+    #[serde(deserialize_with = "crate::config::exact")]
     pub point_m: [f64; 3],
 }
 

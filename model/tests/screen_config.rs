@@ -145,6 +145,26 @@ fn wrong_type_and_length() {
     );
 }
 
+/// A fixed-length array with extra elements is refused, not read from its first three (issue 14).
+#[test]
+fn extra_array_elements() {
+    assert_names(
+        &edited("[35200.0, 30650.0, 32600.0]", "[35200.0, 30650.0, 32600.0, 99.0]"),
+        "body.inertia_kg_m2",
+    );
+    assert_names(
+        &edited(
+            "[35200.0, 30650.0, 32600.0]",
+            "[35200.0, 30650.0, 32600.0, 99, \"junk\", true]",
+        ),
+        "body.inertia_kg_m2[4]",
+    );
+    assert_names(
+        &edited("position_m = [-2.4, 0.0, 1.8]", "position_m = [-2.4, 0.0, 1.8, 0.0]"),
+        "support[0].position_m",
+    );
+}
+
 #[test]
 fn missing_section() {
     let no_damping = SLK3661W_TOML.replacen("[damping]", "[dampingx]", 1);

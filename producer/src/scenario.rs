@@ -173,7 +173,7 @@ impl Default for PlantFile {
 #[serde(untagged)]
 enum InertiaFactor {
     All(f64),
-    PerAxis([f64; 3]),
+    PerAxis(#[serde(deserialize_with = "springwatch_model::config::exact")] [f64; 3]),
 }
 
 /// The real plant's deviations from the nominal model: the truth the estimator is not told.
