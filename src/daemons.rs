@@ -179,7 +179,13 @@ pub struct EstimatorSummaryLine {
     pub estimates: u64,
     pub estimates_dropped: u64,
     pub frames: u64,
+    /// Refused by validation (counted by reason in the log).
+    #[serde(default)]
+    pub frames_invalid: u64,
     pub frames_lost: u64,
+    /// Times the sequence number went back (a restarted or replayed stream).
+    #[serde(default)]
+    pub seq_backward: u64,
 }
 
 impl From<&EstimatorSummary> for EstimatorSummaryLine {
@@ -188,7 +194,9 @@ impl From<&EstimatorSummary> for EstimatorSummaryLine {
             estimates: s.estimates,
             estimates_dropped: s.estimates_dropped,
             frames: s.frames,
+            frames_invalid: s.frames_invalid,
             frames_lost: s.frames_lost,
+            seq_backward: s.seq_backward,
         }
     }
 }
@@ -304,10 +312,12 @@ mod tests {
         let estimator = EstimatorSummary {
             frames: 10,
             frames_lost: 1,
+            frames_invalid: 3,
+            seq_backward: 1,
             estimates: 2,
             estimates_dropped: 0,
         };
-        let before = serde_json::json!({"frames": estimator.frames, "frames_lost": estimator.frames_lost, "estimates": estimator.estimates, "estimates_dropped": estimator.estimates_dropped}).to_string();
+        let before = serde_json::json!({"frames": estimator.frames, "frames_invalid": 3, "frames_lost": estimator.frames_lost, "seq_backward": 1, "estimates": estimator.estimates, "estimates_dropped": estimator.estimates_dropped}).to_string();
         assert_eq!(
             serde_json::to_string(&EstimatorSummaryLine::from(&estimator)).expect("json"),
             before
@@ -321,6 +331,7 @@ mod tests {
             // Counted by the alarm process, not (yet) part of its summary line.
             refused_commands: 3,
             refused_estimates: 4,
+            refused_statuses: 0,
         };
         let before = serde_json::json!({"estimates": alarm.estimates, "events": alarm.events, "restored": alarm.restored, "commands": alarm.commands}).to_string();
         assert_eq!(

@@ -18,7 +18,7 @@ mod spring;
 use springwatch_model::{CHANNELS, ChannelId, SPRINGS, ScreenParams};
 use springwatch_wire::alarm::{AlarmKind, AlarmState, OperatorAction, Priority};
 use springwatch_wire::estimate::{OperatingPhase, STIFFNESS_ESTIMATE_VERSION, StiffnessEstimate, health};
-use springwatch_wire::status::StreamStatus;
+use springwatch_wire::status::{STREAM_STATUS_VERSION, StreamStatus};
 
 use crate::config::AlarmConfig;
 use crate::opinion::SecondOpinion;
@@ -52,6 +52,9 @@ pub struct AlarmCore {
     stream_stale: bool,
     stream_ended: bool,
     last_frames_lost: u64,
+    last_frames_invalid: u64,
+    /// Stream statuses refused for an unknown layout version.
+    refused_statuses: u64,
     last_loss_mono_s: Option<f64>,
     producer_alive: bool,
     estimator_alive: bool,
@@ -120,6 +123,8 @@ impl AlarmCore {
             stream_stale: false,
             stream_ended: false,
             last_frames_lost: 0,
+            last_frames_invalid: 0,
+            refused_statuses: 0,
             last_loss_mono_s: None,
             producer_alive: false,
             estimator_alive: false,
@@ -144,6 +149,11 @@ impl AlarmCore {
 
     pub fn next_seq(&self) -> u64 {
         self.seq
+    }
+
+    /// Stream statuses refused so far for an unknown layout version (each logged).
+    pub fn refused_statuses(&self) -> u64 {
+        self.refused_statuses
     }
 
     /// Estimates refused so far because their phase code is unknown (each logged).
@@ -307,6 +317,21 @@ impl AlarmCore {
 
     /// The estimator's heartbeat about the stream.
     pub fn on_status(&mut self, s: &StreamStatus, now: Now) {
+        if s.version != STREAM_STATUS_VERSION {
+            self.refused_statuses += 1;
+            tracing::warn!(
+                version = s.version,
+                "stream status refused: layout version {} expected",
+                STREAM_STATUS_VERSION
+            );
+            return;
+        }
+        // Frames the estimator refused are frames the plant's data did not arrive in: the
+        // `frames` alarm, as for lost ones.
+        if s.frames_invalid > self.last_frames_invalid {
+            self.last_frames_invalid = s.frames_invalid;
+            self.last_loss_mono_s = Some(now.mono_s);
+        }
         self.started_mono_s.get_or_insert(now.mono_s);
         self.last_status_mono_s = Some(now.mono_s);
         self.stream_ended = s.ended != 0;

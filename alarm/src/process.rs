@@ -58,6 +58,8 @@ pub struct AlarmSummary {
     pub refused_commands: u64,
     /// Estimates refused for a phase code no phase has (each logged).
     pub refused_estimates: u64,
+    /// Stream statuses refused for an unknown layout version.
+    pub refused_statuses: u64,
 }
 
 /// The default journal of a run (no root-only path): the user's state directory.
@@ -255,6 +257,7 @@ impl Shell {
             input = Some((e.publish_ns, received, t0));
         }
         self.summary.refused_estimates = self.core.refused_estimates();
+        self.summary.refused_statuses = self.core.refused_statuses();
         Ok(input)
     }
 
@@ -412,6 +415,7 @@ pub fn run(cfg: AlarmProcessConfig, shutdown: &AtomicBool) -> Result<AlarmSummar
         events = shell.summary.events,
         estimates = shell.summary.estimates,
         refused_estimates = shell.summary.refused_estimates,
+        refused_statuses = shell.summary.refused_statuses,
         refused_commands = shell.summary.refused_commands,
         "alarm process finished"
     );

@@ -5,7 +5,7 @@ use springwatch_alarm::{AlarmConfig, AlarmCore, Now, Transition};
 use springwatch_model::ScreenParams;
 use springwatch_wire::alarm::{AlarmKind, AlarmState, OperatorAction, state};
 use springwatch_wire::estimate::{ParamEstimate, StiffnessEstimate, channel_fault, health, param_flags, phase};
-use springwatch_wire::status::StreamStatus;
+use springwatch_wire::status::{STREAM_STATUS_VERSION, StreamStatus};
 
 const K: [usize; 4] = [1, 4, 7, 10];
 
@@ -286,6 +286,7 @@ fn bad_data_suppresses_spring_verdicts_instead_of_producing_them() {
 
 fn status(stale: bool, lost: u64) -> StreamStatus {
     StreamStatus {
+        version: STREAM_STATUS_VERSION,
         health: if stale { health::STREAM_STALE } else { 0 },
         frames_lost: lost,
         producer_connected: 1,
@@ -550,4 +551,30 @@ fn forged_estimates_are_refused_and_nothing_non_finite_reaches_the_journal() {
     let back = springwatch_alarm::journal::read(&path).expect("the journal reads back");
     let _ = std::fs::remove_dir_all(&dir);
     assert!(!format!("{back:?}").is_empty());
+}
+
+/// Frames the estimator refused raise `frames` as lost ones do; a status of another layout
+/// version is refused and counted, not read (issue 14).
+#[test]
+fn refused_frames_raise_the_frames_alarm_and_foreign_statuses_are_refused() {
+    let mut c = core();
+    let mut t = 0.0;
+    while t < 6.0 {
+        c.on_status(&status(false, 0), now(t));
+        c.on_liveness(true, true, now(t));
+        t += 0.1;
+    }
+    assert!(!view(&c, "frames").active);
+    let mut refused = status(false, 0);
+    refused.frames_invalid = 5;
+    c.on_status(&refused, now(t));
+    assert!(view(&c, "frames").active, "refused frames raise `frames`");
+    // A forged status of another version saying the stream is stale: not believed.
+    let mut forged = status(true, 0);
+    forged.version = 99;
+    for k in 0..20 {
+        c.on_status(&forged, now(t + 0.1 * k as f64));
+    }
+    assert!(!view(&c, "stream").active);
+    assert_eq!(c.refused_statuses(), 20);
 }

@@ -53,6 +53,10 @@ pub struct EstimatorProcessConfig {
 pub struct EstimatorSummary {
     pub frames: u64,
     pub frames_lost: u64,
+    /// Frames refused by validation (not data, not a live stream).
+    pub frames_invalid: u64,
+    /// Times the frame sequence number went back.
+    pub seq_backward: u64,
     pub estimates: u64,
     /// Estimates a subscriber could not take (full buffer).
     pub estimates_dropped: u64,
@@ -232,7 +236,12 @@ impl Shell {
 
     /// One frame through the core, received at `t` (`receive_ns`); true if an estimate is out.
     fn step(&mut self, frame: &SensorFrame, t: Instant, receive_ns: u64) -> bool {
+        let refused_before = self.core.frames_invalid();
         let published = self.core.step(frame, &mut self.out);
+        if self.core.frames_invalid() > refused_before {
+            // A refused frame is not a sign of life of the stream.
+            return false;
+        }
         // After a second's worth of frames: start-up (first allocations, cold caches) is not
         // what the latency figures are about.
         if self.core.frames() > 40 {
@@ -321,6 +330,7 @@ impl Shell {
             phase: self.out.phase,
             ended: self.ended as u32,
             _pad: 0,
+            frames_invalid: self.core.frames_invalid(),
         }
     }
 
@@ -328,6 +338,8 @@ impl Shell {
     fn finish(mut self, cfg: &EstimatorProcessConfig) -> EstimatorSummary {
         self.summary.frames = self.core.frames();
         self.summary.frames_lost = self.core.frames_lost();
+        self.summary.frames_invalid = self.core.frames_invalid();
+        self.summary.seq_backward = self.core.seq_backward();
         if let Some(path) = &cfg.latency_json {
             self.write_latencies(path);
         }

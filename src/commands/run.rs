@@ -281,6 +281,13 @@ pub struct FrameCounts {
     /// Frames a subscriber's full buffer could not take (counted by the producer), plus frames
     /// the estimator found missing by sequence number.
     pub dropped: u64,
+    /// Published but never received by any run of the estimator (dropped, or sent while it
+    /// was restarting).
+    pub not_received: u64,
+    /// Received but refused by validation.
+    pub refused: u64,
+    /// Times the sequence number went back.
+    pub seq_backward: u64,
 }
 
 #[derive(Debug, Serialize)]
@@ -335,6 +342,9 @@ impl RunSummary {
                 published,
                 received_by_estimator: received,
                 dropped,
+                not_received: published.saturating_sub(received),
+                refused: estimator.iter().map(|s| s.frames_invalid).sum(),
+                seq_backward: estimator.iter().map(|s| s.seq_backward).sum(),
             },
             final_estimates,
             alarms,
@@ -361,10 +371,13 @@ fn print_summary(s: &RunSummary, last: Option<&StiffnessEstimate>) {
         if s.interrupted { " (interrupted)" } else { "" }
     );
     println!(
-        "frames: {} published, {} received by the estimator, {} dropped; restarts: {}",
+        "frames: {} published, {} received by the estimator, {} dropped, {} never received, {} refused, {} sequence resets; restarts: {}",
         s.frames.published,
         s.frames.received_by_estimator,
         s.frames.dropped,
+        s.frames.not_received,
+        s.frames.refused,
+        s.frames.seq_backward,
         s.restarts
             .iter()
             .map(|(k, v)| format!("{k} {v}"))

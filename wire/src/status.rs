@@ -5,7 +5,8 @@ use iceoryx2::prelude::ZeroCopySend;
 
 use crate::frame::CHANNELS;
 
-pub const STREAM_STATUS_VERSION: u32 = 1;
+/// 2: `frames_invalid` (frames refused by `SensorFrame::validate`).
+pub const STREAM_STATUS_VERSION: u32 = 2;
 
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
@@ -34,4 +35,7 @@ pub struct StreamStatus {
     /// 1 once the producer's last frame (END_OF_STREAM) was seen: silence is then expected.
     pub ended: u32,
     pub _pad: u32,
+    /// Frames refused since the start (another layout version, a length or sample rate out of
+    /// range, a time that is not a number): not data, and not a live stream either.
+    pub frames_invalid: u64,
 }

@@ -106,6 +106,9 @@ pub struct EstimatorCore {
     sample_rate_hz: f64,
     block_len: usize,
     expected_seq: Option<u64>,
+    /// Frames refused by `SensorFrame::validate`, and sequence numbers that went back.
+    frames_invalid: u64,
+    seq_backward: u64,
     /// Stream time the next frame should start at (the last frame's end).
     expected_t0_s: Option<f64>,
     frames: u64,
@@ -252,6 +255,8 @@ impl EstimatorCore {
             sample_rate_hz: 0.0,
             block_len: 1,
             expected_seq: None,
+            frames_invalid: 0,
+            seq_backward: 0,
             expected_t0_s: None,
             frames: 0,
             lost: 0,
@@ -287,6 +292,16 @@ impl EstimatorCore {
 
     pub fn frames_lost(&self) -> u64 {
         self.lost
+    }
+
+    /// Frames refused by `SensorFrame::validate` (counted, not used).
+    pub fn frames_invalid(&self) -> u64 {
+        self.frames_invalid
+    }
+
+    /// Times the sequence number went back (a restarted or replayed stream).
+    pub fn seq_backward(&self) -> u64 {
+        self.seq_backward
     }
 
     pub fn last_change(&self) -> Option<ChangeEvent> {
@@ -325,8 +340,14 @@ impl EstimatorCore {
     /// Processes one frame. Returns true when `out` holds a new estimate to publish.
     /// Allocation-free.
     pub fn step(&mut self, frame: &SensorFrame, out: &mut StiffnessEstimate) -> bool {
-        if frame.validate().is_err() {
+        if let Err(error) = frame.validate() {
             self.bad_frame_since_publish = true;
+            self.frames_invalid += 1;
+            // Logged at the 1st, 2nd, 4th, 8th, … (a flood of forged frames cannot flood the
+            // log; the count is in the summary and the stream status).
+            if self.frames_invalid.is_power_of_two() {
+                tracing::warn!(seq = frame.seq, %error, refused = self.frames_invalid, "frame refused");
+            }
             return false;
         }
         let t0 = frame.t0_s;
@@ -342,6 +363,9 @@ impl EstimatorCore {
             Some(e) if frame.seq != e => {
                 if frame.seq > e {
                     self.lost += frame.seq - e;
+                } else {
+                    // A restarted or replayed stream: nothing is known lost, but it is counted.
+                    self.seq_backward += 1;
                 }
                 self.gap_since_publish = true;
                 self.restart_signals(t0);
