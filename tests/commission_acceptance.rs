@@ -256,8 +256,14 @@ fn a_baseline_round_trips_through_its_file_and_bad_files_are_refused_by_key() {
     assert_eq!(back.to_toml(), text);
 
     // Each edit breaks one key; the error names it.
-    let edits: [(&str, &str, &str); 6] = [
+    let edits: [(&str, &str, &str); 7] = [
         ("format = 1", "format = 7", "format"),
+        // A zero reference stiffness (issue 14: accepted before, a group never judged).
+        (
+            "[[reference.group]]\ngroup = \"k1x+k2x\"\nstiffness_n_per_m = ",
+            "[[reference.group]]\ngroup = \"k1x+k2x\"\nstiffness_n_per_m = 0.0 #",
+            "reference.group[0].stiffness_n_per_m",
+        ),
         // Fixed-length arrays: an extra element, or an extra entry in a row (issue 14).
         ("gain = [", "gain = [1.0, ", "sensor[0].gain"),
         ("correction = [[", "correction = [[1.0, ", "sensor[0].correction"),

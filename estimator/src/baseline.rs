@@ -361,6 +361,15 @@ impl Baseline {
                 1e12,
                 "N/m",
             );
+            // A change is judged relative to the reference: zero would make every change
+            // infinite (or the group silently never judged).
+            if g.stiffness_n_per_m == 0.0 {
+                c.fail(
+                    format!("reference.group[{i}].stiffness_n_per_m"),
+                    "a stiffness > 0 (changes are judged relative to it)",
+                    g.stiffness_n_per_m,
+                );
+            }
             c.within(
                 format!("reference.group[{i}].sigma_n_per_m"),
                 g.sigma_n_per_m,

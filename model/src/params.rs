@@ -170,6 +170,7 @@ impl ScreenParams {
                 c.non_negative(format!("support[{i}].stiffness_n_per_m[{a}]"), *k, "N/m");
             }
         }
+        check_suspension(&mut c, &file.support);
         let e = &file.exciter;
         c.positive("exciter.force_n", e.force_n, "N");
         c.positive("exciter.speed_rad_s", e.speed_rad_s, "rad/s");
@@ -279,5 +280,55 @@ impl ScreenParams {
         let mut p = self.clone();
         p.exciter.direction_deg = direction_deg;
         p
+    }
+}
+
+/// The springs must hold the box: every support carries at least one spring, and K = Σ k·g·gᵀ
+/// has no direction without stiffness (a singular K leaves the box free to drift, and the
+/// physics, the simulation and the estimator with it, degenerate).
+fn check_suspension(c: &mut Checker, supports: &[SupportParams]) {
+    let finite = supports
+        .iter()
+        .all(|s| s.position_m.iter().chain(&s.stiffness_n_per_m).all(|x| x.is_finite()));
+    if !finite || supports.len() != SUPPORTS {
+        return;
+    }
+    for (i, s) in supports.iter().enumerate() {
+        if s.stiffness_n_per_m.iter().all(|k| *k <= 0.0) {
+            c.fail(
+                format!("support[{i}].stiffness_n_per_m"),
+                "at least one spring with stiffness > 0 (a support without springs)",
+                format!("{:?}", s.stiffness_n_per_m),
+            );
+        }
+    }
+    // Moments weighed against forces by the rms support distance, so that the test does not
+    // depend on the screen's size.
+    let arm = (supports
+        .iter()
+        .map(|s| nalgebra::Vector3::from(s.position_m).norm_squared())
+        .sum::<f64>()
+        / SUPPORTS as f64)
+        .sqrt()
+        .max(1e-9);
+    let mut k = nalgebra::Matrix6::<f64>::zeros();
+    for s in supports {
+        let p = nalgebra::Vector3::from(s.position_m);
+        for (axis, stiffness) in s.stiffness_n_per_m.iter().enumerate() {
+            let mut g = crate::matrices::spring_line(&p, axis);
+            for r in 3..6 {
+                g[r] /= arm;
+            }
+            k.ger(*stiffness, &g, &g, 1.0);
+        }
+    }
+    let eig = k.symmetric_eigenvalues();
+    let (lo, hi) = (eig.min(), eig.max());
+    if !(hi > 0.0 && lo > 1e-9 * hi) {
+        c.fail(
+            "support",
+            "springs that hold the box in all six directions (K not singular)",
+            format!("smallest stiffness eigenvalue {lo:.3e} of largest {hi:.3e}"),
+        );
     }
 }

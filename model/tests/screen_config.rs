@@ -254,3 +254,28 @@ mod no_panic {
         }
     }
 }
+
+/// Physics that degenerates is refused with the reason (issue 14): a support without springs,
+/// and springs that leave the box free in some direction (no x springs at all: K singular).
+#[test]
+fn a_support_without_springs_or_a_singular_suspension() {
+    let first = SLK3661W_TOML
+        .lines()
+        .find(|l| l.starts_with("stiffness_n_per_m"))
+        .expect("a stiffness line");
+    assert_names(
+        &edited(first, "stiffness_n_per_m = [0.0, 0.0, 0.0]"),
+        "support[0].stiffness_n_per_m",
+    );
+    let mut no_x = String::new();
+    for line in SLK3661W_TOML.lines() {
+        if let Some(rest) = line.strip_prefix("stiffness_n_per_m = [") {
+            let (_, tail) = rest.split_once(',').expect("three values");
+            no_x += &format!("stiffness_n_per_m = [0.0,{tail}\n");
+        } else {
+            no_x += line;
+            no_x.push('\n');
+        }
+    }
+    assert_names(&no_x, "support");
+}
