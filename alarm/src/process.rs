@@ -304,9 +304,9 @@ impl Shell {
         let cmd = match command_from(c) {
             Ok(cmd) => cmd,
             Err(refusal) => {
-                if let Refusal::Action(error) = refusal {
+                if !matches!(refusal, Refusal::Version(_)) {
                     self.summary.refused_commands += 1;
-                    tracing::warn!(%error, source = %get_str(&c.source), "operator command refused");
+                    tracing::warn!(error = %refusal, source = ?get_str(&c.source), "operator command refused");
                 }
                 put_str(&mut reply.message, &refusal.to_string());
                 return reply;
@@ -343,14 +343,23 @@ impl Shell {
 }
 
 /// Why a command request was not passed to the core (the reply's message).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
 enum Refusal {
     #[error("command version {0} not understood")]
     Version(u32),
     /// The text the operator has always seen for a code no action has.
     #[error("unknown command code {}", .0.code)]
     Action(UnknownCode),
+    /// Control characters would reach the journal and every terminal that lists it.
+    #[error("{0} name holds control characters")]
+    ControlCharacters(&'static str),
+    /// A duration that is not a number of seconds up to a year.
+    #[error("duration {0} s is not a number of seconds up to a year")]
+    Duration(f64),
 }
+
+/// Longest shelve a command may ask for, s (a year).
+const MAX_COMMAND_DURATION_S: f64 = 366.0 * 86_400.0;
 
 /// The core's command from a request: the action code is converted here, once.
 fn command_from(c: &OperatorCommand) -> Result<Command, Refusal> {
@@ -358,10 +367,20 @@ fn command_from(c: &OperatorCommand) -> Result<Command, Refusal> {
         return Err(Refusal::Version(c.version));
     }
     let action = OperatorAction::try_from(c.action).map_err(Refusal::Action)?;
+    let (source, operator) = (get_str(&c.source), get_str(&c.operator));
+    if source.chars().any(char::is_control) {
+        return Err(Refusal::ControlCharacters("source"));
+    }
+    if operator.chars().any(char::is_control) {
+        return Err(Refusal::ControlCharacters("operator"));
+    }
+    if !(c.duration_s.is_finite() && (0.0..=MAX_COMMAND_DURATION_S).contains(&c.duration_s)) {
+        return Err(Refusal::Duration(c.duration_s));
+    }
     Ok(Command {
         action,
-        source: get_str(&c.source),
-        operator: get_str(&c.operator),
+        source,
+        operator,
         duration_s: c.duration_s,
     })
 }
@@ -456,6 +475,21 @@ mod tests {
             command_from(&request(9, springwatch_wire::alarm::action::ACK)).map_err(|r| r.to_string()),
             Err("command version 9 not understood".to_string())
         );
+    }
+
+    #[test]
+    fn control_characters_and_unbounded_durations_are_refused() {
+        let mut c = request(OPERATOR_COMMAND_VERSION, springwatch_wire::alarm::action::ACK);
+        put_str(&mut c.source, "k1y\u{1b}[31m");
+        assert_eq!(command_from(&c), Err(Refusal::ControlCharacters("source")));
+        let mut c = request(OPERATOR_COMMAND_VERSION, springwatch_wire::alarm::action::ACK);
+        put_str(&mut c.operator, "eve\r\n");
+        assert_eq!(command_from(&c), Err(Refusal::ControlCharacters("operator")));
+        for d in [f64::NAN, f64::INFINITY, -1.0, 1e300] {
+            let mut c = request(OPERATOR_COMMAND_VERSION, springwatch_wire::alarm::action::SHELVE);
+            c.duration_s = d;
+            assert!(matches!(command_from(&c), Err(Refusal::Duration(_))), "{d}");
+        }
     }
 
     #[test]
