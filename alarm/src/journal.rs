@@ -61,6 +61,13 @@ pub fn read(path: &Path) -> Result<Contents, JournalError> {
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Contents::default()),
         Err(e) => return Err(io(e)),
     };
+    // A device or a pipe is not a journal (/dev/zero would be read for ever).
+    if !file.metadata().map_err(io)?.is_file() {
+        return Err(io(std::io::Error::new(
+            std::io::ErrorKind::InvalidInput,
+            "not a regular file",
+        )));
+    }
     let mut reader = BufReader::new(file);
     let mut out = Contents::default();
     // The first bad line since the last good one: (line, offset, message).

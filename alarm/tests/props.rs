@@ -255,3 +255,14 @@ fn any_damaged_tail_is_cut_exactly_at_the_last_good_line() {
     assert!(err.to_string().contains(&format!("line 2 (byte {at})")), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A journal path that is a device is refused at once, not read for ever (issue 14).
+#[test]
+fn a_journal_that_is_not_a_regular_file_is_refused() {
+    for dev in ["/dev/zero", "/dev/full", "/dev/null"] {
+        let e = springwatch_alarm::journal::read(std::path::Path::new(dev)).expect_err(dev);
+        assert!(e.to_string().contains("not a regular file"), "{dev}: {e}");
+        let e = Journal::open(std::path::Path::new(dev)).err().expect(dev);
+        assert!(e.to_string().contains(dev), "{dev}: {e}");
+    }
+}
