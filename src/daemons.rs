@@ -247,7 +247,12 @@ pub struct AlarmSummaryLine {
     pub commands: u64,
     pub estimates: u64,
     pub events: u64,
+    /// Journal appends that failed, and events never journalled by the end.
+    #[serde(default)]
+    pub journal_failures: u64,
     pub restored: u64,
+    #[serde(default)]
+    pub unjournalled: u64,
 }
 
 impl From<&AlarmSummary> for AlarmSummaryLine {
@@ -256,7 +261,9 @@ impl From<&AlarmSummary> for AlarmSummaryLine {
             commands: s.commands,
             estimates: s.estimates,
             events: s.events,
+            journal_failures: s.journal_failures,
             restored: s.restored,
+            unjournalled: s.unjournalled,
         }
     }
 }
@@ -332,8 +339,10 @@ mod tests {
             refused_commands: 3,
             refused_estimates: 4,
             refused_statuses: 0,
+            journal_failures: 0,
+            unjournalled: 0,
         };
-        let before = serde_json::json!({"estimates": alarm.estimates, "events": alarm.events, "restored": alarm.restored, "commands": alarm.commands}).to_string();
+        let before = serde_json::json!({"estimates": alarm.estimates, "events": alarm.events, "journal_failures": 0, "restored": alarm.restored, "commands": alarm.commands, "unjournalled": 0}).to_string();
         assert_eq!(
             serde_json::to_string(&AlarmSummaryLine::from(&alarm)).expect("json"),
             before

@@ -91,6 +91,9 @@ impl AlarmCore {
             AlarmKind::Health,
         ));
         alarms.push(Alarm::new("frames".into(), Watch::Frames, AlarmKind::Health));
+        // The journal cannot be written (a full disk, a read-only file system): the states run
+        // on in memory and are published, but they would not survive a restart.
+        alarms.push(Alarm::new("journal".into(), Watch::Journal, AlarmKind::Health));
         alarms.push(Alarm::new(
             "notice:not-commissioned".into(),
             Watch::NotCommissioned,
@@ -313,6 +316,13 @@ impl AlarmCore {
             }
         }
         self.frames_lost(e.frames_lost, now);
+    }
+
+    /// Whether the journal is failing (the alarm process's shell says), raised at once.
+    pub fn journal_condition(&mut self, failing: bool, now: Now) {
+        if let Some(i) = self.alarms.iter().position(|a| a.watch == Watch::Journal) {
+            self.health_condition(i, failing, Priority::Alarm, now, None, now.mono_s);
+        }
     }
 
     /// The estimator's heartbeat about the stream.

@@ -208,8 +208,14 @@ impl Journal {
             path: self.path.clone(),
             source,
         };
-        self.file.write_all(&self.buf).map_err(io)?;
-        self.file.sync_data().map_err(io)?;
+        let before = self.file.metadata().map_err(io)?.len();
+        if let Err(e) = self.file.write_all(&self.buf).and_then(|()| self.file.sync_data()) {
+            // A full disk may have taken part of the line: cut back to the last whole one, so
+            // that the records appended once the disk allows follow a clean line end.
+            let _ = self.file.set_len(before);
+            let _ = self.file.seek(SeekFrom::End(0));
+            return Err(io(e));
+        }
         Ok(())
     }
 }

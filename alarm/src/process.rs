@@ -60,6 +60,10 @@ pub struct AlarmSummary {
     pub refused_estimates: u64,
     /// Stream statuses refused for an unknown layout version.
     pub refused_statuses: u64,
+    /// Journal appends that failed (each event was still published, and kept to be written).
+    pub journal_failures: u64,
+    /// Events never written to the journal by the end (the disk never allowed it).
+    pub unjournalled: u64,
 }
 
 /// The default journal of a run (no root-only path): the user's state directory.
@@ -230,6 +234,10 @@ struct Shell {
     mono0: Instant,
     /// Stream time of the newest estimate.
     stream_s: f64,
+    /// Events published but not yet journalled (the journal failed), oldest first: written,
+    /// in order, as soon as the journal takes them again.
+    unjournalled: std::collections::VecDeque<Transition>,
+    last_journal_retry: Instant,
 }
 
 impl Shell {
@@ -325,8 +333,17 @@ impl Shell {
 
     /// Journals (fsync) each new transition, then publishes it.
     fn publish(&mut self, ports: &Ports, input: Option<Input>) -> Result<(), AlarmProcessError> {
+        self.catch_up_journal();
         for t in self.core.take_transitions() {
-            self.journal.append(&t)?;
+            // Journalled (fsync) before it is published; if the journal fails, published all
+            // the same and kept to be written later, in order.
+            if !self.unjournalled.is_empty() {
+                self.unjournalled.push_back(t.clone());
+            } else if let Err(error) = self.journal.append(&t) {
+                self.summary.journal_failures += 1;
+                tracing::error!(%error, seq = t.seq, "alarm journal cannot be written: events are kept in memory and published");
+                self.unjournalled.push_back(t.clone());
+            }
             to_event(&t, &mut self.event);
             if let Some((pub_ns, recv_ns, t0)) = input {
                 self.event.input_publish_ns = pub_ns;
@@ -338,7 +355,31 @@ impl Shell {
             let _ = ports.alarm_notifier.notify();
             self.summary.events += 1;
         }
+        // The `journal` health alarm follows the backlog (its own event goes out next time).
+        let failing = !self.unjournalled.is_empty();
+        let now = self.now();
+        self.core.journal_condition(failing, now);
+        self.summary.unjournalled = self.unjournalled.len() as u64;
         Ok(())
+    }
+
+    /// Writes what the journal missed, in order, while it takes it (tried once a second).
+    fn catch_up_journal(&mut self) {
+        if self.unjournalled.is_empty() || self.last_journal_retry.elapsed() < Duration::from_secs(1) {
+            return;
+        }
+        self.last_journal_retry = Instant::now();
+        while let Some(t) = self.unjournalled.front() {
+            match self.journal.append(t) {
+                Ok(()) => {
+                    self.unjournalled.pop_front();
+                }
+                Err(_) => {
+                    self.summary.journal_failures += 1;
+                    break;
+                }
+            }
+        }
     }
 }
 
@@ -408,6 +449,8 @@ pub fn run(cfg: AlarmProcessConfig, shutdown: &AtomicBool) -> Result<AlarmSummar
         event: Box::new(AlarmEvent::zeroed()),
         mono0: Instant::now(),
         stream_s: 0.0,
+        unjournalled: std::collections::VecDeque::new(),
+        last_journal_retry: Instant::now(),
     };
     let mut last_liveness = Instant::now() - cfg.liveness_every;
     let waitset = ipc::waitset()?;

@@ -22,7 +22,7 @@ use springwatch_wire::ipc::{self, IpcSettings};
 
 use self::progress::{PipelineTap, Progress};
 use crate::args::checked_speed;
-use crate::daemons::{EstimatorSummaryLine, ProducerSummaryLine};
+use crate::daemons::{AlarmSummaryLine, EstimatorSummaryLine, ProducerSummaryLine};
 use crate::evaluate::{AlarmEpisode, episodes};
 use crate::supervisor::{Child, Role, Supervisor};
 
@@ -223,6 +223,15 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
     if args.log_dir.is_none() && args.journal.is_none() {
         let _ = std::fs::remove_dir_all(&plan.run_dir);
     }
+    if summary.journal_failures > 0 {
+        anyhow::bail!(
+            "the alarm journal {} could not be written ({} failed appends, {} events never written): \
+             alarms were published but the journal, and the alarm list above, are incomplete",
+            plan.journal_path.display(),
+            summary.journal_failures,
+            summary.unjournalled
+        );
+    }
     Ok(())
 }
 
@@ -272,6 +281,10 @@ pub struct RunSummary {
     pub alarms: Vec<AlarmEpisode>,
     pub notices: Vec<AlarmEpisode>,
     pub interrupted: bool,
+    /// Alarm journal appends that failed, and events never journalled (from the alarm
+    /// process's summaries): non-zero makes the run fail.
+    pub journal_failures: u64,
+    pub unjournalled: u64,
 }
 
 #[derive(Debug, Serialize)]
@@ -311,6 +324,7 @@ impl RunSummary {
         let (alarms, notices) = episodes(&contents.entries);
         let producer: Vec<ProducerSummaryLine> = summaries_of(supervisor, Role::Producer)?;
         let estimator: Vec<EstimatorSummaryLine> = summaries_of(supervisor, Role::Estimator)?;
+        let alarm: Vec<AlarmSummaryLine> = summaries_of(supervisor, Role::Alarm)?;
         let published = producer.iter().map(|s| s.frames).sum::<u64>();
         let received = estimator
             .iter()
@@ -350,6 +364,8 @@ impl RunSummary {
             alarms,
             notices,
             interrupted,
+            journal_failures: alarm.iter().map(|s| s.journal_failures).sum(),
+            unjournalled: alarm.last().map(|s| s.unjournalled).unwrap_or(0),
         })
     }
 }

@@ -66,6 +66,7 @@ pub(super) enum Watch {
     Producer,
     Estimator,
     Frames,
+    Journal,
     NotCommissioned,
     ModelUnverified,
     Flood,
