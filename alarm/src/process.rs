@@ -238,7 +238,35 @@ struct Shell {
     /// in order, as soon as the journal takes them again.
     unjournalled: std::collections::VecDeque<Transition>,
     last_journal_retry: Instant,
+    /// The replies to the most recent commands, by request: the operator CLI resends a command
+    /// until it hears back, and a resend gets the first answer instead of being applied again.
+    answered: std::collections::VecDeque<(RequestKey, CommandReply)>,
 }
+
+/// What identifies one operator request: the CLI sends every resend of it unchanged.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct RequestKey {
+    issued_unix_ms: u64,
+    action: u32,
+    duration_bits: u64,
+    source: [u8; 32],
+    operator: [u8; 32],
+}
+
+impl RequestKey {
+    fn of(c: &OperatorCommand) -> RequestKey {
+        RequestKey {
+            issued_unix_ms: c.issued_unix_ms,
+            action: c.action,
+            duration_bits: c.duration_s.to_bits(),
+            source: c.source,
+            operator: c.operator,
+        }
+    }
+}
+
+/// Requests whose replies are remembered (resends come within the CLI's timeout).
+const ANSWERED_REQUESTS: usize = 64;
 
 impl Shell {
     fn now(&self) -> Now {
@@ -302,6 +330,20 @@ impl Shell {
     /// The reply to one command; one with an unknown action code is refused (logged and
     /// counted), never guessed.
     fn answer(&mut self, c: &OperatorCommand) -> CommandReply {
+        let key = RequestKey::of(c);
+        if let Some((_, reply)) = self.answered.iter().find(|(k, _)| *k == key) {
+            // A resend of a request already answered: the same answer, applied once.
+            return *reply;
+        }
+        let reply = self.answer_once(c);
+        if self.answered.len() == ANSWERED_REQUESTS {
+            self.answered.pop_front();
+        }
+        self.answered.push_back((key, reply));
+        reply
+    }
+
+    fn answer_once(&mut self, c: &OperatorCommand) -> CommandReply {
         let mut reply = CommandReply {
             version: OPERATOR_COMMAND_VERSION,
             ok: 0,
@@ -451,6 +493,7 @@ pub fn run(cfg: AlarmProcessConfig, shutdown: &AtomicBool) -> Result<AlarmSummar
         stream_s: 0.0,
         unjournalled: std::collections::VecDeque::new(),
         last_journal_retry: Instant::now(),
+        answered: std::collections::VecDeque::with_capacity(ANSWERED_REQUESTS),
     };
     let mut last_liveness = Instant::now() - cfg.liveness_every;
     let waitset = ipc::waitset()?;
@@ -501,6 +544,53 @@ mod tests {
         put_str(&mut c.source, "k1y");
         put_str(&mut c.operator, "tester");
         c
+    }
+
+    /// The operator CLI resends a request until it hears back: the resends get the first
+    /// answer, and the command is applied (and journalled) once (issue 14: one shelve was
+    /// journalled four times, and an applied ack reported back as refused).
+    #[test]
+    fn a_resent_request_is_applied_once_and_answered_alike() {
+        let dir = std::env::temp_dir().join(format!("sw-alarm-once-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let (journal, _) = Journal::open(&dir.join("alarms.jsonl")).expect("journal");
+        let mut shell = Shell {
+            journal,
+            core: AlarmCore::new(&springwatch_model::ScreenParams::slk3661w(), Default::default()),
+            summary: AlarmSummary::default(),
+            latencies: Latencies::new(),
+            event: Box::new(AlarmEvent::zeroed()),
+            mono0: Instant::now(),
+            stream_s: 0.0,
+            unjournalled: std::collections::VecDeque::new(),
+            last_journal_retry: Instant::now(),
+            answered: std::collections::VecDeque::new(),
+        };
+        let mut shelve = request(OPERATOR_COMMAND_VERSION, springwatch_wire::alarm::action::SHELVE);
+        shelve.issued_unix_ms = 1_800_000_000_000;
+        let first = shell.answer(&shelve);
+        assert_eq!(first.ok, 1, "{}", get_str(&first.message));
+        let applied = shell.core.take_transitions().count();
+        for _ in 0..3 {
+            let again = shell.answer(&shelve);
+            assert_eq!(
+                (again.ok, again.state, again.message),
+                (first.ok, first.state, first.message)
+            );
+        }
+        assert_eq!(
+            shell.core.take_transitions().count(),
+            0,
+            "a resend is not applied again"
+        );
+        assert!(applied >= 1);
+        // A new request (issued later) is a new command.
+        let mut unshelve = request(OPERATOR_COMMAND_VERSION, springwatch_wire::alarm::action::UNSHELVE);
+        unshelve.issued_unix_ms = shelve.issued_unix_ms + 1;
+        assert_eq!(shell.answer(&unshelve).ok, 1);
+        assert!(shell.core.take_transitions().count() >= 1);
+        drop(shell);
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]
