@@ -294,16 +294,22 @@ fn status(stale: bool, lost: u64) -> StreamStatus {
     }
 }
 
-#[test]
-fn stream_and_process_health_alarms() {
-    let mut c = core();
+/// Healthy statuses and live peers for 6 s (past the start-up grace); returns the time.
+fn healthy_start(c: &mut AlarmCore) -> f64 {
     let mut t = 0.0;
-    // Everything fine for 6 s (past the start-up grace).
     while t < 6.0 {
         c.on_status(&status(false, 0), now(t));
         c.on_liveness(true, true, now(t));
         t += 0.1;
     }
+    t
+}
+
+#[test]
+fn stream_and_process_health_alarms() {
+    let mut c = core();
+    // Everything fine for 6 s (past the start-up grace).
+    healthy_start(&mut c);
     assert!(c.take_transitions().all(|t| t.kind == "notice"));
     // Frames stop: the estimator reports the stream stale; the alarm is immediate.
     c.on_status(&status(true, 0), now(6.1));
@@ -558,12 +564,7 @@ fn forged_estimates_are_refused_and_nothing_non_finite_reaches_the_journal() {
 #[test]
 fn refused_frames_raise_the_frames_alarm_and_foreign_statuses_are_refused() {
     let mut c = core();
-    let mut t = 0.0;
-    while t < 6.0 {
-        c.on_status(&status(false, 0), now(t));
-        c.on_liveness(true, true, now(t));
-        t += 0.1;
-    }
+    let t = healthy_start(&mut c);
     assert!(!view(&c, "frames").active);
     let mut refused = status(false, 0);
     refused.frames_invalid = 5;
