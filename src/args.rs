@@ -51,7 +51,7 @@ pub fn checked_speed(speed: Option<f64>, max_speed: bool, default: f64) -> anyho
 
 /// Longest duration any option or file gives, s: a year. Beyond it nothing useful waits, and
 /// clock arithmetic (`Instant` + `Duration`) could overflow.
-pub const MAX_DURATION_S: f64 = 366.0 * 86_400.0;
+pub const MAX_DURATION_S: f64 = springwatch_wire::alarm::MAX_COMMAND_DURATION_S;
 
 /// A duration option checked: a finite number of seconds from `min_s` to [`MAX_DURATION_S`],
 /// the option named in the error.

@@ -307,7 +307,7 @@ fn imperfect_plant_commissioned_breaks_are_alarmed_alone_and_load_swings_are_not
             .spring_combinations()
             .into_iter()
             .filter(|c| c.len() > 1 && c.iter().all(|s| determined_spring(&s.to_string())))
-            .map(|c| c.iter().map(|s| s.to_string()).collect::<Vec<_>>().join("+"))
+            .map(|c| springwatch_model::spring_set_name(&c))
             .collect();
         let determined: Vec<&str> = combinations.iter().map(String::as_str).collect();
         println!("draw {seed}: combinations commissioning determined: {determined:?}");

@@ -111,7 +111,7 @@ impl AlarmCore {
         // data determine only as a sum), named by its springs; the first estimate maps them to
         // its groups.
         for members in springwatch_model::ScreenModel::new(screen).spring_combinations() {
-            let name = members.iter().map(|s| s.to_string()).collect::<Vec<_>>().join("+");
+            let name = springwatch_model::spring_set_name(&members);
             alarms.push(Alarm::new(name, Watch::Spring(None), AlarmKind::Spring));
         }
         AlarmCore {

@@ -269,6 +269,21 @@ impl RequestKey {
 const ANSWERED_REQUESTS: usize = 64;
 
 impl Shell {
+    fn new(journal: Journal, core: AlarmCore, summary: AlarmSummary) -> Shell {
+        Shell {
+            journal,
+            core,
+            summary,
+            latencies: Latencies::new(),
+            event: Box::new(AlarmEvent::zeroed()),
+            mono0: Instant::now(),
+            stream_s: 0.0,
+            unjournalled: std::collections::VecDeque::new(),
+            last_journal_retry: Instant::now(),
+            answered: std::collections::VecDeque::with_capacity(ANSWERED_REQUESTS),
+        }
+    }
+
     fn now(&self) -> Now {
         Now {
             stream_s: self.stream_s,
@@ -441,9 +456,6 @@ enum Refusal {
     Duration(f64),
 }
 
-/// Longest shelve a command may ask for, s (a year).
-const MAX_COMMAND_DURATION_S: f64 = 366.0 * 86_400.0;
-
 /// The core's command from a request: the action code is converted here, once.
 fn command_from(c: &OperatorCommand) -> Result<Command, Refusal> {
     if c.version != OPERATOR_COMMAND_VERSION {
@@ -457,7 +469,7 @@ fn command_from(c: &OperatorCommand) -> Result<Command, Refusal> {
     if operator.chars().any(char::is_control) {
         return Err(Refusal::ControlCharacters("operator"));
     }
-    if !(c.duration_s.is_finite() && (0.0..=MAX_COMMAND_DURATION_S).contains(&c.duration_s)) {
+    if !(c.duration_s.is_finite() && (0.0..=springwatch_wire::alarm::MAX_COMMAND_DURATION_S).contains(&c.duration_s)) {
         return Err(Refusal::Duration(c.duration_s));
     }
     Ok(Command {
@@ -483,18 +495,7 @@ pub fn run(cfg: AlarmProcessConfig, shutdown: &AtomicBool) -> Result<AlarmSummar
         next_seq = core.next_seq(),
         "alarm process started"
     );
-    let mut shell = Shell {
-        journal,
-        core,
-        summary,
-        latencies: Latencies::new(),
-        event: Box::new(AlarmEvent::zeroed()),
-        mono0: Instant::now(),
-        stream_s: 0.0,
-        unjournalled: std::collections::VecDeque::new(),
-        last_journal_retry: Instant::now(),
-        answered: std::collections::VecDeque::with_capacity(ANSWERED_REQUESTS),
-    };
+    let mut shell = Shell::new(journal, core, summary);
     let mut last_liveness = Instant::now() - cfg.liveness_every;
     let waitset = ipc::waitset()?;
     let _guard = waitset.attach_notification(&ports.listener).iox("attach listener")?;
@@ -554,18 +555,8 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("sw-alarm-once-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         let (journal, _) = Journal::open(&dir.join("alarms.jsonl")).expect("journal");
-        let mut shell = Shell {
-            journal,
-            core: AlarmCore::new(&springwatch_model::ScreenParams::slk3661w(), Default::default()),
-            summary: AlarmSummary::default(),
-            latencies: Latencies::new(),
-            event: Box::new(AlarmEvent::zeroed()),
-            mono0: Instant::now(),
-            stream_s: 0.0,
-            unjournalled: std::collections::VecDeque::new(),
-            last_journal_retry: Instant::now(),
-            answered: std::collections::VecDeque::new(),
-        };
+        let core = AlarmCore::new(&springwatch_model::ScreenParams::slk3661w(), Default::default());
+        let mut shell = Shell::new(journal, core, AlarmSummary::default());
         let mut shelve = request(OPERATOR_COMMAND_VERSION, springwatch_wire::alarm::action::SHELVE);
         shelve.issued_unix_ms = 1_800_000_000_000;
         let first = shell.answer(&shelve);

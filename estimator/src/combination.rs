@@ -43,7 +43,7 @@ pub fn combinations(model: &ScreenModel, layout: &ParamLayout) -> Vec<Combinatio
                 *w = 1.0;
             }
             Combination {
-                name: members.iter().map(|s| s.to_string()).collect::<Vec<_>>().join("+"),
+                name: springwatch_model::spring_set_name(&members),
                 members,
                 nominal_n_per_m,
                 params,

@@ -60,7 +60,7 @@ impl ParamLayout {
                 SpringGroup {
                     line: model.spring_lines[members[0].index()],
                     nominal_n_per_m: members.iter().map(|s| model.nominal_stiffness_n_per_m[s.index()]).sum(),
-                    name: members.iter().map(|s| s.to_string()).collect::<Vec<_>>().join("+"),
+                    name: springwatch_model::spring_set_name(&members),
                     members,
                 }
             })

@@ -23,7 +23,7 @@ pub use harmonic::HarmonicFit;
 pub use matrices::{ScreenModel, StiffnessModel, spring_line, support_map};
 pub use newmark::{Newmark, NewmarkError, System};
 pub use params::{ScreenParams, UncertaintyParams};
-pub use springs::{Axis, CHANNELS, ChannelId, DOF, DOF_NAMES, SPRINGS, SUPPORTS, SpringId};
+pub use springs::{Axis, CHANNELS, ChannelId, DOF, DOF_NAMES, SPRINGS, SUPPORTS, SpringId, spring_set_name};
 pub use steady::{OperatingPoint, SingularAtSpeed, SteadyState, steady_state};
 
 use nalgebra::Vector6;

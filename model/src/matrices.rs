@@ -277,7 +277,7 @@ mod tests {
             .spring_combinations()
             .iter()
             .filter(|g| g.len() > 1)
-            .map(|g| g.iter().map(|s| s.to_string()).collect::<Vec<_>>().join("+"))
+            .map(|g| crate::springs::spring_set_name(g))
             .collect();
         assert_eq!(names, ["k1x+k2x", "k1z+k3z", "k2z+k4z", "k3x+k4x"]);
         let mut closest = f64::INFINITY;

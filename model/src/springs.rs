@@ -141,6 +141,11 @@ pub struct SpringId(u8);
 
 support_axis_id!(SpringId, count: SPRINGS, prefix: "k", accepted: &['k', 'K'], what: "spring", expected: "k1x..k4z");
 
+/// The name of a set of springs, as published and alarmed: "k1y", "k1x+k2x".
+pub fn spring_set_name(springs: &[SpringId]) -> String {
+    springs.iter().map(|s| s.to_string()).collect::<Vec<_>>().join("+")
+}
+
 impl SpringId {
     /// The four vertical springs k1y..k4y.
     pub fn vertical() -> impl Iterator<Item = SpringId> {

@@ -139,6 +139,10 @@ pub fn put_str<const N: usize>(field: &mut [u8; N], s: &str) {
     field[..end].copy_from_slice(&s.as_bytes()[..end]);
 }
 
+/// Longest duration an operator command may carry (a shelve), s: a year. The CLI refuses more,
+/// and so does the alarm process (a command is wire input).
+pub const MAX_COMMAND_DURATION_S: f64 = 366.0 * 86_400.0;
+
 /// Reads a fixed NUL-padded field (invalid UTF-8 is replaced, never a panic).
 pub fn get_str<const N: usize>(field: &[u8; N]) -> String {
     let end = field.iter().position(|&b| b == 0).unwrap_or(N);
