@@ -13,7 +13,7 @@ use springwatch_model::ScreenParams;
 use springwatch_wire::UnknownCode;
 use springwatch_wire::alarm::{
     ALARM_EVENT_VERSION, AlarmEvent, CommandReply, OPERATOR_COMMAND_VERSION, OperatorAction, OperatorCommand, TEXT_LEN,
-    get_str, put_str,
+    flags as alarm_flags, get_str, put_str,
 };
 use springwatch_wire::clock::monotonic_ns;
 use springwatch_wire::estimate::StiffnessEstimate;
@@ -104,7 +104,50 @@ pub fn to_event(t: &Transition, out: &mut AlarmEvent) {
     out.shelved_until_unix_ms = t.shelved_until_unix_ms;
     put_str(&mut out.opinion, &t.opinion);
     out.opinion_agrees = t.opinion_agrees as u32;
+    out.flags =
+        if t.active { alarm_flags::ACTIVE } else { 0 } | if t.acknowledged { alarm_flags::ACKNOWLEDGED } else { 0 };
     out.input_seq = t.input_seq;
+}
+
+/// A transition from its wire form (what a listener rebuilds the journal's record from); an
+/// event of another version or with a code this build does not know is an error naming it.
+pub fn from_event(e: &AlarmEvent) -> Result<Transition, EventError> {
+    if e.version != ALARM_EVENT_VERSION {
+        return Err(EventError::Version(e.version));
+    }
+    Ok(Transition {
+        seq: e.seq,
+        kind: e.kind.try_into()?,
+        source: get_str(&e.source),
+        state: e.state.try_into()?,
+        previous_state: e.previous_state.try_into()?,
+        priority: e.priority.try_into()?,
+        action: e.action.try_into()?,
+        operator: get_str(&e.operator),
+        message: get_str(&e.message),
+        loss: e.loss,
+        loss_sigma: e.loss_sigma,
+        loss_bound: e.loss_bound,
+        first_crossed_s: e.first_crossed_s,
+        first_crossed_unix_ms: e.first_crossed_unix_ms,
+        t_s: e.t_s,
+        unix_ms: e.unix_ms,
+        shelved_until_unix_ms: e.shelved_until_unix_ms,
+        opinion: get_str(&e.opinion),
+        opinion_agrees: e.opinion_agrees != 0,
+        active: e.flags & alarm_flags::ACTIVE != 0,
+        acknowledged: e.flags & alarm_flags::ACKNOWLEDGED != 0,
+        input_seq: e.input_seq,
+    })
+}
+
+/// Why an alarm event could not be read.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum EventError {
+    #[error("alarm event version {0} not understood")]
+    Version(u32),
+    #[error(transparent)]
+    Code(#[from] UnknownCode),
 }
 
 /// The alarm process's services and ports. Fields are in the reverse order of opening, so they
@@ -243,12 +286,12 @@ struct Shell {
     answered: std::collections::VecDeque<(RequestKey, CommandReply)>,
 }
 
-/// What identifies one operator request: the CLI sends every resend of it unchanged.
+/// What identifies one operator request: its sender's id, and who sent what (a second
+/// sender that happened on the same id is not taken for a resend).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 struct RequestKey {
-    issued_unix_ms: u64,
+    request_id: u64,
     action: u32,
-    duration_bits: u64,
     source: [u8; 32],
     operator: [u8; 32],
 }
@@ -256,9 +299,8 @@ struct RequestKey {
 impl RequestKey {
     fn of(c: &OperatorCommand) -> RequestKey {
         RequestKey {
-            issued_unix_ms: c.issued_unix_ms,
+            request_id: c.request_id,
             action: c.action,
-            duration_bits: c.duration_s.to_bits(),
             source: c.source,
             operator: c.operator,
         }
@@ -364,6 +406,7 @@ impl Shell {
             ok: 0,
             state: 0,
             _pad: 0,
+            request_id: c.request_id,
             message: [0; TEXT_LEN],
         };
         let cmd = match command_from(c) {
@@ -445,6 +488,9 @@ impl Shell {
 enum Refusal {
     #[error("command version {0} not understood")]
     Version(u32),
+    /// Without an id a resend could not be told from a new request.
+    #[error("command without a request id")]
+    NoRequestId,
     /// The text the operator has always seen for a code no action has.
     #[error("unknown command code {}", .0.code)]
     Action(UnknownCode),
@@ -460,6 +506,9 @@ enum Refusal {
 fn command_from(c: &OperatorCommand) -> Result<Command, Refusal> {
     if c.version != OPERATOR_COMMAND_VERSION {
         return Err(Refusal::Version(c.version));
+    }
+    if c.request_id == 0 {
+        return Err(Refusal::NoRequestId);
     }
     let action = OperatorAction::try_from(c.action).map_err(Refusal::Action)?;
     let (source, operator) = (get_str(&c.source), get_str(&c.operator));
@@ -540,6 +589,7 @@ mod tests {
             operator: [0; springwatch_wire::alarm::NAME_LEN],
             duration_s: 60.0,
             issued_unix_ms: 0,
+            request_id: 7,
             reason: [0; 64],
         };
         put_str(&mut c.source, "k1y");
@@ -558,7 +608,7 @@ mod tests {
         let core = AlarmCore::new(&springwatch_model::ScreenParams::slk3661w(), Default::default());
         let mut shell = Shell::new(journal, core, AlarmSummary::default());
         let mut shelve = request(OPERATOR_COMMAND_VERSION, springwatch_wire::alarm::action::SHELVE);
-        shelve.issued_unix_ms = 1_800_000_000_000;
+        shelve.request_id = 0x5eed;
         let first = shell.answer(&shelve);
         assert_eq!(first.ok, 1, "{}", get_str(&first.message));
         let applied = shell.core.take_transitions().count();
@@ -575,13 +625,49 @@ mod tests {
             "a resend is not applied again"
         );
         assert!(applied >= 1);
-        // A new request (issued later) is a new command.
+        // A new request (another id) is a new command, even the same one again.
         let mut unshelve = request(OPERATOR_COMMAND_VERSION, springwatch_wire::alarm::action::UNSHELVE);
-        unshelve.issued_unix_ms = shelve.issued_unix_ms + 1;
+        unshelve.request_id = shelve.request_id + 1;
         assert_eq!(shell.answer(&unshelve).ok, 1);
         assert!(shell.core.take_transitions().count() >= 1);
         drop(shell);
         let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn an_event_reads_back_as_the_transition_it_was_made_from() {
+        let t = Transition {
+            seq: 12,
+            kind: springwatch_wire::alarm::AlarmKind::Spring,
+            source: "k1y".into(),
+            state: springwatch_wire::alarm::AlarmState::Unacknowledged,
+            previous_state: springwatch_wire::alarm::AlarmState::Normal,
+            priority: springwatch_wire::alarm::Priority::Alarm,
+            action: OperatorAction::Condition,
+            operator: String::new(),
+            message: "k1y lost 21 %".into(),
+            loss: 0.21,
+            loss_sigma: 0.01,
+            loss_bound: 0.19,
+            first_crossed_s: 30.5,
+            first_crossed_unix_ms: 1_800_000_000_000,
+            t_s: 32.0,
+            unix_ms: 1_800_000_001_500,
+            shelved_until_unix_ms: 0,
+            opinion: "k1y".into(),
+            opinion_agrees: true,
+            active: true,
+            acknowledged: false,
+            input_seq: 99,
+        };
+        let mut e = AlarmEvent::zeroed();
+        to_event(&t, &mut e);
+        assert_eq!(from_event(&e), Ok(t.clone()));
+        e.version = 1;
+        assert_eq!(from_event(&e), Err(EventError::Version(1)));
+        e.version = ALARM_EVENT_VERSION;
+        e.state = 77;
+        assert!(from_event(&e).is_err());
     }
 
     #[test]
@@ -599,6 +685,9 @@ mod tests {
             command_from(&request(9, springwatch_wire::alarm::action::ACK)).map_err(|r| r.to_string()),
             Err("command version 9 not understood".to_string())
         );
+        let mut c = request(OPERATOR_COMMAND_VERSION, springwatch_wire::alarm::action::ACK);
+        c.request_id = 0;
+        assert_eq!(command_from(&c), Err(Refusal::NoRequestId));
     }
 
     #[test]

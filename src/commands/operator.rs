@@ -60,6 +60,19 @@ pub fn parse_duration(s: &str) -> Result<Duration, String> {
     Ok(Duration::from_secs_f64(secs))
 }
 
+/// An id for one request, the same in all its resends: random (std's randomly keyed hasher
+/// over the pid and the clock), never 0.
+fn new_request_id() -> u64 {
+    use std::hash::BuildHasher;
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos())
+        .unwrap_or(0);
+    std::collections::hash_map::RandomState::new()
+        .hash_one((std::process::id(), nanos))
+        .max(1)
+}
+
 /// Sends one command and waits for the reply.
 pub fn send(args: &OperatorArgs, action: OperatorAction, duration_s: f64) -> anyhow::Result<()> {
     let timeout = crate::args::duration_option("--timeout-s", args.timeout_s, 0.1)?;
@@ -81,6 +94,7 @@ pub fn send(args: &OperatorArgs, action: OperatorAction, duration_s: f64) -> any
         operator: [0; 32],
         duration_s,
         issued_unix_ms: unix_ms(),
+        request_id: new_request_id(),
         reason: [0; 64],
     };
     put_str(&mut cmd.source, &args.source);
@@ -92,6 +106,11 @@ pub fn send(args: &OperatorArgs, action: OperatorAction, duration_s: f64) -> any
         let attempt = Instant::now();
         while attempt.elapsed() < Duration::from_millis(500) {
             if let Some(reply) = pending.receive().iox("receive reply")? {
+                if reply.request_id != cmd.request_id {
+                    // Not the answer to this request (an alarm process of another build).
+                    tracing::warn!(id = reply.request_id, "a reply to another request: ignored");
+                    continue;
+                }
                 let msg = get_str(&reply.message);
                 if reply.ok == 1 {
                     // The reply's state code is read once, here; one this build does not know is

@@ -14,7 +14,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use serde::Serialize;
-use springwatch_alarm::journal;
+use springwatch_alarm::{Transition, journal};
 use springwatch_model::{ScreenParams, SpringId};
 use springwatch_producer::Scenario;
 use springwatch_wire::estimate::StiffnessEstimate;
@@ -210,11 +210,14 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
     let interrupted = supervise(&plan, &mut supervisor, &mut tap, &shutdown, started)?;
     supervisor.stop();
     tap.drain_estimates();
+    tap.drain_alarm_events();
     let last = tap.last_estimate;
+    let seen = std::mem::take(&mut tap.seen);
     drop(tap);
     let _ = ipc::remove_run_resources(&plan.settings);
 
-    let summary = RunSummary::collect(&plan, &supervisor, last.as_ref(), started, interrupted)?;
+    let record = AlarmRecord::of(&plan.journal_path, seen);
+    let summary = RunSummary::collect(&plan, &supervisor, last.as_ref(), &record, started, interrupted)?;
     print_summary(&summary, last.as_ref());
     if let Some(p) = &args.summary_json {
         std::fs::write(p, serde_json::to_string_pretty(&summary)?)
@@ -223,13 +226,19 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
     if args.log_dir.is_none() && args.journal.is_none() {
         let _ = std::fs::remove_dir_all(&plan.run_dir);
     }
-    if summary.journal_failures > 0 {
+    if summary.journal_failures > 0 || summary.journal_error.is_some() {
         anyhow::bail!(
-            "the alarm journal {} could not be written ({} failed appends, {} events never written): \
-             alarms were published but the journal, and the alarm list above, are incomplete",
+            "the alarm journal {} is incomplete ({} failed appends, {} events never written{}): \
+             the alarms above include {} events seen only on the wire",
             plan.journal_path.display(),
             summary.journal_failures,
-            summary.unjournalled
+            summary.unjournalled,
+            summary
+                .journal_error
+                .as_deref()
+                .map(|e| format!("; {e}"))
+                .unwrap_or_default(),
+            summary.events_only_on_wire
         );
     }
     Ok(())
@@ -269,6 +278,33 @@ fn supervise(
     Ok(interrupted)
 }
 
+/// The run's alarm events: the journal's, completed by those the launcher saw published that
+/// the journal lacks (it could not be written, or could not be read back).
+struct AlarmRecord {
+    transitions: Vec<Transition>,
+    only_on_wire: u64,
+    journal_error: Option<String>,
+}
+
+impl AlarmRecord {
+    fn of(journal_path: &std::path::Path, seen: Vec<Transition>) -> AlarmRecord {
+        let (mut transitions, journal_error) = match journal::read(journal_path) {
+            Ok(contents) => (contents.entries, None),
+            Err(e) => (Vec::new(), Some(format!("reading it back: {e}"))),
+        };
+        let journalled: std::collections::BTreeSet<u64> = transitions.iter().map(|t| t.seq).collect();
+        let missing: Vec<Transition> = seen.into_iter().filter(|t| !journalled.contains(&t.seq)).collect();
+        let only_on_wire = missing.len() as u64;
+        transitions.extend(missing);
+        transitions.sort_by_key(|t| t.seq);
+        AlarmRecord {
+            transitions,
+            only_on_wire,
+            journal_error,
+        }
+    }
+}
+
 /// The `--summary-json` object.
 #[derive(Debug, Serialize)]
 pub struct RunSummary {
@@ -285,6 +321,10 @@ pub struct RunSummary {
     /// process's summaries): non-zero makes the run fail.
     pub journal_failures: u64,
     pub unjournalled: u64,
+    /// Why the journal could not be read back at the end, if it could not.
+    pub journal_error: Option<String>,
+    /// Alarm events in `alarms`/`notices` known only from the wire (missing from the journal).
+    pub events_only_on_wire: u64,
 }
 
 #[derive(Debug, Serialize)]
@@ -317,11 +357,11 @@ impl RunSummary {
         plan: &RunPlan,
         supervisor: &Supervisor,
         last: Option<&StiffnessEstimate>,
+        record: &AlarmRecord,
         started: Instant,
         interrupted: bool,
     ) -> anyhow::Result<RunSummary> {
-        let contents = journal::read(&plan.journal_path)?;
-        let (alarms, notices) = episodes(&contents.entries);
+        let (alarms, notices) = episodes(&record.transitions);
         let producer: Vec<ProducerSummaryLine> = summaries_of(supervisor, Role::Producer)?;
         let estimator: Vec<EstimatorSummaryLine> = summaries_of(supervisor, Role::Estimator)?;
         let alarm: Vec<AlarmSummaryLine> = summaries_of(supervisor, Role::Alarm)?;
@@ -366,6 +406,8 @@ impl RunSummary {
             interrupted,
             journal_failures: alarm.iter().map(|s| s.journal_failures).sum(),
             unjournalled: alarm.last().map(|s| s.unjournalled).unwrap_or(0),
+            journal_error: record.journal_error.clone(),
+            events_only_on_wire: record.only_on_wire,
         })
     }
 }

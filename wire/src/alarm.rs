@@ -9,8 +9,16 @@ use iceoryx2::prelude::ZeroCopySend;
 
 use crate::codes::wire_enum;
 
-pub const ALARM_EVENT_VERSION: u32 = 1;
-pub const OPERATOR_COMMAND_VERSION: u32 = 1;
+/// 2: `flags` (active, acknowledged) where 1 had padding.
+pub const ALARM_EVENT_VERSION: u32 = 2;
+/// 2: a request id in the command, echoed in the reply.
+pub const OPERATOR_COMMAND_VERSION: u32 = 2;
+
+/// [`AlarmEvent::flags`] bits: the condition is active after this event, and acknowledged.
+pub mod flags {
+    pub const ACTIVE: u32 = 1;
+    pub const ACKNOWLEDGED: u32 = 2;
+}
 
 /// Bytes of a fixed-size text field (UTF-8, NUL-padded).
 pub const NAME_LEN: usize = 32;
@@ -186,7 +194,8 @@ pub struct AlarmEvent {
     /// The model-free opinion (support amplitude pattern) at the time, and whether it agrees.
     pub opinion: [u8; NAME_LEN],
     pub opinion_agrees: u32,
-    pub _pad: u32,
+    /// [`flags`] bits.
+    pub flags: u32,
     /// The estimate this decision used: its seq and publish time, and when it was received.
     pub input_seq: u64,
     pub input_publish_ns: u64,
@@ -220,7 +229,7 @@ impl AlarmEvent {
             shelved_until_unix_ms: 0,
             opinion: [0; NAME_LEN],
             opinion_agrees: 0,
-            _pad: 0,
+            flags: 0,
             input_seq: 0,
             input_publish_ns: 0,
             input_receive_ns: 0,
@@ -243,6 +252,9 @@ pub struct OperatorCommand {
     /// Shelve duration, s.
     pub duration_s: f64,
     pub issued_unix_ms: u64,
+    /// Chosen by the sender, the same in every resend of one request and never 0: the alarm
+    /// process applies a request once and answers its resends alike.
+    pub request_id: u64,
     pub reason: [u8; 64],
 }
 
@@ -257,6 +269,8 @@ pub struct CommandReply {
     /// The alarm's state afterwards.
     pub state: u32,
     pub _pad: u32,
+    /// The request's id.
+    pub request_id: u64,
     pub message: [u8; TEXT_LEN],
 }
 

@@ -5,6 +5,8 @@ use std::collections::BTreeMap;
 use std::io::IsTerminal;
 use std::time::{Duration, Instant};
 
+use springwatch_alarm::Transition;
+use springwatch_alarm::process::from_event;
 use springwatch_model::SpringId;
 use springwatch_wire::alarm::{AlarmEvent, AlarmKind, AlarmState, Priority, get_str};
 use springwatch_wire::estimate::StiffnessEstimate;
@@ -22,6 +24,8 @@ pub struct PipelineTap {
     pub last_estimate: Option<StiffnessEstimate>,
     /// Active alarms (not notices) by source: (priority, state).
     active: BTreeMap<String, (Priority, AlarmState)>,
+    /// Every alarm event received, in order: the record when the journal is incomplete.
+    pub seen: Vec<Transition>,
 }
 
 impl PipelineTap {
@@ -40,6 +44,7 @@ impl PipelineTap {
             _node: node,
             last_estimate: None,
             active: BTreeMap::new(),
+            seen: Vec::new(),
         })
     }
 
@@ -50,27 +55,27 @@ impl PipelineTap {
         }
     }
 
-    /// Takes every alarm event waiting into the set of active alarms.
-    fn drain_alarm_events(&mut self) {
+    /// Takes every alarm event waiting into the set of active alarms and the record of
+    /// transitions seen on the wire.
+    pub fn drain_alarm_events(&mut self) {
         while let Ok(Some(a)) = self.alarm_events.receive() {
-            let source = get_str(&a.source);
-            // The event's codes are read once, here; an event this build cannot read is shown
-            // as nothing rather than guessed (the alarm process and its journal have it).
-            let codes = (
-                AlarmState::try_from(a.state),
-                AlarmKind::try_from(a.kind),
-                Priority::try_from(a.priority),
-            );
-            let (Ok(state), Ok(kind), Ok(priority)) = codes else {
-                tracing::warn!(source = %source, ?codes, "alarm event with an unknown code");
-                continue;
+            // An event this build cannot read is shown as nothing rather than guessed (the
+            // alarm process and its journal have it).
+            let t = match from_event(&a) {
+                Ok(t) => t,
+                Err(error) => {
+                    tracing::warn!(source = %get_str(&a.source), %error, "alarm event not understood");
+                    continue;
+                }
             };
-            let is_active = matches!(state, AlarmState::Unacknowledged | AlarmState::Acknowledged);
-            if is_active && kind != AlarmKind::Notice {
-                self.active.insert(source, (priority, state));
+            // Shown while it stands annunciated (a shelved alarm is not on the line).
+            let annunciated = matches!(t.state, AlarmState::Unacknowledged | AlarmState::Acknowledged);
+            if annunciated && t.kind != AlarmKind::Notice {
+                self.active.insert(t.source.clone(), (t.priority, t.state));
             } else {
-                self.active.remove(&source);
+                self.active.remove(&t.source);
             }
+            self.seen.push(t);
         }
     }
 }
