@@ -100,7 +100,9 @@ impl Child {
         self.runs += 1;
         let out = std::fs::File::create(self.log_path(self.runs, "out")).context("creating a child log")?;
         let err = std::fs::File::create(self.log_path(self.runs, "log")).context("creating a child log")?;
-        let process = child_command(self.role)?
+        let mut command = child_command(self.role)?;
+        die_with_parent(&mut command);
+        let process = command
             .args(&self.args)
             .stdin(Stdio::null())
             .stdout(out)
@@ -183,6 +185,28 @@ impl Child {
             summaries.extend(summary);
         }
         Ok(summaries)
+    }
+}
+
+/// The child gets SIGTERM when the launcher dies, however it dies (SIGKILL included): it stops
+/// as on any SIGTERM, cleaning up its resources, instead of running on orphaned.
+fn die_with_parent(command: &mut Command) {
+    use std::os::unix::process::CommandExt;
+    // SAFETY: getpid, prctl and getppid are async-signal-safe; nothing else runs between fork
+    // and exec. The supervisor spawns from the thread that lives as long as the launcher
+    // (PR_SET_PDEATHSIG follows the thread that forked).
+    let launcher = unsafe { libc::getpid() };
+    unsafe {
+        command.pre_exec(move || {
+            if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM as libc::c_ulong, 0, 0, 0) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            // The launcher died before the prctl took effect: do not start orphaned.
+            if libc::getppid() != launcher {
+                return Err(std::io::Error::other("the launcher is gone"));
+            }
+            Ok(())
+        });
     }
 }
 

@@ -305,3 +305,53 @@ fn sigterm_stops_the_pipeline_in_order_with_a_summary_and_no_false_process_alarm
     assert!(s["simulated_s"].as_f64().is_some_and(|t| t > 5.0 && t < 600.0), "{s:#}");
     run.finish_clean();
 }
+
+/// SIGKILL of the launcher (issue 14): no child survives it by more than a second, a second
+/// run on a prefix in use is refused naming the processes, and the next run on the same prefix
+/// starts clean.
+#[test]
+fn a_sigkilled_launcher_takes_its_children_along_and_the_next_run_starts_clean() {
+    let mut run = Run::new("pipe_kill");
+    let sc = scenario(&run, "long", &steady(1502, 600.0, ""));
+    let r = start(&mut run, "r", &sc, &["--speed", "4"]);
+    let pids = ["alarm", "estimator", "producer"].map(|role| pid_of(&run, "r", role, Duration::from_secs(10)));
+    std::thread::sleep(Duration::from_secs(2));
+
+    let busy = run.output(
+        "springwatch",
+        &["run", "--scenario", sc.to_str().expect("path"), "--prefix", &run.prefix],
+        Duration::from_secs(30),
+    );
+    let err = String::from_utf8_lossy(&busy.stderr);
+    assert!(!busy.status.success(), "a second run on a live prefix is refused");
+    assert!(err.contains("in use") && err.contains("alarm (pid"), "{err}");
+    assert!(
+        pids.iter().all(|&p| springwatch_wire::ipc::process_exists(p)),
+        "and leaves the first alone"
+    );
+
+    run.signal(r, libc::SIGKILL);
+    let _ = run.wait(r, Duration::from_secs(5));
+    let killed = Instant::now();
+    while pids.iter().any(|&p| springwatch_wire::ipc::process_exists(p)) {
+        assert!(
+            killed.elapsed() < Duration::from_secs(1),
+            "children outlived the launcher by a second: {:?}",
+            pids.iter()
+                .filter(|&&p| springwatch_wire::ipc::process_exists(p))
+                .collect::<Vec<_>>()
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+
+    let short = scenario(&run, "short", &steady(1503, 10.0, ""));
+    let r2 = start(&mut run, "r2", &short, &["--max-speed"]);
+    assert!(run.wait(r2, Duration::from_secs(60)).success(), "{}", run.stderr("r2"));
+    let s = summary(&run, "r2");
+    assert_eq!(s["alarms"].as_array().map(|a| a.len()), Some(0), "{s:#}");
+    assert!(
+        s["restarts"].as_object().expect("restarts").values().all(|v| v == 0),
+        "{s:#}"
+    );
+    run.finish_clean();
+}

@@ -284,6 +284,8 @@ struct Shell {
     /// The replies to the most recent commands, by request: the operator CLI resends a command
     /// until it hears back, and a resend gets the first answer instead of being applied again.
     answered: std::collections::VecDeque<(RequestKey, CommandReply)>,
+    /// The processes last seen running as the producer and the estimator (logged on change).
+    peer_pids: (Vec<u32>, Vec<u32>),
 }
 
 /// What identifies one operator request: its sender's id, and who sent what (a second
@@ -323,6 +325,7 @@ impl Shell {
             unjournalled: std::collections::VecDeque::new(),
             last_journal_retry: Instant::now(),
             answered: std::collections::VecDeque::with_capacity(ANSWERED_REQUESTS),
+            peer_pids: (Vec::new(), Vec::new()),
         }
     }
 
@@ -366,9 +369,32 @@ impl Shell {
     fn check_liveness(&mut self, ports: &Ports, settings: &IpcSettings) {
         let _ = ports.node.try_cleanup_dead_nodes();
         if let Ok((alive, _dead)) = ipc::node_census(settings) {
-            let producer = alive.iter().any(|n| n == ipc::node_names::PRODUCER);
-            let estimator = alive.iter().any(|n| n == ipc::node_names::ESTIMATOR);
-            self.core.on_liveness(producer, estimator, self.now());
+            let pids = |role: &str| -> Vec<u32> {
+                let mut p: Vec<u32> = alive
+                    .iter()
+                    .filter(|n| n.name == role)
+                    .map(|n| n.pid.unwrap_or(0))
+                    .collect();
+                p.sort_unstable();
+                p.dedup();
+                p
+            };
+            let (producer, estimator) = (pids(ipc::node_names::PRODUCER), pids(ipc::node_names::ESTIMATOR));
+            for (role, now, before) in [
+                ("producer", &producer, &mut self.peer_pids.0),
+                ("estimator", &estimator, &mut self.peer_pids.1),
+            ] {
+                if now != before {
+                    if now.len() > 1 {
+                        tracing::warn!(role, pids = ?now, "more than one process runs as the {role} on this prefix");
+                    } else {
+                        tracing::info!(role, pids = ?now, "{role} process");
+                    }
+                    *before = now.clone();
+                }
+            }
+            self.core
+                .on_liveness(!producer.is_empty(), !estimator.is_empty(), self.now());
         }
     }
 

@@ -114,6 +114,9 @@ impl RunPlan {
             .clone()
             .unwrap_or_else(|| format!("run{}", std::process::id()));
         let settings = IpcSettings::new(&prefix)?;
+        // What a killed earlier run on this prefix left is removed; a prefix in use is refused
+        // before any of its files is touched.
+        ipc::claim_prefix(&settings)?;
         let run_dir = std::env::temp_dir().join(format!("springwatch-run-{prefix}"));
         std::fs::create_dir_all(&run_dir).context("creating the run directory")?;
         let log_dir = args.log_dir.clone().unwrap_or_else(|| run_dir.join("logs"));

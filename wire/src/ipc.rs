@@ -33,6 +33,8 @@ pub enum IpcError {
     RootPath(PathBuf),
     #[error("invalid service name `{0}`")]
     ServiceName(String),
+    #[error("iceoryx2 prefix `{prefix}` is in use by {nodes}: stop them or choose another prefix")]
+    PrefixInUse { prefix: String, nodes: String },
     #[error("iceoryx2: {what}: {detail}")]
     Iceoryx { what: &'static str, detail: String },
 }
@@ -263,8 +265,18 @@ pub fn cleanup_dead_nodes(settings: &IpcSettings) -> Result<u64, IpcError> {
     Ok(cleaned)
 }
 
-/// Names of the live nodes of this run, and how many dead ones are left.
-pub fn node_census(settings: &IpcSettings) -> Result<(Vec<String>, usize), IpcError> {
+/// A live node of this run: its name and the process that created it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct LiveNode {
+    pub name: String,
+    /// `None` if iceoryx2 cannot tell (it always can on Linux).
+    pub pid: Option<u32>,
+}
+
+/// The live nodes of this run, and how many dead ones are left. A node iceoryx2 lists as alive
+/// whose process is gone (its pid no longer exists) is counted dead: liveness is the process's,
+/// not only a name.
+pub fn node_census(settings: &IpcSettings) -> Result<(Vec<LiveNode>, usize), IpcError> {
     use iceoryx2::node::NodeView;
     let cfg = settings.config()?;
     let mut alive = Vec::new();
@@ -272,8 +284,14 @@ pub fn node_census(settings: &IpcSettings) -> Result<(Vec<String>, usize), IpcEr
     Node::<ipc::Service>::list(&cfg, |state| {
         match state {
             NodeState::Alive(v) => {
-                if let Some(d) = v.details() {
-                    alive.push(d.name().to_string());
+                let pid = v.id().pid::<ipc::Service>().ok().map(|p| p.value() as u32);
+                if pid.is_some_and(|p| !process_exists(p)) {
+                    dead += 1;
+                } else if let Some(d) = v.details() {
+                    alive.push(LiveNode {
+                        name: d.name().to_string(),
+                        pid,
+                    });
                 }
             }
             NodeState::Dead(_) => dead += 1,
@@ -283,6 +301,39 @@ pub fn node_census(settings: &IpcSettings) -> Result<(Vec<String>, usize), IpcEr
     })
     .iox("list nodes")?;
     Ok((alive, dead))
+}
+
+/// Whether a process with this pid exists (a zombie counts as gone).
+pub fn process_exists(pid: u32) -> bool {
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        // The state follows the command name in parentheses: "pid (comm) S ...".
+        Ok(stat) => stat
+            .rsplit_once(')')
+            .is_some_and(|(_, rest)| !rest.trim_start().starts_with(['Z', 'X'])),
+        Err(_) => false,
+    }
+}
+
+/// Makes the prefix this process's: what dead processes of an earlier run left (a launcher
+/// that was SIGKILLed, a machine that lost power) is removed; a prefix with live processes is
+/// refused, naming them.
+pub fn claim_prefix(settings: &IpcSettings) -> Result<(), IpcError> {
+    cleanup_dead_nodes(settings)?;
+    let (alive, _) = node_census(settings)?;
+    if !alive.is_empty() {
+        let who: Vec<String> = alive
+            .iter()
+            .map(|n| match n.pid {
+                Some(p) => format!("{} (pid {p})", n.name),
+                None => n.name.clone(),
+            })
+            .collect();
+        return Err(IpcError::PrefixInUse {
+            prefix: settings.prefix.clone(),
+            nodes: who.join(", "),
+        });
+    }
+    remove_run_resources(settings)
 }
 
 /// Removes everything a finished run left behind: dead nodes, the prefix's global management
