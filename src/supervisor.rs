@@ -5,6 +5,7 @@
 //! is read back typed.
 
 use std::collections::BTreeMap;
+use std::os::unix::net::UnixDatagram;
 use std::path::{Path, PathBuf};
 use std::process::{Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
@@ -59,7 +60,93 @@ pub struct Child {
     log_dir: PathBuf,
     /// Runs started so far; run `n` writes `<role>-<n>.out` and `<role>-<n>.log`.
     runs: u32,
+    /// The child's pings (the systemd notify protocol), if it is watched.
+    watchdog: Option<ChildWatchdog>,
+    /// Runs killed for making no progress.
+    hangs: u32,
 }
+
+/// How `springwatch run` watches a child's progress: the child pings a datagram socket of the
+/// launcher's (`NOTIFY_SOCKET`, with `WATCHDOG_USEC`, exactly as systemd's `WatchdogSec=`
+/// would), and a run that stays silent past the timeout is killed and restarted.
+#[derive(Debug)]
+struct ChildWatchdog {
+    socket: UnixDatagram,
+    path: PathBuf,
+    /// No ping for this long after READY: hung.
+    timeout: Duration,
+    /// No READY for this long after the start: hung in start-up (a long journal is read then).
+    startup_timeout: Duration,
+    spawned_at: Instant,
+    /// READY received, and the newest message.
+    ready: bool,
+    last_heard: Instant,
+}
+
+impl ChildWatchdog {
+    fn bind(path: PathBuf, timeout: Duration) -> anyhow::Result<ChildWatchdog> {
+        let _ = std::fs::remove_file(&path);
+        let socket =
+            UnixDatagram::bind(&path).with_context(|| format!("binding the watchdog socket {}", path.display()))?;
+        socket.set_nonblocking(true).context("watchdog socket")?;
+        Ok(ChildWatchdog {
+            socket,
+            path,
+            timeout,
+            startup_timeout: STARTUP_TIMEOUT.max(timeout),
+            spawned_at: Instant::now(),
+            ready: false,
+            last_heard: Instant::now(),
+        })
+    }
+
+    /// Reads every message waiting; `drop_only` forgets them (those of a run that is over).
+    fn drain(&mut self, drop_only: bool) {
+        let mut buf = [0u8; 256];
+        while let Ok(n) = self.socket.recv(&mut buf) {
+            if drop_only {
+                continue;
+            }
+            let text = String::from_utf8_lossy(&buf[..n]);
+            for line in text.lines() {
+                match line {
+                    "READY=1" => {
+                        self.ready = true;
+                        self.last_heard = Instant::now();
+                    }
+                    "WATCHDOG=1" => self.last_heard = Instant::now(),
+                    _ => {}
+                }
+            }
+        }
+    }
+
+    fn restarted(&mut self) {
+        self.drain(true);
+        self.spawned_at = Instant::now();
+        self.ready = false;
+    }
+
+    /// How long the child has been silent past what it may be, if it has.
+    fn overdue(&self) -> Option<Duration> {
+        let (since, limit) = if self.ready {
+            (self.last_heard, self.timeout)
+        } else {
+            (self.spawned_at, self.startup_timeout)
+        };
+        let silent = since.elapsed();
+        (silent > limit).then_some(silent)
+    }
+}
+
+impl Drop for ChildWatchdog {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.path);
+    }
+}
+
+/// The longest a child may take from its start to READY (it reads its journal or baseline).
+const STARTUP_TIMEOUT: Duration = Duration::from_secs(30);
 
 impl Child {
     pub fn new(role: Role, args: Vec<String>, log_dir: &Path) -> Child {
@@ -72,7 +159,21 @@ impl Child {
             finished: false,
             log_dir: log_dir.to_path_buf(),
             runs: 0,
+            watchdog: None,
+            hangs: 0,
         }
+    }
+
+    /// Watched: a run that sends no ping for `timeout` (after READY) is killed and restarted.
+    /// `socket_dir` holds the notify socket (a short path: sockets are limited to 107 bytes).
+    pub fn with_watchdog(mut self, socket_dir: &Path, timeout: Duration) -> anyhow::Result<Child> {
+        let path = socket_dir.join(format!("{}.notify", self.role.name()));
+        self.watchdog = Some(ChildWatchdog::bind(path, timeout)?);
+        Ok(self)
+    }
+
+    pub fn hangs(&self) -> u32 {
+        self.hangs
     }
 
     pub fn role(&self) -> Role {
@@ -102,6 +203,13 @@ impl Child {
         let err = std::fs::File::create(self.log_path(self.runs, "log")).context("creating a child log")?;
         let mut command = child_command(self.role)?;
         die_with_parent(&mut command);
+        if let Some(w) = &mut self.watchdog {
+            w.restarted();
+            command
+                .env("NOTIFY_SOCKET", &w.path)
+                .env("WATCHDOG_USEC", w.timeout.as_micros().to_string())
+                .env_remove("WATCHDOG_PID");
+        }
         let process = command
             .args(&self.args)
             .stdin(Stdio::null())
@@ -121,7 +229,7 @@ impl Child {
         if self.finished {
             return Ok(());
         }
-        if let Some(status) = self.try_reap() {
+        if let Some(status) = self.kill_if_hung().or_else(|| self.try_reap()) {
             if status.success() && self.role.finishes_on_its_own() {
                 self.finished = true;
                 tracing::info!(child = self.role.name(), "finished");
@@ -133,6 +241,29 @@ impl Child {
             self.spawn()?;
         }
         Ok(())
+    }
+
+    /// A running child that stopped pinging is killed (SIGKILL: a stopped or spinning process
+    /// would not act on SIGTERM); the reap that follows restarts it.
+    fn kill_if_hung(&mut self) -> Option<ExitStatus> {
+        let (Some(w), Some(process)) = (&mut self.watchdog, &mut self.process) else {
+            return None;
+        };
+        w.drain(false);
+        let silent = w.overdue()?;
+        self.hangs += 1;
+        tracing::error!(
+            child = self.role.name(),
+            pid = process.id(),
+            silent_ms = silent.as_millis() as u64,
+            ready = w.ready,
+            "child stopped making progress (no watchdog ping): killing it"
+        );
+        let _ = process.kill();
+        let status = process.wait().ok();
+        // Reaped here; the restart is scheduled as for any death.
+        self.process = None;
+        status
     }
 
     fn try_reap(&mut self) -> Option<ExitStatus> {
@@ -280,6 +411,14 @@ impl Supervisor {
 
     pub fn is_finished(&self, role: Role) -> bool {
         self.child(role).is_some_and(Child::is_finished)
+    }
+
+    /// Runs killed for making no progress, per child, by name.
+    pub fn hangs(&self) -> BTreeMap<String, u32> {
+        self.children
+            .iter()
+            .map(|c| (c.role().name().to_string(), c.hangs()))
+            .collect()
     }
 
     /// Restarts per child, by name.

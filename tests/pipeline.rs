@@ -355,3 +355,46 @@ fn a_sigkilled_launcher_takes_its_children_along_and_the_next_run_starts_clean()
     );
     run.finish_clean();
 }
+
+/// A child that stops making progress (SIGSTOP here: no exit, no ping) is killed and restarted
+/// by the launcher's watchdog, each of the three in turn (issue 14).
+#[test]
+fn a_stopped_child_is_killed_and_restarted_by_the_watchdog() {
+    let mut run = Run::new("pipe_stop");
+    let sc = scenario(&run, "long", &steady(1504, 600.0, ""));
+    let r = start(&mut run, "r", &sc, &["--speed", "4", "--watchdog-s", "1"]);
+    for role in ["estimator", "alarm", "producer"] {
+        let before = pid_of(&run, "r", role, Duration::from_secs(10));
+        std::thread::sleep(Duration::from_millis(500));
+        // SAFETY: kill(2) on a grandchild of this test, by pid.
+        unsafe {
+            libc::kill(before as libc::pid_t, libc::SIGSTOP);
+        }
+        let stopped = Instant::now();
+        loop {
+            let now = pid_of(&run, "r", role, Duration::from_secs(10));
+            if now != before {
+                break;
+            }
+            assert!(
+                stopped.elapsed() < Duration::from_secs(10),
+                "the stopped {role} was not replaced: {}",
+                run.stderr("r")
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        assert!(
+            !springwatch_wire::ipc::process_exists(before),
+            "the stopped {role} is gone"
+        );
+    }
+    std::thread::sleep(Duration::from_secs(1));
+    run.signal(r, libc::SIGTERM);
+    assert!(run.wait(r, Duration::from_secs(30)).success(), "{}", run.stderr("r"));
+    let s = summary(&run, "r");
+    for role in ["estimator", "alarm", "producer"] {
+        assert_eq!(s["hangs"][role].as_u64(), Some(1), "{role}: {s:#}");
+        assert!(s["restarts"][role].as_u64().is_some_and(|n| n >= 1), "{role}: {s:#}");
+    }
+    run.finish_clean();
+}

@@ -41,6 +41,8 @@ fn systemd_units_start_the_real_binaries() {
         let text = read(&format!("configs/systemd/{unit}"));
         assert!(text.contains(&format!("/opt/springwatch/bin/{bin} --prefix")), "{unit}");
         assert!(text.contains("Restart=always"), "{unit}");
+        // The processes send READY=1 and watchdog pings (wire::watchdog).
+        assert!(text.contains("Type=notify") && text.contains("WatchdogSec="), "{unit}");
         assert!(
             !text.contains("PrivateTmp=true"),
             "{unit}: iceoryx2 needs the shared /tmp"

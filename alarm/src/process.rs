@@ -23,6 +23,7 @@ use springwatch_wire::ipc::{
 };
 use springwatch_wire::latency::LatencyHistogram;
 use springwatch_wire::status::StreamStatus;
+use springwatch_wire::watchdog::Watchdog;
 
 use crate::config::AlarmConfig;
 use crate::core::{AlarmCore, Command, Now, Transition};
@@ -574,8 +575,11 @@ pub fn run(cfg: AlarmProcessConfig, shutdown: &AtomicBool) -> Result<AlarmSummar
     let mut last_liveness = Instant::now() - cfg.liveness_every;
     let waitset = ipc::waitset()?;
     let _guard = waitset.attach_notification(&ports.listener).iox("attach listener")?;
+    let mut watchdog = Watchdog::from_env();
+    watchdog.ready();
 
     while !shutdown.load(Ordering::Relaxed) {
+        watchdog.ping();
         let _ =
             waitset.wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, Duration::from_millis(50));
         let _ = ports.listener.try_wait(|_| {});
@@ -589,6 +593,7 @@ pub fn run(cfg: AlarmProcessConfig, shutdown: &AtomicBool) -> Result<AlarmSummar
         shell.serve_commands(&ports)?;
         shell.publish(&ports, input)?;
     }
+    watchdog.stopping();
     if let Some(path) = &cfg.latency_json {
         shell.latencies.write(path, shell.summary.estimates);
     }

@@ -16,6 +16,7 @@ use springwatch_wire::ipc::{
 };
 use springwatch_wire::latency::LatencyHistogram;
 use springwatch_wire::status::{STREAM_STATUS_VERSION, StreamStatus};
+use springwatch_wire::watchdog::Watchdog;
 
 use crate::config::EstimatorConfig;
 use crate::core::{EstimatorCore, EstimatorError};
@@ -393,8 +394,11 @@ pub fn run(cfg: EstimatorProcessConfig, shutdown: &AtomicBool) -> Result<Estimat
         WaitMode::BusyPoll => None,
     };
     tracing::info!(screen = %cfg.screen.name, prefix = %cfg.ipc.prefix, wait = ?cfg.wait, "estimator started");
+    let mut watchdog = Watchdog::from_env();
+    watchdog.ready();
 
     while !shutdown.load(Ordering::Relaxed) {
+        watchdog.ping();
         wait(&waitset, &cfg);
         shell.listen(&ports, cfg.wait);
         shell.receive_frames(&ports)?;
@@ -406,6 +410,7 @@ pub fn run(cfg: EstimatorProcessConfig, shutdown: &AtomicBool) -> Result<Estimat
             break;
         }
     }
+    watchdog.stopping();
     Ok(shell.finish(&cfg))
 }
 

@@ -11,6 +11,7 @@ use springwatch_wire::clock::monotonic_ns;
 use springwatch_wire::frame::{SENSOR_FRAME_VERSION, SensorFrame};
 use springwatch_wire::ipc::{self, Delivery, IoxResultExt, IpcError, IpcSettings, ServiceNames};
 use springwatch_wire::truth::{GROUND_TRUTH_VERSION, GroundTruth};
+use springwatch_wire::watchdog::Watchdog;
 
 use crate::recording::{RecordingError, RecordingReader};
 use crate::scenario::Scenario;
@@ -105,12 +106,15 @@ pub fn run(cfg: ProducerConfig, shutdown: &AtomicBool) -> Result<ProducerSummary
         Source::Simulate(_) => None,
     };
 
+    let mut watchdog = Watchdog::from_env();
+    watchdog.ready();
     // Optionally wait for the first subscriber, so that nothing is published into the void.
     let wait_start = Instant::now();
     while frames_svc.dynamic_config().number_of_subscribers() == 0
         && wait_start.elapsed() < cfg.wait_for_subscriber
         && !shutdown.load(Ordering::Relaxed)
     {
+        watchdog.ping();
         std::thread::sleep(Duration::from_millis(5));
     }
 
@@ -125,6 +129,7 @@ pub fn run(cfg: ProducerConfig, shutdown: &AtomicBool) -> Result<ProducerSummary
             summary.interrupted = true;
             break;
         }
+        watchdog.ping();
         let mut sample = publisher.loan_uninit().iox("loan frame")?;
         let ptr: *mut SensorFrame = sample.payload_mut().as_mut_ptr();
         // SAFETY: the loaned payload is valid for writes and aligned for SensorFrame; only the
@@ -161,7 +166,7 @@ pub fn run(cfg: ProducerConfig, shutdown: &AtomicBool) -> Result<ProducerSummary
                     seq: frame.seq,
                     t0_s: t0,
                 })?;
-            sleep_until(due, shutdown);
+            sleep_until(due, shutdown, &mut watchdog);
         }
         let seq = frame.seq;
         let t_end = frame.t_end_s();
@@ -208,6 +213,7 @@ pub fn run(cfg: ProducerConfig, shutdown: &AtomicBool) -> Result<ProducerSummary
             last_summary = Instant::now();
         }
     }
+    watchdog.stopping();
     summary.wall_s = start.elapsed().as_secs_f64();
     tracing::info!(
         frames = summary.frames,
@@ -221,9 +227,11 @@ pub fn run(cfg: ProducerConfig, shutdown: &AtomicBool) -> Result<ProducerSummary
     Ok(summary)
 }
 
-/// Sleeps until `due` (absolute), waking for shutdown; the last 200 µs are spun for accuracy.
-fn sleep_until(due: Instant, shutdown: &AtomicBool) {
+/// Sleeps until `due` (absolute), waking for shutdown and the watchdog; the last 200 µs are
+/// spun for accuracy.
+fn sleep_until(due: Instant, shutdown: &AtomicBool, watchdog: &mut Watchdog) {
     loop {
+        watchdog.ping();
         let now = Instant::now();
         if now >= due || shutdown.load(Ordering::Relaxed) {
             return;

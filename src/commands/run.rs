@@ -61,7 +61,13 @@ pub struct RunArgs {
     /// The estimator runs commissioned with this baseline (`springwatch commission`).
     #[arg(long)]
     pub baseline: Option<PathBuf>,
+    /// A child that sends no watchdog ping for this long is killed and restarted, s.
+    #[arg(long, default_value_t = DEFAULT_WATCHDOG_S)]
+    pub watchdog_s: f64,
 }
+
+/// The children ping four times per timeout; 5 s leaves a loaded 2-core machine room.
+pub const DEFAULT_WATCHDOG_S: f64 = 5.0;
 
 impl RunArgs {
     /// No options: the embedded demo.
@@ -78,6 +84,7 @@ impl RunArgs {
             log_dir: None,
             pid_file: None,
             baseline: None,
+            watchdog_s: DEFAULT_WATCHDOG_S,
         }
     }
 }
@@ -192,11 +199,15 @@ fn check_baseline(path: &std::path::Path, screen: &ScreenParams) -> anyhow::Resu
 
 pub fn run(args: &RunArgs) -> anyhow::Result<()> {
     let shutdown = crate::proc::shutdown_flag()?;
+    let watchdog = crate::args::duration_option("--watchdog-s", args.watchdog_s, 0.1)?;
     let plan = RunPlan::new(args)?;
+    let child = |role: Role, args: &[String]| {
+        Child::new(role, args.to_vec(), &plan.log_dir).with_watchdog(&plan.run_dir, watchdog)
+    };
     let mut supervisor = Supervisor::start(
-        Child::new(Role::Alarm, plan.alarm_args.clone(), &plan.log_dir),
-        Child::new(Role::Estimator, plan.estimator_args.clone(), &plan.log_dir),
-        Child::new(Role::Producer, plan.producer_args.clone(), &plan.log_dir),
+        child(Role::Alarm, &plan.alarm_args)?,
+        child(Role::Estimator, &plan.estimator_args)?,
+        child(Role::Producer, &plan.producer_args)?,
         plan.settings.clone(),
         args.pid_file.clone(),
     )?;
@@ -315,6 +326,8 @@ pub struct RunSummary {
     pub simulated_s: f64,
     pub wall_s: f64,
     pub restarts: BTreeMap<String, u32>,
+    /// Of those restarts, the runs killed for sending no watchdog ping (hung or stopped).
+    pub hangs: BTreeMap<String, u32>,
     pub frames: FrameCounts,
     pub final_estimates: BTreeMap<String, FinalEstimate>,
     pub alarms: Vec<AlarmEpisode>,
@@ -395,6 +408,7 @@ impl RunSummary {
             simulated_s: last.map(|e| e.t_s).unwrap_or(0.0),
             wall_s: started.elapsed().as_secs_f64(),
             restarts: supervisor.restarts(),
+            hangs: supervisor.hangs(),
             frames: FrameCounts {
                 published,
                 received_by_estimator: received,
