@@ -64,7 +64,7 @@ fn main() -> anyhow::Result<()> {
     let daemon = std::env::args()
         .nth(1)
         .is_some_and(|a| matches!(a.as_str(), "producer" | "estimator" | "alarm"));
-    springwatch::proc::init_tracing(if daemon { "info" } else { "warn" });
+    springwatch::proc::init(if daemon { "info" } else { "warn" });
     let cli = Cli::parse();
     let Some(command) = &cli.command else {
         return commands::run::run(&commands::run::RunArgs::demo());

@@ -4,8 +4,19 @@
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 
+/// What every process does first: files and directories it creates are its owner's only
+/// (umask 077: journals, baselines, recordings, summaries and logs hold plant data, and
+/// nothing in them is for other users), and logging starts.
+pub fn init(default_filter: &str) {
+    // SAFETY: umask(2) has no preconditions and cannot fail.
+    unsafe {
+        libc::umask(0o077);
+    }
+    init_tracing(default_filter);
+}
+
 /// Logs to stderr; `RUST_LOG` overrides `default_filter`. iceoryx2's own filter is set to warn.
-pub fn init_tracing(default_filter: &str) {
+fn init_tracing(default_filter: &str) {
     iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Warn);
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default_filter));

@@ -10,6 +10,6 @@ struct Cli {
 }
 
 fn main() -> anyhow::Result<()> {
-    springwatch::proc::init_tracing("info");
+    springwatch::proc::init("info");
     springwatch::daemons::producer(&Cli::parse().args)
 }

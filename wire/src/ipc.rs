@@ -101,6 +101,32 @@ impl IpcSettings {
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
             .iox("create node")
+            .inspect(|_| self.restrict_global_segment())
+    }
+
+    /// iceoryx2 creates the prefix's global management segment readable and writable by every
+    /// user (`enable_global_access`); every other file of a prefix is owner-only, and so is our
+    /// whole deployment (one user). Made owner-only here, so no other user can write the ids
+    /// it hands out. A segment of another owner is left alone (we could not change it).
+    fn restrict_global_segment(&self) {
+        use std::os::unix::fs::{MetadataExt, PermissionsExt};
+        let start = format!("sw-{}.", self.prefix);
+        let Ok(dir) = std::fs::read_dir("/dev/shm") else { return };
+        // SAFETY: geteuid has no preconditions.
+        let me = unsafe { libc::geteuid() };
+        for entry in dir.flatten() {
+            let name = entry.file_name();
+            let name = name.to_string_lossy();
+            if !(name.starts_with(&start) && name.ends_with("global_mgmt")) {
+                continue;
+            }
+            if let Ok(meta) = entry.metadata()
+                && meta.uid() == me
+                && meta.mode() & 0o077 != 0
+            {
+                let _ = std::fs::set_permissions(entry.path(), std::fs::Permissions::from_mode(0o600));
+            }
+        }
     }
 
     pub fn root(&self) -> &Path {
