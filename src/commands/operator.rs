@@ -106,6 +106,14 @@ pub fn send(args: &OperatorArgs, action: OperatorAction, duration_s: f64) -> any
         let attempt = Instant::now();
         while attempt.elapsed() < Duration::from_millis(500) {
             if let Some(reply) = pending.receive().iox("receive reply")? {
+                if reply.version != OPERATOR_COMMAND_VERSION {
+                    bail!(
+                        "{action} {}: the alarm process answered in version {}, this build speaks {}",
+                        args.source,
+                        reply.version,
+                        OPERATOR_COMMAND_VERSION
+                    );
+                }
                 if reply.request_id != cmd.request_id {
                     // Not the answer to this request (an alarm process of another build).
                     tracing::warn!(id = reply.request_id, "a reply to another request: ignored");

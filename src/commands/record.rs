@@ -77,6 +77,7 @@ pub fn record_live(
     let mut w = RecordingWriter::create(out, &screen.name).with_context(|| format!("creating {}", out.display()))?;
     let mut expected: Option<u64> = None;
     let mut lost = 0u64;
+    let mut refused = 0u64;
     let mut last_frame = Instant::now();
     let mut seen_any = false;
     let mut first_t0: Option<f64> = None;
@@ -93,6 +94,15 @@ pub fn record_live(
         let mut got = false;
         while let Some(s) = sub.receive().iox("receive")? {
             got = true;
+            // A frame the estimator would refuse (another version, a length or rate out of
+            // range, non-finite times) is not recorded either: counted and named instead.
+            if let Err(error) = s.validate() {
+                refused += 1;
+                if refused <= 10 {
+                    eprintln!("frame seq {} refused, not recorded: {error}", s.seq);
+                }
+                continue;
+            }
             seen_any = true;
             last_frame = Instant::now();
             if let Some(e) = expected
@@ -120,6 +130,6 @@ pub fn record_live(
         }
     }
     let frames = w.finish()?;
-    eprintln!("recorded {frames} frames, {lost} lost by sequence number");
+    eprintln!("recorded {frames} frames, {lost} lost by sequence number, {refused} refused");
     Ok((frames, lost))
 }

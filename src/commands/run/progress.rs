@@ -9,7 +9,7 @@ use springwatch_alarm::Transition;
 use springwatch_alarm::process::from_event;
 use springwatch_model::SpringId;
 use springwatch_wire::alarm::{AlarmEvent, AlarmKind, AlarmState, Priority, get_str};
-use springwatch_wire::estimate::StiffnessEstimate;
+use springwatch_wire::estimate::{STIFFNESS_ESTIMATE_VERSION, StiffnessEstimate};
 use springwatch_wire::ipc::{self, IpcError, IpcNode, IpcSettings, PubSubService, ServiceNames, Subscriber};
 
 /// The launcher's own subscriptions to the estimates and the alarm events.
@@ -26,6 +26,8 @@ pub struct PipelineTap {
     active: BTreeMap<String, (Priority, AlarmState)>,
     /// Every alarm event received, in order: the record when the journal is incomplete.
     pub seen: Vec<Transition>,
+    /// Estimates of another version (or a non-finite time) not shown.
+    ignored_estimates: u64,
 }
 
 impl PipelineTap {
@@ -45,13 +47,27 @@ impl PipelineTap {
             last_estimate: None,
             active: BTreeMap::new(),
             seen: Vec::new(),
+            ignored_estimates: 0,
         })
     }
 
     /// Takes every estimate waiting (keeping the newest).
     pub fn drain_estimates(&mut self) {
         while let Ok(Some(e)) = self.estimates.receive() {
-            self.last_estimate = Some(*e);
+            // One of another layout is not shown or summarised as if it were this one.
+            if e.version == STIFFNESS_ESTIMATE_VERSION && e.t_s.is_finite() {
+                self.last_estimate = Some(*e);
+            } else {
+                self.ignored_estimates += 1;
+                // Logged at 1, 2, 4, 8, … so that a flood of them cannot flood the log.
+                if self.ignored_estimates.is_power_of_two() {
+                    tracing::warn!(
+                        version = e.version,
+                        ignored = self.ignored_estimates,
+                        "estimates this build does not understand: ignored"
+                    );
+                }
+            }
         }
     }
 
