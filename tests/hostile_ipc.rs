@@ -1,7 +1,8 @@
 //! A hostile publisher on the frame service (issue 14): frames of another layout version, a
 //! length or sample rate out of range, a time that is not a number, sequence numbers that jump
 //! back. The estimator process refuses, counts and logs them, and uses only the good ones (a
-//! refused frame does not refresh the stream's last-frame time either: `process.rs`).
+//! refused frame does not refresh the stream's last-frame time either: `process.rs`);
+//! `springwatch record` refuses the same frames instead of writing them.
 
 mod common;
 
@@ -29,6 +30,13 @@ enum Spoil {
 fn refused_frames_are_counted_logged_and_not_used() {
     let mut run = Run::new("hostileframes");
     let est = run.spawn("estimator", "springwatch-estimator", &["--exit-on-end"]);
+    // springwatch record taps the same stream: it must not write what the estimator refuses.
+    let recording = run.path("tap.csv");
+    let rec = run.spawn(
+        "record",
+        "springwatch",
+        &["record", "--out", recording.to_str().expect("path")],
+    );
     let node = run.settings.node("springwatch-hostile-test").expect("node");
     let names = ServiceNames::new("slk3661w");
     let svc = ipc::pubsub::<SensorFrame>(&node, &names.frames().expect("name")).expect("service");
@@ -36,7 +44,7 @@ fn refused_frames_are_counted_logged_and_not_used() {
     let ready = ipc::event(&node, &names.frames_ready().expect("name")).expect("event");
     let notifier = springwatch_wire::ports::notifier(&ready, "notifier").expect("notifier");
     let start = Instant::now();
-    while svc.dynamic_config().number_of_subscribers() == 0 {
+    while svc.dynamic_config().number_of_subscribers() < 2 {
         assert!(
             start.elapsed() < Duration::from_secs(20),
             "the estimator never subscribed"
@@ -94,6 +102,18 @@ fn refused_frames_are_counted_logged_and_not_used() {
     assert_eq!(j["seq_backward"], 1, "{j}");
     let log = run.stderr("estimator");
     assert!(log.contains("frame refused"), "refused frames are logged: {log}");
+    assert!(
+        run.wait(rec, Duration::from_secs(30)).success(),
+        "{}",
+        run.stderr("record")
+    );
+    let r = run.json("record");
+    assert_eq!(
+        (r["frames"].as_u64(), r["refused"].as_u64()),
+        (Some(200), Some(200)),
+        "{r}"
+    );
+    assert!(run.stderr("record").contains("refused, not recorded"));
     run.finish();
 }
 

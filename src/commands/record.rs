@@ -33,7 +33,7 @@ pub struct RecordArgs {
 
 pub fn run(args: &RecordArgs) -> anyhow::Result<()> {
     let screen = super::load_screen(args.screen.as_deref())?;
-    let (frames, lost) = record_live(
+    let Recorded { frames, lost, refused } = record_live(
         &screen,
         &args.ipc.prefix,
         &args.out,
@@ -45,7 +45,7 @@ pub fn run(args: &RecordArgs) -> anyhow::Result<()> {
     )?;
     println!(
         "{}",
-        serde_json::json!({"frames": frames, "lost": lost, "out": args.out.display().to_string()})
+        serde_json::json!({"frames": frames, "lost": lost, "refused": refused, "out": args.out.display().to_string()})
     );
     Ok(())
 }
@@ -60,13 +60,23 @@ pub struct LiveStop {
     pub idle_timeout_s: f64,
 }
 
-/// Records the running producer's frames into `out`; returns (frames, lost by sequence).
+/// What a live recording got.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Recorded {
+    pub frames: u64,
+    /// Missing by sequence number.
+    pub lost: u64,
+    /// Received but invalid (not recorded).
+    pub refused: u64,
+}
+
+/// Records the running producer's frames into `out`.
 pub fn record_live(
     screen: &springwatch_model::ScreenParams,
     prefix: &str,
     out: &std::path::Path,
     stop: LiveStop,
-) -> anyhow::Result<(u64, u64)> {
+) -> anyhow::Result<Recorded> {
     let idle_timeout = crate::args::duration_option("--idle-timeout-s", stop.idle_timeout_s, 0.0)?;
     let shutdown = crate::proc::shutdown_flag()?;
     let settings = IpcSettings::new(prefix)?;
@@ -131,5 +141,5 @@ pub fn record_live(
     }
     let frames = w.finish()?;
     eprintln!("recorded {frames} frames, {lost} lost by sequence number, {refused} refused");
-    Ok((frames, lost))
+    Ok(Recorded { frames, lost, refused })
 }
