@@ -250,6 +250,14 @@ pub struct AlarmSummaryLine {
     /// Journal appends that failed, and events never journalled by the end.
     #[serde(default)]
     pub journal_failures: u64,
+    /// Operator commands, estimates and stream statuses refused (another version, a bad code
+    /// or value; each kind logged).
+    #[serde(default)]
+    pub refused_commands: u64,
+    #[serde(default)]
+    pub refused_estimates: u64,
+    #[serde(default)]
+    pub refused_statuses: u64,
     pub restored: u64,
     #[serde(default)]
     pub unjournalled: u64,
@@ -262,6 +270,9 @@ impl From<&AlarmSummary> for AlarmSummaryLine {
             estimates: s.estimates,
             events: s.events,
             journal_failures: s.journal_failures,
+            refused_commands: s.refused_commands,
+            refused_estimates: s.refused_estimates,
+            refused_statuses: s.refused_statuses,
             restored: s.restored,
             unjournalled: s.unjournalled,
         }
@@ -335,14 +346,13 @@ mod tests {
             events: 2,
             restored: 1,
             commands: 0,
-            // Counted by the alarm process, not (yet) part of its summary line.
             refused_commands: 3,
             refused_estimates: 4,
             refused_statuses: 0,
             journal_failures: 0,
             unjournalled: 0,
         };
-        let before = serde_json::json!({"estimates": alarm.estimates, "events": alarm.events, "journal_failures": 0, "restored": alarm.restored, "commands": alarm.commands, "unjournalled": 0}).to_string();
+        let before = serde_json::json!({"estimates": alarm.estimates, "events": alarm.events, "journal_failures": 0, "refused_commands": 3, "refused_estimates": 4, "refused_statuses": 0, "restored": alarm.restored, "commands": alarm.commands, "unjournalled": 0}).to_string();
         assert_eq!(
             serde_json::to_string(&AlarmSummaryLine::from(&alarm)).expect("json"),
             before

@@ -68,6 +68,10 @@ fn refused_frames_are_counted_logged_and_not_used() {
         if k == 350 {
             seq = 10;
         }
+        // … and once forward: 1000 frames that never came.
+        if k == 380 {
+            seq += 1000;
+        }
     }
     let last = plan.len() - 1;
     plan[last].3 = frame_flags::END_OF_STREAM;
@@ -100,6 +104,10 @@ fn refused_frames_are_counted_logged_and_not_used() {
     assert_eq!(j["frames_invalid"], 200, "{j}");
     assert_eq!(j["frames"], 200, "{j}");
     assert_eq!(j["seq_backward"], 1, "{j}");
+    assert!(
+        j["frames_lost"].as_u64().is_some_and(|n| n >= 1000),
+        "a jump forward is lost frames: {j}"
+    );
     let log = run.stderr("estimator");
     assert!(log.contains("frame refused"), "refused frames are logged: {log}");
     assert!(
@@ -119,4 +127,99 @@ fn refused_frames_are_counted_logged_and_not_used() {
 
 fn zeroed() -> Box<SensorFrame> {
     SensorFrame::boxed_zeroed()
+}
+
+/// A hostile publisher on the estimate service: estimates of another version claiming a 50 %
+/// loss, estimates whose time is not a number, and estimates of this version whose values are
+/// not numbers. The alarm process refuses the first two kinds (counted in its summary), takes
+/// the third as no evidence, and raises no spring alarm on any of them.
+#[test]
+fn forged_estimates_raise_no_spring_alarm_and_are_counted() {
+    use springwatch_wire::estimate::{STIFFNESS_ESTIMATE_VERSION, StiffnessEstimate, phase};
+    use springwatch_wire::status::{STREAM_STATUS_VERSION, StreamStatus};
+    let mut run = Run::new("hostileestimates");
+    let journal = run.path("alarms.jsonl");
+    let alarm = run.spawn(
+        "alarm",
+        "springwatch-alarm",
+        &["--journal", journal.to_str().expect("path")],
+    );
+    // The forger poses as the estimator: its node has the estimator's name, and it sends a
+    // healthy heartbeat, so that only the estimates themselves can give it away.
+    let node = run.settings.node(ipc::node_names::ESTIMATOR).expect("node");
+    let names = ServiceNames::new("slk3661w");
+    let status_svc = ipc::pubsub::<StreamStatus>(&node, &names.status().expect("name")).expect("service");
+    let status_pub = ipc::publisher(&status_svc, Delivery::RealTime).expect("publisher");
+    let svc = ipc::pubsub::<StiffnessEstimate>(&node, &names.estimates().expect("name")).expect("service");
+    let publisher = ipc::publisher(&svc, Delivery::Backpressure(Duration::from_millis(500))).expect("publisher");
+    let start = Instant::now();
+    while svc.dynamic_config().number_of_subscribers() == 0 {
+        assert!(
+            start.elapsed() < Duration::from_secs(20),
+            "the alarm process never subscribed"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let mut e = StiffnessEstimate::zeroed();
+    e.phase = phase::STEADY;
+    e.n_groups = 8;
+    for (i, s) in e.springs.iter_mut().enumerate() {
+        s.nominal = 1.0e6;
+        s.value = 0.5e6;
+        s.sigma = 1.0e3;
+        s.flags = springwatch_wire::estimate::param_flags::IDENTIFIABLE;
+        s.group = (i % 8) as u32;
+    }
+    for (k, g) in e.groups.iter_mut().enumerate().take(8) {
+        g.nominal = 2.0e6;
+        g.value = 1.0e6;
+        g.sigma = 1.0e3;
+        g.flags = springwatch_wire::estimate::param_flags::IDENTIFIABLE;
+        e.group_members[k] = 0b1 << k;
+    }
+    for k in 0..90u64 {
+        let mut forged = e;
+        forged.seq = k;
+        forged.t_s = 20.0 + k as f64 * 0.1;
+        match k / 30 {
+            0 => forged.version = 99,
+            1 => forged.t_s = f64::NAN,
+            _ => {
+                forged.version = STIFFNESS_ESTIMATE_VERSION;
+                for s in forged.springs.iter_mut().chain(forged.groups.iter_mut()) {
+                    s.value = f64::NAN;
+                    s.sigma = f64::INFINITY;
+                }
+            }
+        }
+        let status = StreamStatus {
+            version: STREAM_STATUS_VERSION,
+            seq: k,
+            frames_received: 100 + k,
+            last_frame_seq: 100 + k,
+            last_frame_age_ns: 1_000_000,
+            stream_time_s: 20.0 + k as f64 * 0.1,
+            producer_connected: 1,
+            phase: phase::STEADY,
+            ..Default::default()
+        };
+        status_pub.send_copy(status).iox("send").expect("send");
+        publisher.send_copy(forged).iox("send").expect("send");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_millis(500));
+    drop((publisher, svc, status_pub, status_svc, node));
+    run.signal(alarm, libc::SIGTERM);
+    assert!(
+        run.wait(alarm, Duration::from_secs(10)).success(),
+        "{}",
+        run.stderr("alarm")
+    );
+    let summary = run.json("alarm");
+    assert_eq!(summary["estimates"], 90, "{summary}");
+    assert_eq!(summary["refused_estimates"], 60, "{summary}");
+    let text = std::fs::read_to_string(&journal).expect("journal");
+    let spring_events: Vec<&str> = text.lines().filter(|l| l.contains("\"kind\":\"spring\"")).collect();
+    assert!(spring_events.is_empty(), "{spring_events:#?}");
+    run.finish();
 }

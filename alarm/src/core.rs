@@ -249,7 +249,12 @@ impl AlarmCore {
         // unknown version raised a critical).
         if e.version != STIFFNESS_ESTIMATE_VERSION || !(e.t_s.is_finite() && now.stream_s.is_finite()) {
             self.refused_estimates += 1;
+            // Logged at the 1st, 2nd, 4th, … refusal: a flood cannot flood the log.
+            if !self.refused_estimates.is_power_of_two() {
+                return;
+            }
             tracing::warn!(
+                refused = self.refused_estimates,
                 seq = e.seq,
                 version = e.version,
                 t_s = e.t_s,
