@@ -184,6 +184,8 @@ fn a_killed_estimator_is_restarted_and_a_later_failure_is_still_alarmed() {
     assert!(run.wait(r, Duration::from_secs(120)).success(), "{}", run.stderr("r"));
     let s = summary(&run, "r");
     assert!(s["restarts"]["estimator"].as_u64().expect("restarts") >= 1, "{s:#}");
+    // Frames published while no estimator ran are counted, not lost silently (issue 14).
+    assert!(s["frames"]["not_received"].as_u64().is_some_and(|n| n > 0), "{s:#}");
     assert_eq!(spring_alarms(&s), vec!["k2y".to_string()], "{s:#}");
     // Estimates resumed: the final k2y is the broken one.
     let k2y = &s["final_estimates"]["k2y"];

@@ -389,3 +389,42 @@ pub fn shm_files(settings: &IpcSettings) -> Vec<String> {
         })
         .unwrap_or_default()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Liveness is the process's: the census names each live node's pid, and a pid whose
+    /// process is gone (or a zombie) does not exist.
+    #[test]
+    fn the_census_gives_each_node_its_process_and_a_claimed_prefix_is_refused() {
+        let settings = IpcSettings::new(&format!("census{}", std::process::id())).expect("prefix");
+        let node = settings.node(node_names::PRODUCER).expect("node");
+        let (alive, _) = node_census(&settings).expect("census");
+        assert_eq!(
+            alive,
+            vec![LiveNode {
+                name: node_names::PRODUCER.to_string(),
+                pid: Some(std::process::id())
+            }]
+        );
+        let refused = claim_prefix(&settings).expect_err("in use");
+        assert!(
+            refused
+                .to_string()
+                .contains(&format!("producer (pid {})", std::process::id())),
+            "{refused}"
+        );
+        drop(node);
+        claim_prefix(&settings).expect("free once the node is gone");
+        assert!(process_exists(std::process::id()));
+        let mut child = std::process::Command::new("true").spawn().expect("spawn true");
+        let pid = child.id();
+        // Exited but not reaped: a zombie is no live process.
+        std::thread::sleep(std::time::Duration::from_millis(200));
+        assert!(!process_exists(pid), "a zombie");
+        let _ = child.wait();
+        assert!(!process_exists(pid), "reaped");
+        remove_run_resources(&settings).expect("clean up");
+    }
+}
