@@ -12,6 +12,7 @@ use springwatch_alarm::process::{AlarmProcessConfig, AlarmSummary, default_journ
 use springwatch_estimator::process::{EstimatorProcessConfig, EstimatorSummary, WaitMode};
 use springwatch_producer::Scenario;
 use springwatch_producer::process::{Pacing, ProducerConfig, ProducerSummary, Source};
+use springwatch_wire::frame::RefusedFrames;
 use springwatch_wire::ipc::{DEFAULT_PREFIX, IpcSettings};
 
 use crate::args::{DaemonSettings, checked_speed, duration_option};
@@ -179,9 +180,11 @@ pub struct EstimatorSummaryLine {
     pub estimates: u64,
     pub estimates_dropped: u64,
     pub frames: u64,
-    /// Refused by validation (counted by reason in the log).
+    /// Refused by validation, in all and by reason.
     #[serde(default)]
     pub frames_invalid: u64,
+    #[serde(default)]
+    pub frames_invalid_by_reason: RefusedFrames,
     pub frames_lost: u64,
     /// Times the sequence number went back (a restarted or replayed stream).
     #[serde(default)]
@@ -195,6 +198,7 @@ impl From<&EstimatorSummary> for EstimatorSummaryLine {
             estimates_dropped: s.estimates_dropped,
             frames: s.frames,
             frames_invalid: s.frames_invalid,
+            frames_invalid_by_reason: s.refused_frames,
             frames_lost: s.frames_lost,
             seq_backward: s.seq_backward,
         }
@@ -331,11 +335,16 @@ mod tests {
             frames: 10,
             frames_lost: 1,
             frames_invalid: 3,
+            refused_frames: RefusedFrames {
+                version: 1,
+                length: 2,
+                ..Default::default()
+            },
             seq_backward: 1,
             estimates: 2,
             estimates_dropped: 0,
         };
-        let before = serde_json::json!({"frames": estimator.frames, "frames_invalid": 3, "frames_lost": estimator.frames_lost, "seq_backward": 1, "estimates": estimator.estimates, "estimates_dropped": estimator.estimates_dropped}).to_string();
+        let before = serde_json::json!({"frames": estimator.frames, "frames_invalid": 3, "frames_invalid_by_reason": {"length": 2, "sample_rate": 0, "time": 0, "version": 1}, "frames_lost": estimator.frames_lost, "seq_backward": 1, "estimates": estimator.estimates, "estimates_dropped": estimator.estimates_dropped}).to_string();
         assert_eq!(
             serde_json::to_string(&EstimatorSummaryLine::from(&estimator)).expect("json"),
             before

@@ -102,6 +102,11 @@ fn refused_frames_are_counted_logged_and_not_used() {
     assert!(st.success(), "estimator failed: {}", run.stderr("estimator"));
     let j = run.json("estimator");
     assert_eq!(j["frames_invalid"], 200, "{j}");
+    assert_eq!(
+        j["frames_invalid_by_reason"],
+        serde_json::json!({"version": 50, "length": 50, "sample_rate": 50, "time": 50}),
+        "{j}"
+    );
     assert_eq!(j["frames"], 200, "{j}");
     assert_eq!(j["seq_backward"], 1, "{j}");
     assert!(

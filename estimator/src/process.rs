@@ -54,8 +54,9 @@ pub struct EstimatorProcessConfig {
 pub struct EstimatorSummary {
     pub frames: u64,
     pub frames_lost: u64,
-    /// Frames refused by validation (not data, not a live stream).
+    /// Frames refused by validation (not data, not a live stream), and by reason.
     pub frames_invalid: u64,
+    pub refused_frames: springwatch_wire::frame::RefusedFrames,
     /// Times the frame sequence number went back.
     pub seq_backward: u64,
     pub estimates: u64,
@@ -340,6 +341,7 @@ impl Shell {
         self.summary.frames = self.core.frames();
         self.summary.frames_lost = self.core.frames_lost();
         self.summary.frames_invalid = self.core.frames_invalid();
+        self.summary.refused_frames = self.core.refused_frames();
         self.summary.seq_backward = self.core.seq_backward();
         if let Some(path) = &cfg.latency_json {
             self.write_latencies(path);

@@ -18,6 +18,7 @@ use springwatch_alarm::{Transition, journal};
 use springwatch_model::{ScreenParams, SpringId};
 use springwatch_producer::Scenario;
 use springwatch_wire::estimate::StiffnessEstimate;
+use springwatch_wire::frame::RefusedFrames;
 use springwatch_wire::ipc::{self, IpcSettings};
 
 use self::progress::{PipelineTap, Progress};
@@ -353,8 +354,9 @@ pub struct FrameCounts {
     /// Published but never received by any run of the estimator (dropped, or sent while it
     /// was restarting).
     pub not_received: u64,
-    /// Received but refused by validation.
+    /// Received but refused by validation, in all and by reason.
     pub refused: u64,
+    pub refused_by_reason: RefusedFrames,
     /// Times the sequence number went back.
     pub seq_backward: u64,
 }
@@ -415,6 +417,10 @@ impl RunSummary {
                 dropped,
                 not_received: published.saturating_sub(received),
                 refused: estimator.iter().map(|s| s.frames_invalid).sum(),
+                refused_by_reason: estimator.iter().fold(RefusedFrames::default(), |mut all, s| {
+                    all.add(&s.frames_invalid_by_reason);
+                    all
+                }),
                 seq_backward: estimator.iter().map(|s| s.seq_backward).sum(),
             },
             final_estimates,

@@ -124,6 +124,38 @@ impl SensorFrame {
 pub const MIN_SAMPLE_RATE_HZ: f64 = 100.0;
 pub const MAX_SAMPLE_RATE_HZ: f64 = 1.0e6;
 
+/// Frames refused, by reason ([`FrameError`]'s variants).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RefusedFrames {
+    pub length: u64,
+    pub sample_rate: u64,
+    pub time: u64,
+    pub version: u64,
+}
+
+impl RefusedFrames {
+    pub fn count(&mut self, error: &FrameError) {
+        match error {
+            FrameError::Version(_) => self.version += 1,
+            FrameError::Length(_) => self.length += 1,
+            FrameError::SampleRate(_) => self.sample_rate += 1,
+            FrameError::Time(_) => self.time += 1,
+        }
+    }
+
+    pub fn total(&self) -> u64 {
+        self.version + self.length + self.sample_rate + self.time
+    }
+
+    pub fn add(&mut self, other: &RefusedFrames) {
+        self.version += other.version;
+        self.length += other.length;
+        self.sample_rate += other.sample_rate;
+        self.time += other.time;
+    }
+}
+
 /// A frame a reader cannot use.
 #[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
 pub enum FrameError {

@@ -7,7 +7,7 @@ use nalgebra::{Complex, SMatrix, Vector6};
 use springwatch_model::{CHANNELS, DOF, ScreenModel, ScreenParams};
 use springwatch_wire::SensorFrame;
 use springwatch_wire::estimate::{MAX_GROUPS, OperatingPhase, StiffnessEstimate, reason};
-use springwatch_wire::frame::MAX_FRAME_LEN;
+use springwatch_wire::frame::{MAX_FRAME_LEN, RefusedFrames};
 
 use crate::baseline::{Baseline, BaselineError, Calibration, MIN_COMMISSIONED_TOLERANCE};
 use crate::combination::Combination;
@@ -108,6 +108,7 @@ pub struct EstimatorCore {
     expected_seq: Option<u64>,
     /// Frames refused by `SensorFrame::validate`, and sequence numbers that went back.
     frames_invalid: u64,
+    refused_frames: RefusedFrames,
     seq_backward: u64,
     /// Stream time the next frame should start at (the last frame's end).
     expected_t0_s: Option<f64>,
@@ -256,6 +257,7 @@ impl EstimatorCore {
             block_len: 1,
             expected_seq: None,
             frames_invalid: 0,
+            refused_frames: RefusedFrames::default(),
             seq_backward: 0,
             expected_t0_s: None,
             frames: 0,
@@ -297,6 +299,11 @@ impl EstimatorCore {
     /// Frames refused by `SensorFrame::validate` (counted, not used).
     pub fn frames_invalid(&self) -> u64 {
         self.frames_invalid
+    }
+
+    /// … by reason.
+    pub fn refused_frames(&self) -> RefusedFrames {
+        self.refused_frames
     }
 
     /// Times the sequence number went back (a restarted or replayed stream).
@@ -343,6 +350,7 @@ impl EstimatorCore {
         if let Err(error) = frame.validate() {
             self.bad_frame_since_publish = true;
             self.frames_invalid += 1;
+            self.refused_frames.count(&error);
             // Logged at the 1st, 2nd, 4th, 8th, … (a flood of forged frames cannot flood the
             // log; the count is in the summary and the stream status).
             if self.frames_invalid.is_power_of_two() {
