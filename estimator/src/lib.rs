@@ -16,6 +16,7 @@ pub mod instrument;
 pub mod layout;
 pub mod linalg;
 pub mod modelcheck;
+pub mod orders;
 pub mod phase;
 pub mod process;
 pub mod rigid;

@@ -1,6 +1,7 @@
 //! springwatch-producer: the plant stand-in. Simulates the screen through a scenario (or replays
 //! a recording) and publishes what twelve accelerometers and a tachometer measure.
 
+pub mod impacts;
 pub mod process;
 pub mod random_screen;
 pub mod recording;
