@@ -12,6 +12,7 @@
 pub mod config;
 pub mod harmonic;
 pub mod matrices;
+pub mod modes;
 pub mod newmark;
 pub mod paper;
 pub mod params;
@@ -21,6 +22,7 @@ pub mod steady;
 pub use config::{ConfigError, Problem};
 pub use harmonic::HarmonicFit;
 pub use matrices::{ScreenModel, StiffnessModel, spring_line, support_map};
+pub use modes::{Mode, suspension_modes};
 pub use newmark::{Newmark, NewmarkError, System};
 pub use params::{ScreenParams, UncertaintyParams};
 pub use springs::{Axis, CHANNELS, ChannelId, DOF, DOF_NAMES, SPRINGS, SUPPORTS, SpringId, spring_set_name};
