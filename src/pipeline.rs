@@ -18,11 +18,14 @@ impl PipelineConfig {
     /// The file's settings, every value checked; defaults where the file is silent.
     pub fn load(path: &Path) -> Result<PipelineConfig, ConfigError> {
         let cfg: PipelineConfig = config::load_toml(path)?;
-        let mut c = Checker::new();
-        cfg.estimator.check("estimator", &mut c);
-        cfg.alarm.check("alarm", &mut c);
-        c.finish(&path.display().to_string())?;
-        Ok(cfg)
+        cfg.validated(&path.display().to_string())
+    }
+
+    /// Settings TOML held in memory, checked as [`PipelineConfig::load`] does; `origin` names it
+    /// in errors.
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<PipelineConfig, ConfigError> {
+        let cfg: PipelineConfig = config::parse_toml(text, origin)?;
+        cfg.validated(origin)
     }
 
     pub fn load_or_default(path: Option<&Path>) -> Result<PipelineConfig, ConfigError> {
@@ -30,5 +33,13 @@ impl PipelineConfig {
             Some(p) => Self::load(p),
             None => Ok(PipelineConfig::default()),
         }
+    }
+
+    fn validated(self, origin: &str) -> Result<PipelineConfig, ConfigError> {
+        let mut c = Checker::new();
+        self.estimator.check("estimator", &mut c);
+        self.alarm.check("alarm", &mut c);
+        c.finish(origin)?;
+        Ok(self)
     }
 }

@@ -253,6 +253,16 @@ impl Baseline {
                 self.format,
             );
         }
+        let d = &self.data;
+        c.non_negative("data.duration_s", d.duration_s, "s");
+        c.non_negative("data.steady_s", d.steady_s, "s");
+        c.non_negative("data.transient_s", d.transient_s, "s");
+        c.non_negative(
+            "data.rigid_residual_rel_before",
+            d.rigid_residual_rel_before,
+            "relative",
+        );
+        c.non_negative("data.rigid_residual_rel_after", d.rigid_residual_rel_after, "relative");
         c.within(
             "exciter.force_factor",
             self.exciter.force_factor,
@@ -373,6 +383,19 @@ impl Baseline {
             c.within(
                 format!("reference.group[{i}].sigma_n_per_m"),
                 g.sigma_n_per_m,
+                0.0,
+                1e12,
+                "N/m",
+            );
+            // The fit's own values are a cross-check, reported as they are: finite.
+            c.finite(
+                format!("reference.group[{i}].fit_stiffness_n_per_m"),
+                g.fit_stiffness_n_per_m,
+                "N/m",
+            );
+            c.within(
+                format!("reference.group[{i}].fit_sigma_n_per_m"),
+                g.fit_sigma_n_per_m,
                 0.0,
                 1e12,
                 "N/m",

@@ -113,9 +113,19 @@ where
 /// Reads and parses a TOML file.
 pub fn load_toml<T: DeserializeOwned>(path: &Path) -> Result<T, ConfigError> {
     let origin = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+    let bytes = std::fs::read(path).map_err(|source| ConfigError::Io {
         origin: origin.clone(),
         source,
+    })?;
+    // Not `read_to_string`: its error does not say where the bad byte is.
+    let text = String::from_utf8(bytes).map_err(|e| {
+        let offset = e.utf8_error().valid_up_to();
+        let line = 1 + e.as_bytes()[..offset].iter().filter(|b| **b == b'\n').count();
+        ConfigError::Parse {
+            origin: origin.clone(),
+            key: "(encoding)".to_string(),
+            message: format!("not UTF-8 text: invalid byte at line {line} (byte offset {offset})"),
+        }
     })?;
     parse_toml(&text, &origin)
 }

@@ -117,6 +117,10 @@ pub struct ScreenParams {
     pub uncertainty: UncertaintyParams,
 }
 
+/// Farthest a support or the exciter may sit from the centre of mass, m (a screen is a few
+/// metres; moment arms beyond this overflow K = Σ k·g·gᵀ).
+const MAX_DISTANCE_M: f64 = 100.0;
+
 /// The paper's screen (Table 1), the embedded default.
 pub const SLK3661W_TOML: &str = include_str!("../../configs/slk3661w.toml");
 
@@ -151,9 +155,10 @@ impl ScreenParams {
     fn from_file(file: ScreenFile, origin: &str, fallback_name: String) -> Result<ScreenParams, ConfigError> {
         let mut c = Checker::new();
         let b = &file.body;
-        c.positive("body.mass_kg", b.mass_kg, "kg");
+        // Bounded both ways: a tiny mass or inertia makes M⁻¹ overflow, a huge one ω²M.
+        c.within("body.mass_kg", b.mass_kg, 1.0, 1.0e7, "kg");
         for (i, j) in b.inertia_kg_m2.iter().enumerate() {
-            c.positive(format!("body.inertia_kg_m2[{i}]"), *j, "kg·m²");
+            c.within(format!("body.inertia_kg_m2[{i}]"), *j, 1.0e-3, 1.0e10, "kg·m²");
         }
         if file.support.len() != SUPPORTS {
             c.fail(
@@ -164,16 +169,25 @@ impl ScreenParams {
         }
         for (i, s) in file.support.iter().enumerate() {
             for (a, p) in s.position_m.iter().enumerate() {
-                c.finite(format!("support[{i}].position_m[{a}]"), *p, "m");
+                c.within(
+                    format!("support[{i}].position_m[{a}]"),
+                    *p,
+                    -MAX_DISTANCE_M,
+                    MAX_DISTANCE_M,
+                    "m",
+                );
             }
             for (a, k) in s.stiffness_n_per_m.iter().enumerate() {
-                c.non_negative(format!("support[{i}].stiffness_n_per_m[{a}]"), *k, "N/m");
+                // A coil spring of a screen is 10⁵–10⁸ N/m; beyond 10¹² K − ω²M loses its digits.
+                c.within(format!("support[{i}].stiffness_n_per_m[{a}]"), *k, 0.0, 1.0e12, "N/m");
             }
         }
         check_suspension(&mut c, &file.support);
         let e = &file.exciter;
-        c.positive("exciter.force_n", e.force_n, "N");
-        c.positive("exciter.speed_rad_s", e.speed_rad_s, "rad/s");
+        // Bounded below: a force that underflows leaves no excitation (f / Ω² = 0).
+        c.within("exciter.force_n", e.force_n, 1.0, 1.0e9, "N");
+        // Bounded below: the static moment f / Ω² must stay a number.
+        c.within("exciter.speed_rad_s", e.speed_rad_s, 1.0, 1.0e4, "rad/s");
         for (a, d) in e.direction_deg.iter().enumerate() {
             c.within(format!("exciter.direction_deg[{a}]"), *d, 0.0, 180.0, "degrees");
         }
@@ -193,10 +207,18 @@ impl ScreenParams {
             }
         }
         for (a, p) in e.point_m.iter().enumerate() {
-            c.finite(format!("exciter.point_m[{a}]"), *p, "m");
+            c.within(
+                format!("exciter.point_m[{a}]"),
+                *p,
+                -MAX_DISTANCE_M,
+                MAX_DISTANCE_M,
+                "m",
+            );
         }
-        c.non_negative("damping.alpha", file.damping.alpha, "1/s");
-        c.non_negative("damping.beta", file.damping.beta, "s");
+        // The ranges a baseline allows (a damping beyond them is not a screen's, and a huge one
+        // overflows C = a·M + b·K).
+        c.within("damping.alpha", file.damping.alpha, 0.0, 100.0, "1/s");
+        c.within("damping.beta", file.damping.beta, 0.0, 1.0, "s");
         let u = &file.uncertainty;
         c.within("uncertainty.force_rel", u.force_rel, 0.0, 1.0, "relative");
         c.within("uncertainty.damping_rel", u.damping_rel, 0.0, 1.0, "relative");

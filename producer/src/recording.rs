@@ -42,13 +42,10 @@ impl RecordingWriter {
         };
         let file = std::fs::File::create(path).map_err(io)?;
         let mut out = BufWriter::with_capacity(1 << 20, file);
-        let mut header = format!(
-            "# springwatch recording, format {FORMAT_VERSION}: one row per sample (configs/README.md, \"Recordings\")\n# screen = {screen}\nframe_seq,frame_flags,sample_index,t_s"
+        let header = format!(
+            "# springwatch recording, format {FORMAT_VERSION}: one row per sample (configs/README.md, \"Recordings\")\n# screen = {screen}\n{}\n",
+            column_names().collect::<Vec<_>>().join(",")
         );
-        for c in CHANNEL_NAMES {
-            let _ = write!(header, ",a_{c}_m_s2");
-        }
-        header.push_str(",tach_angle_rad,tach_speed_rad_s,sample_rate_hz,dropout_mask,overrange_mask\n");
         out.write_all(header.as_bytes()).map_err(io)?;
         Ok(RecordingWriter {
             out,
@@ -111,7 +108,7 @@ impl RecordingWriter {
     }
 }
 
-/// One parsed row: the line and the byte ranges of its fields (no allocation per row).
+/// One row read: its line and the byte ranges of its fields (no allocation per row).
 #[derive(Debug, Clone)]
 struct Row {
     line_no: usize,
@@ -134,6 +131,21 @@ impl Row {
     }
 }
 
+/// Every field of one row, parsed.
+#[derive(Debug, Clone, Copy)]
+struct Sample {
+    seq: u64,
+    flags: u32,
+    index: u64,
+    t_s: f64,
+    accel_m_s2: [f32; CHANNELS],
+    tach_angle_rad: f64,
+    tach_speed_rad_s: f32,
+    sample_rate_hz: f64,
+    dropout: u32,
+    overrange: u32,
+}
+
 /// Reads a recording back, frame by frame. Allocation-free per row after the first.
 pub struct RecordingReader {
     reader: BufReader<std::fs::File>,
@@ -147,6 +159,26 @@ pub struct RecordingReader {
 }
 
 const COLUMNS: usize = 4 + CHANNELS + 5;
+
+/// The header row's column names, in order.
+fn column_names() -> impl Iterator<Item = String> {
+    let front = ["frame_seq", "frame_flags", "sample_index", "t_s"].map(str::to_string);
+    let back = [
+        "tach_angle_rad",
+        "tach_speed_rad_s",
+        "sample_rate_hz",
+        "dropout_mask",
+        "overrange_mask",
+    ]
+    .map(str::to_string);
+    front
+        .into_iter()
+        .chain(CHANNEL_NAMES.iter().map(|c| format!("a_{c}_m_s2")))
+        .chain(back)
+}
+
+/// The quality masks have one bit per channel.
+const MASK_LIMIT: u32 = 1 << CHANNELS;
 
 impl RecordingReader {
     pub fn open(path: &Path) -> Result<RecordingReader, RecordingError> {
@@ -167,14 +199,9 @@ impl RecordingReader {
         // Header: comment lines, then the column names.
         let mut line = String::new();
         loop {
-            line.clear();
-            let n = r.reader.read_line(&mut line).map_err(|source| RecordingError::Io {
-                path: r.path.clone(),
-                source,
-            })?;
-            r.line_no += 1;
+            let n = r.read_line(&mut line)?;
             if n == 0 {
-                return Err(r.err(r.line_no, "no column header: not a springwatch recording"));
+                return Err(r.err(r.line_no + 1, "no column header: not a springwatch recording"));
             }
             if let Some(c) = line.strip_prefix('#') {
                 if let Some(v) = c.trim().strip_prefix("screen =") {
@@ -182,7 +209,7 @@ impl RecordingReader {
                 }
                 continue;
             }
-            if !line.starts_with("frame_seq,") || line.trim_end().split(',').count() != COLUMNS {
+            if !line.trim_end().split(',').map(str::trim).eq(column_names()) {
                 return Err(r.err(
                     r.line_no,
                     "unexpected column header: not a springwatch recording of this format",
@@ -201,6 +228,36 @@ impl RecordingReader {
         }
     }
 
+    /// Reads the next line into `buf` (reusing its allocation) and counts it; 0 at the end.
+    /// Bytes that are not UTF-8 are an error naming the line.
+    fn read_line(&mut self, buf: &mut String) -> Result<usize, RecordingError> {
+        let mut bytes = std::mem::take(buf).into_bytes();
+        bytes.clear();
+        let n = self
+            .reader
+            .read_until(b'\n', &mut bytes)
+            .map_err(|source| RecordingError::Io {
+                path: self.path.clone(),
+                source,
+            })?;
+        if n > 0 {
+            self.line_no += 1;
+        }
+        match String::from_utf8(bytes) {
+            Ok(text) => {
+                *buf = text;
+                Ok(n)
+            }
+            Err(e) => {
+                let at = e.utf8_error().valid_up_to();
+                let mut bytes = e.into_bytes();
+                bytes.clear();
+                *buf = String::from_utf8(bytes).unwrap_or_default();
+                Err(self.err(self.line_no, &format!("byte {} of the line is not UTF-8 text", at + 1)))
+            }
+        }
+    }
+
     /// Reads the next data row into `self.row`; false at the end.
     fn next_row(&mut self) -> Result<bool, RecordingError> {
         if let Some(p) = self.pending.take() {
@@ -208,18 +265,12 @@ impl RecordingReader {
             return Ok(true);
         }
         loop {
-            self.row.buf.clear();
-            let n = self
-                .reader
-                .read_line(&mut self.row.buf)
-                .map_err(|source| RecordingError::Io {
-                    path: self.path.clone(),
-                    source,
-                })?;
-            if n == 0 {
+            let mut buf = std::mem::take(&mut self.row.buf);
+            let n = self.read_line(&mut buf);
+            self.row.buf = buf;
+            if n? == 0 {
                 return Ok(false);
             }
-            self.line_no += 1;
             let t = self.row.buf.trim_end();
             if t.is_empty() || t.starts_with('#') {
                 continue;
@@ -254,31 +305,103 @@ impl RecordingReader {
             .map_err(|_| self.err(self.row.line_no, &format!("{what} `{s}` is not a valid number")))
     }
 
+    /// Every field of `self.row`: a row is used whole or refused, never read in part.
+    fn sample(&self) -> Result<Sample, RecordingError> {
+        let mut accel_m_s2 = [0.0; CHANNELS];
+        for c in 0..CHANNELS {
+            accel_m_s2[c] = self.num(4 + c, CHANNEL_NAMES[c])?;
+        }
+        let s = Sample {
+            seq: self.num(0, "frame_seq")?,
+            flags: self.num(1, "frame_flags")?,
+            index: self.num(2, "sample_index")?,
+            t_s: self.num(3, "t_s")?,
+            accel_m_s2,
+            tach_angle_rad: self.num(4 + CHANNELS, "tach_angle_rad")?,
+            tach_speed_rad_s: self.num(4 + CHANNELS + 1, "tach_speed_rad_s")?,
+            sample_rate_hz: self.num(4 + CHANNELS + 2, "sample_rate_hz")?,
+            dropout: self.num(4 + CHANNELS + 3, "dropout_mask")?,
+            overrange: self.num(4 + CHANNELS + 4, "overrange_mask")?,
+        };
+        for (what, mask) in [("dropout_mask", s.dropout), ("overrange_mask", s.overrange)] {
+            if mask >= MASK_LIMIT {
+                return Err(self.err(
+                    self.row.line_no,
+                    &format!("{what} {mask} has bits above channel {CHANNELS}"),
+                ));
+            }
+        }
+        Ok(s)
+    }
+
+    /// Row `n` of the frame that `first` starts repeats its flags, rate and masks and continues
+    /// its sample index and time.
+    fn check_continues(&self, first: &Sample, s: &Sample, n: usize) -> Result<(), RecordingError> {
+        let differs = |what: &str, value: &dyn std::fmt::Display, expected: &dyn std::fmt::Display| {
+            Err(self.err(
+                self.row.line_no,
+                &format!("{what} {value}, but this frame's rows have {expected}"),
+            ))
+        };
+        if s.flags != first.flags {
+            return differs("frame_flags", &s.flags, &first.flags);
+        }
+        if s.sample_rate_hz.to_bits() != first.sample_rate_hz.to_bits() {
+            return differs("sample_rate_hz", &s.sample_rate_hz, &first.sample_rate_hz);
+        }
+        if s.dropout != first.dropout {
+            return differs("dropout_mask", &s.dropout, &first.dropout);
+        }
+        if s.overrange != first.overrange {
+            return differs("overrange_mask", &s.overrange, &first.overrange);
+        }
+        let index = first.index.checked_add(n as u64);
+        if Some(s.index) != index {
+            return differs(
+                "sample_index",
+                &s.index,
+                &format_args!("consecutive indices from {}", first.index),
+            );
+        }
+        // As the writer computes it; half a sample period leaves room for a tool's rounding.
+        let t = first.t_s + n as f64 / first.sample_rate_hz;
+        let off_s = (s.t_s - t).abs();
+        if off_s.is_nan() || off_s > 0.5 / first.sample_rate_hz {
+            return differs("t_s", &s.t_s, &format_args!("one sample period apart (expected {t})"));
+        }
+        Ok(())
+    }
+
     /// Reads the next frame into `f`; false at the end of the recording.
     pub fn read_frame(&mut self, f: &mut SensorFrame) -> Result<bool, RecordingError> {
         if !self.next_row()? {
             return Ok(false);
         }
-        let seq: u64 = self.num(0, "frame_seq")?;
+        let first = self.sample()?;
+        let first_line = self.row.line_no;
+        let seq = first.seq;
         f.version = SENSOR_FRAME_VERSION;
         f.seq = seq;
-        f.flags = self.num(1, "frame_flags")?;
-        f.first_sample_index = self.num(2, "sample_index")?;
-        f.t0_s = self.num(3, "t_s")?;
-        f.sample_rate_hz = self.num(4 + CHANNELS + 2, "sample_rate_hz")?;
-        let dropout: u32 = self.num(4 + CHANNELS + 3, "dropout_mask")?;
-        let overrange: u32 = self.num(4 + CHANNELS + 4, "overrange_mask")?;
+        f.flags = first.flags;
+        f.first_sample_index = first.index;
+        f.t0_s = first.t_s;
+        f.sample_rate_hz = first.sample_rate_hz;
+        // The frame's rate and time, checked before the rows are read against them.
+        f.frame_len = 1;
+        f.validate()
+            .map_err(|e| self.err(first_line, &format!("frame {seq}: {e}")))?;
         for c in 0..CHANNELS {
             let mut q = 0;
-            if dropout & (1 << c) != 0 {
+            if first.dropout & (1 << c) != 0 {
                 q |= quality::DROPOUT;
             }
-            if overrange & (1 << c) != 0 {
+            if first.overrange & (1 << c) != 0 {
                 q |= quality::OVERRANGE;
             }
             f.channel_quality[c] = q;
         }
         let mut n = 0usize;
+        let mut s = first;
         loop {
             if n >= MAX_FRAME_LEN {
                 return Err(self.err(
@@ -286,17 +409,18 @@ impl RecordingReader {
                     &format!("frame {seq} has more than {MAX_FRAME_LEN} samples"),
                 ));
             }
-            for c in 0..CHANNELS {
-                f.accel_m_s2[n][c] = self.num(4 + c, CHANNEL_NAMES[c])?;
+            if n > 0 {
+                self.check_continues(&first, &s, n)?;
             }
-            f.tach_angle_rad[n] = self.num(4 + CHANNELS, "tach_angle_rad")?;
-            f.tach_speed_rad_s[n] = self.num(4 + CHANNELS + 1, "tach_speed_rad_s")?;
+            f.accel_m_s2[n] = s.accel_m_s2;
+            f.tach_angle_rad[n] = s.tach_angle_rad;
+            f.tach_speed_rad_s[n] = s.tach_speed_rad_s;
             n += 1;
             if !self.next_row()? {
                 break;
             }
-            let next_seq: u64 = self.num(0, "frame_seq")?;
-            if next_seq != seq {
+            s = self.sample()?;
+            if s.seq != seq {
                 // Keep the row for the next frame.
                 let row = std::mem::replace(&mut self.row, std::mem::replace(&mut self.spare, Row::new()));
                 self.pending = Some(row);
@@ -304,8 +428,8 @@ impl RecordingReader {
             }
         }
         f.frame_len = n as u32;
-        let line = self.row.line_no;
-        f.validate().map_err(|e| self.err(line, &format!("frame {seq}: {e}")))?;
+        f.validate()
+            .map_err(|e| self.err(first_line, &format!("frame {seq}: {e}")))?;
         Ok(true)
     }
 }
@@ -396,6 +520,149 @@ mod tests {
             e.to_string().contains(":6:") && e.to_string().contains("columns"),
             "{e}"
         );
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// A recording of one frame of three samples (lines 4–6), then one of two (lines 7–8), as
+    /// lines without their line ends.
+    fn two_frames(dir: &Path) -> Vec<String> {
+        let path = dir.join("two.csv");
+        let mut w = RecordingWriter::create(&path, "t").expect("create");
+        let mut f = SensorFrame::boxed_zeroed();
+        for (seq, len) in [(7u64, 3u32), (8, 2)] {
+            f.seq = seq;
+            f.flags = 4;
+            f.frame_len = len;
+            f.sample_rate_hz = 1000.0;
+            f.first_sample_index = 3 * (seq - 7);
+            f.t0_s = f.first_sample_index as f64 / f.sample_rate_hz;
+            w.write_frame(&f).expect("write");
+        }
+        w.finish().expect("finish");
+        std::fs::read_to_string(&path)
+            .expect("read")
+            .lines()
+            .map(str::to_string)
+            .collect()
+    }
+
+    /// Reads every frame of `lines` written to a file; the error, if any.
+    fn read_all(dir: &Path, lines: &[String]) -> Result<usize, RecordingError> {
+        let path = dir.join("edited.csv");
+        std::fs::write(&path, lines.join("\n") + "\n").expect("write");
+        let mut r = RecordingReader::open(&path)?;
+        let mut g = SensorFrame::boxed_zeroed();
+        let mut frames = 0;
+        while r.read_frame(&mut g)? {
+            frames += 1;
+        }
+        Ok(frames)
+    }
+
+    fn scratch(name: &str) -> std::path::PathBuf {
+        let dir = std::env::temp_dir().join(format!("sw-rec-{name}-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("dir");
+        dir
+    }
+
+    fn with_cell(lines: &[String], line: usize, column: usize, value: &str) -> Vec<String> {
+        let mut out = lines.to_vec();
+        let mut cells: Vec<&str> = lines[line - 1].split(',').collect();
+        cells[column] = value;
+        out[line - 1] = cells.join(",");
+        out
+    }
+
+    fn assert_refused_at(result: Result<usize, RecordingError>, line: usize, what: &str) {
+        match result {
+            Ok(frames) => panic!("{what}: accepted ({frames} frames)"),
+            Err(RecordingError::Format { line: l, message, .. }) => assert_eq!(l, line, "{what}: {message}"),
+            Err(e) => panic!("{what}: {e} does not name line {line}"),
+        }
+    }
+
+    #[test]
+    fn every_cell_of_every_row_is_parsed_and_a_bad_one_named_by_its_line() {
+        let dir = scratch("cells");
+        let lines = two_frames(&dir);
+        assert_eq!(read_all(&dir, &lines).expect("valid"), 2);
+        for line in 4..=8 {
+            for column in 0..COLUMNS {
+                for bad in ["x", "", "1.0.0"] {
+                    let what = format!("line {line} column {column} = {bad:?}");
+                    assert_refused_at(read_all(&dir, &with_cell(&lines, line, column, bad)), line, &what);
+                }
+            }
+            let mut junk = lines.clone();
+            junk[line - 1].push_str(",junk");
+            assert_refused_at(read_all(&dir, &junk), line, &format!("junk column on line {line}"));
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn the_rows_of_a_frame_agree_on_its_flags_rate_masks_and_samples() {
+        let dir = scratch("agree");
+        let lines = two_frames(&dir);
+        // Columns: frame_flags 1, sample_index 2, t_s 3, sample_rate_hz 18, masks 19 and 20.
+        for (column, value) in [(1, "5"), (2, "7"), (3, "1.5"), (18, "2000"), (19, "1"), (20, "8")] {
+            let what = format!("line 6 column {column} = {value}");
+            assert_refused_at(read_all(&dir, &with_cell(&lines, 6, column, value)), 6, &what);
+        }
+        // A mask bit for a channel that does not exist.
+        let what = "dropout mask of channel 13";
+        assert_refused_at(read_all(&dir, &with_cell(&lines, 4, 19, "4096")), 4, what);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn an_invalid_frame_is_named_by_its_first_line() {
+        let dir = scratch("frame");
+        let lines = two_frames(&dir);
+        let mut slow = lines.clone();
+        for line in 4..=6 {
+            slow = with_cell(&slow, line, 18, "5");
+        }
+        assert_refused_at(read_all(&dir, &slow), 4, "sample rate 5 Hz in the first frame");
+        let mut late = lines.clone();
+        for line in 7..=8 {
+            late = with_cell(&late, line, 18, "5");
+        }
+        assert_refused_at(read_all(&dir, &late), 7, "sample rate 5 Hz in the second frame");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn comments_and_blank_lines_count_and_bytes_that_are_not_text_are_named_by_their_line() {
+        let dir = scratch("utf8");
+        let mut lines = two_frames(&dir);
+        lines.insert(4, "# a note between rows".to_string());
+        lines.insert(5, String::new());
+        // The second row of the first frame is now line 7.
+        assert_refused_at(
+            read_all(&dir, &with_cell(&lines, 7, 9, "x")),
+            7,
+            "bad cell after a comment",
+        );
+        let path = dir.join("binary.csv");
+        let mut bytes = (lines.join("\n") + "\n").into_bytes();
+        let at = lines[..7].iter().map(|l| l.len() + 1).sum::<usize>() + 10;
+        bytes[at] = 0xFF;
+        std::fs::write(&path, &bytes).expect("write");
+        let mut r = RecordingReader::open(&path).expect("open");
+        let mut g = SensorFrame::boxed_zeroed();
+        match r.read_frame(&mut g) {
+            Err(RecordingError::Format { line, .. }) => assert_eq!(line, 8),
+            other => panic!("invalid UTF-8 on line 8: {other:?}"),
+        }
+        let mut header = (lines.join("\n") + "\n").into_bytes();
+        header[3] = 0xC3;
+        std::fs::write(&path, &header).expect("write");
+        match RecordingReader::open(&path) {
+            Err(RecordingError::Format { line, .. }) => assert_eq!(line, 1),
+            Err(e) => panic!("invalid UTF-8 on line 1: {e}"),
+            Ok(_) => panic!("invalid UTF-8 on line 1 accepted"),
+        }
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

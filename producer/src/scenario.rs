@@ -268,6 +268,9 @@ pub struct Scenario {
 /// The embedded demo scenario (`configs/scenarios/demo.toml`).
 pub const DEMO_TOML: &str = include_str!("../../configs/scenarios/demo.toml");
 
+/// Largest ambient forcing accepted, rms N (and N·m): some fifty times the paper's exciter force.
+const MAX_AMBIENT: f64 = 1.0e8;
+
 /// Longest scenario accepted, s (a week of data; keeps sample counts far from overflow).
 const MAX_DURATION_S: f64 = 7.0 * 86400.0;
 
@@ -320,8 +323,15 @@ impl Scenario {
         // The running sum may go negative: the screen file's mass may include a nominal bed of
         // material, and the deck can carry less than that. The simulation checks that the
         // total mass stays physical (it knows the screen).
-        c.non_negative("ambient.force_rms_n", f.ambient.force_rms_n, "N");
-        c.non_negative("ambient.moment_rms_n_m", f.ambient.moment_rms_n_m, "N·m");
+        // Bounded: a huge random force overflows the simulated accelerations.
+        c.within("ambient.force_rms_n", f.ambient.force_rms_n, 0.0, MAX_AMBIENT, "N");
+        c.within(
+            "ambient.moment_rms_n_m",
+            f.ambient.moment_rms_n_m,
+            0.0,
+            MAX_AMBIENT,
+            "N·m",
+        );
         c.within(
             "sensors.noise_density_g_per_sqrt_hz",
             f.sensors.noise_density_g_per_sqrt_hz,
@@ -376,6 +386,12 @@ fn check_stream_and_phases(c: &mut Checker, f: &ScenarioFile) {
     let duration: f64 = f.phase.iter().map(|p| p.duration_s).sum();
     if duration.is_finite() && duration <= 0.0 {
         c.fail("phase", "phases whose durations add up to more than 0 s", duration);
+    } else if duration.is_finite() && f.sample_rate_hz.is_finite() && (duration * f.sample_rate_hz).round() < 1.0 {
+        c.fail(
+            "phase",
+            "phases that add up to at least one sample (duration × sample_rate_hz ≥ 1)",
+            duration,
+        );
     }
     if duration.is_finite() && duration > MAX_DURATION_S {
         c.fail("phase", format!("a total duration <= {MAX_DURATION_S} s"), duration);
@@ -441,7 +457,13 @@ fn sensor_faults(c: &mut Checker, faults: &[SensorFaultFile]) -> Vec<SensorFault
                 c.fail(key("value"), "a number (gain factor, or bias in m/s²)", "missing");
                 0.0
             }
-            (FaultKind::Stuck | FaultKind::Dropout, v) => v.unwrap_or(0.0),
+            (FaultKind::Stuck | FaultKind::Dropout, v) => {
+                // Unused, but kept in the scenario: a number like any other.
+                if let Some(v) = v {
+                    c.finite(key("value"), v, "unused for stuck and dropout");
+                }
+                v.unwrap_or(0.0)
+            }
         };
         if let Some(d) = s.duration_s {
             c.within(key("duration_s"), d, 0.0, MAX_DURATION_S, "s");
