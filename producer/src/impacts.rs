@@ -147,6 +147,11 @@ impl ImpactProcess {
         p
     }
 
+    /// The material on the deck at the configured feed rate, kg.
+    pub fn nominal_deck_load_kg(&self) -> f64 {
+        self.cfg.deck_load_kg
+    }
+
     fn interval(&self, rng: &mut impl RngExt) -> f64 {
         match Exp::new(self.cfg.rate_per_s()) {
             Ok(exp) if self.cfg.rate_per_s() > 0.0 => rng.sample(exp),

@@ -8,6 +8,8 @@ use springwatch_model::config::{self, Checker, ConfigError};
 use springwatch_model::{CHANNELS, ChannelId, SpringId};
 use springwatch_wire::MAX_FRAME_LEN;
 
+use crate::impacts::{ExciterOrder, Impacts};
+
 /// What the exciter does during one phase of the operating cycle.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -229,6 +231,11 @@ struct ScenarioFile {
     load_change: Vec<LoadChange>,
     #[serde(default)]
     ambient: Ambient,
+    /// Material impacts on the deck (`crate::impacts`); none unless the section is given.
+    #[serde(default)]
+    impacts: Option<Impacts>,
+    #[serde(default)]
+    exciter_order: Vec<ExciterOrder>,
     #[serde(default)]
     sensors: SensorsFile,
     #[serde(default)]
@@ -259,6 +266,8 @@ pub struct Scenario {
     /// Sorted by time.
     pub load_changes: Vec<LoadChange>,
     pub ambient: Ambient,
+    pub impacts: Option<Impacts>,
+    pub exciter_orders: Vec<ExciterOrder>,
     pub noise_density_g_per_sqrt_hz: f64,
     /// Sorted by time.
     pub sensor_faults: Vec<SensorFault>,
@@ -332,6 +341,12 @@ impl Scenario {
             MAX_AMBIENT,
             "N·m",
         );
+        if let Some(impacts) = &f.impacts {
+            impacts.check(&mut c);
+        }
+        for (i, o) in f.exciter_order.iter().enumerate() {
+            o.check(i, &mut c);
+        }
         c.within(
             "sensors.noise_density_g_per_sqrt_hz",
             f.sensors.noise_density_g_per_sqrt_hz,
@@ -354,6 +369,8 @@ impl Scenario {
             spring_changes,
             load_changes,
             ambient: f.ambient,
+            impacts: f.impacts,
+            exciter_orders: f.exciter_order,
             noise_density_g_per_sqrt_hz: f.sensors.noise_density_g_per_sqrt_hz,
             sensor_faults,
             plant,

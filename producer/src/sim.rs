@@ -7,6 +7,8 @@
 use nalgebra::{Matrix3, Rotation3, SMatrix, Unit, Vector3, Vector6};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+
+use crate::impacts::ImpactProcess;
 use rand_distr::StandardNormal;
 use springwatch_model::{
     CHANNELS, DOF, Newmark, NewmarkError, SPRINGS, SUPPORTS, ScreenModel, ScreenParams, StiffnessModel, System,
@@ -104,6 +106,9 @@ pub struct PlantSim {
     force_now: Vector6<f64>,
     rng_ambient: ChaCha8Rng,
     rng_noise: ChaCha8Rng,
+    /// Material impacts (their own random stream: a scenario without them is unchanged).
+    impacts: Option<ImpactProcess>,
+    rng_impacts: ChaCha8Rng,
     noise_rms_m_s2: f64,
     /// Sensor axes of each support's triad relative to the body axes (misalignment).
     sensor_rotation: [Matrix3<f64>; SUPPORTS],
@@ -182,6 +187,10 @@ impl PlantSim {
             r
         };
         let mut rng_plant = stream(3);
+        let mut rng_impacts = stream(4);
+        let impacts = scenario
+            .impacts
+            .map(|cfg| ImpactProcess::new(cfg, screen, dt_s, &mut rng_impacts));
         let sensor_gain = match plant.sensor_gain {
             Some(g) => g,
             None => std::array::from_fn(|_| 1.0 + plant.sensor_gain_sigma * rng_plant.sample::<f64, _>(StandardNormal)),
@@ -225,6 +234,8 @@ impl PlantSim {
             force_now: Vector6::zeros(),
             rng_ambient: stream(1),
             rng_noise: stream(2),
+            impacts,
+            rng_impacts,
             noise_rms_m_s2: scenario.noise_density_g_per_sqrt_hz * G0_M_S2 * (scenario.sample_rate_hz / 2.0).sqrt(),
             sensor_rotation,
             sensor_gain,
@@ -392,6 +403,18 @@ impl PlantSim {
             }
             self.speed_rad_s = w1;
             let mut f = springwatch_model::exciter_force(&self.truth_model, w1, self.phase_rad);
+            for o in &self.scenario.exciter_orders {
+                let psi = o.order as f64 * self.phase_rad + o.phase_deg.to_radians();
+                f += springwatch_model::exciter_force(&self.truth_model, w1, psi) * o.fraction;
+            }
+            if let Some(impacts) = &mut self.impacts {
+                let deck_load_kg = impacts.nominal_deck_load_kg() + self.load_mass_kg;
+                let mut hit = [0.0; DOF];
+                impacts.add(deck_load_kg, &mut self.rng_impacts, &mut hit);
+                for d in 0..DOF {
+                    f[d] += hit[d];
+                }
+            }
             for d in 0..DOF {
                 let rms = if d < 3 { amb_f } else { amb_m };
                 if rms > 0.0 {

@@ -1,0 +1,120 @@
+//! What the ambient response holds (issue 15, items 1 and 2): the paper's screen at light
+//! damping, driven by material impacts and a real drive's exciter orders. After tach-synchronous
+//! order removal (`estimator::orders`) the exciter lines are gone into the floor around them,
+//! and the suspension modes stand above the sensor noise. The table it prints is README's.
+
+mod common;
+
+use springwatch_estimator::orders::OrderRemover;
+use springwatch_model::{CHANNELS, ChannelId, ScreenParams, suspension_modes};
+use springwatch_producer::{PlantSim, Scenario};
+use springwatch_wire::SensorFrame;
+
+/// Welch PSD at one frequency (Hann-windowed segments of `seg` samples, averaged), one-sided,
+/// units²/Hz; a Goertzel recursion per segment.
+fn psd_at(x: &[f64], fs: f64, seg: usize, f_hz: f64) -> f64 {
+    let w: Vec<f64> = (0..seg)
+        .map(|i| 0.5 - 0.5 * (std::f64::consts::TAU * i as f64 / seg as f64).cos())
+        .collect();
+    let norm: f64 = w.iter().map(|v| v * v).sum::<f64>() * fs;
+    let coeff = 2.0 * (std::f64::consts::TAU * f_hz / fs).cos();
+    let mut total = 0.0;
+    let mut count = 0;
+    for chunk in x.chunks_exact(seg).step_by(1) {
+        let (mut s1, mut s2) = (0.0, 0.0);
+        for (v, wi) in chunk.iter().zip(&w) {
+            let s0 = v * wi + coeff * s1 - s2;
+            (s2, s1) = (s1, s0);
+        }
+        total += s1 * s1 + s2 * s2 - coeff * s1 * s2;
+        count += 1;
+    }
+    2.0 * total / count as f64 / norm
+}
+
+fn db(ratio: f64) -> f64 {
+    10.0 * ratio.log10()
+}
+
+#[test]
+fn without_the_orders_the_ambient_response_shows_the_suspension_modes() {
+    let scenario = Scenario::load(&common::config("scenarios/light-ambient.toml")).expect("scenario");
+    let screen = ScreenParams::load(&common::config("slk3661w-light.toml")).expect("screen");
+    let mut sim = PlantSim::new(&screen, &scenario).expect("sim");
+    let fs = scenario.sample_rate_hz;
+    let mut remover = OrderRemover::new(3, 0.2, fs);
+    // The steady part after the run-up, the canceller's settling and the filters' transients.
+    let keep_from_s = 28.0;
+    let (mut raw, mut residual): (Vec<Vec<f64>>, Vec<Vec<f64>>) =
+        (vec![Vec::new(); CHANNELS], vec![Vec::new(); CHANNELS]);
+    let mut frame = SensorFrame::boxed_zeroed();
+    while sim.fill_frame(&mut frame).expect("step").is_some() {
+        for i in 0..frame.len() {
+            let mut a: [f64; CHANNELS] = frame.accel_m_s2[i].map(f64::from);
+            let before = a;
+            remover.remove(frame.tach_angle_rad[i], &mut a);
+            if frame.t0_s + i as f64 / fs >= keep_from_s {
+                for ch in 0..CHANNELS {
+                    raw[ch].push(before[ch]);
+                    residual[ch].push(a[ch]);
+                }
+            }
+        }
+    }
+    let seg = (8.0 * fs) as usize; // 0.125 Hz resolution
+    let noise_psd = (scenario.noise_density_g_per_sqrt_hz * 9.80665).powi(2);
+    let f0 = screen.exciter.speed_rad_s / std::f64::consts::TAU;
+
+    // Order lines: raw, residual, and the residual's floor 0.5–1.5 Hz either side.
+    println!("| order | Hz | raw line over floor, dB | residual line over floor, dB |");
+    for k in 1..=3 {
+        let f = k as f64 * f0;
+        let ch = ChannelId::all().position(|c| c.to_string() == "1y").expect("1y");
+        let floor: f64 = [-1.5, -1.0, -0.5, 0.5, 1.0, 1.5]
+            .iter()
+            .map(|d| psd_at(&residual[ch], fs, seg, f + d))
+            .sum::<f64>()
+            / 6.0;
+        let (line_raw, line_res) = (psd_at(&raw[ch], fs, seg, f), psd_at(&residual[ch], fs, seg, f));
+        println!(
+            "| {k}× | {f:.2} | {:.1} | {:.1} |",
+            db(line_raw / floor),
+            db(line_res / floor)
+        );
+        assert!(db(line_raw / floor) > 40.0, "order {k} is a line in the raw signal");
+        assert!(
+            db(line_res / floor) < 6.0,
+            "order {k} left in the residual: {:.1} dB",
+            db(line_res / floor)
+        );
+    }
+
+    // The modes of the plant as simulated (its damping factor), each at its best channel.
+    let truth = sim.truth_model();
+    let modes = suspension_modes(truth, truth.mass_kg, &truth.nominal_stiffness_n_per_m);
+    println!("| mode | Hz | ζ | best channel | peak over sensor noise, dB |");
+    let mut over = Vec::new();
+    for (m, mode) in modes.iter().enumerate() {
+        let (best, peak) = (0..CHANNELS)
+            .map(|ch| (ch, psd_at(&residual[ch], fs, seg, mode.freq_hz)))
+            .max_by(|a, b| a.1.total_cmp(&b.1))
+            .expect("channels");
+        let above = db(peak / noise_psd);
+        println!(
+            "| {} | {:.2} | {:.3} | {} | {above:.1} |",
+            m + 1,
+            mode.freq_hz,
+            mode.damping_ratio,
+            ChannelId::all().nth(best).map(|c| c.to_string()).unwrap_or_default()
+        );
+        over.push(above);
+    }
+    assert!(
+        over.iter().cloned().fold(f64::NEG_INFINITY, f64::max) > 20.0,
+        "{over:?}"
+    );
+    assert!(
+        over.iter().all(|&d| d > 6.0),
+        "every mode stands above the noise: {over:?}"
+    );
+}
