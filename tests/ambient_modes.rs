@@ -1,10 +1,12 @@
 //! What the ambient response holds (issue 15, items 1 and 2): the paper's screen at light
 //! damping, driven by material impacts and a real drive's exciter orders. After tach-synchronous
 //! order removal (`estimator::orders`) the exciter lines are gone into the floor around them,
-//! and the suspension modes stand above the sensor noise. The table it prints is README's.
+//! and the suspension modes stand above the sensor noise; covariance-driven SSI on 100 s of the
+//! residual finds all six (`estimator::modal`).
 
 mod common;
 
+use springwatch_estimator::modal::{SsiSettings, ssi_cov};
 use springwatch_estimator::orders::OrderRemover;
 use springwatch_model::{CHANNELS, ChannelId, ScreenParams, suspension_modes};
 use springwatch_producer::{PlantSim, Scenario};
@@ -117,4 +119,50 @@ fn without_the_orders_the_ambient_response_shows_the_suspension_modes() {
         over.iter().all(|&d| d > 6.0),
         "every mode stands above the noise: {over:?}"
     );
+
+    // SSI-cov on the residual, block-averaged to 20 Hz.
+    let factor = (fs / 20.0).round() as usize;
+    let n = residual[0].len() / factor;
+    let decimated: Vec<[f64; CHANNELS]> = (0..n)
+        .map(|k| {
+            std::array::from_fn(|ch| residual[ch][k * factor..(k + 1) * factor].iter().sum::<f64>() / factor as f64)
+        })
+        .collect();
+    let dt = factor as f64 / fs;
+    let found = ssi_cov(&decimated, dt, &SsiSettings::default());
+    println!("| mode | truth Hz | SSI Hz | truth ζ | SSI ζ |");
+    for (m, mode) in modes.iter().enumerate() {
+        let nearest = found.iter().min_by(|a, b| {
+            (a.freq_hz - mode.freq_hz)
+                .abs()
+                .total_cmp(&(b.freq_hz - mode.freq_hz).abs())
+        });
+        match nearest {
+            Some(q) => println!(
+                "| {} | {:.4} | {:.4} | {:.4} | {:.4} |",
+                m + 1,
+                mode.freq_hz,
+                q.freq_hz,
+                mode.damping_ratio,
+                q.damping_ratio
+            ),
+            None => println!(
+                "| {} | {:.4} | – | {:.4} | – |",
+                m + 1,
+                mode.freq_hz,
+                mode.damping_ratio
+            ),
+        }
+    }
+    println!("SSI found {} stable poles: {found:?}", found.len());
+    // 100 s of data: Au's floor for the bounce mode is √(ζ / (2π N_c)) ≈ 0.3 % (N_c ≈ 240
+    // cycles); each of the six within 1.5 %, damping within a factor of 2, one pole per mode.
+    assert_eq!(found.len(), 6, "{found:?}");
+    for (mode, q) in modes.iter().zip(&found) {
+        assert!((q.freq_hz / mode.freq_hz - 1.0).abs() < 0.015, "{mode:?} vs {q:?}");
+        assert!(
+            (0.5..2.0).contains(&(q.damping_ratio / mode.damping_ratio)),
+            "{mode:?} vs {q:?}"
+        );
+    }
 }

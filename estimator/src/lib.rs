@@ -15,6 +15,7 @@ pub mod front_end;
 pub mod instrument;
 pub mod layout;
 pub mod linalg;
+pub mod modal;
 pub mod modelcheck;
 pub mod orders;
 pub mod phase;

@@ -1,0 +1,151 @@
+//! Suspension modes from the ambient response (issue 15 item 3): covariance-driven stochastic
+//! subspace identification (SSI-cov; Peeters & De Roeck, MSSP 13, 1999) over a window of the
+//! order-free residual ([`crate::orders`]), decimated to a few times the highest mode.
+//!
+//! Output covariances R_i = E[y_{k+i} y_kᵀ] fill a block Hankel matrix H = O·Γ (observability
+//! times controllability); its leading singular vectors give O, the shift structure of O gives
+//! the discrete state matrix A, and A's eigenvalues λ the poles s = ln λ / Δt: frequency |s|/2π,
+//! damping −Re s/|s|. A pole is kept when it is stable across model orders (the stabilisation
+//! diagram), which separates the structural poles from the noise's.
+//!
+//! Runs per window (seconds of data), not per sample: it allocates.
+
+use nalgebra::{Complex, DMatrix};
+use springwatch_model::CHANNELS;
+
+/// One identified mode.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ModalPole {
+    pub freq_hz: f64,
+    pub damping_ratio: f64,
+}
+
+/// SSI-cov settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SsiSettings {
+    /// Block rows (and columns) of the Hankel matrix: lags 1..2·rows are used.
+    pub block_rows: usize,
+    /// Model orders tried (state dimension, even: two per mode), lowest first.
+    pub orders: [usize; 4],
+    /// Band the modes are looked for in, Hz.
+    pub band_hz: (f64, f64),
+    /// Largest damping ratio taken for a structural mode.
+    pub max_damping: f64,
+    /// Stability between consecutive orders: relative frequency and damping change.
+    pub stable_freq_rel: f64,
+    pub stable_damping_rel: f64,
+}
+
+impl Default for SsiSettings {
+    fn default() -> SsiSettings {
+        SsiSettings {
+            block_rows: 20,
+            orders: [16, 20, 24, 28],
+            band_hz: (0.5, 10.0),
+            max_damping: 0.2,
+            stable_freq_rel: 0.01,
+            stable_damping_rel: 0.3,
+        }
+    }
+}
+
+/// The poles of `y` (samples × twelve channels, Δt apart) stable over all of `cfg.orders`,
+/// lowest frequency first, at the highest order's values. Empty if the data are too short.
+pub fn ssi_cov(y: &[[f64; CHANNELS]], dt_s: f64, cfg: &SsiSettings) -> Vec<ModalPole> {
+    let p = cfg.block_rows;
+    let l = CHANNELS;
+    if y.len() < 10 * 2 * p {
+        return Vec::new();
+    }
+    let r = covariances(y, 2 * p);
+    // H: block (a, b) = R_{a+b+1}.
+    let mut h = DMatrix::<f64>::zeros(p * l, p * l);
+    for a in 0..p {
+        for b in 0..p {
+            h.view_mut((a * l, b * l), (l, l)).copy_from(&r[a + b + 1]);
+        }
+    }
+    let svd = h.svd(true, false);
+    let Some(u) = svd.u else { return Vec::new() };
+    let mut idx: Vec<usize> = (0..svd.singular_values.len()).collect();
+    idx.sort_by(|&i, &j| svd.singular_values[j].total_cmp(&svd.singular_values[i]));
+
+    let mut per_order: Vec<Vec<ModalPole>> = Vec::new();
+    for &n in &cfg.orders {
+        let n = n.min(idx.len());
+        let mut o = DMatrix::<f64>::zeros(p * l, n);
+        for (c, &i) in idx.iter().take(n).enumerate() {
+            let s = svd.singular_values[i].sqrt();
+            o.set_column(c, &(u.column(i) * s));
+        }
+        let up = o.rows(0, (p - 1) * l).into_owned();
+        let down = o.rows(l, (p - 1) * l).into_owned();
+        let Ok(up_pinv) = up.pseudo_inverse(1e-12) else {
+            continue;
+        };
+        let a = up_pinv * down;
+        per_order.push(poles(&a, dt_s, cfg));
+    }
+    let Some(last) = per_order.last() else {
+        return Vec::new();
+    };
+    // Stable: a pole with a match in every lower order.
+    let mut stable: Vec<ModalPole> = last
+        .iter()
+        .copied()
+        .filter(|q| {
+            per_order[..per_order.len() - 1].iter().all(|lower| {
+                lower.iter().any(|m| {
+                    (m.freq_hz / q.freq_hz - 1.0).abs() < cfg.stable_freq_rel
+                        && (m.damping_ratio / q.damping_ratio - 1.0).abs() < cfg.stable_damping_rel
+                })
+            })
+        })
+        .collect();
+    stable.sort_by(|a, b| a.freq_hz.total_cmp(&b.freq_hz));
+    stable
+}
+
+/// R_i for i = 0..=max_lag of the mean-removed data.
+fn covariances(y: &[[f64; CHANNELS]], max_lag: usize) -> Vec<DMatrix<f64>> {
+    let n = y.len();
+    let mut mean = [0.0; CHANNELS];
+    for s in y {
+        for (m, v) in mean.iter_mut().zip(s) {
+            *m += v / n as f64;
+        }
+    }
+    let centred: Vec<[f64; CHANNELS]> = y.iter().map(|s| std::array::from_fn(|c| s[c] - mean[c])).collect();
+    (0..=max_lag)
+        .map(|lag| {
+            let mut r = DMatrix::<f64>::zeros(CHANNELS, CHANNELS);
+            for k in 0..n - lag {
+                let (a, b) = (&centred[k + lag], &centred[k]);
+                for i in 0..CHANNELS {
+                    for j in 0..CHANNELS {
+                        r[(i, j)] += a[i] * b[j];
+                    }
+                }
+            }
+            r / (n - lag) as f64
+        })
+        .collect()
+}
+
+/// The physical poles of the discrete state matrix: upper half plane, in band, damped.
+fn poles(a: &DMatrix<f64>, dt_s: f64, cfg: &SsiSettings) -> Vec<ModalPole> {
+    a.complex_eigenvalues()
+        .iter()
+        .filter(|lam| lam.im > 0.0)
+        .filter_map(|lam: &Complex<f64>| {
+            let s = lam.ln() / dt_s;
+            let w = s.norm();
+            let pole = ModalPole {
+                freq_hz: w / std::f64::consts::TAU,
+                damping_ratio: -s.re / w,
+            };
+            let in_band = (cfg.band_hz.0..=cfg.band_hz.1).contains(&pole.freq_hz);
+            (in_band && pole.damping_ratio > 0.0 && pole.damping_ratio < cfg.max_damping).then_some(pole)
+        })
+        .collect()
+}
