@@ -6,7 +6,7 @@
 
 mod common;
 
-use springwatch_estimator::modal::{SsiSettings, ssi_cov};
+use springwatch_estimator::modal::{SsiSettings, fdd_peaks, ssi_cov};
 use springwatch_estimator::orders::OrderRemover;
 use springwatch_model::{CHANNELS, ChannelId, ScreenParams, suspension_modes};
 use springwatch_producer::{PlantSim, Scenario};
@@ -155,6 +155,25 @@ fn without_the_orders_the_ambient_response_shows_the_suspension_modes() {
         }
     }
     println!("SSI found {} stable poles: {found:?}", found.len());
+    // The comparison: FDD on the same data (20 s segments, 0.01 Hz grid).
+    let fdd = fdd_peaks(&decimated, dt, 400, (0.5, 6.0), 0.01);
+    println!("FDD found {}: {fdd:?}", fdd.len());
+    for (m, mode) in modes.iter().enumerate() {
+        if let Some(q) = fdd.iter().min_by(|a, b| {
+            (a.freq_hz - mode.freq_hz)
+                .abs()
+                .total_cmp(&(b.freq_hz - mode.freq_hz).abs())
+        }) {
+            println!(
+                "FDD | {} | {:.4} | {:.4} | {:.4} | {:.4} |",
+                m + 1,
+                mode.freq_hz,
+                q.freq_hz,
+                mode.damping_ratio,
+                q.damping_ratio
+            );
+        }
+    }
     // 100 s of data: Au's floor for the bounce mode is √(ζ / (2π N_c)) ≈ 0.3 % (N_c ≈ 240
     // cycles); each of the six within 1.5 %, damping within a factor of 2, one pole per mode.
     assert_eq!(found.len(), 6, "{found:?}");

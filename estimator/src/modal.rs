@@ -149,3 +149,94 @@ fn poles(a: &DMatrix<f64>, dt_s: f64, cfg: &SsiSettings) -> Vec<ModalPole> {
         })
         .collect()
 }
+
+/// The comparison method (estimator/README.md "Suspension modes"): frequency domain
+/// decomposition (Brincker et al., Smart Mater. Struct. 10, 2001). The 12 × 12 cross-spectral
+/// matrix G(f) by Welch (Hann, half overlap, `segment` samples) on a grid `step_hz` apart; its
+/// first singular value peaks at the modes (the second at a close mode's partner). Frequencies
+/// are the peaks, refined by a parabola through the log of three grid points; damping is the
+/// half-power width of the first singular value, which the segment's resolution bounds from
+/// below (f_s / segment).
+pub fn fdd_peaks(
+    y: &[[f64; CHANNELS]],
+    dt_s: f64,
+    segment: usize,
+    band_hz: (f64, f64),
+    step_hz: f64,
+) -> Vec<ModalPole> {
+    let fs = 1.0 / dt_s;
+    let freqs: Vec<f64> = (0..)
+        .map(|i| band_hz.0 + i as f64 * step_hz)
+        .take_while(|f| *f <= band_hz.1)
+        .collect();
+    if y.len() < 2 * segment || freqs.len() < 3 {
+        return Vec::new();
+    }
+    let window: Vec<f64> = (0..segment)
+        .map(|i| 0.5 - 0.5 * (std::f64::consts::TAU * i as f64 / segment as f64).cos())
+        .collect();
+    let starts: Vec<usize> = (0..)
+        .map(|k| k * segment / 2)
+        .take_while(|s| s + segment <= y.len())
+        .collect();
+    let mut s1 = Vec::with_capacity(freqs.len());
+    let mut s2 = Vec::with_capacity(freqs.len());
+    for &f in &freqs {
+        let mut g = DMatrix::<Complex<f64>>::zeros(CHANNELS, CHANNELS);
+        for &st in &starts {
+            let mut x = [Complex::new(0.0, 0.0); CHANNELS];
+            for (i, w) in window.iter().enumerate() {
+                let ph = Complex::from_polar(*w, -std::f64::consts::TAU * f * i as f64 / fs);
+                for (xc, v) in x.iter_mut().zip(&y[st + i]) {
+                    *xc += ph * *v;
+                }
+            }
+            for a in 0..CHANNELS {
+                for b in 0..CHANNELS {
+                    g[(a, b)] += x[a] * x[b].conj();
+                }
+            }
+        }
+        let sv = g.singular_values();
+        let mut v: Vec<f64> = sv.iter().copied().collect();
+        v.sort_by(|a, b| b.total_cmp(a));
+        s1.push(v[0]);
+        s2.push(v[1]);
+    }
+    let mut out = Vec::new();
+    let median = {
+        let mut m = s1.clone();
+        m.sort_by(|a, b| a.total_cmp(b));
+        m[m.len() / 2]
+    };
+    for curve in [&s1, &s2] {
+        for i in 1..freqs.len() - 1 {
+            let (a, b, c) = (curve[i - 1].ln(), curve[i].ln(), curve[i + 1].ln());
+            // A peak of its own curve, standing 10 dB above the typical first singular value.
+            if !(b > a && b >= c && curve[i] > 10.0 * median) {
+                continue;
+            }
+            let shift = 0.5 * (a - c) / (a - 2.0 * b + c);
+            let freq_hz = freqs[i] + shift * step_hz;
+            // Half-power points of this curve around the peak.
+            let half = curve[i] / 2.0;
+            let lo = (0..i).rev().find(|&j| curve[j] < half).map(|j| freqs[j]);
+            let hi = (i + 1..freqs.len()).find(|&j| curve[j] < half).map(|j| freqs[j]);
+            let (Some(lo), Some(hi)) = (lo, hi) else { continue };
+            let pole = ModalPole {
+                freq_hz,
+                damping_ratio: (hi - lo) / (2.0 * freq_hz),
+            };
+            // The second curve's peaks count only where the first has none (a close pair).
+            if out
+                .iter()
+                .any(|q: &ModalPole| (q.freq_hz / freq_hz - 1.0).abs() < 0.005)
+            {
+                continue;
+            }
+            out.push(pole);
+        }
+    }
+    out.sort_by(|a, b| a.freq_hz.total_cmp(&b.freq_hz));
+    out
+}
