@@ -40,11 +40,11 @@ impl Default for SsiSettings {
     fn default() -> SsiSettings {
         SsiSettings {
             block_rows: 20,
-            orders: [16, 20, 24, 28],
+            orders: [20, 24, 28, 32],
             band_hz: (0.5, 10.0),
             max_damping: 0.2,
-            stable_freq_rel: 0.01,
-            stable_damping_rel: 0.3,
+            stable_freq_rel: 0.02,
+            stable_damping_rel: 0.5,
         }
     }
 }
