@@ -249,13 +249,13 @@ fn residual_window(seed: u64) -> (Vec<springwatch_model::Mode>, Vec<[f64; CHANNE
 /// Over several seeds, the scatter of SSI's frequencies against Au's floor for the window,
 /// √(ζ / (2π f T)) (MODEL.md; a bound no method beats): each mode's rms relative error is
 /// printed with its ratio to the floor, and must stay within 3× of it.
-/// `SPRINGWATCH_MODAL_SEEDS=20` for README's figure (default 4).
+/// `SPRINGWATCH_MODAL_SEEDS=N` for more (default 12, README's figure).
 #[test]
 fn ssi_frequency_scatter_stays_near_aus_floor() {
     let seeds: u64 = std::env::var("SPRINGWATCH_MODAL_SEEDS")
         .ok()
         .and_then(|s| s.parse().ok())
-        .unwrap_or(4);
+        .unwrap_or(12);
     let mut sq = [0.0f64; 6];
     let mut floor = [0.0f64; 6];
     let (mut missing, mut spurious, mut hits) = (0usize, 0usize, [0u64; 6]);
