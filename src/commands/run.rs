@@ -228,10 +228,11 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
     tap.drain_alarm_events();
     let last = tap.last_estimate;
     let seen = std::mem::take(&mut tap.seen);
+    let seen_dropped = tap.seen_dropped;
     drop(tap);
     let _ = ipc::remove_run_resources(&plan.settings);
 
-    let record = AlarmRecord::of(&plan.journal_path, seen);
+    let record = AlarmRecord::of(&plan.journal_path, seen.into(), seen_dropped);
     let summary = RunSummary::collect(&plan, &supervisor, last.as_ref(), &record, started, interrupted)?;
     print_summary(&summary, last.as_ref());
     if let Some(p) = &args.summary_json {
@@ -244,7 +245,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
     if summary.journal_failures > 0 || summary.journal_error.is_some() {
         anyhow::bail!(
             "the alarm journal {} is incomplete ({} failed appends, {} events never written{}): \
-             the alarms above include {} events seen only on the wire",
+             the alarms above include {} events seen only on the wire{}",
             plan.journal_path.display(),
             summary.journal_failures,
             summary.unjournalled,
@@ -253,7 +254,12 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
                 .as_deref()
                 .map(|e| format!("; {e}"))
                 .unwrap_or_default(),
-            summary.events_only_on_wire
+            summary.events_only_on_wire,
+            if record.wire_dropped > 0 {
+                format!(" (the oldest {} events on the wire were not kept)", record.wire_dropped)
+            } else {
+                String::new()
+            }
         );
     }
     Ok(())
@@ -299,10 +305,12 @@ struct AlarmRecord {
     transitions: Vec<Transition>,
     only_on_wire: u64,
     journal_error: Option<String>,
+    /// Wire events the launcher let go of (its bound): the record may miss them.
+    wire_dropped: u64,
 }
 
 impl AlarmRecord {
-    fn of(journal_path: &std::path::Path, seen: Vec<Transition>) -> AlarmRecord {
+    fn of(journal_path: &std::path::Path, seen: Vec<Transition>, wire_dropped: u64) -> AlarmRecord {
         let (mut transitions, journal_error) = match journal::read(journal_path) {
             Ok(contents) => (contents.entries, None),
             Err(e) => (Vec::new(), Some(format!("reading it back: {e}"))),
@@ -316,6 +324,7 @@ impl AlarmRecord {
             transitions,
             only_on_wire,
             journal_error,
+            wire_dropped,
         }
     }
 }

@@ -12,6 +12,10 @@ use springwatch_wire::alarm::{AlarmEvent, AlarmKind, AlarmState, Priority, get_s
 use springwatch_wire::estimate::{STIFFNESS_ESTIMATE_VERSION, StiffnessEstimate};
 use springwatch_wire::ipc::{self, IpcError, IpcNode, IpcSettings, PubSubService, ServiceNames, Subscriber};
 
+/// Alarm events the launcher keeps (a few hundred bytes each): a chattering alarm over a long
+/// run cannot grow its memory without bound.
+pub const MAX_SEEN_EVENTS: usize = 100_000;
+
 /// The launcher's own subscriptions to the estimates and the alarm events.
 pub struct PipelineTap {
     // Dropped in this order (ports, services, node) before the run's resources are removed.
@@ -24,8 +28,11 @@ pub struct PipelineTap {
     pub last_estimate: Option<StiffnessEstimate>,
     /// Active alarms (not notices) by source: (priority, state).
     active: BTreeMap<String, (Priority, AlarmState)>,
-    /// Every alarm event received, in order: the record when the journal is incomplete.
-    pub seen: Vec<Transition>,
+    /// The alarm events received, in order, the newest [`MAX_SEEN_EVENTS`]: the record when
+    /// the journal is incomplete.
+    pub seen: std::collections::VecDeque<Transition>,
+    /// Older events let go of to stay within that bound.
+    pub seen_dropped: u64,
     /// Estimates of another version (or a non-finite time) not shown.
     ignored_estimates: u64,
 }
@@ -46,7 +53,8 @@ impl PipelineTap {
             _node: node,
             last_estimate: None,
             active: BTreeMap::new(),
-            seen: Vec::new(),
+            seen: std::collections::VecDeque::new(),
+            seen_dropped: 0,
             ignored_estimates: 0,
         })
     }
@@ -91,7 +99,11 @@ impl PipelineTap {
             } else {
                 self.active.remove(&t.source);
             }
-            self.seen.push(t);
+            if self.seen.len() == MAX_SEEN_EVENTS {
+                self.seen.pop_front();
+                self.seen_dropped += 1;
+            }
+            self.seen.push_back(t);
         }
     }
 }
