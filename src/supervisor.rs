@@ -80,6 +80,8 @@ struct ChildWatchdog {
     spawned_at: Instant,
     /// READY received, and the newest message.
     ready: bool,
+    /// STOPPING received: no more pings will come.
+    stopping: bool,
     last_heard: Instant,
 }
 
@@ -96,6 +98,7 @@ impl ChildWatchdog {
             startup_timeout: STARTUP_TIMEOUT.max(timeout),
             spawned_at: Instant::now(),
             ready: false,
+            stopping: false,
             last_heard: Instant::now(),
         })
     }
@@ -115,6 +118,11 @@ impl ChildWatchdog {
                         self.last_heard = Instant::now();
                     }
                     "WATCHDOG=1" => self.last_heard = Instant::now(),
+                    // An orderly stop has begun: it gets the stop's time, not the ping's.
+                    "STOPPING=1" => {
+                        self.stopping = true;
+                        self.last_heard = Instant::now();
+                    }
                     _ => {}
                 }
             }
@@ -125,11 +133,14 @@ impl ChildWatchdog {
         self.drain(true);
         self.spawned_at = Instant::now();
         self.ready = false;
+        self.stopping = false;
     }
 
     /// How long the child has been silent past what it may be, if it has.
     fn overdue(&self) -> Option<Duration> {
-        let (since, limit) = if self.ready {
+        let (since, limit) = if self.stopping {
+            (self.last_heard, STOP_TIMEOUT.max(self.timeout))
+        } else if self.ready {
             (self.last_heard, self.timeout)
         } else {
             (self.spawned_at, self.startup_timeout)
@@ -144,6 +155,9 @@ impl Drop for ChildWatchdog {
         let _ = std::fs::remove_file(&self.path);
     }
 }
+
+/// The longest an orderly stop may take once STOPPING=1 is sent (the summary, the latency file).
+const STOP_TIMEOUT: Duration = Duration::from_secs(10);
 
 /// The longest a child may take from its start to READY (it reads its journal or baseline).
 const STARTUP_TIMEOUT: Duration = Duration::from_secs(30);
@@ -229,7 +243,8 @@ impl Child {
         if self.finished {
             return Ok(());
         }
-        if let Some(status) = self.kill_if_hung().or_else(|| self.try_reap()) {
+        // Reaped first: a child that exited is not hung, however long ago it last pinged.
+        if let Some(status) = self.try_reap().or_else(|| self.kill_if_hung()) {
             if status.success() && self.role.finishes_on_its_own() {
                 self.finished = true;
                 tracing::info!(child = self.role.name(), "finished");

@@ -334,8 +334,13 @@ impl AlarmCore {
     pub fn on_status(&mut self, s: &StreamStatus, now: Now) {
         if s.version != STREAM_STATUS_VERSION {
             self.refused_statuses += 1;
+            // Statuses come every 100 ms: logged at the 1st, 2nd, 4th, … only.
+            if !self.refused_statuses.is_power_of_two() {
+                return;
+            }
             tracing::warn!(
                 version = s.version,
+                refused = self.refused_statuses,
                 "stream status refused: layout version {} expected",
                 STREAM_STATUS_VERSION
             );

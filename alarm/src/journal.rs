@@ -138,6 +138,25 @@ pub struct Journal {
     buf: Vec<u8>,
 }
 
+/// Copies the journal's bytes from `offset` to the end into `<journal>.tail-<offset>` (owner
+/// only, fsynced) and returns its path.
+fn keep_tail(path: &Path, offset: u64) -> std::io::Result<PathBuf> {
+    let mut name = path.as_os_str().to_owned();
+    name.push(format!(".tail-{offset}"));
+    let side = PathBuf::from(name);
+    let mut from = File::open(path)?;
+    from.seek(SeekFrom::Start(offset))?;
+    let mut to = OpenOptions::new()
+        .create(true)
+        .write(true)
+        .truncate(true)
+        .mode(0o600)
+        .open(&side)?;
+    std::io::copy(&mut from, &mut to)?;
+    to.sync_all()?;
+    Ok(side)
+}
+
 impl Journal {
     /// Opens (or creates) the journal; returns what it held. A torn last line is cut off with a
     /// warning.
@@ -165,13 +184,26 @@ impl Journal {
             .mode(0o600)
             .open(path)
             .map_err(io)?;
+        // A journal made before (or by another tool) is made owner-only as well.
+        {
+            use std::os::unix::fs::PermissionsExt;
+            let mode = file.metadata().map_err(io)?.permissions().mode();
+            if mode & 0o077 != 0 {
+                file.set_permissions(std::fs::Permissions::from_mode(mode & 0o700))
+                    .map_err(io)?;
+            }
+        }
         if let Some(TornTail { line, offset, bytes }) = contents.torn {
+            // Kept beside the journal before the cut: a tail of more than one line is more than
+            // a torn append (another build's lines, a damaged disk), and someone may want it.
+            let kept = keep_tail(path, offset).map_err(io)?;
             tracing::warn!(
                 journal = %path.display(),
                 line,
                 offset,
                 bytes,
-                "damaged tail of the alarm journal: cut off at the end of the last good line"
+                kept = %kept.display(),
+                "damaged tail of the alarm journal: cut off at the end of the last good line, kept in the side file"
             );
             file.set_len(offset).map_err(io)?;
             file.seek(SeekFrom::End(0)).map_err(io)?;

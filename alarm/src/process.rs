@@ -344,7 +344,11 @@ impl Shell {
         while let Some(e) = ports.estimates.receive().iox("receive estimate")? {
             let received = monotonic_ns();
             let t0 = Instant::now();
-            self.stream_s = e.t_s;
+            // The stream clock follows only estimates the core can read (a refused one's time
+            // may be anything).
+            if e.version == springwatch_wire::estimate::STIFFNESS_ESTIMATE_VERSION && e.t_s.is_finite() {
+                self.stream_s = e.t_s;
+            }
             self.core.on_estimate(&e, self.now());
             self.summary.estimates += 1;
             let decided = monotonic_ns();

@@ -152,7 +152,13 @@ fn a_torn_last_line_is_skipped_with_a_warning_and_never_fatal() {
     std::fs::write(&path, text).expect("write");
     let (mut j, contents) = Journal::open(&path).expect("a torn line is not fatal");
     assert_eq!(contents.entries, full.entries);
-    assert!(contents.torn.is_some());
+    let torn = contents.torn.expect("torn");
+    // What was cut is kept beside the journal.
+    let side = dir.join(format!("alarms.jsonl.tail-{}", torn.offset));
+    assert_eq!(
+        std::fs::read_to_string(&side).expect("side file"),
+        r#"{"seq":99,"kind":"spring","sour"#
+    );
     // The journal is usable again and clean.
     c.on_estimate(&estimate(6.0, 0.0, 0.005, phase::STEADY), now(20.0));
     let ack = c.command(
@@ -265,4 +271,21 @@ fn a_journal_that_is_not_a_regular_file_is_refused() {
         let e = Journal::open(std::path::Path::new(dev)).err().expect(dev);
         assert!(e.to_string().contains(dev), "{dev}: {e}");
     }
+}
+
+/// A journal that exists with a mode for others (an older build, another tool) is made
+/// owner-only when it is opened.
+#[test]
+fn an_existing_journal_is_made_owner_only() {
+    use std::os::unix::fs::PermissionsExt;
+    let dir = std::env::temp_dir().join(format!("sw-alarm-mode-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("dir");
+    let path = dir.join("alarms.jsonl");
+    std::fs::write(&path, "").expect("journal");
+    std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o644)).expect("chmod");
+    let _ = Journal::open(&path).expect("open");
+    let mode = std::fs::metadata(&path).expect("meta").permissions().mode() & 0o777;
+    assert_eq!(mode, 0o600);
+    let _ = std::fs::remove_dir_all(&dir);
 }

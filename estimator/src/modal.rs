@@ -54,7 +54,7 @@ impl Default for SsiSettings {
 pub fn ssi_cov(y: &[[f64; CHANNELS]], dt_s: f64, cfg: &SsiSettings) -> Vec<ModalPole> {
     let p = cfg.block_rows;
     let l = CHANNELS;
-    if y.len() < 10 * 2 * p {
+    if p < 2 || y.len() < 10 * 2 * p {
         return Vec::new();
     }
     let r = covariances(y, 2 * p);

@@ -67,10 +67,14 @@ impl OrderRemover {
         }
     }
 
-    /// The amplitude of order `k` (1-based) on `channel` as tracked now, m/s².
-    pub fn amplitude(&self, channel: usize, k: usize) -> f64 {
-        let (a, b) = self.weights[channel][k - 1];
-        a.hypot(b)
+    /// The amplitude of order `k` (1-based) on `channel` as tracked now, m/s²; `None` for an
+    /// order or channel not tracked.
+    pub fn amplitude(&self, channel: usize, k: usize) -> Option<f64> {
+        if k == 0 || k > self.orders {
+            return None;
+        }
+        let (a, b) = self.weights.get(channel)?[k - 1];
+        Some(a.hypot(b))
     }
 }
 
@@ -151,7 +155,7 @@ mod tests {
         // The tracked amplitudes are the lines' (channel 5: 1 + 5/12 times the base line).
         let scale = 1.0 + 5.0 / 12.0;
         for (k, truth) in [(1, 3.0), (2, 0.4), (3, 0.2)] {
-            let got = remover.amplitude(5, k);
+            let got = remover.amplitude(5, k).expect("tracked");
             assert!((got / (truth * scale) - 1.0).abs() < 0.01, "order {k}: {got}");
         }
         let (mb, ma) = (band_power(b, fs, 2.0, 2.8), band_power(a, fs, 2.0, 2.8));

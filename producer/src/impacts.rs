@@ -24,6 +24,11 @@ use serde::Deserialize;
 use springwatch_model::config::Checker;
 use springwatch_model::{DOF, ScreenParams};
 
+/// Most lumps per second accepted.
+const MAX_RATE_PER_S: f64 = 1.0e5;
+/// The impact rate follows the deck load up to this many times the nominal one.
+const MAX_LOAD_SCALE: f64 = 10.0;
+
 /// Material on the deck (the `[impacts]` section of a scenario).
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -80,7 +85,6 @@ impl Impacts {
     }
 
     pub fn check(&self, c: &mut Checker) {
-        c.non_negative("impacts.feed_t_per_h", self.feed_t_per_h, "t/h");
         c.within("impacts.feed_t_per_h", self.feed_t_per_h, 0.0, 1.0e5, "t/h");
         c.within("impacts.lump_mass_kg", self.lump_mass_kg, 1e-4, 1.0e3, "kg");
         c.within("impacts.size_tail_index", self.size_tail_index, 2.05, 100.0, "");
@@ -88,6 +92,15 @@ impl Impacts {
         c.within("impacts.deck_height_m", self.deck_height_m, -10.0, 10.0, "m");
         c.within("impacts.horizontal_share", self.horizontal_share, 0.0, 1.0, "");
         c.within("impacts.deck_load_kg", self.deck_load_kg, 1.0, 1.0e6, "kg");
+        // At most 10⁵ lumps a second (10 per sample at 10 kHz): beyond that the impacts are a
+        // continuous flow, which white `[ambient]` forcing models better and far cheaper.
+        if self.feed_t_per_h > 0.0 && self.lump_mass_kg > 0.0 && self.rate_per_s() > MAX_RATE_PER_S {
+            c.fail(
+                "impacts.lump_mass_kg",
+                format!("a lump mass giving at most {MAX_RATE_PER_S:.0} lumps/s at this feed rate"),
+                self.lump_mass_kg,
+            );
+        }
     }
 }
 
@@ -162,7 +175,9 @@ impl ImpactProcess {
     /// Adds the impacts landing during the next sample to `force` (generalised, 6 DOF).
     /// `deck_load_kg`: the material on the deck now (the rate scales with it).
     pub fn add(&mut self, deck_load_kg: f64, rng: &mut impl RngExt, force: &mut [f64; DOF]) {
-        let scale = (deck_load_kg / self.cfg.deck_load_kg).max(0.0);
+        // Bounded at 10× the nominal load: a load change cannot make the impact count (and the
+        // work per sample) unbounded.
+        let scale = (deck_load_kg / self.cfg.deck_load_kg).clamp(0.0, MAX_LOAD_SCALE);
         // The process runs on a clock that goes `scale` times as fast: the rate scales.
         let mut left = self.dt_s * scale;
         while self.until_next_s <= left {

@@ -346,6 +346,12 @@ impl Scenario {
         }
         for (i, o) in f.exciter_order.iter().enumerate() {
             o.check(i, &mut c);
+            if f.exciter_order[..i].iter().any(|p| p.order == o.order) {
+                c.fail(format!("exciter_order[{i}].order"), "each order once", o.order);
+            }
+        }
+        if f.exciter_order.len() > 8 {
+            c.fail("exciter_order", "at most 8 orders", f.exciter_order.len());
         }
         c.within(
             "sensors.noise_density_g_per_sqrt_hz",

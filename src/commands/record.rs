@@ -118,7 +118,7 @@ pub fn record_live(
             if let Some(e) = expected
                 && s.seq > e
             {
-                lost += s.seq - e;
+                lost = lost.saturating_add(s.seq - e);
             }
             expected = Some(s.seq + 1);
             w.write_frame(&s)?;

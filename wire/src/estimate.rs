@@ -5,8 +5,9 @@ use iceoryx2::prelude::ZeroCopySend;
 use crate::codes::wire_enum;
 use crate::frame::CHANNELS;
 
-/// Layout version of [`StiffnessEstimate`].
-pub const STIFFNESS_ESTIMATE_VERSION: u32 = 1;
+/// Layout version of [`StiffnessEstimate`]. 2: `groups` hold the published combinations
+/// (springs the data determine only as a sum) with their members.
+pub const STIFFNESS_ESTIMATE_VERSION: u32 = 2;
 /// Springs, order k1x k1y k1z k2x … k4z.
 pub const SPRINGS: usize = 12;
 /// Most parameter groups an estimate carries.

@@ -370,7 +370,7 @@ impl EstimatorCore {
         match self.expected_seq {
             Some(e) if frame.seq != e => {
                 if frame.seq > e {
-                    self.lost += frame.seq - e;
+                    self.lost = self.lost.saturating_add(frame.seq - e);
                 } else {
                     // A restarted or replayed stream: nothing is known lost, but it is counted.
                     self.seq_backward += 1;
