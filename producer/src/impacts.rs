@@ -94,11 +94,14 @@ impl Impacts {
         c.within("impacts.deck_load_kg", self.deck_load_kg, 1.0, 1.0e6, "kg");
         // At most 10⁵ lumps a second (10 per sample at 10 kHz): beyond that the impacts are a
         // continuous flow, which white `[ambient]` forcing models better and far cheaper.
-        if self.feed_t_per_h > 0.0 && self.lump_mass_kg > 0.0 && self.rate_per_s() > MAX_RATE_PER_S {
+        if self.rate_per_s() > MAX_RATE_PER_S && self.rate_per_s().is_finite() && self.feed_t_per_h <= 1.0e5 {
             c.fail(
-                "impacts.lump_mass_kg",
-                format!("a lump mass giving at most {MAX_RATE_PER_S:.0} lumps/s at this feed rate"),
-                self.lump_mass_kg,
+                "impacts.feed_t_per_h",
+                format!(
+                    "at most {MAX_RATE_PER_S:.0} lumps/s with impacts.lump_mass_kg = {} kg",
+                    self.lump_mass_kg
+                ),
+                self.feed_t_per_h,
             );
         }
     }
