@@ -348,8 +348,7 @@ impl AlarmCore {
         }
         // Frames the estimator refused are frames the plant's data did not arrive in: the
         // `frames` alarm, as for lost ones.
-        if s.frames_invalid > self.last_frames_invalid {
-            self.last_frames_invalid = s.frames_invalid;
+        if health_alarms::counter_rose(&mut self.last_frames_invalid, s.frames_invalid) {
             self.last_loss_mono_s = Some(now.mono_s);
         }
         self.started_mono_s.get_or_insert(now.mono_s);

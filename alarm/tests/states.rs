@@ -578,4 +578,17 @@ fn refused_frames_raise_the_frames_alarm_and_foreign_statuses_are_refused() {
     }
     assert!(!view(&c, "stream").active);
     assert_eq!(c.refused_statuses(), 20);
+    // The estimator restarts and counts from zero: once `frames` has cleared, a new refusal
+    // (fewer than before the restart) raises it again.
+    let mut t2 = t + 2.0;
+    while t2 < t + 40.0 {
+        c.on_status(&status(false, 0), now(t2));
+        c.on_liveness(true, true, now(t2));
+        t2 += 0.1;
+    }
+    assert!(!view(&c, "frames").active, "cleared after the hold");
+    let mut again = status(false, 0);
+    again.frames_invalid = 2;
+    c.on_status(&again, now(t2));
+    assert!(view(&c, "frames").active, "a restarted estimator's refusals count");
 }

@@ -29,9 +29,8 @@ impl AlarmCore {
 
     /// The `frames` alarm: up while frames were lost within the hold time.
     pub(super) fn frames_lost(&mut self, lost: u64, now: Now) {
-        if lost > self.last_frames_lost {
+        if counter_rose(&mut self.last_frames_lost, lost) {
             self.last_loss_mono_s = Some(now.mono_s);
-            self.last_frames_lost = lost;
         }
         let on = self
             .last_loss_mono_s
@@ -131,4 +130,12 @@ impl AlarmCore {
             a.pending_down = None;
         }
     }
+}
+
+/// Whether an estimator's running count went up since `last` (which follows it). A count that
+/// went down is a restarted estimator counting from zero again: anything in it is new.
+pub(super) fn counter_rose(last: &mut u64, now: u64) -> bool {
+    let rose = now > *last || (now < *last && now > 0);
+    *last = now;
+    rose
 }
