@@ -12,6 +12,12 @@ pub fn init(default_filter: &str) {
     unsafe {
         libc::umask(0o077);
     }
+    // A file-size limit (or a full quota) must be an error the process handles (the alarm's
+    // `journal` health alarm), not SIGXFSZ killing it.
+    // SAFETY: setting a signal's disposition to SIG_IGN has no preconditions.
+    unsafe {
+        libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
+    }
     init_tracing(default_filter);
 }
 
@@ -29,12 +35,6 @@ fn init_tracing(default_filter: &str) {
 
 /// A flag set by the first SIGINT or SIGTERM (a second one of either terminates at once).
 pub fn shutdown_flag() -> anyhow::Result<Arc<AtomicBool>> {
-    // A file-size limit (or a full quota) must be an error the process handles (the alarm's
-    // `journal` health alarm), not SIGXFSZ killing it.
-    // SAFETY: setting a signal's disposition to SIG_IGN has no preconditions.
-    unsafe {
-        libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
-    }
     let flag = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         // Registered before the flag: while the flag is already set, a second signal exits.

@@ -110,21 +110,15 @@ impl IpcSettings {
     /// it hands out. A segment of another owner is left alone (we could not change it).
     fn restrict_global_segment(&self) {
         use std::os::unix::fs::{MetadataExt, PermissionsExt};
-        let start = format!("sw-{}.", self.prefix);
-        let Ok(dir) = std::fs::read_dir("/dev/shm") else { return };
         // SAFETY: geteuid has no preconditions.
         let me = unsafe { libc::geteuid() };
-        for entry in dir.flatten() {
-            let name = entry.file_name();
-            let name = name.to_string_lossy();
-            if !(name.starts_with(&start) && name.ends_with("global_mgmt")) {
-                continue;
-            }
-            if let Ok(meta) = entry.metadata()
+        for name in shm_files(self).iter().filter(|n| n.ends_with("global_mgmt")) {
+            let path = Path::new("/dev/shm").join(name);
+            if let Ok(meta) = std::fs::metadata(&path)
                 && meta.uid() == me
                 && meta.mode() & 0o077 != 0
             {
-                let _ = std::fs::set_permissions(entry.path(), std::fs::Permissions::from_mode(0o600));
+                let _ = std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600));
             }
         }
     }

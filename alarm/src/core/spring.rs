@@ -2,7 +2,7 @@
 //! with a deadband and on/off delays on stream time against chatter (EEMUA 191), and the
 //! suppression by design while the data cannot give a verdict.
 
-use springwatch_model::SpringId;
+use springwatch_model::{SPRINGS, SpringId, spring_set_name};
 use springwatch_wire::alarm::{AlarmKind, OperatorAction, Priority};
 use springwatch_wire::estimate::StiffnessEstimate;
 
@@ -29,11 +29,11 @@ impl AlarmCore {
         }
         for g in 0..(e.n_groups as usize).min(e.groups.len()) {
             let members = e.group_members[g];
-            let name = (0..12)
+            let springs: Vec<SpringId> = (0..SPRINGS)
                 .filter(|j| members & (1 << j) != 0)
-                .filter_map(|j| SpringId::from_index(j).map(|s| s.to_string()))
-                .collect::<Vec<_>>()
-                .join("+");
+                .filter_map(SpringId::from_index)
+                .collect();
+            let name = spring_set_name(&springs);
             if name.is_empty() {
                 continue;
             }
