@@ -5,7 +5,9 @@ use serde::Serialize;
 use springwatch_alarm::{AlarmConfig, AlarmCore, Now, Transition};
 use springwatch_estimator::baseline::Baseline;
 use springwatch_estimator::{EstimatorConfig, EstimatorCore};
-use springwatch_model::{ChannelId, SPRINGS, ScreenParams, SpringId};
+use springwatch_model::{
+    ChannelId, DOF, Mode, SPRINGS, ScreenModel, ScreenParams, SpringId, matching_modes, suspension_modes,
+};
 use springwatch_producer::{PlantSim, Scenario};
 use springwatch_wire::SensorFrame;
 use springwatch_wire::estimate::StiffnessEstimate;
@@ -66,6 +68,30 @@ pub struct AlarmEpisode {
     pub cleared_at_s: Option<f64>,
 }
 
+/// One suspension mode as tracked (issue 15): the last published value beside the plant's own
+/// mode of the same shape, and the 3σ coverage over every window published.
+#[derive(Debug, Clone, Serialize)]
+pub struct ModeReport {
+    /// The DOF that dominates the mode (estimator::modal_track::mode_names).
+    pub name: String,
+    /// False: the screen file damps the mode too heavily to track it (or tracking is off).
+    pub tracked: bool,
+    pub identified: bool,
+    pub freq_hz: f64,
+    pub sigma_hz: f64,
+    pub damping: f64,
+    pub sigma_damping: f64,
+    pub nominal_freq_hz: f64,
+    /// The simulated plant's mode over the last window (window-mean stiffness and load).
+    pub truth_freq_hz: f64,
+    pub truth_damping: f64,
+    /// Distinct windows in which the mode was identified, and the fraction of them within 3σ of
+    /// the truth (frequency and damping).
+    pub windows: usize,
+    pub coverage_3sigma: f64,
+    pub damping_coverage_3sigma: f64,
+}
+
 /// 3σ coverage of one class of published parameters.
 #[derive(Debug, Clone, Copy, Default, Serialize, PartialEq)]
 pub struct ClassCoverage {
@@ -116,6 +142,8 @@ pub struct Report {
     /// Set when the estimator ran with a baseline: losses and detections are then changes
     /// against it.
     pub commissioned: Option<Commissioned>,
+    /// The suspension modes tracked from the ambient response, lowest nominal frequency first.
+    pub modes: Vec<ModeReport>,
 }
 
 /// Options of one evaluation.
@@ -209,6 +237,7 @@ pub fn evaluate(screen: &ScreenParams, scenario: &Scenario, opt: &EvalOptions) -
         wall_s,
         opt.baseline.as_ref().map(|(_, c)| c),
     );
+    report.modes = score_modes(screen, sim.truth_model(), &truth, &published);
     let (a, n) = episodes(&transitions);
     report.alarms = a;
     report.notices = n;
@@ -371,7 +400,90 @@ fn score(
         alarms: Vec::new(),
         notices: Vec::new(),
         commissioned: commissioned.cloned(),
+        modes: Vec::new(),
     }
+}
+
+/// The plant's modes over a window, in the order of the screen file's (`nominal`): the
+/// window-mean stiffness and load of the simulated plant.
+fn truth_modes(
+    truth_model: &ScreenModel,
+    nominal: &[Mode; DOF],
+    truth: &[TruthPoint],
+    from_s: f64,
+    to_s: f64,
+) -> [Mode; DOF] {
+    let k: [f64; SPRINGS] = std::array::from_fn(|j| truth_mean(truth, from_s, to_s, j));
+    let mass = truth_model.mass_kg + truth_mean_load(truth, from_s, to_s);
+    let modes = suspension_modes(truth_model, mass, &k);
+    matching_modes(nominal, &modes, &truth_model.mass_matrix(mass))
+}
+
+/// Every tracked mode: the last value, and the 3σ coverage over the distinct windows published.
+fn score_modes(
+    screen: &ScreenParams,
+    truth_model: &ScreenModel,
+    truth: &[TruthPoint],
+    published: &[StiffnessEstimate],
+) -> Vec<ModeReport> {
+    let model = ScreenModel::new(screen);
+    let nominal = suspension_modes(&model, model.mass_kg, &model.nominal_stiffness_n_per_m);
+    let names = springwatch_estimator::modal_track::mode_names(&model);
+    let mut inside = [(0usize, 0usize, 0usize); DOF];
+    let mut last_window = [f64::NEG_INFINITY; DOF];
+    for e in published {
+        for (m, p) in e.modes.iter().enumerate() {
+            if !p.identified() || p.window_end_s <= last_window[m] {
+                continue;
+            }
+            last_window[m] = p.window_end_s;
+            let t = truth_modes(
+                truth_model,
+                &nominal,
+                truth,
+                p.window_end_s - p.window_s,
+                p.window_end_s,
+            )[m];
+            inside[m].0 += 1;
+            inside[m].1 += usize::from((p.freq_hz - t.freq_hz).abs() <= 3.0 * p.sigma_freq_hz);
+            inside[m].2 += usize::from((p.damping_ratio - t.damping_ratio).abs() <= 3.0 * p.sigma_damping);
+        }
+    }
+    let last = published.last();
+    (0..DOF)
+        .map(|m| {
+            let p = last.map(|e| e.modes[m]).unwrap_or_default();
+            let t = if p.window_s > 0.0 {
+                truth_modes(
+                    truth_model,
+                    &nominal,
+                    truth,
+                    p.window_end_s - p.window_s,
+                    p.window_end_s,
+                )[m]
+            } else {
+                let end = truth.last().map(|t| t.t_s).unwrap_or(0.0);
+                truth_modes(truth_model, &nominal, truth, end, end)[m]
+            };
+            let (n, f_in, z_in) = inside[m];
+            let fraction = |k: usize| if n > 0 { k as f64 / n as f64 } else { 1.0 };
+            ModeReport {
+                name: names[m].clone(),
+                tracked: p.tracked(),
+                identified: p.identified(),
+                freq_hz: p.freq_hz,
+                sigma_hz: p.sigma_freq_hz,
+                damping: p.damping_ratio,
+                sigma_damping: p.sigma_damping,
+                nominal_freq_hz: nominal[m].freq_hz,
+                truth_freq_hz: t.freq_hz,
+                truth_damping: t.damping_ratio,
+                windows: n,
+                coverage_3sigma: fraction(f_in),
+                damping_coverage_3sigma: fraction(z_in),
+            }
+        })
+        .collect()
 }
 
 /// Every spring's last estimate beside the truth at the end (and, commissioned, the change

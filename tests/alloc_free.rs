@@ -134,7 +134,13 @@ fn the_estimator_core_step_allocates_nothing() {
     let screen = ScreenParams::slk3661w();
     let scenario = Scenario::from_toml_str(BUSY, "busy").expect("scenario");
     let mut sim = PlantSim::new(&screen, &scenario).expect("sim");
-    let mut core = EstimatorCore::new(&screen, EstimatorConfig::default()).expect("core");
+    // Short modal windows, so that windows go to the modal worker and come back (and wait for
+    // it: at this speed it is late) inside the counted frames.
+    let mut cfg = EstimatorConfig::default();
+    cfg.modal.window_s = 20.0;
+    cfg.modal.hop_s = 4.0;
+    cfg.modal.settle_s = 2.0;
+    let mut core = EstimatorCore::new(&screen, cfg).expect("core");
     let mut frame = SensorFrame::boxed_zeroed();
     let mut out = StiffnessEstimate::zeroed();
     let mut frames = 0u64;
@@ -151,6 +157,11 @@ fn the_estimator_core_step_allocates_nothing() {
     assert!(
         published > 100 && core.last_change().is_some(),
         "the busy scenario exercised publishing and changes"
+    );
+    assert!(
+        out.modes.iter().any(|m| m.identified()),
+        "modal windows were identified and published: {:?}",
+        out.modes
     );
     assert_eq!(total, 0, "{total} allocations in {frames} frames");
 }

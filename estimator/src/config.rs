@@ -3,6 +3,8 @@
 use serde::Deserialize;
 use springwatch_model::config::{Checker, ConfigError};
 
+use crate::modal_track::ModalConfig;
+
 /// Tuning of the identification. Every value has a default; see `estimator/README.md` for why.
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -40,6 +42,8 @@ pub struct EstimatorConfig {
     pub fault_window_s: f64,
     /// A flagged channel whose residual stays clean this long is used again, s.
     pub readmit_s: f64,
+    /// `[estimator.modal]`: tracking of the suspension modes from the ambient response.
+    pub modal: ModalConfig,
 }
 
 impl Default for EstimatorConfig {
@@ -60,6 +64,7 @@ impl Default for EstimatorConfig {
             fault_p_value: 1e-12,
             fault_window_s: 1.0,
             readmit_s: 30.0,
+            modal: ModalConfig::default(),
         }
     }
 }
@@ -95,6 +100,7 @@ impl EstimatorConfig {
         c.within(k("fault_p_value"), self.fault_p_value, 1e-300, 1e-3, "probability");
         c.within(k("fault_window_s"), self.fault_window_s, 0.05, 60.0, "s");
         c.within(k("readmit_s"), self.readmit_s, 0.0, 86400.0, "s");
+        self.modal.check(&k("modal"), c);
         if self.block_s.is_finite() && self.max_window_s.is_finite() && self.max_window_s / self.block_s > 200_000.0 {
             c.fail(
                 k("max_window_s"),

@@ -8,9 +8,12 @@
 //! damping −Re s/|s|. A pole is kept when it is stable across model orders (the stabilisation
 //! diagram), which separates the structural poles from the noise's.
 //!
+//! Each stable pole carries its shape over the channels, C·v, for telling the modes apart by
+//! their shapes (the modal assurance criterion, [`ModalPole::mac`]).
+//!
 //! Runs per window (seconds of data), not per sample: it allocates.
 
-use nalgebra::{Complex, DMatrix};
+use nalgebra::{Complex, DMatrix, DVector};
 use springwatch_model::CHANNELS;
 
 /// One identified mode.
@@ -18,6 +21,32 @@ use springwatch_model::CHANNELS;
 pub struct ModalPole {
     pub freq_hz: f64,
     pub damping_ratio: f64,
+    /// The mode's shape over the twelve channels (complex; unit norm), where the method gives
+    /// one (SSI-cov does, FDD does not: zeros).
+    pub shape: [Complex<f64>; CHANNELS],
+}
+
+impl ModalPole {
+    fn without_shape(freq_hz: f64, damping_ratio: f64) -> ModalPole {
+        ModalPole {
+            freq_hz,
+            damping_ratio,
+            shape: [Complex::new(0.0, 0.0); CHANNELS],
+        }
+    }
+
+    /// Modal assurance criterion against a real shape over the channels: 1 for the same shape,
+    /// 0 for an orthogonal one.
+    pub fn mac(&self, other: &[f64; CHANNELS]) -> f64 {
+        let dot: Complex<f64> = self.shape.iter().zip(other).map(|(a, b)| a * *b).sum();
+        let na: f64 = self.shape.iter().map(|a| a.norm_sqr()).sum();
+        let nb: f64 = other.iter().map(|b| b * b).sum();
+        if na > 0.0 && nb > 0.0 {
+            dot.norm_sqr() / (na * nb)
+        } else {
+            0.0
+        }
+    }
 }
 
 /// SSI-cov settings.
@@ -71,7 +100,8 @@ pub fn ssi_cov(y: &[[f64; CHANNELS]], dt_s: f64, cfg: &SsiSettings) -> Vec<Modal
     idx.sort_by(|&i, &j| svd.singular_values[j].total_cmp(&svd.singular_values[i]));
 
     let mut per_order: Vec<Vec<ModalPole>> = Vec::new();
-    for &n in &cfg.orders {
+    let highest = cfg.orders.len() - 1;
+    for (k, &n) in cfg.orders.iter().enumerate() {
         let n = n.min(idx.len());
         let mut o = DMatrix::<f64>::zeros(p * l, n);
         for (c, &i) in idx.iter().take(n).enumerate() {
@@ -84,7 +114,9 @@ pub fn ssi_cov(y: &[[f64; CHANNELS]], dt_s: f64, cfg: &SsiSettings) -> Vec<Modal
             continue;
         };
         let a = up_pinv * down;
-        per_order.push(poles(&a, dt_s, cfg));
+        // Shapes only where they are reported: the highest order's poles.
+        let c = (k == highest).then(|| o.rows(0, l).into_owned());
+        per_order.push(poles(&a, c.as_ref(), dt_s, cfg));
     }
     let Some(last) = per_order.last() else {
         return Vec::new();
@@ -132,22 +164,57 @@ fn covariances(y: &[[f64; CHANNELS]], max_lag: usize) -> Vec<DMatrix<f64>> {
         .collect()
 }
 
-/// The physical poles of the discrete state matrix: upper half plane, in band, damped.
-fn poles(a: &DMatrix<f64>, dt_s: f64, cfg: &SsiSettings) -> Vec<ModalPole> {
+/// The physical poles of the discrete state matrix: upper half plane, in band, damped. With
+/// the output matrix `c` (the first block row of O), each pole's shape over the channels is
+/// C·v for its eigenvector v.
+fn poles(a: &DMatrix<f64>, c: Option<&DMatrix<f64>>, dt_s: f64, cfg: &SsiSettings) -> Vec<ModalPole> {
     a.complex_eigenvalues()
         .iter()
         .filter(|lam| lam.im > 0.0)
         .filter_map(|lam: &Complex<f64>| {
             let s = lam.ln() / dt_s;
             let w = s.norm();
-            let pole = ModalPole {
-                freq_hz: w / std::f64::consts::TAU,
-                damping_ratio: -s.re / w,
-            };
+            let mut pole = ModalPole::without_shape(w / std::f64::consts::TAU, -s.re / w);
             let in_band = (cfg.band_hz.0..=cfg.band_hz.1).contains(&pole.freq_hz);
-            (in_band && pole.damping_ratio > 0.0 && pole.damping_ratio < cfg.max_damping).then_some(pole)
+            if !(in_band && pole.damping_ratio > 0.0 && pole.damping_ratio < cfg.max_damping) {
+                return None;
+            }
+            if let Some(c) = c
+                && let Some(v) = eigenvector(a, *lam)
+            {
+                let cc = c.map(|x| Complex::new(x, 0.0));
+                let phi = cc * v;
+                let norm = phi.norm();
+                if norm > 0.0 {
+                    for (dst, src) in pole.shape.iter_mut().zip(phi.iter()) {
+                        *dst = src / norm;
+                    }
+                }
+            }
+            Some(pole)
         })
         .collect()
+}
+
+/// The eigenvector of `a` for its eigenvalue `lam`, by inverse iteration (nalgebra has no
+/// general eigenvectors): a few solves with A − λI, λ nudged off the exact eigenvalue.
+fn eigenvector(a: &DMatrix<f64>, lam: Complex<f64>) -> Option<DVector<Complex<f64>>> {
+    let n = a.nrows();
+    let shift = lam + Complex::new(1e-10, 1e-10) * lam.norm().max(1e-300);
+    let m = DMatrix::from_fn(n, n, |i, j| {
+        Complex::new(a[(i, j)], 0.0) - if i == j { shift } else { Complex::new(0.0, 0.0) }
+    });
+    let lu = m.lu();
+    let mut v = DVector::from_element(n, Complex::new(1.0, 0.0));
+    for _ in 0..3 {
+        v = lu.solve(&v)?;
+        let norm = v.norm();
+        if !(norm.is_finite() && norm > 0.0) {
+            return None;
+        }
+        v /= Complex::new(norm, 0.0);
+    }
+    Some(v)
 }
 
 /// The comparison method (estimator/README.md "Suspension modes"): frequency domain
@@ -223,10 +290,7 @@ pub fn fdd_peaks(
             let lo = (0..i).rev().find(|&j| curve[j] < half).map(|j| freqs[j]);
             let hi = (i + 1..freqs.len()).find(|&j| curve[j] < half).map(|j| freqs[j]);
             let (Some(lo), Some(hi)) = (lo, hi) else { continue };
-            let pole = ModalPole {
-                freq_hz,
-                damping_ratio: (hi - lo) / (2.0 * freq_hz),
-            };
+            let pole = ModalPole::without_shape(freq_hz, (hi - lo) / (2.0 * freq_hz));
             // The second curve's peaks count only where the first has none (a close pair).
             if out
                 .iter()

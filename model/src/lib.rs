@@ -22,7 +22,7 @@ pub mod steady;
 pub use config::{ConfigError, Problem};
 pub use harmonic::HarmonicFit;
 pub use matrices::{ScreenModel, StiffnessModel, spring_line, support_map};
-pub use modes::{Mode, suspension_modes};
+pub use modes::{Mode, matching_modes, suspension_modes};
 pub use newmark::{Newmark, NewmarkError, System};
 pub use params::{ScreenParams, UncertaintyParams};
 pub use springs::{Axis, CHANNELS, ChannelId, DOF, DOF_NAMES, SPRINGS, SUPPORTS, SpringId, spring_set_name};

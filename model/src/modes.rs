@@ -51,6 +51,20 @@ pub fn suspension_modes(model: &ScreenModel, mass_kg: f64, stiffness_n_per_m: &[
     })
 }
 
+/// For each mode of `reference`, the mode of `modes` with the same shape: the largest
+/// mass-weighted overlap |φ_refᵀ M φ| (a plant whose errors reorder two close modes keeps each
+/// shape under its name).
+pub fn matching_modes(reference: &[Mode; DOF], modes: &[Mode; DOF], mass_matrix: &Matrix6<f64>) -> [Mode; DOF] {
+    let overlap = |a: &Mode, b: &Mode| (a.shape.transpose() * mass_matrix * b.shape)[0].abs();
+    std::array::from_fn(|i| {
+        modes
+            .iter()
+            .copied()
+            .max_by(|a, b| overlap(&reference[i], a).total_cmp(&overlap(&reference[i], b)))
+            .unwrap_or(modes[i])
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -204,4 +204,40 @@ fn print_report(r: &Report) {
             r.flagged_channels.join(", ")
         }
     );
+    print_modes(r);
+}
+
+/// The tracked suspension modes beside the plant's.
+fn print_modes(r: &Report) {
+    if r.modes.iter().all(|m| m.windows == 0) {
+        println!("  suspension modes: not tracked (no full window of steady ambient response)");
+        return;
+    }
+    println!("  suspension modes (last window; 3σ coverage over all windows):");
+    for m in &r.modes {
+        if !m.tracked {
+            println!(
+                "    {:<6} not tracked: damped too heavily for its ambient response (plant {:.4} Hz, ζ {:.3})",
+                m.name, m.truth_freq_hz, m.truth_damping
+            );
+        } else if m.identified {
+            println!(
+                "    {:<6} {:.4} ± {:.4} Hz (plant {:.4}), ζ {:.4} ± {:.4} (plant {:.4}); {} windows, coverage {:.3}",
+                m.name,
+                m.freq_hz,
+                m.sigma_hz,
+                m.truth_freq_hz,
+                m.damping,
+                m.sigma_damping,
+                m.truth_damping,
+                m.windows,
+                m.coverage_3sigma
+            );
+        } else {
+            println!(
+                "    {:<6} not identified in the last window (plant {:.4} Hz); {} windows, coverage {:.3}",
+                m.name, m.truth_freq_hz, m.windows, m.coverage_3sigma
+            );
+        }
+    }
 }

@@ -6,8 +6,11 @@ use crate::codes::wire_enum;
 use crate::frame::CHANNELS;
 
 /// Layout version of [`StiffnessEstimate`]. 2: `groups` hold the published combinations
-/// (springs the data determine only as a sum) with their members.
-pub const STIFFNESS_ESTIMATE_VERSION: u32 = 2;
+/// (springs the data determine only as a sum) with their members. 3: `modes`, the tracked
+/// suspension modes.
+pub const STIFFNESS_ESTIMATE_VERSION: u32 = 3;
+/// Suspension modes an estimate carries: the six rigid-body modes.
+pub const MODES: usize = 6;
 /// Springs, order k1x k1y k1z k2x … k4z.
 pub const SPRINGS: usize = 12;
 /// Most parameter groups an estimate carries.
@@ -154,6 +157,44 @@ impl ParamEstimate {
     }
 }
 
+/// Flags of one tracked mode.
+pub mod mode_flags {
+    /// Found in the latest window: the values are valid.
+    pub const IDENTIFIED: u32 = 1 << 0;
+    /// Not tracked at all: the screen file damps this mode too heavily for its ambient response
+    /// to carry a frequency (`estimator.modal.max_damping`), or tracking is off.
+    pub const NOT_TRACKED: u32 = 1 << 1;
+}
+
+/// One suspension mode tracked from the ambient response in steady operation, with 1σ.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct ModeEstimate {
+    pub freq_hz: f64,
+    pub sigma_freq_hz: f64,
+    pub damping_ratio: f64,
+    pub sigma_damping: f64,
+    /// How well the identified shape agrees with the model's mode (MAC, 0–1).
+    pub mac: f64,
+    /// The window the values rest on: its end and its length, s.
+    pub window_end_s: f64,
+    pub window_s: f64,
+    /// The screen file's frequency of this mode (nominal stiffness and mass), Hz.
+    pub nominal_freq_hz: f64,
+    pub flags: u32,
+    pub _pad: u32,
+}
+
+impl ModeEstimate {
+    pub fn identified(&self) -> bool {
+        self.flags & mode_flags::IDENTIFIED != 0
+    }
+
+    pub fn tracked(&self) -> bool {
+        self.flags & mode_flags::NOT_TRACKED == 0
+    }
+}
+
 /// One accelerometer channel as the estimator sees it.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
@@ -199,6 +240,9 @@ pub struct StiffnessEstimate {
     pub channels: [ChannelStatus; CHANNELS],
     /// Displacement amplitude at the exciter harmonic of each channel, m (steady only; 0 else).
     pub support_amplitude_m: [f64; CHANNELS],
+    /// The suspension modes, lowest nominal frequency first (all unidentified while modes are
+    /// not tracked: before a full window of steady operation, or with tracking off).
+    pub modes: [ModeEstimate; MODES],
     pub frames_received: u64,
     /// Frames missing by sequence number since the start.
     pub frames_lost: u64,
@@ -233,6 +277,7 @@ impl StiffnessEstimate {
             load_mass_kg: ParamEstimate::default(),
             channels: [ChannelStatus::default(); CHANNELS],
             support_amplitude_m: [0.0; CHANNELS],
+            modes: [ModeEstimate::default(); MODES],
             frames_received: 0,
             frames_lost: 0,
             changes: 0,

@@ -16,6 +16,7 @@ use crate::faults::{ChannelMonitor, MonitorConfig};
 use crate::front_end::{self, Centring, PhaseRotor, RawFrameCheck};
 use crate::instrument::InstrumentModel;
 use crate::layout::{PMAX, ParamLayout, Rows};
+use crate::modal_track::ModalTracker;
 use crate::modelcheck::{ModelCheck, ModelFit};
 use crate::phase::PhaseDetector;
 use crate::rigid::{ChannelVector, RigidFit};
@@ -101,6 +102,10 @@ pub struct EstimatorCore {
     svf: Option<SvfBank>,
     instrument: Option<InstrumentModel>,
     tracker: Tracker,
+    /// The suspension modes from the ambient response (None: tracking off, or no stream yet).
+    modal: Option<ModalTracker>,
+    /// The screen file's suspension-mode frequencies, Hz (published beside the tracked ones).
+    nominal_modes_hz: [f64; DOF],
     monitor: ChannelMonitor,
     phase: PhaseDetector,
     sample_rate_hz: f64,
@@ -237,6 +242,9 @@ impl EstimatorCore {
         for t in theta.iter_mut().take(layout.n) {
             *t = 1.0;
         }
+        let nominal_modes_hz =
+            springwatch_model::suspension_modes(&model, model.mass_kg, &model.nominal_stiffness_n_per_m)
+                .map(|m| m.freq_hz);
         Ok(EstimatorCore {
             phase: PhaseDetector::new(model.rated_speed_rad_s),
             combinations: crate::combination::combinations(&model, &layout),
@@ -252,6 +260,8 @@ impl EstimatorCore {
             svf: None,
             instrument: None,
             tracker,
+            modal: None,
+            nominal_modes_hz,
             monitor,
             sample_rate_hz: 0.0,
             block_len: 1,
@@ -327,6 +337,11 @@ impl EstimatorCore {
         inst.set_parameters(&self.layout, &self.theta)?;
         self.instrument = Some(inst);
         self.acc = BlockAcc::new();
+        self.modal = self
+            .cfg
+            .modal
+            .enabled
+            .then(|| ModalTracker::new(self.cfg.modal, dt_low, &self.model, &self.channel_map));
         Ok(())
     }
 
@@ -342,6 +357,9 @@ impl EstimatorCore {
         self.acc = BlockAcc::new();
         self.settle_until_s = t_s + self.cfg.settle_s;
         self.phase.reset();
+        if let Some(m) = self.modal.as_mut() {
+            m.interrupt(t_s);
+        }
     }
 
     /// Processes one frame. Returns true when `out` holds a new estimate to publish.
@@ -412,6 +430,9 @@ impl EstimatorCore {
             // estimate, and in the current block: drop them.
             self.tracker.discard_pending();
             self.acc = BlockAcc::new();
+            if let Some(m) = self.modal.as_mut() {
+                m.interrupt(t0);
+            }
         }
         self.fit.set_in_use(self.monitor.in_use(t0));
         // Operating phase.
@@ -419,8 +440,11 @@ impl EstimatorCore {
         let transition = self.phase.update(0.5 * (t0 + t_end), mean_speed);
         let blocks_before = self.blocks_ended;
         self.regression_pass(n_lr);
-        let ended_transient = matches!(transition, Some(OperatingPhase::RunUp | OperatingPhase::CoastDown));
         let end_of_stream = frame.flags & springwatch_wire::frame::frame_flags::END_OF_STREAM != 0;
+        if let Some(m) = self.modal.as_mut() {
+            m.poll(t_end, end_of_stream);
+        }
+        let ended_transient = matches!(transition, Some(OperatingPhase::RunUp | OperatingPhase::CoastDown));
         let publish_now = t_end + 1e-9 >= self.next_publish_s || ended_transient || end_of_stream;
         // One queued detector test per frame, in a frame that neither ended a block nor
         // publishes: each frame's cost stays bounded (p99 per frame matters, not the mean).
@@ -572,6 +596,15 @@ impl EstimatorCore {
                 }
                 self.harmonic_n += 1;
                 self.harmonic_speed += s.speed;
+            }
+            if let Some(m) = self.modal.as_mut() {
+                // One steady record with every channel: a sensor out breaks the window.
+                if steady && self.fit.in_use().iter().all(|&u| u) {
+                    let raw: [f64; CHANNELS] = std::array::from_fn(|c| s.dec.raw[c]);
+                    m.push(s.t_s, s.psi, &raw);
+                } else {
+                    m.interrupt(s.t_s);
+                }
             }
             self.layout.rows(&qd, &qv, &qa, &mut phi);
             self.layout.rows(&zd, &zv, &za, &mut z);

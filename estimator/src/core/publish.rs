@@ -2,10 +2,11 @@
 //! "Uncertainty", "Output"), and the instruments following the estimate (refined IV).
 
 use nalgebra::Complex;
-use springwatch_model::CHANNELS;
+use springwatch_model::{CHANNELS, DOF};
 use springwatch_wire::SensorFrame;
 use springwatch_wire::estimate::{
-    MAX_GROUPS, ParamEstimate, STIFFNESS_ESTIMATE_VERSION, StiffnessEstimate, health, param_flags,
+    MAX_GROUPS, ModeEstimate, ParamEstimate, STIFFNESS_ESTIMATE_VERSION, StiffnessEstimate, health, mode_flags,
+    param_flags,
 };
 
 use super::{EstimatorCore, ReferenceValue};
@@ -26,6 +27,7 @@ impl EstimatorCore {
         self.fill_parameters(&post, out);
         out.channels = self.monitor.status();
         self.fill_support_amplitudes(out);
+        self.fill_modes(out);
         out.health = self.health_bits(frame);
         self.gap_since_publish = false;
         self.bad_frame_since_publish = false;
@@ -34,6 +36,31 @@ impl EstimatorCore {
         out.changes = self.tracker.changes();
         out.last_frame_seq = frame.seq;
         out.input_publish_ns = frame.publish_ns;
+    }
+
+    /// The tracked suspension modes (crate::modal_track).
+    fn fill_modes(&self, out: &mut StiffnessEstimate) {
+        let tracked = self.modal.as_ref().map(|m| *m.modes());
+        let trackable = self.modal.as_ref().map(|m| m.trackable()).unwrap_or([false; DOF]);
+        for (m, dst) in out.modes.iter_mut().enumerate() {
+            let t = tracked.map(|t| t[m]).unwrap_or_default();
+            let mut flags = if t.identified { mode_flags::IDENTIFIED } else { 0 };
+            if !trackable[m] {
+                flags |= mode_flags::NOT_TRACKED;
+            }
+            *dst = ModeEstimate {
+                freq_hz: t.freq_hz,
+                sigma_freq_hz: t.sigma_freq_hz,
+                damping_ratio: t.damping_ratio,
+                sigma_damping: t.sigma_damping,
+                mac: t.mac,
+                window_end_s: t.window_end_s,
+                window_s: t.window_s,
+                nominal_freq_hz: self.nominal_modes_hz[m],
+                flags,
+                _pad: 0,
+            };
+        }
     }
 
     /// The instruments follow the estimate (refined IV), kept physical.

@@ -178,11 +178,33 @@ fn progress_line(
             .join(" ")
     };
     format!(
-        "sim {:6.1}/{:.0} s  {:5.1}× rt  {}  | {}",
+        "sim {:6.1}/{:.0} s  {:5.1}× rt  {}  | modes {}  | {}",
         e.t_s,
         total_s,
         e.t_s / wall_s.max(1e-9),
         springs.join(" "),
+        modes_text(e),
         alarms
     )
+}
+
+/// The tracked modal frequencies, Hz ("–" for a mode the last window did not identify, "n/t"
+/// for one damped too heavily to track), or "pending" before the first window.
+fn modes_text(e: &StiffnessEstimate) -> String {
+    if e.modes.iter().all(|m| m.window_s == 0.0) {
+        return "pending".to_string();
+    }
+    e.modes
+        .iter()
+        .map(|m| {
+            if !m.tracked() {
+                "n/t".to_string()
+            } else if m.identified() {
+                format!("{:.3}", m.freq_hz)
+            } else {
+                "–".to_string()
+            }
+        })
+        .collect::<Vec<_>>()
+        .join(" ")
 }

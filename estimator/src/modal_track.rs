@@ -1,0 +1,486 @@
+//! The six suspension modes tracked online in steady operation (issue 15 item 3; estimator/README.md
+//! "Suspension modes"): the exciter orders are removed tach-synchronously ([`crate::orders`]),
+//! the residual is block-averaged to a few times the highest mode, and every `hop_s` the last
+//! `window_s` of it go to covariance-driven SSI ([`crate::modal::ssi_cov`]) on a worker thread.
+//! Each stable pole is assigned to one of the model's modes by its shape over the channels (the
+//! modal assurance criterion) and its frequency.
+//!
+//! σ of a frequency is Au's floor for the window, √(ζ / (2π·f·T)) relative (MODEL.md "Suspension
+//! modes and what ambient data can add"), times `sigma_factor`; σ of a damping ratio is Au's
+//! √(1 / (2π·ζ·f·T)) relative, times the same factor. Both are measured against the truth in
+//! tests/modal_tracking.rs.
+//!
+//! Determinism: a window's result is applied at a fixed stream time, one hop after the window
+//! ended (waiting for the worker then if it is late, which at real time it never is). The same
+//! frames therefore give the same published modes bit for bit, at any speed.
+//!
+//! Per sample and per frame: allocation-free (the window buffers are made once and handed to
+//! the worker and back). The worker's SSI allocates, off the frame path.
+
+use crossbeam::channel::{Receiver, Sender, bounded};
+use nalgebra::SMatrix;
+use serde::Deserialize;
+use springwatch_model::config::Checker;
+use springwatch_model::{CHANNELS, DOF, DOF_NAMES, ScreenModel, suspension_modes};
+
+use crate::modal::{ModalPole, SsiSettings, ssi_cov};
+use crate::orders::{MAX_ORDERS, OrderRemover};
+
+/// `[estimator.modal]`: the modal tracker's settings.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ModalConfig {
+    /// Track the modes at all.
+    pub enabled: bool,
+    /// Data per identification, s of steady operation.
+    pub window_s: f64,
+    /// A new identification every this many seconds.
+    pub hop_s: f64,
+    /// Rate the residual is block-averaged to for SSI, Hz (≥ 4× the highest mode).
+    pub rate_hz: f64,
+    /// Exciter orders removed: 1×, 2×, … up to this.
+    pub orders: usize,
+    /// −3 dB width of each order's notch, Hz.
+    pub notch_width_hz: f64,
+    /// After an interruption (a gap, a transient, a sensor change), the residual is not used for
+    /// this long: the canceller and the modes' own response settle, s.
+    pub settle_s: f64,
+    /// Hankel block rows of SSI-cov.
+    pub block_rows: usize,
+    /// A pole is a mode's only if their shapes agree at least this well (MAC).
+    pub min_mac: f64,
+    /// … and its frequency is within this of the expected one, relative.
+    pub max_freq_deviation: f64,
+    /// Modes the screen file damps more than this are not tracked, nor poles damped more than
+    /// 1.5× this: a heavily damped mode's correlation dies within the Hankel's lags and its σ
+    /// is not Au's (at heavy damping the harmonic fit determines the springs anyway).
+    pub max_damping: f64,
+    /// The published σ in units of Au's floor for the window.
+    pub sigma_factor: f64,
+}
+
+impl Default for ModalConfig {
+    fn default() -> ModalConfig {
+        ModalConfig {
+            enabled: true,
+            window_s: 120.0,
+            hop_s: 20.0,
+            rate_hz: 20.0,
+            orders: 3,
+            notch_width_hz: 0.2,
+            settle_s: 10.0,
+            block_rows: 20,
+            min_mac: 0.6,
+            max_freq_deviation: 0.2,
+            max_damping: 0.1,
+            sigma_factor: 2.0,
+        }
+    }
+}
+
+/// Most decimated samples one window may hold (30 min at 50 Hz).
+const MAX_WINDOW_SAMPLES: usize = 90_000;
+
+impl ModalConfig {
+    pub fn check(&self, prefix: &str, c: &mut Checker) {
+        let k = |n: &str| format!("{prefix}.{n}");
+        c.within(k("window_s"), self.window_s, 10.0, 1800.0, "s");
+        c.within(k("hop_s"), self.hop_s, 1.0, 1800.0, "s");
+        c.within(k("rate_hz"), self.rate_hz, 5.0, 50.0, "Hz");
+        c.within(k("orders"), self.orders as f64, 1.0, MAX_ORDERS as f64, "orders");
+        c.within(k("notch_width_hz"), self.notch_width_hz, 0.01, 2.0, "Hz");
+        c.within(k("settle_s"), self.settle_s, 0.0, 600.0, "s");
+        c.within(k("block_rows"), self.block_rows as f64, 4.0, 60.0, "block rows");
+        c.within(k("min_mac"), self.min_mac, 0.0, 1.0, "");
+        c.within(k("max_freq_deviation"), self.max_freq_deviation, 0.01, 1.0, "relative");
+        c.within(k("max_damping"), self.max_damping, 0.001, 0.5, "damping ratio");
+        c.within(k("sigma_factor"), self.sigma_factor, 0.1, 100.0, "× Au's floor");
+        if self.window_s.is_finite() && self.rate_hz.is_finite() {
+            let n = self.window_s * self.rate_hz;
+            if n > MAX_WINDOW_SAMPLES as f64 {
+                c.fail(
+                    k("window_s"),
+                    format!("at most {MAX_WINDOW_SAMPLES} samples (window_s × rate_hz)"),
+                    self.window_s,
+                );
+            } else if n < (20 * self.block_rows) as f64 {
+                c.fail(
+                    k("window_s"),
+                    format!(
+                        "at least 20 × block_rows samples (window_s × rate_hz ≥ {})",
+                        20 * self.block_rows
+                    ),
+                    self.window_s,
+                );
+            }
+        }
+    }
+}
+
+/// One tracked mode as published.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct TrackedMode {
+    /// Found in the latest window.
+    pub identified: bool,
+    pub freq_hz: f64,
+    pub sigma_freq_hz: f64,
+    pub damping_ratio: f64,
+    pub sigma_damping: f64,
+    /// Shape agreement with the model's mode.
+    pub mac: f64,
+    /// End of the window the values rest on, s.
+    pub window_end_s: f64,
+    pub window_s: f64,
+}
+
+/// A model mode the identified poles are assigned to.
+#[derive(Debug, Clone, Copy)]
+struct Reference {
+    freq_hz: f64,
+    /// Light enough damping to be tracked (`max_damping`).
+    trackable: bool,
+    /// Its shape over the channels (the calibrated channel map times the DOF shape).
+    shape: [f64; CHANNELS],
+}
+
+struct Job {
+    samples: Vec<[f64; CHANNELS]>,
+    dt_s: f64,
+    ssi: SsiSettings,
+    reference: [Reference; DOF],
+    min_mac: f64,
+    max_freq_deviation: f64,
+}
+
+struct Outcome {
+    samples: Vec<[f64; CHANNELS]>,
+    found: [Option<ModalPole>; DOF],
+}
+
+/// The worker thread, started with the stream.
+struct Worker {
+    jobs: Sender<Job>,
+    outcomes: Receiver<Outcome>,
+}
+
+impl Worker {
+    fn start() -> Option<Worker> {
+        let (jobs, job_rx) = bounded::<Job>(1);
+        let (out_tx, outcomes) = bounded::<Outcome>(1);
+        std::thread::Builder::new()
+            .name("modal-ssi".into())
+            .spawn(move || {
+                while let Ok(job) = job_rx.recv() {
+                    let poles = ssi_cov(&job.samples, job.dt_s, &job.ssi);
+                    let found = assign(&job.reference, &poles, job.min_mac, job.max_freq_deviation);
+                    if out_tx
+                        .send(Outcome {
+                            samples: job.samples,
+                            found,
+                        })
+                        .is_err()
+                    {
+                        break;
+                    }
+                }
+            })
+            .ok()?;
+        // One real wait (nothing can arrive yet) sets up the channel's per-thread waiting state
+        // here, at the stream's start, so that a later wait for a late window allocates nothing.
+        let _ = outcomes.recv_timeout(std::time::Duration::from_millis(1));
+        Some(Worker { jobs, outcomes })
+    }
+}
+
+/// A window handed to the worker, and when its result is due.
+#[derive(Debug, Clone, Copy)]
+struct InFlight {
+    window_end_s: f64,
+    apply_at_s: f64,
+}
+
+/// The online tracker of one stream.
+pub struct ModalTracker {
+    cfg: ModalConfig,
+    remover: OrderRemover,
+    /// Regression samples per decimated sample.
+    factor: usize,
+    dt_s: f64,
+    acc: [f64; CHANNELS],
+    acc_n: usize,
+    /// Decimated residual, circular; `filled` contiguous samples since the last interruption.
+    ring: Vec<[f64; CHANNELS]>,
+    head: usize,
+    filled: usize,
+    /// Samples before this stream time are not used (settling after an interruption).
+    use_from_s: f64,
+    next_submit_s: f64,
+    spare: Option<Vec<[f64; CHANNELS]>>,
+    worker: Option<Worker>,
+    in_flight: Option<InFlight>,
+    reference: [Reference; DOF],
+    modes: [TrackedMode; DOF],
+    windows: u64,
+}
+
+impl ModalTracker {
+    /// For a stream whose regression samples come `regression_dt_s` apart. `channel_map` maps the
+    /// six DOF to the (calibrated) channels; the model's modes at `mass_kg` are the references.
+    pub fn new(
+        cfg: ModalConfig,
+        regression_dt_s: f64,
+        model: &ScreenModel,
+        channel_map: &SMatrix<f64, CHANNELS, DOF>,
+    ) -> ModalTracker {
+        let factor = ((1.0 / (cfg.rate_hz * regression_dt_s)).round() as usize).max(1);
+        let dt_s = factor as f64 * regression_dt_s;
+        let len = ((cfg.window_s / dt_s).round() as usize).clamp(1, MAX_WINDOW_SAMPLES);
+        let worker = if cfg.enabled { Worker::start() } else { None };
+        if cfg.enabled && worker.is_none() {
+            tracing::warn!("modal tracker: no worker thread could be started; modes are not tracked");
+        }
+        ModalTracker {
+            worker,
+            remover: OrderRemover::new(cfg.orders, cfg.notch_width_hz, 1.0 / regression_dt_s),
+            factor,
+            dt_s,
+            acc: [0.0; CHANNELS],
+            acc_n: 0,
+            ring: vec![[0.0; CHANNELS]; len],
+            head: 0,
+            filled: 0,
+            use_from_s: cfg.settle_s,
+            next_submit_s: f64::NEG_INFINITY,
+            spare: Some(vec![[0.0; CHANNELS]; len]),
+            in_flight: None,
+            reference: references(model, channel_map, cfg.max_damping),
+            modes: [TrackedMode::default(); DOF],
+            windows: 0,
+            cfg,
+        }
+    }
+
+    /// The modes as of the latest applied window, in the model's order (lowest nominal
+    /// frequency first).
+    pub fn modes(&self) -> &[TrackedMode; DOF] {
+        &self.modes
+    }
+
+    /// Per mode: whether it is tracked at all (its screen-file damping is light enough).
+    pub fn trackable(&self) -> [bool; DOF] {
+        self.reference.map(|r| r.trackable)
+    }
+
+    /// Windows identified so far.
+    pub fn windows(&self) -> u64 {
+        self.windows
+    }
+
+    /// The data stop being one steady, continuous record (a gap, a transient, a sensor change):
+    /// the window starts again once `settle_s` have passed.
+    pub fn interrupt(&mut self, t_s: f64) {
+        self.filled = 0;
+        self.acc_n = 0;
+        self.acc = [0.0; CHANNELS];
+        self.use_from_s = self.use_from_s.max(t_s + self.cfg.settle_s);
+    }
+
+    /// One regression sample: raw channel accelerations (block averages) at tach angle `psi_rad`.
+    /// Allocation-free.
+    #[inline]
+    pub fn push(&mut self, t_s: f64, psi_rad: f64, raw: &[f64; CHANNELS]) {
+        let mut a = *raw;
+        // The canceller runs on every sample so that its weights follow the orders.
+        self.remover.remove(psi_rad, &mut a);
+        if t_s < self.use_from_s {
+            return;
+        }
+        for (s, v) in self.acc.iter_mut().zip(&a) {
+            *s += v;
+        }
+        self.acc_n += 1;
+        if self.acc_n < self.factor {
+            return;
+        }
+        let scale = 1.0 / self.factor as f64;
+        self.ring[self.head] = self.acc.map(|v| v * scale);
+        self.head = (self.head + 1) % self.ring.len();
+        self.filled += 1;
+        self.acc = [0.0; CHANNELS];
+        self.acc_n = 0;
+        if self.filled >= self.ring.len() {
+            if self.next_submit_s == f64::NEG_INFINITY {
+                self.next_submit_s = t_s;
+            }
+            if t_s >= self.next_submit_s {
+                self.submit(t_s);
+            }
+        }
+    }
+
+    /// Applies a window's result once it is due (`t_s` is the stream time now; `force`: at the
+    /// end of the stream). Blocks for the worker only if it is late.
+    pub fn poll(&mut self, t_s: f64, force: bool) {
+        if let Some(f) = self.in_flight
+            && (force || t_s >= f.apply_at_s)
+        {
+            self.collect(f);
+        }
+    }
+
+    fn collect(&mut self, f: InFlight) {
+        self.in_flight = None;
+        let Some(w) = self.worker.as_ref() else { return };
+        match w.outcomes.recv() {
+            Ok(out) => {
+                self.spare = Some(out.samples);
+                self.apply(&out.found, f.window_end_s);
+            }
+            Err(_) => {
+                tracing::warn!("modal tracker: the worker thread ended; modes are no longer tracked");
+                self.worker = None;
+                self.modes = [TrackedMode::default(); DOF];
+            }
+        }
+    }
+
+    fn submit(&mut self, t_s: f64) {
+        if let Some(f) = self.in_flight {
+            self.collect(f);
+        }
+        self.next_submit_s = t_s + self.cfg.hop_s;
+        let (Some(w), Some(mut buf)) = (self.worker.as_ref(), self.spare.take()) else {
+            return;
+        };
+        // Oldest first.
+        let (newer, older) = self.ring.split_at(self.head);
+        buf[..older.len()].copy_from_slice(older);
+        buf[older.len()..].copy_from_slice(newer);
+        let references = self.expected();
+        let job = Job {
+            samples: buf,
+            dt_s: self.dt_s,
+            ssi: SsiSettings {
+                block_rows: self.cfg.block_rows,
+                band_hz: (0.2, 0.45 / self.dt_s),
+                max_damping: 1.5 * self.cfg.max_damping,
+                ..SsiSettings::default()
+            },
+            reference: references,
+            min_mac: self.cfg.min_mac,
+            max_freq_deviation: self.cfg.max_freq_deviation,
+        };
+        match w.jobs.try_send(job) {
+            Ok(()) => {
+                self.in_flight = Some(InFlight {
+                    window_end_s: t_s,
+                    apply_at_s: t_s + self.cfg.hop_s,
+                });
+            }
+            Err(e) => {
+                // Only if the worker has gone: its buffer comes back, the window is skipped.
+                self.spare = Some(e.into_inner().samples);
+            }
+        }
+    }
+
+    /// Where each mode is expected: where it was last found, else where the model puts it.
+    fn expected(&self) -> [Reference; DOF] {
+        std::array::from_fn(|m| {
+            let mut r = self.reference[m];
+            if self.modes[m].identified {
+                r.freq_hz = self.modes[m].freq_hz;
+            }
+            r
+        })
+    }
+
+    fn apply(&mut self, found: &[Option<ModalPole>; DOF], window_end_s: f64) {
+        self.windows += 1;
+        let window_s = self.ring.len() as f64 * self.dt_s;
+        for (m, pole) in found.iter().enumerate() {
+            self.modes[m] = match pole {
+                Some(p) => {
+                    let (f, z) = (p.freq_hz, p.damping_ratio);
+                    let cycles = std::f64::consts::TAU * f * window_s;
+                    TrackedMode {
+                        identified: true,
+                        freq_hz: f,
+                        sigma_freq_hz: self.cfg.sigma_factor * f * (z / cycles).sqrt(),
+                        damping_ratio: z,
+                        sigma_damping: self.cfg.sigma_factor * z * (1.0 / (z * cycles)).sqrt(),
+                        mac: p.mac(&self.reference[m].shape),
+                        window_end_s,
+                        window_s,
+                    }
+                }
+                None => TrackedMode {
+                    window_end_s,
+                    window_s,
+                    ..TrackedMode::default()
+                },
+            };
+        }
+    }
+}
+
+/// The model's modes as references: frequency and shape over the channels.
+fn references(model: &ScreenModel, channel_map: &SMatrix<f64, CHANNELS, DOF>, max_damping: f64) -> [Reference; DOF] {
+    let modes = suspension_modes(model, model.mass_kg, &model.nominal_stiffness_n_per_m);
+    modes.map(|m| {
+        let s = channel_map * m.shape;
+        Reference {
+            freq_hz: m.freq_hz,
+            trackable: m.damping_ratio <= max_damping,
+            shape: std::array::from_fn(|c| s[c]),
+        }
+    })
+}
+
+/// Each reference's pole: pairs whose shapes agree (MAC ≥ `min_mac`) and whose frequencies are
+/// within `max_dev`, best first (MAC less the relative frequency distance), each pole and mode
+/// used once.
+fn assign(reference: &[Reference; DOF], poles: &[ModalPole], min_mac: f64, max_dev: f64) -> [Option<ModalPole>; DOF] {
+    let mut pairs: Vec<(f64, usize, usize)> = Vec::new();
+    for (m, r) in reference.iter().enumerate().filter(|(_, r)| r.trackable) {
+        for (p, q) in poles.iter().enumerate() {
+            let dev = (q.freq_hz / r.freq_hz - 1.0).abs();
+            let mac = q.mac(&r.shape);
+            if mac >= min_mac && dev <= max_dev {
+                pairs.push((mac - dev, m, p));
+            }
+        }
+    }
+    pairs.sort_by(|a, b| b.0.total_cmp(&a.0));
+    let mut out = [None; DOF];
+    let mut taken = vec![false; poles.len()];
+    for (_, m, p) in pairs {
+        if out[m].is_none() && !taken[p] {
+            out[m] = Some(poles[p]);
+            taken[p] = true;
+        }
+    }
+    out
+}
+
+/// Names of the model's modes for people: the DOF that holds most of each mode's kinetic
+/// energy (x, y, z, gamma, phi, theta as in MODEL.md), numbered where two share one.
+pub fn mode_names(model: &ScreenModel) -> [String; DOF] {
+    let modes = suspension_modes(model, model.mass_kg, &model.nominal_stiffness_n_per_m);
+    let m = model.mass_matrix(model.mass_kg);
+    let dominant: [usize; DOF] = modes.map(|mode| {
+        (0..DOF)
+            .max_by(|&a, &b| (m[(a, a)] * mode.shape[a].powi(2)).total_cmp(&(m[(b, b)] * mode.shape[b].powi(2))))
+            .unwrap_or(0)
+    });
+    std::array::from_fn(|i| {
+        let d = dominant[i];
+        let same = dominant.iter().filter(|&&o| o == d).count();
+        if same > 1 {
+            let nth = dominant[..=i].iter().filter(|&&o| o == d).count();
+            format!("{}{nth}", DOF_NAMES[d])
+        } else {
+            DOF_NAMES[d].to_string()
+        }
+    })
+}
