@@ -1,7 +1,7 @@
 //! Release-mode harness: the estimator core's cost per 256-sample frame (HdrHistogram) and its
 //! real-time factor, on frames simulated beforehand (the simulation is not timed).
 //!
-//! `cargo bench --bench estimator_core [-- --seconds N] [--json FILE]`
+//! `cargo bench --bench estimator_core [-- --seconds N] [--json FILE] [--no-modal]`
 
 use std::time::Instant;
 
@@ -34,7 +34,10 @@ fn main() -> anyhow::Result<()> {
         "bench scenario",
     )?;
     let mut sim = PlantSim::new(&screen, &scenario)?;
-    let mut core = EstimatorCore::new(&screen, EstimatorConfig::default())?;
+    // `--no-modal`: without the modal tracker, for its share of the cost.
+    let mut cfg = EstimatorConfig::default();
+    cfg.modal.enabled = !args.iter().any(|a| a == "--no-modal");
+    let mut core = EstimatorCore::new(&screen, cfg)?;
     let mut frame = SensorFrame::boxed_zeroed();
     let mut out = StiffnessEstimate::zeroed();
     let mut hist = Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3)?;
@@ -69,6 +72,14 @@ fn main() -> anyhow::Result<()> {
         hist.max() as f64 / 1e3
     );
     println!("real-time factor: {rtf:.0}× (target ≥ 500×; p99 target ≤ 50 µs)");
+    // The modal tracker's SSI runs on its own thread beside the core: its time counts in the
+    // total, not in the per-frame figures.
+    let (worker_ns, windows) = core.modal_worker();
+    let total_rtf = data_s / ((busy_ns as f64 + worker_ns as f64) * 1e-9);
+    println!(
+        "modal tracker: {windows} windows, {:.1} ms of worker time per window; core + worker {total_rtf:.0}× real time",
+        worker_ns as f64 / windows.max(1) as f64 / 1e6
+    );
     if let Some(path) = arg("--json") {
         let j = serde_json::json!({
             "frames": measured_frames,
@@ -79,6 +90,9 @@ fn main() -> anyhow::Result<()> {
             "p99_ns": hist.value_at_quantile(0.99),
             "p999_ns": hist.value_at_quantile(0.999),
             "max_ns": hist.max(),
+            "modal_windows": windows,
+            "modal_worker_ns": worker_ns,
+            "total_real_time_factor": total_rtf,
         });
         std::fs::write(path, serde_json::to_string_pretty(&j)?)?;
     }

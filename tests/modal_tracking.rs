@@ -179,10 +179,12 @@ fn the_tracked_modes_follow_a_break() {
             })
             .map(f)
             .collect();
-        v.iter().sum::<f64>() / v.len().max(1) as f64
+        // No value: NaN, so that the mode is left out below.
+        v.iter().sum::<f64>() / v.len() as f64
     };
     let shift = |m: usize, f: &dyn Fn(&Scored) -> f64| mean(m, true, f) / mean(m, false, f) - 1.0;
     let moved = (0..DOF)
+        .filter(|&m| shift(m, &|s| s.freq_hz).is_finite())
         .max_by(|&a, &b| {
             shift(a, &|s| s.truth_hz)
                 .abs()
@@ -212,7 +214,7 @@ fn the_tracked_modes_follow_a_break() {
         "{windows} windows; after the break {covered} of {} mode values within 3σ",
         after.len()
     );
-    assert!(after.len() >= 30, "{} mode values after the break", after.len());
+    assert!(after.len() >= 20, "{} mode values after the break", after.len());
     assert!(
         covered as f64 >= 0.95 * after.len() as f64,
         "{covered} of {}",

@@ -138,7 +138,8 @@ pub fn ssi_cov(y: &[[f64; CHANNELS]], dt_s: f64, cfg: &SsiSettings) -> Vec<Modal
     stable
 }
 
-/// R_i for i = 0..=max_lag of the mean-removed data.
+/// R_i for i = 0..=max_lag of the mean-removed data. Flat row-major accumulators: this is the
+/// part of a window's cost that grows with its length (lags × samples × 144).
 fn covariances(y: &[[f64; CHANNELS]], max_lag: usize) -> Vec<DMatrix<f64>> {
     let n = y.len();
     let mut mean = [0.0; CHANNELS];
@@ -150,16 +151,17 @@ fn covariances(y: &[[f64; CHANNELS]], max_lag: usize) -> Vec<DMatrix<f64>> {
     let centred: Vec<[f64; CHANNELS]> = y.iter().map(|s| std::array::from_fn(|c| s[c] - mean[c])).collect();
     (0..=max_lag)
         .map(|lag| {
-            let mut r = DMatrix::<f64>::zeros(CHANNELS, CHANNELS);
-            for k in 0..n - lag {
-                let (a, b) = (&centred[k + lag], &centred[k]);
-                for i in 0..CHANNELS {
-                    for j in 0..CHANNELS {
-                        r[(i, j)] += a[i] * b[j];
+            let mut acc = [0.0f64; CHANNELS * CHANNELS];
+            for (a, b) in centred[lag..].iter().zip(&centred[..n - lag]) {
+                for (i, ai) in a.iter().enumerate() {
+                    let row = &mut acc[i * CHANNELS..(i + 1) * CHANNELS];
+                    for (r, bj) in row.iter_mut().zip(b) {
+                        *r += ai * bj;
                     }
                 }
             }
-            r / (n - lag) as f64
+            let scale = 1.0 / (n - lag) as f64;
+            DMatrix::from_row_slice(CHANNELS, CHANNELS, &acc).map(|v| v * scale)
         })
         .collect()
 }
@@ -168,6 +170,7 @@ fn covariances(y: &[[f64; CHANNELS]], max_lag: usize) -> Vec<DMatrix<f64>> {
 /// the output matrix `c` (the first block row of O), each pole's shape over the channels is
 /// C·v for its eigenvector v.
 fn poles(a: &DMatrix<f64>, c: Option<&DMatrix<f64>>, dt_s: f64, cfg: &SsiSettings) -> Vec<ModalPole> {
+    let cc = c.map(|c| c.map(|x| Complex::new(x, 0.0)));
     a.complex_eigenvalues()
         .iter()
         .filter(|lam| lam.im > 0.0)
@@ -179,10 +182,9 @@ fn poles(a: &DMatrix<f64>, c: Option<&DMatrix<f64>>, dt_s: f64, cfg: &SsiSetting
             if !(in_band && pole.damping_ratio > 0.0 && pole.damping_ratio < cfg.max_damping) {
                 return None;
             }
-            if let Some(c) = c
+            if let Some(cc) = cc.as_ref()
                 && let Some(v) = eigenvector(a, *lam)
             {
-                let cc = c.map(|x| Complex::new(x, 0.0));
                 let phi = cc * v;
                 let norm = phi.norm();
                 if norm > 0.0 {

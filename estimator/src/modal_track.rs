@@ -34,6 +34,10 @@ pub struct ModalConfig {
     pub enabled: bool,
     /// Data per identification, s of steady operation.
     pub window_s: f64,
+    /// After an interruption, identification starts once this much has come in, and the window
+    /// grows to `window_s`: σ follows the window used. Default `window_s`: shorter windows
+    /// scatter beyond the σ for the highest mode (estimator/README.md "Suspension modes").
+    pub min_window_s: f64,
     /// A new identification every this many seconds.
     pub hop_s: f64,
     /// Rate the residual is block-averaged to for SSI, Hz (≥ 4× the highest mode).
@@ -64,7 +68,8 @@ impl Default for ModalConfig {
         ModalConfig {
             enabled: true,
             window_s: 120.0,
-            hop_s: 20.0,
+            min_window_s: 120.0,
+            hop_s: 30.0,
             rate_hz: 20.0,
             orders: 3,
             notch_width_hz: 0.2,
@@ -85,6 +90,13 @@ impl ModalConfig {
     pub fn check(&self, prefix: &str, c: &mut Checker) {
         let k = |n: &str| format!("{prefix}.{n}");
         c.within(k("window_s"), self.window_s, 10.0, 1800.0, "s");
+        c.within(
+            k("min_window_s"),
+            self.min_window_s,
+            10.0,
+            self.window_s.max(10.0),
+            "s (at most window_s)",
+        );
         c.within(k("hop_s"), self.hop_s, 1.0, 1800.0, "s");
         c.within(k("rate_hz"), self.rate_hz, 5.0, 50.0, "Hz");
         c.within(k("orders"), self.orders as f64, 1.0, MAX_ORDERS as f64, "orders");
@@ -95,22 +107,21 @@ impl ModalConfig {
         c.within(k("max_freq_deviation"), self.max_freq_deviation, 0.01, 1.0, "relative");
         c.within(k("max_damping"), self.max_damping, 0.001, 0.5, "damping ratio");
         c.within(k("sigma_factor"), self.sigma_factor, 0.1, 100.0, "× Au's floor");
-        if self.window_s.is_finite() && self.rate_hz.is_finite() {
-            let n = self.window_s * self.rate_hz;
-            if n > MAX_WINDOW_SAMPLES as f64 {
+        if self.window_s.is_finite() && self.rate_hz.is_finite() && self.min_window_s.is_finite() {
+            if self.window_s * self.rate_hz > MAX_WINDOW_SAMPLES as f64 {
                 c.fail(
                     k("window_s"),
                     format!("at most {MAX_WINDOW_SAMPLES} samples (window_s × rate_hz)"),
                     self.window_s,
                 );
-            } else if n < (20 * self.block_rows) as f64 {
+            } else if self.min_window_s * self.rate_hz < (20 * self.block_rows) as f64 {
                 c.fail(
-                    k("window_s"),
+                    k("min_window_s"),
                     format!(
-                        "at least 20 × block_rows samples (window_s × rate_hz ≥ {})",
+                        "at least 20 × block_rows samples (min_window_s × rate_hz ≥ {})",
                         20 * self.block_rows
                     ),
-                    self.window_s,
+                    self.min_window_s,
                 );
             }
         }
@@ -137,7 +148,7 @@ pub struct TrackedMode {
 #[derive(Debug, Clone, Copy)]
 struct Reference {
     freq_hz: f64,
-    /// Light enough damping to be tracked (`max_damping`).
+    /// Light enough damping to be tracked (`max_damping`), and low enough for the rate.
     trackable: bool,
     /// Its shape over the channels (the calibrated channel map times the DOF shape).
     shape: [f64; CHANNELS],
@@ -145,6 +156,8 @@ struct Reference {
 
 struct Job {
     samples: Vec<[f64; CHANNELS]>,
+    /// The window: the first `len` samples.
+    len: usize,
     dt_s: f64,
     ssi: SsiSettings,
     reference: [Reference; DOF],
@@ -155,6 +168,8 @@ struct Job {
 struct Outcome {
     samples: Vec<[f64; CHANNELS]>,
     found: [Option<ModalPole>; DOF],
+    /// The worker's time on this window, ns.
+    busy_ns: u64,
 }
 
 /// The worker thread, started with the stream.
@@ -171,12 +186,23 @@ impl Worker {
             .name("modal-ssi".into())
             .spawn(move || {
                 while let Ok(job) = job_rx.recv() {
-                    let poles = ssi_cov(&job.samples, job.dt_s, &job.ssi);
+                    let started = std::time::Instant::now();
+                    let window = &job.samples[..job.len.min(job.samples.len())];
+                    // nalgebra's SVD and eigenvalue iterations run until they converge, which a
+                    // NaN never does: a non-finite window is not identified at all.
+                    let finite = window.iter().all(|s| s.iter().all(|v| v.is_finite()));
+                    let poles = if finite {
+                        ssi_cov(window, job.dt_s, &job.ssi)
+                    } else {
+                        Vec::new()
+                    };
                     let found = assign(&job.reference, &poles, job.min_mac, job.max_freq_deviation);
+                    let busy_ns = started.elapsed().as_nanos() as u64;
                     if out_tx
                         .send(Outcome {
                             samples: job.samples,
                             found,
+                            busy_ns,
                         })
                         .is_err()
                     {
@@ -196,6 +222,7 @@ impl Worker {
 #[derive(Debug, Clone, Copy)]
 struct InFlight {
     window_end_s: f64,
+    window_s: f64,
     apply_at_s: f64,
 }
 
@@ -208,6 +235,8 @@ pub struct ModalTracker {
     dt_s: f64,
     acc: [f64; CHANNELS],
     acc_n: usize,
+    /// Identification starts at this many samples (`min_window_s`).
+    min_len: usize,
     /// Decimated residual, circular; `filled` contiguous samples since the last interruption.
     ring: Vec<[f64; CHANNELS]>,
     head: usize,
@@ -221,6 +250,7 @@ pub struct ModalTracker {
     reference: [Reference; DOF],
     modes: [TrackedMode; DOF],
     windows: u64,
+    worker_busy_ns: u64,
 }
 
 impl ModalTracker {
@@ -235,11 +265,15 @@ impl ModalTracker {
         let factor = ((1.0 / (cfg.rate_hz * regression_dt_s)).round() as usize).max(1);
         let dt_s = factor as f64 * regression_dt_s;
         let len = ((cfg.window_s / dt_s).round() as usize).clamp(1, MAX_WINDOW_SAMPLES);
+        // A mode is tracked only below 0.35× the rate: SSI looks up to 0.45× (Nyquist is 0.5×).
+        let max_freq_hz = 0.35 / dt_s;
         let worker = if cfg.enabled { Worker::start() } else { None };
         if cfg.enabled && worker.is_none() {
             tracing::warn!("modal tracker: no worker thread could be started; modes are not tracked");
         }
+        let min_len = ((cfg.min_window_s / dt_s).round() as usize).clamp(1, len);
         ModalTracker {
+            min_len,
             worker,
             remover: OrderRemover::new(cfg.orders, cfg.notch_width_hz, 1.0 / regression_dt_s),
             factor,
@@ -253,9 +287,10 @@ impl ModalTracker {
             next_submit_s: f64::NEG_INFINITY,
             spare: Some(vec![[0.0; CHANNELS]; len]),
             in_flight: None,
-            reference: references(model, channel_map, cfg.max_damping),
+            reference: references(model, channel_map, cfg.max_damping, max_freq_hz),
             modes: [TrackedMode::default(); DOF],
             windows: 0,
+            worker_busy_ns: 0,
             cfg,
         }
     }
@@ -268,7 +303,14 @@ impl ModalTracker {
 
     /// Per mode: whether it is tracked at all (its screen-file damping is light enough).
     pub fn trackable(&self) -> [bool; DOF] {
-        self.reference.map(|r| r.trackable)
+        // Without its worker thread nothing is tracked.
+        let working = self.worker.is_some();
+        self.reference.map(|r| r.trackable && working)
+    }
+
+    /// The worker's time on all windows so far, ns (for benchmarks: it runs beside the core).
+    pub fn worker_busy_ns(&self) -> u64 {
+        self.worker_busy_ns
     }
 
     /// Windows identified so far.
@@ -280,17 +322,37 @@ impl ModalTracker {
     /// the window starts again once `settle_s` have passed.
     pub fn interrupt(&mut self, t_s: f64) {
         self.filled = 0;
+        self.next_submit_s = f64::NEG_INFINITY;
         self.acc_n = 0;
         self.acc = [0.0; CHANNELS];
         self.use_from_s = self.use_from_s.max(t_s + self.cfg.settle_s);
+    }
+
+    /// A new stream, or one whose clock jumped (a replay, a restarted producer): the window in
+    /// flight belongs to the old time and is dropped, and the record starts again at `t_s`.
+    pub fn restart(&mut self, t_s: f64) {
+        if self.in_flight.take().is_some()
+            && let Some(w) = self.worker.as_ref()
+            && let Ok(out) = w.outcomes.recv()
+        {
+            self.spare = Some(out.samples);
+        }
+        self.interrupt(t_s);
+        self.use_from_s = t_s + self.cfg.settle_s;
     }
 
     /// One regression sample: raw channel accelerations (block averages) at tach angle `psi_rad`.
     /// Allocation-free.
     #[inline]
     pub fn push(&mut self, t_s: f64, psi_rad: f64, raw: &[f64; CHANNELS]) {
+        if !(t_s.is_finite() && psi_rad.is_finite() && raw.iter().all(|v| v.is_finite())) {
+            // A non-finite value would poison the canceller's weights and SSI for good.
+            self.remover.reset();
+            self.interrupt(if t_s.is_finite() { t_s } else { self.use_from_s });
+            return;
+        }
         let mut a = *raw;
-        // The canceller runs on every sample so that its weights follow the orders.
+        // The canceller runs on every steady sample so that its weights follow the orders.
         self.remover.remove(psi_rad, &mut a);
         if t_s < self.use_from_s {
             return;
@@ -308,7 +370,7 @@ impl ModalTracker {
         self.filled += 1;
         self.acc = [0.0; CHANNELS];
         self.acc_n = 0;
-        if self.filled >= self.ring.len() {
+        if self.filled >= self.min_len {
             if self.next_submit_s == f64::NEG_INFINITY {
                 self.next_submit_s = t_s;
             }
@@ -334,7 +396,8 @@ impl ModalTracker {
         match w.outcomes.recv() {
             Ok(out) => {
                 self.spare = Some(out.samples);
-                self.apply(&out.found, f.window_end_s);
+                self.worker_busy_ns += out.busy_ns;
+                self.apply(&out.found, f.window_end_s, f.window_s);
             }
             Err(_) => {
                 tracing::warn!("modal tracker: the worker thread ended; modes are no longer tracked");
@@ -352,13 +415,16 @@ impl ModalTracker {
         let (Some(w), Some(mut buf)) = (self.worker.as_ref(), self.spare.take()) else {
             return;
         };
-        // Oldest first.
+        // The last `len` samples, oldest first: the ring before `head` holds the newest.
+        let len = self.filled.min(self.ring.len());
         let (newer, older) = self.ring.split_at(self.head);
-        buf[..older.len()].copy_from_slice(older);
-        buf[older.len()..].copy_from_slice(newer);
+        let from_older = len.saturating_sub(newer.len());
+        buf[..from_older].copy_from_slice(&older[older.len() - from_older..]);
+        buf[from_older..len].copy_from_slice(&newer[newer.len() - (len - from_older)..]);
         let references = self.expected();
         let job = Job {
             samples: buf,
+            len,
             dt_s: self.dt_s,
             ssi: SsiSettings {
                 block_rows: self.cfg.block_rows,
@@ -374,6 +440,7 @@ impl ModalTracker {
             Ok(()) => {
                 self.in_flight = Some(InFlight {
                     window_end_s: t_s,
+                    window_s: len as f64 * self.dt_s,
                     apply_at_s: t_s + self.cfg.hop_s,
                 });
             }
@@ -395,9 +462,8 @@ impl ModalTracker {
         })
     }
 
-    fn apply(&mut self, found: &[Option<ModalPole>; DOF], window_end_s: f64) {
+    fn apply(&mut self, found: &[Option<ModalPole>; DOF], window_end_s: f64, window_s: f64) {
         self.windows += 1;
-        let window_s = self.ring.len() as f64 * self.dt_s;
         for (m, pole) in found.iter().enumerate() {
             self.modes[m] = match pole {
                 Some(p) => {
@@ -408,7 +474,8 @@ impl ModalTracker {
                         freq_hz: f,
                         sigma_freq_hz: self.cfg.sigma_factor * f * (z / cycles).sqrt(),
                         damping_ratio: z,
-                        sigma_damping: self.cfg.sigma_factor * z * (1.0 / (z * cycles)).sqrt(),
+                        // ζ·√(1 / (ζ·cycles)), written so that a tiny ζ cannot overflow.
+                        sigma_damping: self.cfg.sigma_factor * (z / cycles).sqrt(),
                         mac: p.mac(&self.reference[m].shape),
                         window_end_s,
                         window_s,
@@ -425,13 +492,18 @@ impl ModalTracker {
 }
 
 /// The model's modes as references: frequency and shape over the channels.
-fn references(model: &ScreenModel, channel_map: &SMatrix<f64, CHANNELS, DOF>, max_damping: f64) -> [Reference; DOF] {
+fn references(
+    model: &ScreenModel,
+    channel_map: &SMatrix<f64, CHANNELS, DOF>,
+    max_damping: f64,
+    max_freq_hz: f64,
+) -> [Reference; DOF] {
     let modes = suspension_modes(model, model.mass_kg, &model.nominal_stiffness_n_per_m);
     modes.map(|m| {
         let s = channel_map * m.shape;
         Reference {
             freq_hz: m.freq_hz,
-            trackable: m.damping_ratio <= max_damping,
+            trackable: m.damping_ratio <= max_damping && m.freq_hz <= max_freq_hz,
             shape: std::array::from_fn(|c| s[c]),
         }
     })
@@ -483,4 +555,56 @@ pub fn mode_names(model: &ScreenModel) -> [String; DOF] {
             DOF_NAMES[d].to_string()
         }
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use springwatch_model::ScreenParams;
+
+    use super::*;
+
+    /// NaN samples neither reach the canceller's weights nor SSI (whose iterations would never
+    /// converge): the window starts again after them, and identification goes on.
+    #[test]
+    fn non_finite_samples_restart_the_window_and_never_reach_ssi() {
+        let model = ScreenModel::new(&ScreenParams::slk3661w());
+        let cfg = ModalConfig {
+            window_s: 20.0,
+            min_window_s: 20.0,
+            hop_s: 5.0,
+            settle_s: 1.0,
+            ..ModalConfig::default()
+        };
+        let dt = 1.0 / 640.0;
+        let mut tracker = ModalTracker::new(cfg, dt, &model, &model.channel_map());
+        let mut seed: u64 = 7;
+        let mut noise = || {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        let mut windows_before_nan = 0;
+        for i in 0..(90.0 / dt) as usize {
+            let t = i as f64 * dt;
+            let mut raw: [f64; CHANNELS] = std::array::from_fn(|c| (c as f64 + 1.0) * (t * 15.0).sin() + noise());
+            if (40.0..40.5).contains(&t) {
+                raw[3] = f64::NAN;
+            }
+            tracker.push(t, (t * 93.0).rem_euclid(std::f64::consts::TAU), &raw);
+            tracker.poll(t, false);
+            if (t - 40.0).abs() < dt / 2.0 {
+                windows_before_nan = tracker.windows();
+            }
+        }
+        tracker.poll(90.0, true);
+        assert!(windows_before_nan >= 2, "{windows_before_nan} windows before the NaN");
+        // After the NaN: 1 s settling and 20 s to fill, then a window every 5 s until 90 s (six).
+        assert!(
+            tracker.windows() >= windows_before_nan + 6,
+            "{} windows in all",
+            tracker.windows()
+        );
+        for m in tracker.modes() {
+            assert!(m.freq_hz.is_finite() && m.sigma_freq_hz.is_finite() && m.sigma_damping.is_finite());
+        }
+    }
 }

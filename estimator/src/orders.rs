@@ -43,6 +43,12 @@ impl OrderRemover {
         }
     }
 
+    /// Forgets the tracked lines (after non-finite data reached the weights).
+    pub fn reset(&mut self) {
+        self.weights = [[(0.0, 0.0); MAX_ORDERS]; CHANNELS];
+        self.rotor = PhaseRotor::default();
+    }
+
     /// One sample of the twelve channels, at tach angle `psi_rad`: `accel` becomes the residual.
     #[inline]
     pub fn remove(&mut self, psi_rad: f64, accel: &mut [f64; CHANNELS]) {

@@ -162,7 +162,8 @@ pub mod mode_flags {
     /// Found in the latest window: the values are valid.
     pub const IDENTIFIED: u32 = 1 << 0;
     /// Not tracked at all: the screen file damps this mode too heavily for its ambient response
-    /// to carry a frequency (`estimator.modal.max_damping`), or tracking is off.
+    /// to carry a frequency (`estimator.modal.max_damping`), puts it above 0.35× the modal
+    /// rate (`estimator.modal.rate_hz`), or tracking is off.
     pub const NOT_TRACKED: u32 = 1 << 1;
 }
 

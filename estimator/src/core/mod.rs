@@ -325,6 +325,14 @@ impl EstimatorCore {
         self.last_change
     }
 
+    /// The modal tracker's worker time so far, ns, and its windows (for benchmarks).
+    pub fn modal_worker(&self) -> (u64, u64) {
+        self.modal
+            .as_ref()
+            .map(|m| (m.worker_busy_ns(), m.windows()))
+            .unwrap_or((0, 0))
+    }
+
     /// Sets up the signal chain for the stream's sample rate (first frame, or a rate change).
     fn start_stream(&mut self, sample_rate_hz: f64) -> Result<(), EstimatorError> {
         self.sample_rate_hz = sample_rate_hz;
@@ -358,7 +366,7 @@ impl EstimatorCore {
         self.settle_until_s = t_s + self.cfg.settle_s;
         self.phase.reset();
         if let Some(m) = self.modal.as_mut() {
-            m.interrupt(t_s);
+            m.restart(t_s);
         }
     }
 
@@ -384,6 +392,9 @@ impl EstimatorCore {
             }
             self.settle_until_s = t0 + self.cfg.settle_s;
             self.next_publish_s = t0 + self.cfg.publish_interval_s;
+            if let Some(m) = self.modal.as_mut() {
+                m.restart(t0);
+            }
         }
         match self.expected_seq {
             Some(e) if frame.seq != e => {
