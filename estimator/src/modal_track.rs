@@ -22,6 +22,7 @@ use nalgebra::SMatrix;
 use serde::Deserialize;
 use springwatch_model::config::Checker;
 use springwatch_model::{CHANNELS, DOF, DOF_NAMES, ScreenModel, suspension_modes};
+use springwatch_wire::estimate::{ModeEstimate, mode_flags};
 
 use crate::modal::{ModalPole, SsiSettings, ssi_cov};
 use crate::orders::{MAX_ORDERS, OrderRemover};
@@ -128,22 +129,6 @@ impl ModalConfig {
     }
 }
 
-/// One tracked mode as published.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
-pub struct TrackedMode {
-    /// Found in the latest window.
-    pub identified: bool,
-    pub freq_hz: f64,
-    pub sigma_freq_hz: f64,
-    pub damping_ratio: f64,
-    pub sigma_damping: f64,
-    /// Shape agreement with the model's mode.
-    pub mac: f64,
-    /// End of the window the values rest on, s.
-    pub window_end_s: f64,
-    pub window_s: f64,
-}
-
 /// A model mode the identified poles are assigned to.
 #[derive(Debug, Clone, Copy)]
 struct Reference {
@@ -248,14 +233,17 @@ pub struct ModalTracker {
     worker: Option<Worker>,
     in_flight: Option<InFlight>,
     reference: [Reference; DOF],
-    modes: [TrackedMode; DOF],
+    /// As of the latest applied window (flags: IDENTIFIED only; NOT_TRACKED is added on
+    /// publication, [`ModalTracker::published`]).
+    modes: [ModeEstimate; DOF],
     windows: u64,
     worker_busy_ns: u64,
 }
 
 impl ModalTracker {
     /// For a stream whose regression samples come `regression_dt_s` apart. `channel_map` maps the
-    /// six DOF to the (calibrated) channels; the model's modes at `mass_kg` are the references.
+    /// six DOF to the (calibrated) channels; the model's modes (its nominal mass and stiffness)
+    /// are the references.
     pub fn new(
         cfg: ModalConfig,
         regression_dt_s: f64,
@@ -288,24 +276,26 @@ impl ModalTracker {
             spare: Some(vec![[0.0; CHANNELS]; len]),
             in_flight: None,
             reference: references(model, channel_map, cfg.max_damping, max_freq_hz),
-            modes: [TrackedMode::default(); DOF],
+            modes: [ModeEstimate::default(); DOF],
             windows: 0,
             worker_busy_ns: 0,
             cfg,
         }
     }
 
-    /// The modes as of the latest applied window, in the model's order (lowest nominal
-    /// frequency first).
-    pub fn modes(&self) -> &[TrackedMode; DOF] {
-        &self.modes
-    }
-
-    /// Per mode: whether it is tracked at all (its screen-file damping is light enough).
-    pub fn trackable(&self) -> [bool; DOF] {
-        // Without its worker thread nothing is tracked.
+    /// The modes as published: the latest applied window, in the model's order (lowest
+    /// nominal frequency first), with the screen file's frequencies, and NOT_TRACKED for a mode
+    /// that is not tracked at all (too damped, too high, or no worker thread).
+    pub fn published(&self) -> [ModeEstimate; DOF] {
         let working = self.worker.is_some();
-        self.reference.map(|r| r.trackable && working)
+        std::array::from_fn(|m| {
+            let mut e = self.modes[m];
+            e.nominal_freq_hz = self.reference[m].freq_hz;
+            if !(self.reference[m].trackable && working) {
+                e.flags |= mode_flags::NOT_TRACKED;
+            }
+            e
+        })
     }
 
     /// The worker's time on all windows so far, ns (for benchmarks: it runs beside the core).
@@ -402,7 +392,7 @@ impl ModalTracker {
             Err(_) => {
                 tracing::warn!("modal tracker: the worker thread ended; modes are no longer tracked");
                 self.worker = None;
-                self.modes = [TrackedMode::default(); DOF];
+                self.modes = [ModeEstimate::default(); DOF];
             }
         }
     }
@@ -455,7 +445,7 @@ impl ModalTracker {
     fn expected(&self) -> [Reference; DOF] {
         std::array::from_fn(|m| {
             let mut r = self.reference[m];
-            if self.modes[m].identified {
+            if self.modes[m].identified() {
                 r.freq_hz = self.modes[m].freq_hz;
             }
             r
@@ -469,8 +459,8 @@ impl ModalTracker {
                 Some(p) => {
                     let (f, z) = (p.freq_hz, p.damping_ratio);
                     let cycles = std::f64::consts::TAU * f * window_s;
-                    TrackedMode {
-                        identified: true,
+                    ModeEstimate {
+                        flags: mode_flags::IDENTIFIED,
                         freq_hz: f,
                         sigma_freq_hz: self.cfg.sigma_factor * f * (z / cycles).sqrt(),
                         damping_ratio: z,
@@ -479,12 +469,13 @@ impl ModalTracker {
                         mac: p.mac(&self.reference[m].shape),
                         window_end_s,
                         window_s,
+                        ..ModeEstimate::default()
                     }
                 }
-                None => TrackedMode {
+                None => ModeEstimate {
                     window_end_s,
                     window_s,
-                    ..TrackedMode::default()
+                    ..ModeEstimate::default()
                 },
             };
         }
@@ -603,7 +594,7 @@ mod tests {
             "{} windows in all",
             tracker.windows()
         );
-        for m in tracker.modes() {
+        for m in &tracker.published() {
             assert!(m.freq_hz.is_finite() && m.sigma_freq_hz.is_finite() && m.sigma_damping.is_finite());
         }
     }

@@ -2,7 +2,7 @@
 //! "Uncertainty", "Output"), and the instruments following the estimate (refined IV).
 
 use nalgebra::Complex;
-use springwatch_model::{CHANNELS, DOF};
+use springwatch_model::CHANNELS;
 use springwatch_wire::SensorFrame;
 use springwatch_wire::estimate::{
     MAX_GROUPS, ModeEstimate, ParamEstimate, STIFFNESS_ESTIMATE_VERSION, StiffnessEstimate, health, mode_flags,
@@ -38,29 +38,17 @@ impl EstimatorCore {
         out.input_publish_ns = frame.publish_ns;
     }
 
-    /// The tracked suspension modes (crate::modal_track).
+    /// The tracked suspension modes (crate::modal_track); with tracking off, the screen file's
+    /// frequencies, not tracked.
     fn fill_modes(&self, out: &mut StiffnessEstimate) {
-        let tracked = self.modal.as_ref().map(|m| *m.modes());
-        let trackable = self.modal.as_ref().map(|m| m.trackable()).unwrap_or([false; DOF]);
-        for (m, dst) in out.modes.iter_mut().enumerate() {
-            let t = tracked.map(|t| t[m]).unwrap_or_default();
-            let mut flags = if t.identified { mode_flags::IDENTIFIED } else { 0 };
-            if !trackable[m] {
-                flags |= mode_flags::NOT_TRACKED;
-            }
-            *dst = ModeEstimate {
-                freq_hz: t.freq_hz,
-                sigma_freq_hz: t.sigma_freq_hz,
-                damping_ratio: t.damping_ratio,
-                sigma_damping: t.sigma_damping,
-                mac: t.mac,
-                window_end_s: t.window_end_s,
-                window_s: t.window_s,
-                nominal_freq_hz: self.nominal_modes_hz[m],
-                flags,
-                _pad: 0,
-            };
-        }
+        out.modes = match self.modal.as_ref() {
+            Some(m) => m.published(),
+            None => self.nominal_modes_hz.map(|f| ModeEstimate {
+                nominal_freq_hz: f,
+                flags: mode_flags::NOT_TRACKED,
+                ..ModeEstimate::default()
+            }),
+        };
     }
 
     /// The instruments follow the estimate (refined IV), kept physical.
