@@ -86,10 +86,10 @@ pub struct ModeReport {
     pub truth_freq_hz: f64,
     pub truth_damping: f64,
     /// Distinct windows in which the mode was identified, and the fraction of them within 3σ of
-    /// the truth (frequency and damping).
+    /// the truth (frequency and damping); none without a window.
     pub windows: usize,
-    pub coverage_3sigma: f64,
-    pub damping_coverage_3sigma: f64,
+    pub coverage_3sigma: Option<f64>,
+    pub damping_coverage_3sigma: Option<f64>,
 }
 
 /// 3σ coverage of one class of published parameters.
@@ -466,7 +466,7 @@ fn score_modes(
                 truth_modes(truth_model, &nominal, truth, end, end)[m]
             };
             let (n, f_in, z_in) = inside[m];
-            let fraction = |k: usize| if n > 0 { k as f64 / n as f64 } else { 1.0 };
+            let fraction = |k: usize| (n > 0).then(|| k as f64 / n as f64);
             ModeReport {
                 name: names[m].clone(),
                 tracked: p.tracked(),

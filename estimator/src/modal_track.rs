@@ -132,7 +132,11 @@ impl ModalConfig {
 /// A model mode the identified poles are assigned to.
 #[derive(Debug, Clone, Copy)]
 struct Reference {
+    /// Where the mode is looked for (where it was last found, else the screen file's).
     freq_hz: f64,
+    /// The screen file's frequency: the search never strays further than `max_freq_deviation`
+    /// from it, so one wrongly captured pole cannot walk the search away.
+    nominal_hz: f64,
     /// Light enough damping to be tracked (`max_damping`), and low enough for the rate.
     trackable: bool,
     /// Its shape over the channels (the calibrated channel map times the DOF shape).
@@ -290,7 +294,7 @@ impl ModalTracker {
         let working = self.worker.is_some();
         std::array::from_fn(|m| {
             let mut e = self.modes[m];
-            e.nominal_freq_hz = self.reference[m].freq_hz;
+            e.nominal_freq_hz = self.reference[m].nominal_hz;
             if !(self.reference[m].trackable && working) {
                 e.flags |= mode_flags::NOT_TRACKED;
             }
@@ -494,6 +498,7 @@ fn references(
         let s = channel_map * m.shape;
         Reference {
             freq_hz: m.freq_hz,
+            nominal_hz: m.freq_hz,
             trackable: m.damping_ratio <= max_damping && m.freq_hz <= max_freq_hz,
             shape: std::array::from_fn(|c| s[c]),
         }
@@ -501,15 +506,16 @@ fn references(
 }
 
 /// Each reference's pole: pairs whose shapes agree (MAC ≥ `min_mac`) and whose frequencies are
-/// within `max_dev`, best first (MAC less the relative frequency distance), each pole and mode
+/// within `max_dev` of where the mode is expected and of the screen file's, best first (MAC less the relative frequency distance), each pole and mode
 /// used once.
 fn assign(reference: &[Reference; DOF], poles: &[ModalPole], min_mac: f64, max_dev: f64) -> [Option<ModalPole>; DOF] {
     let mut pairs: Vec<(f64, usize, usize)> = Vec::new();
     for (m, r) in reference.iter().enumerate().filter(|(_, r)| r.trackable) {
         for (p, q) in poles.iter().enumerate() {
             let dev = (q.freq_hz / r.freq_hz - 1.0).abs();
+            let from_nominal = (q.freq_hz / r.nominal_hz - 1.0).abs();
             let mac = q.mac(&r.shape);
-            if mac >= min_mac && dev <= max_dev {
+            if mac >= min_mac && dev <= max_dev && from_nominal <= max_dev {
                 pairs.push((mac - dev, m, p));
             }
         }

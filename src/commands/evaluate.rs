@@ -217,12 +217,12 @@ fn print_modes(r: &Report) {
     for m in &r.modes {
         if !m.tracked {
             println!(
-                "    {:<6} not tracked: damped too heavily for its ambient response (plant {:.4} Hz, ζ {:.3})",
+                "    {:<6} not tracked: damped too heavily for its ambient response, or above 0.35× the modal rate (plant {:.4} Hz, ζ {:.3})",
                 m.name, m.truth_freq_hz, m.truth_damping
             );
         } else if m.identified {
             println!(
-                "    {:<6} {:.4} ± {:.4} Hz (plant {:.4}), ζ {:.4} ± {:.4} (plant {:.4}); {} windows, coverage {:.3}",
+                "    {:<6} {:.4} ± {:.4} Hz (plant {:.4}), ζ {:.4} ± {:.4} (plant {:.4}); {} windows, coverage {}",
                 m.name,
                 m.freq_hz,
                 m.sigma_hz,
@@ -231,13 +231,21 @@ fn print_modes(r: &Report) {
                 m.sigma_damping,
                 m.truth_damping,
                 m.windows,
-                m.coverage_3sigma
+                coverage_text(m.coverage_3sigma)
             );
         } else {
             println!(
-                "    {:<6} not identified in the last window (plant {:.4} Hz); {} windows, coverage {:.3}",
-                m.name, m.truth_freq_hz, m.windows, m.coverage_3sigma
+                "    {:<6} not identified in the last window (plant {:.4} Hz); {} windows, coverage {}",
+                m.name,
+                m.truth_freq_hz,
+                m.windows,
+                coverage_text(m.coverage_3sigma)
             );
         }
     }
+}
+
+/// A coverage fraction, or "–" where nothing was published to cover.
+fn coverage_text(c: Option<f64>) -> String {
+    c.map(|v| format!("{v:.3}")).unwrap_or_else(|| "–".to_string())
 }
