@@ -10,7 +10,7 @@ use springwatch_model::{
 };
 use springwatch_producer::{PlantSim, Scenario};
 use springwatch_wire::SensorFrame;
-use springwatch_wire::estimate::StiffnessEstimate;
+use springwatch_wire::estimate::{StiffnessEstimate, param_flags};
 
 /// Truth at one frame end.
 #[derive(Debug, Clone, Copy)]
@@ -34,6 +34,9 @@ pub struct FinalSpring {
     pub identifiable: bool,
     /// A member of a group: only the group's sum is estimated, and this is its nominal share.
     pub grouped: bool,
+    /// The current data could not show a change of it (`estimator.detectable_change_rel`):
+    /// not identifiable, whatever its σ.
+    pub change_unseen: bool,
     /// Commissioned: the change against the baseline and its σ (relative), and the true change
     /// against the plant as it was when the baseline was taken.
     pub change: Option<f64>,
@@ -497,13 +500,19 @@ fn final_springs(
     let mut final_ = std::collections::BTreeMap::new();
     for s in SpringId::all() {
         let j = s.index();
-        let (estimate, sigma, identifiable, grouped) = match last {
+        let (estimate, sigma, identifiable, grouped, change_unseen) = match last {
             Some(e) => {
                 let p = &e.springs[j];
-                let grouped = p.flags & springwatch_wire::estimate::param_flags::GROUPED != 0;
-                (p.value, p.sigma, p.identifiable(), grouped)
+                let flag = |f: u32| p.flags & f != 0;
+                (
+                    p.value,
+                    p.sigma,
+                    p.identifiable(),
+                    flag(param_flags::GROUPED),
+                    flag(param_flags::CHANGE_UNSEEN),
+                )
             }
-            None => (f64::NAN, f64::NAN, false, false),
+            None => (f64::NAN, f64::NAN, false, false, false),
         };
         let truth_end = end_truth.map(|p| p.stiffness[j]).unwrap_or(nominal[j]);
         let commissioned_last = last.filter(|e| commissioned.is_some() && e.springs[j].has_baseline());
@@ -515,6 +524,7 @@ fn final_springs(
                 truth: truth_end,
                 identifiable,
                 grouped,
+                change_unseen,
                 change: commissioned_last.map(|e| e.springs[j].change_vs_baseline),
                 change_sigma: commissioned_last.map(|e| e.springs[j].change_sigma),
                 true_change: commissioned_last.map(|_| truth_end / nominal[j] - 1.0),

@@ -262,3 +262,69 @@ fn heavily_damped_modes_are_published_as_not_tracked() {
         "the paper's screen has heavy modes"
     );
 }
+
+/// What the six frequencies alone know about the springs (issue 15 item 4, the comparison it
+/// asks before combining): the Fisher information of one 120 s window, at the published σ (2×
+/// Au's floor), in the directions (all four k_iy together; the two contrasts 1+2 against 3+4 and
+/// 1+3 against 2+4; the twist 1−2−3+4) and the mass, each alone with everything else known (an
+/// optimistic bound). On the paper's screen, symmetric in z, the z contrast and the twist move
+/// no frequency to first order: frequencies alone cannot size a single k_iy, the mode shapes
+/// must (MODEL.md, K = MΦΛΦᵀM). (All four k_iy and the mass scale the frequencies together:
+/// jointly only their ratio is seen, unless the mass comes from the harmonic fit.)
+#[test]
+fn what_one_window_of_modal_frequencies_knows_about_the_springs() {
+    let screen = ScreenParams::load(&common::config("slk3661w-light.toml")).expect("screen");
+    let model = ScreenModel::new(&screen);
+    let k0 = model.nominal_stiffness_n_per_m;
+    let m0 = model.mass_kg;
+    let base = suspension_modes(&model, m0, &k0);
+    let window_s = 120.0;
+    let sigma: Vec<f64> = base
+        .iter()
+        .map(|m| 2.0 * m.freq_hz * (m.damping_ratio / (std::f64::consts::TAU * m.freq_hz * window_s)).sqrt())
+        .collect();
+    let vertical = [1usize, 4, 7, 10];
+    let directions: [(&str, [f64; 5]); 5] = [
+        ("all four k_iy", [1.0, 1.0, 1.0, 1.0, 0.0]),
+        ("k1y+k2y − k3y−k4y", [1.0, 1.0, -1.0, -1.0, 0.0]),
+        ("k1y+k3y − k2y−k4y", [1.0, -1.0, 1.0, -1.0, 0.0]),
+        ("twist k1y−k2y−k3y+k4y", [1.0, -1.0, -1.0, 1.0, 0.0]),
+        ("mass", [0.0, 0.0, 0.0, 0.0, 1.0]),
+    ];
+    // ∂f_i/∂(direction) by central differences of the relative parameters.
+    let h = 1e-4;
+    let freqs = |dir: &[f64; 5], step: f64| {
+        let mut k = k0;
+        for (j, &s) in vertical.iter().enumerate() {
+            k[s] = k0[s] * (1.0 + step * dir[j]);
+        }
+        let mass = m0 * (1.0 + step * dir[4]);
+        let modes = suspension_modes(&model, mass, &k);
+        matching_modes(&base, &modes, &model.mass_matrix(mass)).map(|m| m.freq_hz)
+    };
+    for (name, dir) in &directions {
+        let (up, down) = (freqs(dir, h), freqs(dir, -h));
+        // Information about the step size along this direction alone (the others known).
+        let info: f64 = (0..DOF)
+            .map(|i| ((up[i] - down[i]) / (2.0 * h) / sigma[i]).powi(2))
+            .sum();
+        let s = 1.0 / info.sqrt();
+        if s < 1.0 {
+            println!(
+                "one 120 s window of modal frequencies: σ({name}) = {:.2} % per spring",
+                100.0 * s
+            );
+        } else {
+            println!("one 120 s window of modal frequencies: {name} not determined (no first-order information)");
+        }
+        // Supports 1, 3 at −x and 2, 4 at +x; 1, 2 at +z and 3, 4 at −z, with k1y = k3y and
+        // k2y = k4y: the screen is symmetric in z, so the z contrast (which couples bounce and
+        // roll, K_yγ) and the twist move the frequencies only to second order.
+        let invisible = name.starts_with("twist") || name.starts_with("k1y+k2y");
+        if invisible {
+            assert!(s > 0.05, "{name} seen in the frequencies: σ {s}");
+        } else {
+            assert!(s.is_finite() && s < 0.05, "{name}: σ {s}");
+        }
+    }
+}

@@ -24,8 +24,12 @@ pub struct EstimatorConfig {
     pub max_window_s: f64,
     /// Prior 1σ of every parameter around nominal, relative (a weak regulariser).
     pub prior_sigma_rel: f64,
-    /// A parameter counts as identifiable when its σ is at most this, relative to nominal.
+    /// A parameter counts as identifiable when its σ is at most this, relative to nominal …
     pub identifiable_sigma_rel: f64,
+    /// … and when the change detector's longest window would find a change of this size in it
+    /// (relative): a value the current data cannot see change is not vouched for, however
+    /// well it was known before.
+    pub detectable_change_rel: f64,
     /// False-change probability per test of the change detector.
     pub change_p_value: f64,
     /// Blocks whose mean exciter speed is below this fraction of rated carry no exciter
@@ -57,6 +61,7 @@ impl Default for EstimatorConfig {
             max_window_s: 1800.0,
             prior_sigma_rel: 0.5,
             identifiable_sigma_rel: 0.01,
+            detectable_change_rel: 0.1,
             change_p_value: 1e-7,
             min_speed_frac: 0.1,
             settle_s: 1.0,
@@ -85,6 +90,13 @@ impl EstimatorConfig {
             self.identifiable_sigma_rel,
             1e-4,
             1.0,
+            "relative",
+        );
+        c.within(
+            k("detectable_change_rel"),
+            self.detectable_change_rel,
+            1e-3,
+            10.0,
             "relative",
         );
         c.within(k("change_p_value"), self.change_p_value, 1e-15, 0.1, "probability");

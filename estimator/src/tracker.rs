@@ -130,6 +130,9 @@ pub struct Tracker {
     last_event: Option<ChangeEvent>,
     /// Parameters that are spring stiffnesses (the rest, e.g. the mass, change either way).
     stiffness_param: [bool; PMAX],
+    /// V⁻¹ of the latest test over the longest window (`MAX_TEST_BLOCKS`): what the detector
+    /// can see of a change now (`Tracker::detectable_change`). None before the first.
+    longest_test_vinv: Option<Mat>,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -190,7 +193,29 @@ impl Tracker {
             pending_change: None,
             last_event: None,
             stiffness_param: [false; PMAX],
+            longest_test_vinv: None,
         }
+    }
+
+    /// The smallest change of Σ wᵢθᵢ (relative) that the detector's longest window would find,
+    /// were it all in that sum (the least-norm change Δθ = w·Δ/|w|²: statistic
+    /// Δ²·wᵀV⁻¹w/|w|⁴ against the threshold). `None` until that window has been tested once.
+    /// A parameter the steady data cannot see change is not one the monitor can vouch for now,
+    /// however well it was known before (issue 13: never a confident wrong number).
+    pub fn detectable_change(&self, params: &[(usize, f64)]) -> Option<f64> {
+        let vinv = self.longest_test_vinv.as_ref()?;
+        let w2: f64 = params.iter().map(|&(_, w)| w * w).sum();
+        let mut q = 0.0;
+        for &(i, wi) in params {
+            for &(j, wj) in params {
+                q += wi * wj * vinv[(i, j)];
+            }
+        }
+        Some(if q > 0.0 {
+            w2 * (self.threshold / q).sqrt()
+        } else {
+            f64::INFINITY
+        })
     }
 
     /// Marks which parameters are stiffnesses (attribution prefers losses for them).
@@ -387,6 +412,9 @@ impl Tracker {
         let (theta_o, cov_o) = self.solve(&ao, &co, &mo, &s.prior_prec, &s.prior_theta)?;
         let delta = theta_r - theta_o;
         let vinv = spd_inverse(&(cov_r + cov_o), self.n)?;
+        if len == MAX_TEST_BLOCKS {
+            self.longest_test_vinv = Some(vinv);
+        }
         let u = mul_vec(&vinv, &delta, self.n);
         let stat = (0..self.n).map(|i| delta[i] * u[i]).sum::<f64>();
         // NaN never counts as a change.

@@ -103,12 +103,14 @@ fn print_report(r: &Report) {
         "spring", "estimate N/m", "σ N/m", "truth N/m", "error"
     );
     for (name, f) in &r.final_ {
-        // Why a value carries no verdict: its group's sum is what is estimated, or the data
-        // leave it open (σ above the identifiable limit, or no determined reference).
-        let flag = match (f.identifiable, f.grouped) {
-            (true, _) => "",
-            (false, true) => " (not identifiable individually: only its group's sum is)",
-            (false, false) => " (not determined by the data so far)",
+        // Why a value carries no verdict: its group's sum is what is estimated, the current
+        // data could not see it change, or the data leave it open (σ above the identifiable
+        // limit, or no determined reference).
+        let flag = match (f.identifiable, f.grouped, f.change_unseen) {
+            (true, _, _) => "",
+            (false, true, _) => " (not identifiable individually: only its group's sum is)",
+            (false, false, true) => " (not vouched for: the current data could not show a change of it)",
+            (false, false, false) => " (not determined by the data so far)",
         };
         let change = match (f.change, f.change_sigma, f.true_change) {
             (Some(c), Some(s), Some(t)) => {

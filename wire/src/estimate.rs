@@ -58,6 +58,10 @@ pub mod param_flags {
     pub const CHANGED: u32 = 1 << 2;
     /// The baseline comparison (`change_vs_baseline`) is valid.
     pub const BASELINE: u32 = 1 << 3;
+    /// The current data could not show a change of `estimator.detectable_change_rel` in this
+    /// value: it is not IDENTIFIABLE, whatever its σ (the σ says what was known; the data since
+    /// cannot tell whether it still holds).
+    pub const CHANGE_UNSEEN: u32 = 1 << 4;
 }
 
 /// Stream-health bits.

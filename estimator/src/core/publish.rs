@@ -163,6 +163,13 @@ impl EstimatorCore {
         if rel_sigma <= ident {
             flags |= param_flags::IDENTIFIABLE;
         }
+        if self
+            .tracker
+            .detectable_change(params)
+            .is_some_and(|d| d.is_nan() || d > self.cfg.detectable_change_rel)
+        {
+            flags = (flags & !param_flags::IDENTIFIABLE) | param_flags::CHANGE_UNSEEN;
+        }
         if params.iter().any(|&(i, _)| changed[i]) {
             flags |= param_flags::CHANGED;
         }

@@ -1,0 +1,231 @@
+//! Issue 15's acceptance breaks at light damping, driven by the realistic ambient excitation
+//! (material impacts of a 400 t/h feed, exciter orders 2× at 2 % and 3× at 1 %, no white
+//! forcing). Each screen is an imperfect plant (its errors within the screen file's
+//! `[uncertainty]`), commissioned on its run-up and 600 s of steady operation, then in steady
+//! operation only, with no transient after commissioning:
+//! - a 10 % break of a k_iy is alarmed alone and sized within 2 points within 120 s;
+//! - a 3 % loss is sized within 1.5 points within 15 minutes;
+//! - and where the steady data cannot see a spring change, the spring is published as not
+//!   vouched for (`CHANGE_UNSEEN`), never as a confident wrong number.
+//!
+//! Screens: the paper's screen at b = 0.002 (`slk3661w-light.toml`) with a random draw's plant
+//! errors, and random screens (`springwatch_producer::random_screen`) with b drawn from 0.001 to
+//! 0.005. The suite runs two cases; every screen, spring and size:
+//!
+//!     SPRINGWATCH_ALL_DRAWS=1 cargo test --release --test ambient_acceptance -- --nocapture
+//!
+//! The ambient level against detection (README "Suspension modes"):
+//!
+//!     SPRINGWATCH_AMBIENT_TABLE=1 cargo test --release --test ambient_acceptance -- --nocapture
+
+mod common;
+
+use springwatch::evaluate::{Commissioned, EvalOptions, Report, evaluate};
+use springwatch::sources::SimSource;
+use springwatch_estimator::commission::{CommissionConfig, commission};
+use springwatch_model::ScreenParams;
+use springwatch_producer::Scenario;
+use springwatch_producer::random_screen::{ScreenDraw, draw};
+
+/// Commissioning: the run-up and 600 s of steady operation.
+const COMMISSION_S: f64 = 608.0;
+/// The break, in steady operation after commissioning.
+const BREAK_S: f64 = 700.0;
+
+/// The ambient excitation of a running screen (configs/README.md "Ambient forcing").
+fn ambient(feed_t_per_h: f64) -> String {
+    format!(
+        "[ambient]\nforce_rms_n = 0.0\nmoment_rms_n_m = 0.0\n[impacts]\nfeed_t_per_h = {feed_t_per_h:?}\n\
+         [[exciter_order]]\norder = 2\nfraction = 0.02\nphase_deg = 40.0\n\
+         [[exciter_order]]\norder = 3\nfraction = 0.01\nphase_deg = -75.0\n"
+    )
+}
+
+/// The screens: 0 is the paper's at light damping with draw 201's plant errors; others are
+/// random draws with b from 0.001 to 0.005.
+fn screen(n: u64) -> ScreenDraw {
+    let mut d = draw(200 + n.max(1)).expect("draw");
+    if n == 0 {
+        d.screen = ScreenParams::load(&common::config("slk3661w-light.toml")).expect("screen");
+    } else {
+        // 0.001, 0.0023, 0.0037, 0.005 for screens 1–4, and so on round.
+        d.screen.damping.beta = 0.001 + 0.004 * ((n - 1) % 4) as f64 / 3.0;
+    }
+    d
+}
+
+/// Commissioned on the first 608 s, then the whole run: steady until `BREAK_S + after_s`, the
+/// spring losing `loss` at `BREAK_S`.
+fn case(d: &ScreenDraw, spring: &str, loss: f64, after_s: f64, feed_t_per_h: f64, tolerance: f64) -> Report {
+    let text = format!(
+        "name = \"ambient-{}-{spring}\"\nseed = {}\n[[phase]]\nkind = \"run-up\"\nduration_s = 8.0\n[[phase]]\nkind = \"steady\"\nduration_s = {:?}\n\
+         [[spring_change]]\nspring = \"{spring}\"\nat_s = {BREAK_S:?}\nfactor = {:?}\n{}\n{}",
+        d.seed,
+        d.seed,
+        BREAK_S + after_s - 8.0,
+        1.0 - loss,
+        ambient(feed_t_per_h),
+        d.plant_toml()
+    );
+    let sc = Scenario::from_toml_str(&text, "ambient acceptance").expect("scenario");
+    let mut source = SimSource {
+        screen: &d.screen,
+        scenario: &sc,
+        until_s: COMMISSION_S,
+    };
+    let (baseline, _) = commission(&d.screen, Default::default(), CommissionConfig::default(), &mut source)
+        .unwrap_or_else(|e| panic!("screen {}: commissioning: {e}", d.seed));
+    let opt = EvalOptions {
+        baseline: Some((
+            baseline,
+            Commissioned {
+                source: "test".into(),
+                reference_s: COMMISSION_S,
+            },
+        )),
+        detect_tolerance: tolerance,
+        ..EvalOptions::default()
+    };
+    evaluate(&d.screen, &sc, &opt).expect("evaluate").report
+}
+
+/// Spring alarms (source, raised at).
+fn spring_alarms(r: &Report) -> Vec<(String, f64)> {
+    r.alarms
+        .iter()
+        .filter(|a| a.source.starts_with('k'))
+        .map(|a| (a.source.clone(), a.raised_at_s))
+        .collect()
+}
+
+/// What one case shows: (alarms, sized from, final change and σ of the spring, modes identified
+/// in the last window).
+fn line(r: &Report, spring: &str) -> String {
+    let f = &r.final_[spring];
+    format!(
+        "alarms {:?}, sized from {:?} s, change {:+.2} ± {:.2} % (true {:+.2} %), modes identified {}/6",
+        spring_alarms(r),
+        r.detections.first().and_then(|d| d.detected_at_s),
+        100.0 * f.change.unwrap_or(f64::NAN),
+        100.0 * f.change_sigma.unwrap_or(f64::NAN),
+        100.0 * f.true_change.unwrap_or(f64::NAN),
+        r.modes.iter().filter(|m| m.identified).count()
+    )
+}
+
+/// How one break came out.
+#[derive(Debug, PartialEq)]
+enum Outcome {
+    /// The acceptance: alarmed alone (10 %) and sized in time.
+    Located,
+    /// Not located, but the spring is published as not vouched for (its change unseen) or not
+    /// determined: the monitor says the data cannot tell.
+    CannotTell,
+    /// Anything else: silent or wrong while claiming to know.
+    Wrong,
+}
+
+/// One break of `loss` (10 %: alarmed alone and sized within 2 points, both within 120 s;
+/// 3 %: sized within 1.5 points within 15 minutes, no other spring alarmed).
+fn outcome(n: u64, spring: &str, loss: f64) -> (Outcome, String) {
+    let d = screen(n);
+    let (after_s, tolerance, within_s) = if loss >= 0.1 {
+        (150.0, 0.02, 120.0)
+    } else {
+        (900.0, 0.015, 900.0)
+    };
+    let r = case(&d, spring, loss, after_s, 400.0, tolerance);
+    let text = format!(
+        "screen {n} (b = {:.4}), {spring} −{:.0} %: {}",
+        d.screen.damping.beta,
+        100.0 * loss,
+        line(&r, spring)
+    );
+    let alarms = spring_alarms(&r);
+    let sized = r
+        .detections
+        .first()
+        .and_then(|d| d.detected_at_s)
+        .is_some_and(|t| t <= BREAK_S + within_s);
+    let alarmed = if loss >= 0.1 {
+        alarms.len() == 1 && alarms[0].0 == spring && alarms[0].1 <= BREAK_S + within_s
+    } else {
+        alarms.iter().all(|(s, _)| s == spring)
+    };
+    let f = &r.final_[spring];
+    let claims_wrongly = f.identifiable
+        && match (f.change, f.change_sigma, f.true_change) {
+            (Some(c), Some(s), Some(t)) => (c - t).abs() > 3.0 * s,
+            _ => false,
+        };
+    let wrong_alarm = alarms.iter().any(|(s, _)| s != spring);
+    let o = if sized && alarmed {
+        Outcome::Located
+    } else if !f.identifiable && !claims_wrongly && !wrong_alarm {
+        Outcome::CannotTell
+    } else {
+        Outcome::Wrong
+    };
+    println!("{text}: {o:?}");
+    (o, text)
+}
+
+#[test]
+fn light_damping_breaks_in_steady_operation_are_located_and_sized() {
+    let cases: Vec<(u64, &str, f64)> = if std::env::var_os("SPRINGWATCH_ALL_DRAWS").is_some() {
+        (0..5)
+            .flat_map(|n| ["k1y", "k2y", "k3y", "k4y"].map(|s| (n, s)))
+            .flat_map(|(n, s)| [(n, s, 0.10), (n, s, 0.03)])
+            .collect()
+    } else {
+        vec![(0, "k1y", 0.10), (1, "k4y", 0.03)]
+    };
+    let mut failures = Vec::new();
+    let mut counts = [0usize; 3];
+    for (n, spring, loss) in cases {
+        let (o, text) = outcome(n, spring, loss);
+        counts[match o {
+            Outcome::Located => 0,
+            Outcome::CannotTell => 1,
+            Outcome::Wrong => 2,
+        }] += 1;
+        if o != Outcome::Located {
+            failures.push(format!("{text}: {o:?}"));
+        }
+    }
+    println!("located {}, cannot tell {}, wrong {}", counts[0], counts[1], counts[2]);
+    assert!(
+        failures.is_empty(),
+        "{} failure(s):\n{}",
+        failures.len(),
+        failures.join("\n")
+    );
+}
+
+/// Where the steady data cannot see a spring change (random screen 1 at b = 0.001: its k2y),
+/// the monitor says so (CHANGE_UNSEEN, not identifiable) rather than publish the old value as
+/// known: before, it printed k2y −0.04 ± 0.16 % changed for a true −10 %, and stayed silent.
+#[test]
+fn a_change_the_steady_data_cannot_see_is_published_as_cannot_tell() {
+    let (o, text) = outcome(1, "k2y", 0.10);
+    assert!(o != Outcome::Wrong, "{text}");
+}
+
+/// README's table: a 10 % break of k2y on the paper's screen against damping and ambient level
+/// (the feed rate sets the impacts' rate and so the ambient level).
+#[test]
+fn detection_against_damping_and_ambient_level() {
+    if std::env::var_os("SPRINGWATCH_AMBIENT_TABLE").is_none() {
+        return;
+    }
+    println!("| b | feed, t/h | result |");
+    println!("|---|---|---|");
+    for beta in [0.001, 0.002, 0.005] {
+        for feed in [400.0, 40.0, 4.0] {
+            let mut d = screen(0);
+            d.screen.damping.beta = beta;
+            let r = case(&d, "k2y", 0.10, 150.0, feed, 0.02);
+            println!("| {beta} | {feed} | {} |", line(&r, "k2y"));
+        }
+    }
+}
