@@ -103,12 +103,17 @@ fn spring_alarms(r: &Report) -> Vec<(String, f64)> {
 fn line(r: &Report, spring: &str) -> String {
     let f = &r.final_[spring];
     format!(
-        "alarms {:?}, sized from {:?} s, change {:+.2} ± {:.2} % (true {:+.2} %), modes identified {}/6",
+        "alarms {:?}, sized from {:?} s, change {:+.2} ± {:.2} % (true {:+.2} %){}, modes identified {}/6",
         spring_alarms(r),
         r.detections.first().and_then(|d| d.detected_at_s),
         100.0 * f.change.unwrap_or(f64::NAN),
         100.0 * f.change_sigma.unwrap_or(f64::NAN),
         100.0 * f.true_change.unwrap_or(f64::NAN),
+        match (f.identifiable, f.change_unseen) {
+            (true, _) => "",
+            (false, true) => " not vouched for (change unseen)",
+            (false, false) => " not identifiable",
+        },
         r.modes.iter().filter(|m| m.identified).count()
     )
 }
@@ -118,6 +123,9 @@ fn line(r: &Report, spring: &str) -> String {
 enum Outcome {
     /// The acceptance: alarmed alone (10 %) and sized in time.
     Located,
+    /// Sized within the tolerance and in time, its σ covering the truth, but not alarmed: the
+    /// bound (loss − 2σ) stays just below the 10 % warning limit.
+    SizedBelowLimit,
     /// Not located, but the spring is published as not vouched for (its change unseen) or not
     /// determined: the monitor says the data cannot tell.
     CannotTell,
@@ -161,6 +169,8 @@ fn outcome(n: u64, spring: &str, loss: f64) -> (Outcome, String) {
     let wrong_alarm = alarms.iter().any(|(s, _)| s != spring);
     let o = if sized && alarmed {
         Outcome::Located
+    } else if sized && !claims_wrongly && !wrong_alarm && alarms.is_empty() {
+        Outcome::SizedBelowLimit
     } else if !f.identifiable && !claims_wrongly && !wrong_alarm {
         Outcome::CannotTell
     } else {
@@ -181,19 +191,23 @@ fn light_damping_breaks_in_steady_operation_are_located_and_sized() {
         vec![(0, "k1y", 0.10), (1, "k4y", 0.03)]
     };
     let mut failures = Vec::new();
-    let mut counts = [0usize; 3];
+    let mut counts = [0usize; 4];
     for (n, spring, loss) in cases {
         let (o, text) = outcome(n, spring, loss);
         counts[match o {
             Outcome::Located => 0,
-            Outcome::CannotTell => 1,
-            Outcome::Wrong => 2,
+            Outcome::SizedBelowLimit => 1,
+            Outcome::CannotTell => 2,
+            Outcome::Wrong => 3,
         }] += 1;
         if o != Outcome::Located {
             failures.push(format!("{text}: {o:?}"));
         }
     }
-    println!("located {}, cannot tell {}, wrong {}", counts[0], counts[1], counts[2]);
+    println!(
+        "located {}, sized but below the alarm limit {}, cannot tell {}, wrong {}",
+        counts[0], counts[1], counts[2], counts[3]
+    );
     assert!(
         failures.is_empty(),
         "{} failure(s):\n{}",

@@ -61,7 +61,7 @@ impl Default for EstimatorConfig {
             max_window_s: 1800.0,
             prior_sigma_rel: 0.5,
             identifiable_sigma_rel: 0.01,
-            detectable_change_rel: 0.1,
+            detectable_change_rel: 0.03,
             change_p_value: 1e-7,
             min_speed_frac: 0.1,
             settle_s: 1.0,
