@@ -57,13 +57,22 @@ fn screen(n: u64) -> ScreenDraw {
 /// Commissioned on the first 608 s, then the whole run: steady until `BREAK_S + after_s`, the
 /// spring losing `loss` at `BREAK_S`.
 fn case(d: &ScreenDraw, spring: &str, loss: f64, after_s: f64, feed_t_per_h: f64, tolerance: f64) -> Report {
+    let events = format!(
+        "[[spring_change]]\nspring = \"{spring}\"\nat_s = {BREAK_S:?}\nfactor = {:?}\n",
+        1.0 - loss
+    );
+    commissioned_run(d, spring, BREAK_S + after_s, &events, feed_t_per_h, tolerance)
+}
+
+/// A run-up, then steady operation until `end_s` with `events` (scenario TOML), commissioned on
+/// the first 608 s.
+fn commissioned_run(d: &ScreenDraw, name: &str, end_s: f64, events: &str, feed_t_per_h: f64, tolerance: f64) -> Report {
     let text = format!(
-        "name = \"ambient-{}-{spring}\"\nseed = {}\n[[phase]]\nkind = \"run-up\"\nduration_s = 8.0\n[[phase]]\nkind = \"steady\"\nduration_s = {:?}\n\
-         [[spring_change]]\nspring = \"{spring}\"\nat_s = {BREAK_S:?}\nfactor = {:?}\n{}\n{}",
+        "name = \"ambient-{}-{name}\"\nseed = {}\n[[phase]]\nkind = \"run-up\"\nduration_s = 8.0\n[[phase]]\nkind = \"steady\"\nduration_s = {:?}\n\
+         {events}\n{}\n{}",
         d.seed,
         d.seed,
-        BREAK_S + after_s - 8.0,
-        1.0 - loss,
+        end_s - 8.0,
         ambient(feed_t_per_h),
         d.plant_toml()
     );
@@ -223,6 +232,68 @@ fn light_damping_breaks_in_steady_operation_are_located_and_sized() {
 fn a_change_the_steady_data_cannot_see_is_published_as_cannot_tell() {
     let (o, text) = outcome(1, "k2y", 0.10);
     assert!(o != Outcome::Wrong, "{text}");
+}
+
+/// Healthy screens in steady operation after commissioning, the load stepping by 5 % of the box
+/// mass every 4 minutes (0, +5, 0, −5 %, …): no spring alarm, and σ covers. The suite runs a
+/// quarter of an hour of screen 0; README's figure (200 screen-hours, 40 on each of screens 0–4):
+///
+///     SPRINGWATCH_HEALTHY_HOURS=40 cargo test --release --test ambient_acceptance healthy -- --nocapture
+#[test]
+fn healthy_screen_hours_with_load_steps_raise_no_spring_alarm() {
+    let (screens, hours) = match std::env::var("SPRINGWATCH_HEALTHY_HOURS") {
+        Ok(h) => (
+            0..5,
+            h.parse::<f64>().expect("SPRINGWATCH_HEALTHY_HOURS: hours per screen"),
+        ),
+        Err(_) => (0..1, 0.25),
+    };
+    const STEP_S: f64 = 240.0;
+    let mut failures = Vec::new();
+    let mut screen_hours = 0.0;
+    for n in screens {
+        let d = screen(n);
+        let load = 0.05 * d.screen.body.mass_kg;
+        let end_s = COMMISSION_S + hours * 3600.0;
+        let steps = ((end_s - COMMISSION_S) / STEP_S) as usize;
+        let events: String = (1..steps)
+            .map(|k| {
+                let delta = if k % 4 == 1 || k % 4 == 0 { load } else { -load };
+                format!(
+                    "[[load_change]]\nat_s = {:?}\ndelta_kg = {delta:?}\n",
+                    COMMISSION_S + k as f64 * STEP_S
+                )
+            })
+            .collect();
+        let r = commissioned_run(&d, "healthy", end_s, &events, 400.0, 0.02);
+        screen_hours += hours;
+        let alarms = spring_alarms(&r);
+        let text = format!(
+            "screen {n} (b = {:.4}), {hours} h, {} load steps, {:.0}× real time: spring alarms {alarms:?}, changes detected {}, coverage {:.4}, by class {:?}",
+            d.screen.damping.beta,
+            steps.saturating_sub(1),
+            r.real_time_factor,
+            r.changes_detected,
+            r.coverage_3sigma,
+            r.coverage_3sigma_by_class
+                .iter()
+                .map(|(k, c)| format!("{k} {:.4} of {}", c.fraction, c.estimates))
+                .collect::<Vec<_>>()
+        );
+        println!("{text}");
+        let covered = r
+            .coverage_3sigma_by_class
+            .values()
+            .all(|c| c.estimates == 0 || c.fraction >= 0.99);
+        if !alarms.is_empty() || !covered {
+            failures.push(text);
+        }
+    }
+    println!(
+        "{screen_hours} screen-hours, {} with a spring alarm or coverage below 0.99",
+        failures.len()
+    );
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
 }
 
 /// README's table: a 10 % break of k2y on the paper's screen against damping and ambient level

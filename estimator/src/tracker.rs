@@ -133,6 +133,9 @@ pub struct Tracker {
     /// V⁻¹ of the latest test over the longest window (`MAX_TEST_BLOCKS`): what the detector
     /// can see of a change now (`Tracker::detectable_change`). None before the first.
     longest_test_vinv: Option<Mat>,
+    /// Detections that did not persist (an impulsive disturbance, such as a large lump landing
+    /// on the deck), whose blocks were set aside.
+    transients: u64,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -143,6 +146,8 @@ struct PendingChange {
     split: u64,
     statistic: f64,
     window_blocks: usize,
+    /// The change the test saw (recent window against the segment), relative.
+    delta: Vecp,
 }
 
 /// Blocks after a detected change that are not used: the change itself and the filters' memory
@@ -194,6 +199,7 @@ impl Tracker {
             last_event: None,
             stiffness_param: [false; PMAX],
             longest_test_vinv: None,
+            transients: 0,
         }
     }
 
@@ -227,6 +233,11 @@ impl Tracker {
         self.changes
     }
 
+    /// Detections set aside because the data after them showed no change (`Tracker::transient`).
+    pub fn transients(&self) -> u64 {
+        self.transients
+    }
+
     fn block(&self, i: u64) -> &BlockStats {
         &self.ring[(i % RING as u64) as usize]
     }
@@ -258,15 +269,23 @@ impl Tracker {
             if self.head >= pc.split + GUARD_BLOCKS + ATTRIBUTION_BLOCKS {
                 if self.blocks_consistent(self.head - 2, self.head - 1) {
                     self.pending_change = None;
-                    self.attribute_and_restart(pc);
+                    if self.transient(&pc) {
+                        self.set_aside(&pc);
+                        // Merging resumes below, without the disturbance.
+                    } else {
+                        self.attribute_and_restart(pc);
+                        return;
+                    }
                 } else {
                     // Another change inside the wait (a break and a load step a second apart):
                     // the new data must start after it; both are attributed together.
                     pc.split = self.head - 1;
                     self.pending_change = Some(pc);
+                    return;
                 }
+            } else {
+                return;
             }
-            return;
         }
         // A segment that has no data yet takes blocks at once rather than show its prior.
         let wait = if self.seg.blocks < 2 { 0 } else { self.confirm_blocks };
@@ -427,9 +446,68 @@ impl Tracker {
             split,
             statistic: stat,
             window_blocks: len,
+            delta,
         });
         self.queue = [None; 16];
         None
+    }
+
+    /// The state before a change and the clean blocks after its guard, each solved: (θ_o, cov_o,
+    /// θ_r, cov_r). A young segment interrupted is compared from the state it began from.
+    fn before_and_after(&self, pc: &PendingChange) -> Option<(Vecp, Mat, Vecp, Mat)> {
+        let (ao, co, mo) = self.old_sums(pc.old_split)?;
+        let (ar, cr, mr) = self.sum_blocks(pc.split + GUARD_BLOCKS, self.head);
+        let (wp, wt) = self.weak_prior();
+        let s = &self.seg;
+        let (theta_o, cov_o) = self.solve(&ao, &co, &mo, &s.prior_prec, &s.prior_theta)?;
+        let (theta_r, cov_r) = self.solve(&ar, &cr, &mr, &wp, &wt)?;
+        Some(match self.seg.origin.filter(|_| self.seg.blocks < MATURE_BLOCKS) {
+            Some(o) => (o.theta, o.cov, theta_r, cov_r),
+            None => (theta_o, cov_o, theta_r, cov_r),
+        })
+    }
+
+    /// Whether a detection did not persist: the clean blocks after its guard show none of the
+    /// change the test saw, and would have shown it. An impact of a large lump on the deck is an
+    /// impulse of equation error far beyond the blocks' Gaussian noise model (the feed's lump
+    /// sizes have a Pareto tail), and fires the short windows without any parameter changing.
+    ///
+    /// The part of the detected change δ found again after the guard is s = δᵀV⁻¹δ_after / δᵀV⁻¹δ,
+    /// with σ_s = 1/√(δᵀV⁻¹δ). A transient: s below 3σ_s, where the data could tell (3σ_s below
+    /// half of the change), and nothing else changed (χ² of δ_after within the threshold). A
+    /// long window's detection overlaps the blocks after its guard, so it always persists.
+    fn transient(&self, pc: &PendingChange) -> bool {
+        let n = self.n;
+        let Some((theta_o, cov_o, theta_r, cov_r)) = self.before_and_after(pc) else {
+            return false;
+        };
+        let Some(vinv) = spd_inverse(&(cov_r + cov_o), n) else {
+            return false;
+        };
+        let after = theta_r - theta_o;
+        let u = mul_vec(&vinv, &pc.delta, n);
+        let q: f64 = (0..n).map(|i| pc.delta[i] * u[i]).sum();
+        if !(q.is_finite() && q > 0.0) {
+            return false;
+        }
+        let sigma_s = 1.0 / q.sqrt();
+        let found = (0..n).map(|i| after[i] * u[i]).sum::<f64>() / q;
+        let w = mul_vec(&vinv, &after, n);
+        let chi2_after: f64 = (0..n).map(|i| after[i] * w[i]).sum();
+        3.0 * sigma_s < 0.5 && found < 3.0 * sigma_s && chi2_after <= self.threshold
+    }
+
+    /// Sets aside the blocks of a detection that did not persist (those not yet in the
+    /// segment), and counts it.
+    fn set_aside(&mut self, pc: &PendingChange) {
+        let end = (pc.old_split + pc.window_blocks as u64)
+            .max(pc.split + GUARD_BLOCKS)
+            .min(self.head);
+        for i in pc.old_split.max(self.seg.merged_end)..end {
+            let slot = (i % RING as u64) as usize;
+            self.ring[slot].valid = false;
+        }
+        self.transients += 1;
     }
 
     /// Compares the segment before the change with the clean blocks after its guard, finds the
@@ -437,24 +515,11 @@ impl Tracker {
     fn attribute_and_restart(&mut self, pc: PendingChange) {
         let n = self.n;
         let new_start = pc.split + GUARD_BLOCKS;
-        let (Some((ao, co, mo)), (ar, cr, mr)) = (self.old_sums(pc.old_split), self.sum_blocks(new_start, self.head))
-        else {
-            return;
-        };
-        let (wp, wt) = self.weak_prior();
-        let s = &self.seg;
-        let (Some((theta_o, cov_o)), Some((theta_r, cov_r))) = (
-            self.solve(&ao, &co, &mo, &s.prior_prec, &s.prior_theta),
-            self.solve(&ar, &cr, &mr, &wp, &wt),
-        ) else {
+        let Some((theta_o, cov_o, theta_r, cov_r)) = self.before_and_after(&pc) else {
             return;
         };
         // A young segment interrupted: start again from the state it began from.
         let young = self.seg.origin.filter(|_| self.seg.blocks < MATURE_BLOCKS);
-        let (theta_o, cov_o) = match young {
-            Some(o) => (o.theta, o.cov),
-            None => (theta_o, cov_o),
-        };
         let delta = theta_r - theta_o;
         let mut changed = match spd_inverse(&(cov_r + cov_o), n) {
             Some(vinv) => self.attribute(&delta, &vinv),
@@ -648,5 +713,73 @@ fn explained(u: &Vecp, vinv: &Mat, set: &[bool; PMAX], n: usize, of: usize) -> (
             ((0..k).map(|a| us[a] * x[a]).sum(), d)
         }
         None => (0.0, 0.0),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A block of a three-parameter linear regression y = θ + e with unit information per
+    /// parameter and Gaussian noise (σ 1 per block), plus an impulse `kick` in the first equation.
+    fn block(t0_s: f64, theta: [f64; 3], rng: &mut u64, kick: f64) -> BlockStats {
+        let mut b = BlockStats::empty(t0_s);
+        b.t1_s = t0_s + 0.5;
+        b.valid = true;
+        let info = 1e4; // σ of a one-block estimate: 1 %
+        for i in 0..3 {
+            b.a[(i, i)] = info;
+            b.m[(i, i)] = info;
+            b.c[i] = info * theta[i] + info.sqrt() * gaussian(rng) + if i == 0 { kick } else { 0.0 };
+        }
+        b
+    }
+
+    fn gaussian(state: &mut u64) -> f64 {
+        let mut uniform = || {
+            *state ^= *state << 13;
+            *state ^= *state >> 7;
+            *state ^= *state << 17;
+            ((*state >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+        };
+        let (u1, u2) = (uniform(), uniform());
+        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+    }
+
+    fn run(kick_at: usize, kick: f64, step_at: usize) -> Tracker {
+        let mut tr = Tracker::new(3, 0.5, 2, 3600, 1e-7);
+        let mut rng = 0x9e37_79b9_7f4a_7c15;
+        for k in 0..400 {
+            let theta = if k >= step_at { [0.9, 1.0, 1.0] } else { [1.0; 3] };
+            let kick = if k == kick_at { kick } else { 0.0 };
+            tr.push_block(block(k as f64 * 0.5, theta, &mut rng, kick));
+            while tr.work().is_some() {}
+        }
+        tr
+    }
+
+    /// One block with a 60σ impulse (a large lump landing on the deck) fires the one-block test,
+    /// but the data after it show no change: set aside, not a change, the estimate kept.
+    #[test]
+    fn an_impulse_that_does_not_persist_is_not_a_change() {
+        let tr = run(200, 6000.0, usize::MAX);
+        assert_eq!((tr.changes(), tr.transients()), (0, 1));
+        let p = tr.posterior();
+        assert!((p.theta[0] - 1.0).abs() < 3.0 * p.cov[(0, 0)].sqrt(), "{:?}", p.theta);
+        // Set aside: the disturbed block and the rest of its guard.
+        assert_eq!(
+            run(200, 0.0, usize::MAX).posterior().blocks - p.blocks,
+            GUARD_BLOCKS as u32
+        );
+    }
+
+    /// A step of θ₀ by 10 σ of a block persists: a change of θ₀ alone.
+    #[test]
+    fn a_step_that_persists_is_a_change_of_the_right_parameter() {
+        let tr = run(usize::MAX, 0.0, 200);
+        assert_eq!((tr.changes(), tr.transients()), (1, 0));
+        let p = tr.posterior();
+        assert!((p.theta[0] - 0.9).abs() < 3.0 * p.cov[(0, 0)].sqrt(), "{:?}", p.theta);
+        assert!((p.theta[1] - 1.0).abs() < 0.01 && (p.theta[2] - 1.0).abs() < 0.01);
     }
 }
