@@ -18,6 +18,10 @@ struct TruthPoint {
     t_s: f64,
     stiffness: [f64; 12],
     load_kg: f64,
+    /// Sums over this and every earlier point: a window's mean in O(1), so that scoring hours
+    /// of estimates, each over its own window, stays linear.
+    sum_stiffness: [f64; 12],
+    sum_load_kg: f64,
 }
 
 /// One published estimate, kept for scoring.
@@ -37,6 +41,9 @@ pub struct FinalSpring {
     /// The current data could not show a change of it (`estimator.detectable_change_rel`):
     /// not identifiable, whatever its σ.
     pub change_unseen: bool,
+    /// The tracked suspension modes contradict the estimates (the modes check disagrees): not
+    /// identifiable, whatever its σ.
+    pub modes_disagree: bool,
     /// Commissioned: the change against the baseline and its σ (relative), and the true change
     /// against the plant as it was when the baseline was taken.
     pub change: Option<f64>,
@@ -85,6 +92,8 @@ pub struct ModeReport {
     pub damping: f64,
     pub sigma_damping: f64,
     pub nominal_freq_hz: f64,
+    /// What the last spring estimate predicts for this mode (estimator::modal_check).
+    pub predicted_freq_hz: f64,
     /// The simulated plant's mode over the last window (window-mean stiffness and load).
     pub truth_freq_hz: f64,
     pub truth_damping: f64,
@@ -147,6 +156,21 @@ pub struct Report {
     pub commissioned: Option<Commissioned>,
     /// The suspension modes tracked from the ambient response, lowest nominal frequency first.
     pub modes: Vec<ModeReport>,
+    /// The tracked modes against the modes the spring estimates predict.
+    pub modes_check: ModesCheckReport,
+}
+
+/// The modes check over the run (estimator::modal_check).
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct ModesCheckReport {
+    /// At the end: `off`, `learning`, `agrees` or `disagrees`.
+    pub state: String,
+    pub statistic: f64,
+    pub threshold: f64,
+    /// Stream time of the first estimate that said the modes disagree.
+    pub first_disagreed_s: Option<f64>,
+    /// Estimates that said so.
+    pub disagreeing_estimates: usize,
 }
 
 /// Options of one evaluation.
@@ -208,10 +232,16 @@ pub fn evaluate(screen: &ScreenParams, scenario: &Scenario, opt: &EvalOptions) -
     let mut truth: Vec<TruthPoint> = Vec::with_capacity(sim.total_frames() as usize);
     let mut published: Vec<StiffnessEstimate> = Vec::new();
     while let Some(t) = sim.fill_frame(&mut frame)? {
+        let (sum_stiffness, sum_load_kg) = truth
+            .last()
+            .map(|p| (p.sum_stiffness, p.sum_load_kg))
+            .unwrap_or(([0.0; 12], 0.0));
         truth.push(TruthPoint {
             t_s: t.t_end_s,
             stiffness: t.stiffness_n_per_m,
             load_kg: t.load_mass_kg,
+            sum_stiffness: std::array::from_fn(|j| sum_stiffness[j] + t.stiffness_n_per_m[j]),
+            sum_load_kg: sum_load_kg + t.load_mass_kg,
         });
         if core.step(&frame, &mut est) {
             published.push(est);
@@ -331,7 +361,12 @@ fn truth_mean(truth: &[TruthPoint], a: f64, b: f64, spring: usize) -> f64 {
     let lo = truth.partition_point(|p| p.t_s < a);
     let hi = truth.partition_point(|p| p.t_s <= b);
     if hi > lo {
-        truth[lo..hi].iter().map(|p| p.stiffness[spring]).sum::<f64>() / (hi - lo) as f64
+        let before = if lo > 0 {
+            truth[lo - 1].sum_stiffness[spring]
+        } else {
+            0.0
+        };
+        (truth[hi - 1].sum_stiffness[spring] - before) / (hi - lo) as f64
     } else {
         truth_at(truth, b).stiffness[spring]
     }
@@ -404,6 +439,29 @@ fn score(
         notices: Vec::new(),
         commissioned: commissioned.cloned(),
         modes: Vec::new(),
+        modes_check: modes_check_report(published),
+    }
+}
+
+fn modes_check_report(published: &[StiffnessEstimate]) -> ModesCheckReport {
+    use springwatch_wire::estimate::modes_check;
+    let disagreeing: Vec<&StiffnessEstimate> = published
+        .iter()
+        .filter(|e| e.modes_check.state == modes_check::DISAGREES)
+        .collect();
+    let last = published.last().map(|e| e.modes_check).unwrap_or_default();
+    ModesCheckReport {
+        state: match last.state {
+            modes_check::LEARNING => "learning",
+            modes_check::AGREES => "agrees",
+            modes_check::DISAGREES => "disagrees",
+            _ => "off",
+        }
+        .into(),
+        statistic: last.statistic,
+        threshold: last.threshold,
+        first_disagreed_s: disagreeing.first().map(|e| e.t_s),
+        disagreeing_estimates: disagreeing.len(),
     }
 }
 
@@ -479,6 +537,7 @@ fn score_modes(
                 damping: p.damping_ratio,
                 sigma_damping: p.sigma_damping,
                 nominal_freq_hz: nominal[m].freq_hz,
+                predicted_freq_hz: p.predicted_freq_hz,
                 truth_freq_hz: t.freq_hz,
                 truth_damping: t.damping_ratio,
                 windows: n,
@@ -500,7 +559,7 @@ fn final_springs(
     let mut final_ = std::collections::BTreeMap::new();
     for s in SpringId::all() {
         let j = s.index();
-        let (estimate, sigma, identifiable, grouped, change_unseen) = match last {
+        let (estimate, sigma, identifiable, grouped, change_unseen, modes_disagree) = match last {
             Some(e) => {
                 let p = &e.springs[j];
                 let flag = |f: u32| p.flags & f != 0;
@@ -510,9 +569,10 @@ fn final_springs(
                     p.identifiable(),
                     flag(param_flags::GROUPED),
                     flag(param_flags::CHANGE_UNSEEN),
+                    flag(param_flags::MODES_DISAGREE),
                 )
             }
-            None => (f64::NAN, f64::NAN, false, false, false),
+            None => (f64::NAN, f64::NAN, false, false, false, false),
         };
         let truth_end = end_truth.map(|p| p.stiffness[j]).unwrap_or(nominal[j]);
         let commissioned_last = last.filter(|e| commissioned.is_some() && e.springs[j].has_baseline());
@@ -525,6 +585,7 @@ fn final_springs(
                 identifiable,
                 grouped,
                 change_unseen,
+                modes_disagree,
                 change: commissioned_last.map(|e| e.springs[j].change_vs_baseline),
                 change_sigma: commissioned_last.map(|e| e.springs[j].change_sigma),
                 true_change: commissioned_last.map(|_| truth_end / nominal[j] - 1.0),
@@ -653,7 +714,8 @@ fn truth_mean_load(truth: &[TruthPoint], a: f64, b: f64) -> f64 {
     let lo = truth.partition_point(|p| p.t_s < a);
     let hi = truth.partition_point(|p| p.t_s <= b);
     if hi > lo {
-        truth[lo..hi].iter().map(|p| p.load_kg).sum::<f64>() / (hi - lo) as f64
+        let before = if lo > 0 { truth[lo - 1].sum_load_kg } else { 0.0 };
+        (truth[hi - 1].sum_load_kg - before) / (hi - lo) as f64
     } else {
         truth_at(truth, b).load_kg
     }

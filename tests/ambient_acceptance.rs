@@ -234,24 +234,48 @@ fn a_change_the_steady_data_cannot_see_is_published_as_cannot_tell() {
     assert!(o != Outcome::Wrong, "{text}");
 }
 
+/// The same unseen change, followed for 15 minutes: the suspension modes move (the bounce mode
+/// by −1.7 %) and the spring estimates do not, so the modes check disagrees and raises the
+/// health alarm `modes`, while no spring is alarmed.
+#[test]
+fn a_change_the_harmonic_cannot_see_moves_the_modes_and_raises_the_modes_alarm() {
+    let d = screen(1);
+    let r = case(&d, "k2y", 0.10, 900.0, 400.0, 0.02);
+    let raised = r.alarms.iter().find(|a| a.source == "modes").map(|a| a.raised_at_s);
+    println!(
+        "screen 1 k2y −10 %: modes check {:?}, `modes` raised at {raised:?}, spring alarms {:?}",
+        r.modes_check,
+        spring_alarms(&r)
+    );
+    let first = r
+        .modes_check
+        .first_disagreed_s
+        .expect("the modes check never disagreed");
+    assert!(
+        first > BREAK_S && first <= BREAK_S + 900.0,
+        "first disagreed at {first} s"
+    );
+    assert!(raised.is_some_and(|t| t >= first), "alarm `modes` raised at {raised:?}");
+    assert!(spring_alarms(&r).is_empty(), "{:?}", spring_alarms(&r));
+}
+
 /// Healthy screens in steady operation after commissioning, the load stepping by 5 % of the box
 /// mass every 4 minutes (0, +5, 0, −5 %, …): no spring alarm, and σ covers. The suite runs a
-/// quarter of an hour of screen 0; README's figure (200 screen-hours, 40 on each of screens 0–4):
+/// quarter of an hour of screen 0; README's figure (200 screen-hours: 10 on each of screens 0–19):
 ///
-///     SPRINGWATCH_HEALTHY_HOURS=40 cargo test --release --test ambient_acceptance healthy -- --nocapture
+///     SPRINGWATCH_HEALTHY_HOURS=10 SPRINGWATCH_HEALTHY_SCREENS=20 cargo test --release --test ambient_acceptance healthy -- --nocapture
 #[test]
 fn healthy_screen_hours_with_load_steps_raise_no_spring_alarm() {
-    let (screens, hours) = match std::env::var("SPRINGWATCH_HEALTHY_HOURS") {
-        Ok(h) => (
-            0..5,
-            h.parse::<f64>().expect("SPRINGWATCH_HEALTHY_HOURS: hours per screen"),
-        ),
-        Err(_) => (0..1, 0.25),
-    };
+    let hours = std::env::var("SPRINGWATCH_HEALTHY_HOURS").map_or(0.25, |h| {
+        h.parse::<f64>().expect("SPRINGWATCH_HEALTHY_HOURS: hours per screen")
+    });
+    let screens = std::env::var("SPRINGWATCH_HEALTHY_SCREENS").map_or(1, |n| {
+        n.parse::<u64>().expect("SPRINGWATCH_HEALTHY_SCREENS: how many screens")
+    });
     const STEP_S: f64 = 240.0;
     let mut failures = Vec::new();
     let mut screen_hours = 0.0;
-    for n in screens {
+    for n in 0..screens {
         let d = screen(n);
         let load = 0.05 * d.screen.body.mass_kg;
         let end_s = COMMISSION_S + hours * 3600.0;
@@ -269,11 +293,14 @@ fn healthy_screen_hours_with_load_steps_raise_no_spring_alarm() {
         screen_hours += hours;
         let alarms = spring_alarms(&r);
         let text = format!(
-            "screen {n} (b = {:.4}), {hours} h, {} load steps, {:.0}× real time: spring alarms {alarms:?}, changes detected {}, coverage {:.4}, by class {:?}",
+            "screen {n} (b = {:.4}), {hours} h, {} load steps, {:.0}× real time: spring alarms {alarms:?}, changes detected {}, modes check {} ({} estimates disagreeing, first at {:?} s), coverage {:.4}, by class {:?}",
             d.screen.damping.beta,
             steps.saturating_sub(1),
             r.real_time_factor,
             r.changes_detected,
+            r.modes_check.state,
+            r.modes_check.disagreeing_estimates,
+            r.modes_check.first_disagreed_s,
             r.coverage_3sigma,
             r.coverage_3sigma_by_class
                 .iter()
@@ -285,7 +312,7 @@ fn healthy_screen_hours_with_load_steps_raise_no_spring_alarm() {
             .coverage_3sigma_by_class
             .values()
             .all(|c| c.estimates == 0 || c.fraction >= 0.99);
-        if !alarms.is_empty() || !covered {
+        if !alarms.is_empty() || !covered || r.modes_check.disagreeing_estimates > 0 {
             failures.push(text);
         }
     }

@@ -106,6 +106,10 @@ impl AlarmCore {
             Watch::ModelUnverified,
             AlarmKind::Notice,
         ));
+        // The suspension modes moved and the spring estimates did not follow: a change the
+        // exciter harmonic has not sized, or estimates the data do not determine. The springs'
+        // verdicts are in doubt until a run-up or coast-down sizes them (or an inspection).
+        alarms.push(Alarm::new("modes".into(), Watch::ModesDisagree, AlarmKind::Health));
         alarms.push(Alarm::new("notice:alarm-flood".into(), Watch::Flood, AlarmKind::Notice));
         // One alarm per published spring combination of this screen (a spring, or springs the
         // data determine only as a sum), named by its springs; the first estimate maps them to
@@ -316,6 +320,10 @@ impl AlarmCore {
                 Watch::ModelUnverified => {
                     let on = e.health & health::MODEL_UNVERIFIED != 0;
                     self.health_condition(i, on, Priority::None, now, None, now.stream_s);
+                }
+                Watch::ModesDisagree => {
+                    let on = e.health & health::MODES_DISAGREE != 0;
+                    self.health_condition(i, on, Priority::Warning, now, None, now.stream_s);
                 }
                 _ => {}
             }

@@ -16,6 +16,7 @@ pub mod instrument;
 pub mod layout;
 pub mod linalg;
 pub mod modal;
+pub mod modal_check;
 pub mod modal_track;
 pub mod modelcheck;
 pub mod orders;

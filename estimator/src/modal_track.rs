@@ -25,6 +25,7 @@ use springwatch_model::{CHANNELS, DOF, DOF_NAMES, ScreenModel, suspension_modes}
 use springwatch_wire::estimate::{ModeEstimate, mode_flags};
 
 use crate::modal::{ModalPole, SsiSettings, ssi_cov};
+use crate::modal_check::ModesCheckConfig;
 use crate::orders::{MAX_ORDERS, OrderRemover};
 
 /// `[estimator.modal]`: the modal tracker's settings.
@@ -62,6 +63,8 @@ pub struct ModalConfig {
     pub max_damping: f64,
     /// The published σ in units of Au's floor for the window.
     pub sigma_factor: f64,
+    /// The modes against the spring estimate (crate::modal_check).
+    pub check: ModesCheckConfig,
 }
 
 impl Default for ModalConfig {
@@ -80,6 +83,7 @@ impl Default for ModalConfig {
             max_freq_deviation: 0.2,
             max_damping: 0.1,
             sigma_factor: 2.0,
+            check: ModesCheckConfig::default(),
         }
     }
 }
@@ -108,6 +112,7 @@ impl ModalConfig {
         c.within(k("max_freq_deviation"), self.max_freq_deviation, 0.01, 1.0, "relative");
         c.within(k("max_damping"), self.max_damping, 0.001, 0.5, "damping ratio");
         c.within(k("sigma_factor"), self.sigma_factor, 0.1, 100.0, "× Au's floor");
+        self.check.check(&k("check"), c);
         if self.window_s.is_finite() && self.rate_hz.is_finite() && self.min_window_s.is_finite() {
             if self.window_s * self.rate_hz > MAX_WINDOW_SAMPLES as f64 {
                 c.fail(

@@ -108,6 +108,7 @@ fn print_report(r: &Report) {
         // limit, or no determined reference).
         let flag = match (f.identifiable, f.grouped, f.change_unseen) {
             (true, _, _) => "",
+            _ if f.modes_disagree => " (not vouched for: the tracked modes contradict the estimates)",
             (false, true, _) => " (not identifiable individually: only its group's sum is)",
             (false, false, true) => " (not vouched for: the current data could not show a change of it)",
             (false, false, false) => " (not determined by the data so far)",
@@ -209,12 +210,26 @@ fn print_report(r: &Report) {
     print_modes(r);
 }
 
-/// The tracked suspension modes beside the plant's.
+/// The tracked suspension modes beside the plant's, and whether they agree with the estimates.
 fn print_modes(r: &Report) {
     if r.modes.iter().all(|m| m.windows == 0) {
         println!("  suspension modes: not tracked (no full window of steady ambient response)");
         return;
     }
+    let c = &r.modes_check;
+    println!(
+        "  modes against the spring estimates: {} (χ² {:.1}, threshold {:.1}){}",
+        c.state,
+        c.statistic,
+        c.threshold,
+        match c.first_disagreed_s {
+            Some(t) => format!(
+                "; disagreed first at {t:.1} s, in {} estimates",
+                c.disagreeing_estimates
+            ),
+            None => String::new(),
+        }
+    );
     println!("  suspension modes (last window; 3σ coverage over all windows):");
     for m in &r.modes {
         if !m.tracked {
@@ -224,11 +239,12 @@ fn print_modes(r: &Report) {
             );
         } else if m.identified {
             println!(
-                "    {:<6} {:.4} ± {:.4} Hz (plant {:.4}), ζ {:.4} ± {:.4} (plant {:.4}); {} windows, coverage {}",
+                "    {:<6} {:.4} ± {:.4} Hz (plant {:.4}, the estimates predict {:.4}), ζ {:.4} ± {:.4} (plant {:.4}); {} windows, coverage {}",
                 m.name,
                 m.freq_hz,
                 m.sigma_hz,
                 m.truth_freq_hz,
+                m.predicted_freq_hz,
                 m.damping,
                 m.sigma_damping,
                 m.truth_damping,

@@ -7,8 +7,8 @@ use crate::frame::CHANNELS;
 
 /// Layout version of [`StiffnessEstimate`]. 2: `groups` hold the published combinations
 /// (springs the data determine only as a sum) with their members. 3: `modes`, the tracked
-/// suspension modes.
-pub const STIFFNESS_ESTIMATE_VERSION: u32 = 3;
+/// suspension modes. 4: each mode's predicted frequency, and `modes_check`.
+pub const STIFFNESS_ESTIMATE_VERSION: u32 = 4;
 /// Suspension modes an estimate carries: the six rigid-body modes.
 pub const MODES: usize = 6;
 /// Springs, order k1x k1y k1z k2x … k4z.
@@ -62,6 +62,9 @@ pub mod param_flags {
     /// value: it is not IDENTIFIABLE, whatever its σ (the σ says what was known; the data since
     /// cannot tell whether it still holds).
     pub const CHANGE_UNSEEN: u32 = 1 << 4;
+    /// The tracked suspension modes contradict the estimates (health::MODES_DISAGREE): not
+    /// IDENTIFIABLE, whatever its σ, until the estimates follow the modes again.
+    pub const MODES_DISAGREE: u32 = 1 << 5;
 }
 
 /// Stream-health bits.
@@ -85,6 +88,10 @@ pub mod health {
     /// Uncommissioned, and the data have not shown that the screen file's model fits this
     /// plant: σ include the screen file's stated uncertainty.
     pub const MODEL_UNVERIFIED: u32 = 1 << 8;
+    /// The tracked modes have moved away from the modes the spring estimate predicts
+    /// ([`ModesCheck`]): a change the harmonic has not sized, or an estimate the data do not
+    /// determine.
+    pub const MODES_DISAGREE: u32 = 1 << 9;
 }
 
 /// Fault kinds of a channel.
@@ -186,8 +193,38 @@ pub struct ModeEstimate {
     pub window_s: f64,
     /// The screen file's frequency of this mode (nominal stiffness and mass), Hz.
     pub nominal_freq_hz: f64,
+    /// The frequency the current spring estimate predicts (the calibrated model at the estimated
+    /// stiffnesses and mass), Hz; 0 before the first window.
+    pub predicted_freq_hz: f64,
     pub flags: u32,
     pub _pad: u32,
+}
+
+/// [`ModesCheck`] states.
+pub mod modes_check {
+    /// Modes not tracked, or no window yet.
+    pub const OFF: u32 = 0;
+    /// Learning each mode's offset against the model.
+    pub const LEARNING: u32 = 1;
+    /// The tracked modes agree with those the estimate predicts.
+    pub const AGREES: u32 = 2;
+    /// They do not: the statistic is above its threshold.
+    pub const DISAGREES: u32 = 3;
+}
+
+/// The tracked modes against the modes the spring estimate predicts (estimator/README.md
+/// "Suspension modes").
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct ModesCheck {
+    /// χ² of the recent mean departure of the modes from the prediction, over `modes` modes.
+    pub statistic: f64,
+    pub threshold: f64,
+    /// Windows in the mean since the estimate last changed.
+    pub windows: f64,
+    /// A [`modes_check`] state.
+    pub state: u32,
+    pub modes: u32,
 }
 
 impl ModeEstimate {
@@ -248,6 +285,7 @@ pub struct StiffnessEstimate {
     /// The suspension modes, lowest nominal frequency first (all unidentified while modes are
     /// not tracked: before a full window of steady operation, or with tracking off).
     pub modes: [ModeEstimate; MODES],
+    pub modes_check: ModesCheck,
     pub frames_received: u64,
     /// Frames missing by sequence number since the start.
     pub frames_lost: u64,
@@ -283,6 +321,7 @@ impl StiffnessEstimate {
             channels: [ChannelStatus::default(); CHANNELS],
             support_amplitude_m: [0.0; CHANNELS],
             modes: [ModeEstimate::default(); MODES],
+            modes_check: ModesCheck::default(),
             frames_received: 0,
             frames_lost: 0,
             changes: 0,

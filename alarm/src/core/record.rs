@@ -69,6 +69,8 @@ pub(super) enum Watch {
     Journal,
     NotCommissioned,
     ModelUnverified,
+    /// The tracked modes disagree with the spring estimates (health::MODES_DISAGREE).
+    ModesDisagree,
     Flood,
 }
 

@@ -16,6 +16,7 @@ use crate::faults::{ChannelMonitor, MonitorConfig};
 use crate::front_end::{self, Centring, PhaseRotor, RawFrameCheck};
 use crate::instrument::InstrumentModel;
 use crate::layout::{PMAX, ParamLayout, Rows};
+use crate::modal_check::ModalCheck;
 use crate::modal_track::ModalTracker;
 use crate::modelcheck::{ModelCheck, ModelFit};
 use crate::phase::PhaseDetector;
@@ -104,6 +105,9 @@ pub struct EstimatorCore {
     tracker: Tracker,
     /// The suspension modes from the ambient response (None: tracking off, or no stream yet).
     modal: Option<ModalTracker>,
+    /// The tracked modes against the estimate's (with `modal`).
+    modal_check: Option<ModalCheck>,
+    modal_windows_checked: u64,
     /// The screen file's suspension-mode frequencies, Hz (published beside the tracked ones).
     nominal_modes_hz: [f64; DOF],
     monitor: ChannelMonitor,
@@ -261,6 +265,8 @@ impl EstimatorCore {
             instrument: None,
             tracker,
             modal: None,
+            modal_check: None,
+            modal_windows_checked: 0,
             nominal_modes_hz,
             monitor,
             sample_rate_hz: 0.0,
@@ -350,6 +356,11 @@ impl EstimatorCore {
             .modal
             .enabled
             .then(|| ModalTracker::new(self.cfg.modal, dt_low, &self.model, &self.channel_map));
+        let mc = self.cfg.modal;
+        self.modal_check = mc
+            .enabled
+            .then(|| ModalCheck::new(mc.check, &self.model, &self.layout, mc.window_s, mc.hop_s));
+        self.modal_windows_checked = 0;
         Ok(())
     }
 
@@ -454,6 +465,12 @@ impl EstimatorCore {
         let end_of_stream = frame.flags & springwatch_wire::frame::frame_flags::END_OF_STREAM != 0;
         if let Some(m) = self.modal.as_mut() {
             m.poll(t_end, end_of_stream);
+            // Windows are applied here and when the next one is handed over (in the
+            // regression pass): each is checked once.
+            if m.windows() > self.modal_windows_checked {
+                self.modal_windows_checked = m.windows();
+                self.check_modes();
+            }
         }
         let ended_transient = matches!(transition, Some(OperatingPhase::RunUp | OperatingPhase::CoastDown));
         let publish_now = t_end + 1e-9 >= self.next_publish_s || ended_transient || end_of_stream;
@@ -479,7 +496,31 @@ impl EstimatorCore {
         false
     }
 
+    /// A new window of tracked modes: against the modes the current estimate predicts. A
+    /// window that began before the last detected change mixes the old state and the new.
+    fn check_modes(&mut self) {
+        let (Some(m), Some(check)) = (self.modal.as_ref(), self.modal_check.as_mut()) else {
+            return;
+        };
+        let modes = m.published();
+        let post = self.tracker.posterior();
+        let mut theta = [0.0; PMAX];
+        theta[..self.layout.n].copy_from_slice(&post.theta.as_slice()[..self.layout.n]);
+        let window_start_s = modes
+            .iter()
+            .find(|e| e.identified())
+            .map(|e| e.window_end_s - e.window_s);
+        let usable = match (self.last_change, window_start_s) {
+            (Some(ch), Some(start)) => start >= ch.at_s,
+            _ => true,
+        };
+        check.on_window(&modes, &self.layout, &theta, &post.cov, usable);
+    }
+
     fn on_change(&mut self, ch: ChangeEvent) {
+        if let Some(c) = self.modal_check.as_mut() {
+            c.state_changed();
+        }
         for i in 0..self.layout.n {
             if ch.changed[i] {
                 let name = if i == self.layout.mass_index {

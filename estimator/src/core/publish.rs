@@ -5,8 +5,8 @@ use nalgebra::Complex;
 use springwatch_model::CHANNELS;
 use springwatch_wire::SensorFrame;
 use springwatch_wire::estimate::{
-    MAX_GROUPS, ModeEstimate, ParamEstimate, STIFFNESS_ESTIMATE_VERSION, StiffnessEstimate, health, mode_flags,
-    param_flags,
+    MAX_GROUPS, ModeEstimate, ModesCheck, ParamEstimate, STIFFNESS_ESTIMATE_VERSION, StiffnessEstimate, health,
+    mode_flags, modes_check, param_flags,
 };
 
 use super::{EstimatorCore, ReferenceValue};
@@ -27,8 +27,8 @@ impl EstimatorCore {
         self.fill_parameters(&post, out);
         out.channels = self.monitor.status();
         self.fill_support_amplitudes(out);
-        self.fill_modes(out);
         out.health = self.health_bits(frame);
+        self.fill_modes(out);
         self.gap_since_publish = false;
         self.bad_frame_since_publish = false;
         out.frames_received = self.frames;
@@ -49,6 +49,16 @@ impl EstimatorCore {
                 ..ModeEstimate::default()
             }),
         };
+        out.modes_check = ModesCheck::default();
+        if let Some(c) = self.modal_check.as_ref() {
+            for (e, f) in out.modes.iter_mut().zip(c.predicted_hz()) {
+                e.predicted_freq_hz = f;
+            }
+            out.modes_check = c.published();
+            if out.modes_check.state == modes_check::DISAGREES {
+                out.health |= health::MODES_DISAGREE;
+            }
+        }
     }
 
     /// The instruments follow the estimate (refined IV), kept physical.
@@ -169,6 +179,13 @@ impl EstimatorCore {
             .is_some_and(|d| d.is_nan() || d > self.cfg.detectable_change_rel)
         {
             flags = (flags & !param_flags::IDENTIFIABLE) | param_flags::CHANGE_UNSEEN;
+        }
+        if self
+            .modal_check
+            .as_ref()
+            .is_some_and(|c| c.published().state == modes_check::DISAGREES)
+        {
+            flags = (flags & !param_flags::IDENTIFIABLE) | param_flags::MODES_DISAGREE;
         }
         if params.iter().any(|&(i, _)| changed[i]) {
             flags |= param_flags::CHANGED;
