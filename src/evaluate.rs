@@ -147,6 +147,8 @@ pub struct Report {
     pub frames: u64,
     pub frames_lost: u64,
     pub changes_detected: u64,
+    /// Detections that did not persist (impulses), set aside.
+    pub detections_set_aside: u64,
     /// Spring and health alarms the alarm core raised on these estimates (notices apart).
     pub alarms: Vec<AlarmEpisode>,
     /// Notices (information, no action): "notice:not-commissioned", …
@@ -435,6 +437,7 @@ fn score(
         frames,
         frames_lost,
         changes_detected: published.last().map(|e| e.changes).unwrap_or(0),
+        detections_set_aside: published.last().map(|e| e.detections_set_aside).unwrap_or(0),
         alarms: Vec::new(),
         notices: Vec::new(),
         commissioned: commissioned.cloned(),

@@ -336,8 +336,14 @@ fn detection_against_damping_and_ambient_level() {
         for feed in [400.0, 40.0, 4.0] {
             let mut d = screen(0);
             d.screen.damping.beta = beta;
-            let r = case(&d, "k2y", 0.10, 150.0, feed, 0.02);
-            println!("| {beta} | {feed} | {} |", line(&r, "k2y"));
+            // 15 minutes after the break: the modes check needs minutes to speak.
+            let r = case(&d, "k2y", 0.10, 900.0, feed, 0.02);
+            println!(
+                "| {beta} | {feed} | {}, modes check {} (first disagreed at {:?} s) |",
+                line(&r, "k2y"),
+                r.modes_check.state,
+                r.modes_check.first_disagreed_s
+            );
         }
     }
 }

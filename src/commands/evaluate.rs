@@ -95,8 +95,14 @@ pub fn run(args: &EvaluateArgs) -> anyhow::Result<()> {
 /// The report as text (without `--json`).
 fn print_report(r: &Report) {
     println!(
-        "scenario {}: {:.1} s simulated in {:.2} s ({:.0}× real time), {} estimates, {} changes detected",
-        r.scenario, r.simulated_s, r.wall_s, r.real_time_factor, r.estimates, r.changes_detected
+        "scenario {}: {:.1} s simulated in {:.2} s ({:.0}× real time), {} estimates, {} changes detected, {} detections set aside (impulses)",
+        r.scenario,
+        r.simulated_s,
+        r.wall_s,
+        r.real_time_factor,
+        r.estimates,
+        r.changes_detected,
+        r.detections_set_aside
     );
     println!(
         "  {:<8} {:>14} {:>10} {:>14} {:>8}",

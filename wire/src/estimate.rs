@@ -7,7 +7,8 @@ use crate::frame::CHANNELS;
 
 /// Layout version of [`StiffnessEstimate`]. 2: `groups` hold the published combinations
 /// (springs the data determine only as a sum) with their members. 3: `modes`, the tracked
-/// suspension modes. 4: each mode's predicted frequency, and `modes_check`.
+/// suspension modes. 4: each mode's predicted frequency, `modes_check` and
+/// `detections_set_aside`.
 pub const STIFFNESS_ESTIMATE_VERSION: u32 = 4;
 /// Suspension modes an estimate carries: the six rigid-body modes.
 pub const MODES: usize = 6;
@@ -291,6 +292,9 @@ pub struct StiffnessEstimate {
     pub frames_lost: u64,
     /// Detected parameter changes since the start.
     pub changes: u64,
+    /// Detections since the start that did not persist (an impulse such as a large lump landing
+    /// on the deck): their data were set aside, and nothing was reset.
+    pub detections_set_aside: u64,
     /// The newest frame that went into this estimate: its seq, publish and receive times.
     pub last_frame_seq: u64,
     pub input_publish_ns: u64,
@@ -325,6 +329,7 @@ impl StiffnessEstimate {
             frames_received: 0,
             frames_lost: 0,
             changes: 0,
+            detections_set_aside: 0,
             last_frame_seq: 0,
             input_publish_ns: 0,
             input_receive_ns: 0,

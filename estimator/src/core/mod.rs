@@ -754,14 +754,7 @@ impl EstimatorCore {
                 }
             }
         }
-        let set_aside = self.tracker.transients();
         self.tracker.push_block(b);
-        if self.tracker.transients() > set_aside {
-            tracing::info!(
-                t_s = acc.t1_s,
-                "a detection did not persist (an impulse such as a large lump): its blocks set aside, no change"
-            );
-        }
         // Equation-error weights: an exponential average of the rows' mean square error at the
         // current estimate, robust to a block with a transient mismatch.
         if acc.n > 0 && mean_speed >= self.cfg.min_speed_frac * rated {

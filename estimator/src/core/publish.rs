@@ -34,6 +34,7 @@ impl EstimatorCore {
         out.frames_received = self.frames;
         out.frames_lost = self.lost;
         out.changes = self.tracker.changes();
+        out.detections_set_aside = self.tracker.transients();
         out.last_frame_seq = frame.seq;
         out.input_publish_ns = frame.publish_ns;
     }
