@@ -8,8 +8,8 @@
 //! - per mode, the ratio tracked / predicted is first learnt over `learn_windows` windows (the
 //!   model's own offset: an inertia error of 1.5 % moves a rotational mode by 0.75 %);
 //! - then the departure of the ratio from that offset is averaged over the recent windows
-//!   (exponential memory of `memory_windows`), and χ² over the modes is tested against the
-//!   threshold of `p_value`;
+//!   (exponential memory of `memory_windows`; one window counts for at most 4 of its σ), and χ²
+//!   over the modes is tested against the threshold of `p_value`;
 //! - its variance is the tracked frequency's (the overlap of windows counted), the
 //!   prediction's (the estimate's covariance through the frequencies' sensitivity: a mode that
 //!   rests on a spring the data leave open says nothing), and the offset's.
@@ -57,6 +57,8 @@ impl ModesCheckConfig {
     }
 }
 
+/// A window's departure counts for at most this many of its σ.
+const CLIP: f64 = 4.0;
 /// Relative step of a parameter for the frequencies' sensitivity.
 const STEP_REL: f64 = 1e-3;
 
@@ -187,8 +189,18 @@ impl ModalCheck {
                 }
             }
             let s = &mut self.sums[m];
+            // Huber: one window's departure counts for at most CLIP σ. A pole that SSI gave
+            // the wrong mode (an 18 % outlier was seen, within the tracker's 20 % search) then
+            // moves the mean by a few σ once and fades, while a real shift still adds up.
+            let clip = CLIP * var_meas.sqrt();
             let Some((offset, var_offset)) = self.offset[m] else {
                 let w = 1.0 / (var_meas + var_pred.max(0.0));
+                let ratio = if s.learn_n >= 3 {
+                    let mean = s.learn_wr / s.learn_w;
+                    mean + (ratio - mean).clamp(-clip, clip)
+                } else {
+                    ratio
+                };
                 s.learn_wr += w * ratio;
                 s.learn_w += w;
                 s.learn_n += 1;
@@ -200,7 +212,7 @@ impl ModalCheck {
                 continue;
             };
             let w = 1.0 / var_meas;
-            s.wr = decay * s.wr + w * (ratio - offset);
+            s.wr = decay * s.wr + w * (ratio - offset).clamp(-clip, clip);
             s.w1 = decay * s.w1 + w;
             s.w2 = decay * decay * s.w2 + w;
             let mean = s.wr / s.w1;
@@ -244,8 +256,8 @@ mod tests {
     /// Windows of modes at the model's own frequencies times an offset (an imperfect model),
     /// scattered by their σ; then two modes move, by 3 % and 2 % (7.5σ and 5σ of one window),
     /// with the estimate unchanged, as a spring the harmonic does not see would move them. The
-    /// offsets rest on twelve overlapping windows (σ 0.58 of a window's), so a departure needs
-    /// several windows to show.
+    /// offsets rest on twelve overlapping windows (σ 0.58 of a window's) and a window counts for
+    /// at most 4σ, so a departure needs some twenty windows to show.
     #[test]
     fn a_mode_that_moves_while_the_estimate_stands_still_disagrees() {
         let screen = ScreenParams::slk3661w();
@@ -291,7 +303,7 @@ mod tests {
             assert_eq!(check.published().state, want, "window {k}: {:?}", check.published());
         }
         let mut disagreed_after = None;
-        for k in 40..80 {
+        for k in 40..100 {
             check.on_window(&window(k, 0.03), &layout, &theta, &cov, true);
             if check.published().state == modes_check::DISAGREES {
                 disagreed_after = Some(k - 40 + 1);
@@ -299,7 +311,7 @@ mod tests {
             }
         }
         let after = disagreed_after.expect("the moved modes never disagreed");
-        assert!((2..=20).contains(&after), "disagreed after {after} windows");
+        assert!((2..=40).contains(&after), "disagreed after {after} windows");
         // The estimate follows (a detected change): the old windows are forgotten.
         check.state_changed();
         assert_eq!(check.published().state, modes_check::AGREES);
