@@ -264,18 +264,25 @@ fn a_change_the_harmonic_cannot_see_moves_the_modes_and_raises_the_modes_alarm()
 /// quarter of an hour of screen 0; README's figure (200 screen-hours: 10 on each of screens 0–19):
 ///
 ///     SPRINGWATCH_HEALTHY_HOURS=10 SPRINGWATCH_HEALTHY_SCREENS=20 cargo test --release --test ambient_acceptance healthy -- --nocapture
+///
+/// (`SPRINGWATCH_HEALTHY_SCREENS=A..B` runs screens A to B − 1, to split the run over cores.)
 #[test]
 fn healthy_screen_hours_with_load_steps_raise_no_spring_alarm() {
     let hours = std::env::var("SPRINGWATCH_HEALTHY_HOURS").map_or(0.25, |h| {
         h.parse::<f64>().expect("SPRINGWATCH_HEALTHY_HOURS: hours per screen")
     });
-    let screens = std::env::var("SPRINGWATCH_HEALTHY_SCREENS").map_or(1, |n| {
-        n.parse::<u64>().expect("SPRINGWATCH_HEALTHY_SCREENS: how many screens")
+    // `N` (screens 0..N) or `A..B`, to split a long run over processes.
+    let screens = std::env::var("SPRINGWATCH_HEALTHY_SCREENS").map_or(0..1, |n| {
+        let bad = "SPRINGWATCH_HEALTHY_SCREENS: N or A..B";
+        match n.split_once("..") {
+            Some((a, b)) => a.parse::<u64>().expect(bad)..b.parse::<u64>().expect(bad),
+            None => 0..n.parse::<u64>().expect(bad),
+        }
     });
     const STEP_S: f64 = 240.0;
     let mut failures = Vec::new();
     let mut screen_hours = 0.0;
-    for n in 0..screens {
+    for n in screens {
         let d = screen(n);
         let load = 0.05 * d.screen.body.mass_kg;
         let end_s = COMMISSION_S + hours * 3600.0;
