@@ -205,23 +205,12 @@ impl Worker {
                 }
             })
             .ok()?;
+        // One real wait (nothing can arrive yet) sets up the channel's per-thread waiting state
+        // here, at the stream's start, so that a later wait for a late window allocates nothing.
+        // 20 ms, not less: under load crossbeam's spin before the real wait can outlast a short
+        // timeout, and the state would then be set up on a later frame (tests/alloc_free).
+        let _ = outcomes.recv_timeout(std::time::Duration::from_millis(20));
         Some(Worker { jobs, outcomes })
-    }
-
-    /// The worker's next outcome, waited for by polling: a blocking `recv` would set up
-    /// crossbeam's per-thread waiting state (an allocation) the first time it really blocks,
-    /// which under load may be any frame. Polling with short sleeps allocates nothing; a late
-    /// window costs at most a sleep more. Err: the worker has gone.
-    fn wait_outcome(&self) -> Result<Outcome, crossbeam::channel::RecvError> {
-        loop {
-            match self.outcomes.try_recv() {
-                Ok(out) => return Ok(out),
-                Err(crossbeam::channel::TryRecvError::Empty) => {
-                    std::thread::sleep(std::time::Duration::from_micros(50));
-                }
-                Err(crossbeam::channel::TryRecvError::Disconnected) => return Err(crossbeam::channel::RecvError),
-            }
-        }
     }
 }
 
@@ -345,7 +334,7 @@ impl ModalTracker {
     pub fn restart(&mut self, t_s: f64) {
         if self.in_flight.take().is_some()
             && let Some(w) = self.worker.as_ref()
-            && let Ok(out) = w.wait_outcome()
+            && let Ok(out) = w.outcomes.recv()
         {
             self.spare = Some(out.samples);
         }
@@ -405,7 +394,7 @@ impl ModalTracker {
     fn collect(&mut self, f: InFlight) {
         self.in_flight = None;
         let Some(w) = self.worker.as_ref() else { return };
-        match w.wait_outcome() {
+        match w.outcomes.recv() {
             Ok(out) => {
                 self.spare = Some(out.samples);
                 self.worker_busy_ns += out.busy_ns;
