@@ -8,8 +8,8 @@ use crate::frame::CHANNELS;
 /// Layout version of [`StiffnessEstimate`]. 2: `groups` hold the published combinations
 /// (springs the data determine only as a sum) with their members. 3: `modes`, the tracked
 /// suspension modes. 4: each mode's predicted frequency, `modes_check` and
-/// `detections_set_aside`.
-pub const STIFFNESS_ESTIMATE_VERSION: u32 = 4;
+/// `detections_set_aside`. 5: `speed_rad_s`.
+pub const STIFFNESS_ESTIMATE_VERSION: u32 = 5;
 /// Suspension modes an estimate carries: the six rigid-body modes.
 pub const MODES: usize = 6;
 /// Springs, order k1x k1y k1z k2x … k4z.
@@ -280,6 +280,8 @@ pub struct StiffnessEstimate {
     pub mass_kg: ParamEstimate,
     /// Material on the deck, kg (total − nominal box mass; nominal 0).
     pub load_mass_kg: ParamEstimate,
+    /// Exciter speed from the tachometer over the newest frame, rad/s.
+    pub speed_rad_s: f64,
     pub channels: [ChannelStatus; CHANNELS],
     /// Displacement amplitude at the exciter harmonic of each channel, m (steady only; 0 else).
     pub support_amplitude_m: [f64; CHANNELS],
@@ -322,6 +324,7 @@ impl StiffnessEstimate {
             _pad: 0,
             mass_kg: ParamEstimate::default(),
             load_mass_kg: ParamEstimate::default(),
+            speed_rad_s: 0.0,
             channels: [ChannelStatus::default(); CHANNELS],
             support_amplitude_m: [0.0; CHANNELS],
             modes: [ModeEstimate::default(); MODES],

@@ -24,6 +24,7 @@ impl EstimatorCore {
         out.t_s = self.t_s;
         out.window_end_s = post.end_s;
         out.phase = self.phase.phase().into();
+        out.speed_rad_s = crate::front_end::mean_tach_speed_rad_s(frame);
         self.fill_parameters(&post, out);
         out.channels = self.monitor.status();
         self.fill_support_amplitudes(out);

@@ -1,0 +1,18 @@
+//! springwatch-mqtt: the Sparkplug B edge node. It subscribes to one screen's estimates, alarm
+//! events and stream status over iceoryx2 and publishes them to the plant's MQTT broker
+//! (Eclipse Sparkplug 3.0): one edge node per PC, one device per screen.
+//!
+//! - [`sparkplug_b`]: the payload types, generated from `proto/sparkplug_b.proto`.
+//! - [`topic`]: Sparkplug topics and ids.
+//! - [`metrics`]: the metric names an integrator maps (README "SCADA over MQTT").
+//! - [`session`]: the pure edge-node core: births, seq and bdSeq, aliases, report by exception.
+//! - [`spool`]: what waits on disk while the broker is away.
+//! - [`process`]: the shell: iceoryx2 in, the MQTT client out, commands back.
+
+pub mod metrics;
+pub mod session;
+#[rustfmt::skip]
+#[allow(clippy::all, clippy::pedantic, missing_docs)]
+pub mod sparkplug_b;
+pub mod spool;
+pub mod topic;

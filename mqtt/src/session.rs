@@ -1,0 +1,514 @@
+//! The edge node's Sparkplug logic as a pure core (no socket, no clock: time comes as data):
+//! births and deaths with `bdSeq`, `seq` 0–255 over every node and device message, aliases
+//! after the birth, report by exception, historical data, and the commands a host sends.
+
+use prost::Message;
+
+use crate::metrics::{Catalogue, DataType, MetricDef, Value, names, node_catalogue, push_alarm};
+use crate::sparkplug_b::Payload;
+use crate::sparkplug_b::payload::{Metric, metric};
+use crate::topic::{DeviceMessage, EdgeNodeId, NodeMessage};
+
+/// MQTT quality of service of one message.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Qos {
+    AtMostOnce,
+    AtLeastOnce,
+}
+
+/// One message to publish.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Outgoing {
+    pub topic: String,
+    pub payload: Vec<u8>,
+    pub qos: Qos,
+    pub retain: bool,
+}
+
+/// One metric value at one time, by name: what the spool keeps.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Sample {
+    pub name: String,
+    pub unix_ms: u64,
+    pub value: Value,
+}
+
+/// What a host asked for (NCMD, DCMD).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum HostCommand {
+    /// `Node Control/Rebirth`: send the births again.
+    Rebirth,
+    /// `Alarms/<source>/Acknowledge` written with the operator's name.
+    Acknowledge { source: String, operator: String },
+    /// Not understood: why (logged, never acted on).
+    Refused(String),
+}
+
+/// The edge node's settings the core needs.
+#[derive(Debug, Clone)]
+pub struct SessionConfig {
+    pub node: EdgeNodeId,
+    /// The device id: the screen's name.
+    pub device: String,
+    /// Every metric is sent at least this often, ms.
+    pub max_interval_ms: u64,
+    /// Software version (a node property).
+    pub version: String,
+}
+
+/// The last value of each device metric, and what was last sent of it.
+#[derive(Debug, Clone)]
+struct MetricState {
+    value: Value,
+    unix_ms: u64,
+    /// The value last sent and when it was sent (stream time mapped to wall clock, ms).
+    sent: Option<(Value, u64)>,
+}
+
+/// One edge node with one device.
+#[derive(Debug, Clone)]
+pub struct EdgeSession {
+    cfg: SessionConfig,
+    node_metrics: Catalogue,
+    device_metrics: Catalogue,
+    state: Vec<MetricState>,
+    bd_seq: u64,
+    /// The next message's seq.
+    seq: u8,
+    /// The device catalogue grew since the last birth: the births must be sent again.
+    stale_birth: bool,
+}
+
+impl EdgeSession {
+    pub fn new(cfg: SessionConfig, device_metrics: Catalogue, bd_seq: u64) -> EdgeSession {
+        let state = vec![
+            MetricState {
+                value: Value::Null,
+                unix_ms: 0,
+                sent: None,
+            };
+            device_metrics.len()
+        ];
+        EdgeSession {
+            cfg,
+            node_metrics: node_catalogue(),
+            device_metrics,
+            state,
+            bd_seq: bd_seq % 256,
+            seq: 0,
+            stale_birth: false,
+        }
+    }
+
+    pub fn bd_seq(&self) -> u64 {
+        self.bd_seq
+    }
+
+    /// A new MQTT connection: the next bdSeq (its NDEATH is the new will).
+    pub fn next_connection(&mut self) {
+        self.bd_seq = (self.bd_seq + 1) % 256;
+    }
+
+    pub fn device_catalogue(&self) -> &Catalogue {
+        &self.device_metrics
+    }
+
+    /// Whether a new metric was declared since the births (they must be sent again).
+    pub fn birth_is_stale(&self) -> bool {
+        self.stale_birth
+    }
+
+    /// The NDEATH payload registered as the will: `bdSeq` only (no seq, Sparkplug 3.0 6.4.18).
+    pub fn death(&self, now_ms: u64) -> Outgoing {
+        let payload = Payload {
+            timestamp: Some(now_ms),
+            metrics: vec![Metric {
+                name: Some(names::BD_SEQ.into()),
+                timestamp: Some(now_ms),
+                datatype: Some(DataType::Int64.code()),
+                value: Some(metric::Value::LongValue(self.bd_seq)),
+                ..Default::default()
+            }],
+            ..Default::default()
+        };
+        Outgoing {
+            topic: self.cfg.node.node_topic(NodeMessage::Death),
+            payload: payload.encode_to_vec(),
+            qos: Qos::AtLeastOnce,
+            retain: false,
+        }
+    }
+
+    /// The current values (as of their own time); a name not declared yet is declared (an
+    /// alarm source seen after the birth: its whole block), which makes the births stale.
+    pub fn update(&mut self, samples: &[Sample]) {
+        for s in samples {
+            let i = match self.device_metrics.index(&s.name) {
+                Some(i) => i,
+                None => match self.declare(&s.name) {
+                    Some(i) => i,
+                    None => continue,
+                },
+            };
+            self.state[i].value = s.value.clone();
+            self.state[i].unix_ms = s.unix_ms;
+        }
+    }
+
+    fn declare(&mut self, name: &str) -> Option<usize> {
+        let source = name.strip_prefix("Alarms/")?.rsplit_once('/')?.0;
+        push_alarm(&mut self.device_metrics, source);
+        self.state.resize(
+            self.device_metrics.len(),
+            MetricState {
+                value: Value::Null,
+                unix_ms: 0,
+                sent: None,
+            },
+        );
+        self.stale_birth = true;
+        self.device_metrics.index(name)
+    }
+
+    /// NBIRTH (seq 0) and DBIRTH (every device metric with its name, alias, type and current
+    /// value): after a connection, and on a host's rebirth request.
+    pub fn births(&mut self, now_ms: u64) -> [Outgoing; 2] {
+        self.seq = 0;
+        self.stale_birth = false;
+        let node_values = [
+            Value::Int64(self.bd_seq as i64),
+            Value::Bool(false),
+            Value::Text("springwatch".into()),
+            Value::Text(self.cfg.version.clone()),
+        ];
+        let node_metrics = self
+            .node_metrics
+            .defs()
+            .iter()
+            .zip(node_values)
+            .enumerate()
+            .map(|(i, (def, v))| birth_metric(def, Catalogue::alias(i), now_ms, &v))
+            .collect();
+        let nbirth = self.payload(now_ms, node_metrics);
+        let mut device_metrics = Vec::with_capacity(self.state.len());
+        for (i, (def, st)) in self.device_metrics.defs().iter().zip(&mut self.state).enumerate() {
+            let ts = if st.unix_ms > 0 { st.unix_ms } else { now_ms };
+            device_metrics.push(birth_metric(def, Catalogue::alias(i), ts, &st.value));
+            st.sent = Some((st.value.clone(), now_ms));
+        }
+        let dbirth = self.payload(now_ms, device_metrics);
+        [
+            self.outgoing(self.cfg.node.node_topic(NodeMessage::Birth), nbirth, Qos::AtMostOnce),
+            self.outgoing(
+                self.cfg.node.device_topic(DeviceMessage::Birth, &self.cfg.device),
+                dbirth,
+                Qos::AtMostOnce,
+            ),
+        ]
+    }
+
+    /// The device metrics due by exception (moved beyond their deadband since last sent, or not
+    /// sent for `max_interval_ms`), marked sent: what the next DDATA carries, or, while the
+    /// broker is away, what the spool keeps.
+    pub fn due(&mut self, now_ms: u64) -> Vec<Sample> {
+        let mut out = Vec::new();
+        for (def, st) in self.device_metrics.defs().iter().zip(&mut self.state) {
+            // A command metric is the host's to write; a value never set is not news (the
+            // birth declared it null).
+            if def.writable || st.unix_ms == 0 {
+                continue;
+            }
+            let due = match &st.sent {
+                None => true,
+                Some((v, at)) => {
+                    def.deadband.exceeded(v, &st.value) || now_ms.saturating_sub(*at) >= self.cfg.max_interval_ms
+                }
+            };
+            if due {
+                out.push(Sample {
+                    name: def.name.clone(),
+                    unix_ms: st.unix_ms,
+                    value: st.value.clone(),
+                });
+                st.sent = Some((st.value.clone(), now_ms));
+            }
+        }
+        out
+    }
+
+    /// Marks these samples as sent now (an alarm transition, sent whole and at once).
+    pub fn mark_sent(&mut self, samples: &[Sample], now_ms: u64) {
+        for s in samples {
+            if let Some(i) = self.device_metrics.index(&s.name) {
+                self.state[i].sent = Some((s.value.clone(), now_ms));
+            }
+        }
+    }
+
+    /// A DDATA of these samples by alias (a name the births did not declare is sent with its
+    /// name), flagged historical if they are late (store and forward).
+    pub fn device_data(&mut self, samples: &[Sample], historical: bool, now_ms: u64, qos: Qos) -> Outgoing {
+        let metrics = samples
+            .iter()
+            .map(|s| {
+                let (alias, name) = match self.device_metrics.index(&s.name) {
+                    Some(i) if !self.stale_birth => (Some(Catalogue::alias(i)), None),
+                    _ => (None, Some(s.name.clone())),
+                };
+                let datatype = self
+                    .device_metrics
+                    .index(&s.name)
+                    .map(|i| self.device_metrics.defs()[i].datatype);
+                let mut m = value_metric(datatype, s.unix_ms, &s.value);
+                m.alias = alias;
+                m.name = name;
+                if historical {
+                    m.is_historical = Some(true);
+                }
+                m
+            })
+            .collect();
+        let payload = self.payload(now_ms, metrics);
+        self.outgoing(
+            self.cfg.node.device_topic(DeviceMessage::Data, &self.cfg.device),
+            payload,
+            qos,
+        )
+    }
+
+    fn payload(&mut self, now_ms: u64, metrics: Vec<Metric>) -> Vec<u8> {
+        let p = Payload {
+            timestamp: Some(now_ms),
+            metrics,
+            seq: Some(u64::from(self.seq)),
+            ..Default::default()
+        };
+        self.seq = self.seq.wrapping_add(1);
+        p.encode_to_vec()
+    }
+
+    fn outgoing(&self, topic: String, payload: Vec<u8>, qos: Qos) -> Outgoing {
+        Outgoing {
+            topic,
+            payload,
+            qos,
+            retain: false,
+        }
+    }
+
+    /// Reads an NCMD (`device` None) or a DCMD addressed to this node.
+    pub fn command(&self, device: Option<&str>, payload: &[u8]) -> Vec<HostCommand> {
+        let p = match Payload::decode(payload) {
+            Ok(p) => p,
+            Err(e) => return vec![HostCommand::Refused(format!("not a Sparkplug B payload: {e}"))],
+        };
+        let catalogue = match device {
+            None => &self.node_metrics,
+            Some(d) if d == self.cfg.device => &self.device_metrics,
+            Some(d) => return vec![HostCommand::Refused(format!("no device `{d}` on this node"))],
+        };
+        p.metrics.iter().map(|m| read_command(catalogue, m)).collect()
+    }
+}
+
+/// One written metric of a command, by its name or its alias.
+fn read_command(catalogue: &Catalogue, m: &Metric) -> HostCommand {
+    let index = match (&m.name, m.alias) {
+        (Some(n), _) => catalogue.index(n),
+        (None, Some(a)) => catalogue.by_alias(a),
+        (None, None) => None,
+    };
+    let Some(def) = index.map(|i| &catalogue.defs()[i]) else {
+        return HostCommand::Refused(format!("unknown metric {:?} (alias {:?})", m.name, m.alias));
+    };
+    if !def.writable {
+        return HostCommand::Refused(format!("`{}` is not writable", def.name));
+    }
+    match (def.name.as_str(), &m.value) {
+        (names::REBIRTH, Some(metric::Value::BooleanValue(true))) => HostCommand::Rebirth,
+        (name, Some(metric::Value::StringValue(operator))) if name.ends_with(names::ACKNOWLEDGE) => {
+            let source = name
+                .strip_prefix("Alarms/")
+                .and_then(|r| r.strip_suffix(names::ACKNOWLEDGE))
+                .and_then(|r| r.strip_suffix('/'))
+                .unwrap_or_default();
+            let operator = operator.trim();
+            if operator.is_empty() || operator.len() > 32 {
+                HostCommand::Refused(format!("`{name}`: the operator's name must be 1–32 bytes"))
+            } else {
+                HostCommand::Acknowledge {
+                    source: source.to_string(),
+                    operator: operator.to_string(),
+                }
+            }
+        }
+        (name, v) => HostCommand::Refused(format!("`{name}`: unexpected value {v:?}")),
+    }
+}
+
+fn birth_metric(def: &MetricDef, alias: u64, unix_ms: u64, v: &Value) -> Metric {
+    let mut m = value_metric(Some(def.datatype), unix_ms, v);
+    m.name = Some(def.name.clone());
+    m.alias = Some(alias);
+    m
+}
+
+fn value_metric(datatype: Option<DataType>, unix_ms: u64, v: &Value) -> Metric {
+    let value = match v {
+        Value::Double(x) => Some(metric::Value::DoubleValue(*x)),
+        Value::Bool(b) => Some(metric::Value::BooleanValue(*b)),
+        Value::Text(s) => Some(metric::Value::StringValue(s.clone())),
+        Value::UInt64(n) => Some(metric::Value::LongValue(*n)),
+        Value::Int64(n) => Some(metric::Value::LongValue(*n as u64)),
+        Value::Null => None,
+    };
+    Metric {
+        timestamp: Some(unix_ms),
+        datatype: datatype.map(DataType::code),
+        is_null: value.is_none().then_some(true),
+        value,
+        ..Default::default()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::metrics::{Deadbands, device_catalogue};
+
+    fn session() -> EdgeSession {
+        let cfg = SessionConfig {
+            node: EdgeNodeId::new("g", "n").expect("ids"),
+            device: "s".into(),
+            max_interval_ms: 10_000,
+            version: "0".into(),
+        };
+        EdgeSession::new(
+            cfg,
+            device_catalogue(&["k1y".into()], &["k1y".into()], &Deadbands::default()),
+            255,
+        )
+    }
+
+    fn sample(name: &str, ms: u64, v: Value) -> Sample {
+        Sample {
+            name: name.into(),
+            unix_ms: ms,
+            value: v,
+        }
+    }
+
+    #[test]
+    fn births_start_seq_at_zero_and_carry_bd_seq_which_the_death_repeats() {
+        let mut s = session();
+        s.next_connection();
+        assert_eq!(s.bd_seq(), 0, "bdSeq wraps at 256");
+        let [nb, db] = s.births(1000);
+        let nb = Payload::decode(nb.payload.as_slice()).expect("NBIRTH");
+        assert_eq!(nb.seq, Some(0));
+        assert_eq!(nb.metrics[0].name.as_deref(), Some("bdSeq"));
+        assert_eq!(nb.metrics[0].value, Some(metric::Value::LongValue(0)));
+        let db = Payload::decode(db.payload.as_slice()).expect("DBIRTH");
+        assert_eq!(db.seq, Some(1));
+        assert!(db.metrics.iter().all(|m| m.name.is_some() && m.alias.is_some()));
+        let death = Payload::decode(s.death(2000).payload.as_slice()).expect("NDEATH");
+        assert_eq!(death.seq, None, "NDEATH has no seq");
+        assert_eq!(death.metrics[0].value, Some(metric::Value::LongValue(0)));
+        // seq runs on over data messages and wraps at 255.
+        for expect in 2..=300u64 {
+            let d = s.device_data(&[], false, 3000, Qos::AtMostOnce);
+            assert_eq!(
+                Payload::decode(d.payload.as_slice()).expect("DDATA").seq,
+                Some(expect % 256)
+            );
+        }
+    }
+
+    #[test]
+    fn data_go_by_exception_and_at_least_every_interval() {
+        let mut s = session();
+        s.update(&[sample("Springs/k1y/Stiffness", 100, Value::Double(1.0e6))]);
+        let _ = s.births(100);
+        assert!(s.due(200).is_empty(), "sent in the birth");
+        s.update(&[sample("Springs/k1y/Stiffness", 300, Value::Double(1.0005e6))]);
+        assert!(s.due(300).is_empty(), "inside the 0.1 % deadband");
+        s.update(&[sample("Springs/k1y/Stiffness", 400, Value::Double(0.99e6))]);
+        let due = s.due(400);
+        assert_eq!(due.len(), 1);
+        assert_eq!(due[0].unix_ms, 400, "the value's own time");
+        assert!(s.due(5000).is_empty());
+        assert_eq!(s.due(10_400).len(), 1, "refreshed after 10 s");
+        let d = s.device_data(&due, true, 500, Qos::AtLeastOnce);
+        let p = Payload::decode(d.payload.as_slice()).expect("DDATA");
+        assert_eq!(p.metrics[0].name, None, "alias only after the birth");
+        assert_eq!(p.metrics[0].is_historical, Some(true));
+    }
+
+    #[test]
+    fn a_new_alarm_source_is_declared_and_stales_the_birth() {
+        let mut s = session();
+        let _ = s.births(0);
+        s.update(&[sample(
+            "Alarms/sensor:2y/State",
+            10,
+            Value::Text("unacknowledged".into()),
+        )]);
+        assert!(s.birth_is_stale());
+        let d = s.device_data(
+            &[sample("Alarms/sensor:2y/State", 10, Value::Text("x".into()))],
+            false,
+            10,
+            Qos::AtLeastOnce,
+        );
+        let p = Payload::decode(d.payload.as_slice()).expect("DDATA");
+        assert_eq!(p.metrics[0].name.as_deref(), Some("Alarms/sensor:2y/State"));
+        let [_, db] = s.births(20);
+        let db = Payload::decode(db.payload.as_slice()).expect("DBIRTH");
+        assert!(
+            db.metrics
+                .iter()
+                .any(|m| m.name.as_deref() == Some("Alarms/sensor:2y/Acknowledge"))
+        );
+    }
+
+    #[test]
+    fn commands_by_name_or_alias_and_refusals_that_say_why() {
+        let s = session();
+        let ack_alias = Catalogue::alias(s.device_catalogue().index("Alarms/k1y/Acknowledge").expect("declared"));
+        let cmd = |m: Metric| {
+            Payload {
+                metrics: vec![m],
+                ..Default::default()
+            }
+            .encode_to_vec()
+        };
+        let by_alias = cmd(Metric {
+            alias: Some(ack_alias),
+            value: Some(metric::Value::StringValue("maria".into())),
+            ..Default::default()
+        });
+        assert_eq!(
+            s.command(Some("s"), &by_alias),
+            vec![HostCommand::Acknowledge {
+                source: "k1y".into(),
+                operator: "maria".into()
+            }]
+        );
+        let rebirth = cmd(Metric {
+            name: Some("Node Control/Rebirth".into()),
+            value: Some(metric::Value::BooleanValue(true)),
+            ..Default::default()
+        });
+        assert_eq!(s.command(None, &rebirth), vec![HostCommand::Rebirth]);
+        let not_writable = cmd(Metric {
+            name: Some("Springs/k1y/Stiffness".into()),
+            value: Some(metric::Value::DoubleValue(0.0)),
+            ..Default::default()
+        });
+        assert!(
+            matches!(&s.command(Some("s"), &not_writable)[0], HostCommand::Refused(w) if w.contains("not writable"))
+        );
+        assert!(matches!(&s.command(Some("other"), &rebirth)[0], HostCommand::Refused(w) if w.contains("no device")));
+        assert!(matches!(&s.command(None, b"\xff\xff")[0], HostCommand::Refused(w) if w.contains("not a Sparkplug")));
+    }
+}
