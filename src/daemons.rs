@@ -392,3 +392,135 @@ mod tests {
         );
     }
 }
+
+/// `--mqtt …` options, shared by `springwatch-mqtt` and `springwatch run`; each overrides the
+/// `[mqtt]` setting of the same name.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct MqttOptions {
+    /// The broker: mqtt://HOST:PORT, or mqtts://HOST:PORT for TLS.
+    #[arg(long = "mqtt")]
+    pub url: Option<String>,
+    /// Sparkplug group id (default springwatch).
+    #[arg(long = "mqtt-group")]
+    pub group: Option<String>,
+    /// Sparkplug edge node id (default: the host name).
+    #[arg(long = "mqtt-node")]
+    pub node: Option<String>,
+    /// MQTT user name.
+    #[arg(long = "mqtt-user", requires = "password_file")]
+    pub user: Option<String>,
+    /// File holding the MQTT password (never the password on the command line).
+    #[arg(long = "mqtt-password-file", requires = "user")]
+    pub password_file: Option<PathBuf>,
+    /// CA certificate (PEM) of the broker's TLS certificate.
+    #[arg(long = "mqtt-ca")]
+    pub ca_file: Option<PathBuf>,
+}
+
+impl MqttOptions {
+    /// The settings with these options over them.
+    pub fn apply(&self, mut cfg: springwatch_mqtt::config::MqttConfig) -> springwatch_mqtt::config::MqttConfig {
+        if let Some(u) = &self.url {
+            cfg.url = Some(u.clone());
+        }
+        if let Some(g) = &self.group {
+            cfg.group = g.clone();
+        }
+        if let Some(n) = &self.node {
+            cfg.node = n.clone();
+        }
+        if let Some(u) = &self.user {
+            cfg.user = Some(u.clone());
+            cfg.password_file = self.password_file.clone();
+        }
+        if let Some(c) = &self.ca_file {
+            cfg.ca_file = Some(c.clone());
+        }
+        cfg
+    }
+
+    /// As command-line arguments again (for a child).
+    pub fn to_args(&self) -> Vec<String> {
+        let mut a = Vec::new();
+        let mut push = |flag: &str, v: Option<String>| {
+            if let Some(v) = v {
+                a.extend([flag.to_string(), v]);
+            }
+        };
+        push("--mqtt", self.url.clone());
+        push("--mqtt-group", self.group.clone());
+        push("--mqtt-node", self.node.clone());
+        push("--mqtt-user", self.user.clone());
+        push(
+            "--mqtt-password-file",
+            self.password_file.as_ref().map(|p| p.display().to_string()),
+        );
+        push("--mqtt-ca", self.ca_file.as_ref().map(|p| p.display().to_string()));
+        a
+    }
+}
+
+/// Publishes one screen's estimates, alarms and health to the plant's MQTT broker as a
+/// Sparkplug B edge node, and relays a host's acknowledgements to the alarm process.
+#[derive(Debug, Clone, clap::Args)]
+pub struct MqttArgs {
+    /// Screen file; the paper's SLK3661W if omitted.
+    #[arg(long)]
+    pub screen: Option<PathBuf>,
+    #[command(flatten)]
+    pub settings: DaemonSettings,
+    #[command(flatten)]
+    pub mqtt: MqttOptions,
+    /// The alarm journal, read at start for the alarms' states (default: the alarm process's).
+    #[arg(long)]
+    pub journal: Option<PathBuf>,
+    /// The spool of data waiting for the broker (default: beside the journal).
+    #[arg(long)]
+    pub spool: Option<PathBuf>,
+}
+
+pub fn mqtt(args: &MqttArgs) -> anyhow::Result<()> {
+    let shutdown = crate::proc::shutdown_flag()?;
+    let screen = crate::commands::load_screen(args.screen.as_deref())?;
+    let pipeline = PipelineConfig::load_or_default(args.settings.config.as_deref())?;
+    let mqtt = args.mqtt.apply(pipeline.mqtt);
+    // The options are checked as the file's keys are.
+    let mut checker = springwatch_model::config::Checker::new();
+    mqtt.check("mqtt", &mut checker);
+    checker.finish("the --mqtt options and [mqtt] settings")?;
+    let Some(url) = mqtt.url.clone() else {
+        anyhow::bail!("no broker: give --mqtt mqtt://HOST:PORT or set url in [mqtt]");
+    };
+    let broker = springwatch_mqtt::config::Broker::parse(&url).map_err(anyhow::Error::msg)?;
+    let password = match &mqtt.password_file {
+        Some(p) => Some(
+            std::fs::read_to_string(p)
+                .with_context(|| format!("reading the MQTT password file {}", p.display()))?
+                .trim_end_matches(['\r', '\n'])
+                .to_string(),
+        ),
+        None => None,
+    };
+    let journal = args
+        .journal
+        .clone()
+        .unwrap_or_else(|| default_journal(&args.settings.prefix, &screen.name));
+    let spool = args
+        .spool
+        .clone()
+        .or_else(|| mqtt.spool.clone())
+        .unwrap_or_else(|| journal.with_extension("mqtt-spool.jsonl"));
+    let cfg = springwatch_mqtt::process::BridgeConfig {
+        node_id: mqtt.node_id(),
+        screen,
+        ipc: IpcSettings::new(&args.settings.prefix)?,
+        mqtt,
+        broker,
+        password,
+        journal: Some(journal),
+        spool,
+    };
+    let summary = springwatch_mqtt::process::run(cfg, &shutdown)?;
+    println!("{}", serde_json::to_string(&summary)?);
+    Ok(())
+}

@@ -45,6 +45,9 @@ enum Command {
     /// The alarm process (as `springwatch-alarm`).
     #[command(hide = true)]
     Alarm(springwatch::daemons::AlarmArgs),
+    /// The Sparkplug B bridge (as `springwatch-mqtt`).
+    #[command(hide = true)]
+    Mqtt(springwatch::daemons::MqttArgs),
     /// Benchmarks.
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -63,7 +66,7 @@ fn main() -> anyhow::Result<()> {
     // The daemons log at info; the tools only warn.
     let daemon = std::env::args()
         .nth(1)
-        .is_some_and(|a| matches!(a.as_str(), "producer" | "estimator" | "alarm"));
+        .is_some_and(|a| matches!(a.as_str(), "producer" | "estimator" | "alarm" | "mqtt"));
     springwatch::proc::init(if daemon { "info" } else { "warn" });
     let cli = Cli::parse();
     let Some(command) = &cli.command else {
@@ -74,6 +77,7 @@ fn main() -> anyhow::Result<()> {
         Command::Producer(a) => springwatch::daemons::producer(a),
         Command::Estimator(a) => springwatch::daemons::estimator(a),
         Command::Alarm(a) => springwatch::daemons::alarm(a),
+        Command::Mqtt(a) => springwatch::daemons::mqtt(a),
         Command::Bench(BenchCommand::Latency(a)) => springwatch::latency::bench::run(a),
         Command::BenchPeer(a) => springwatch::latency::transports::peer_main(a),
         Command::Steady(a) => commands::steady::run(a),

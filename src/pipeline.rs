@@ -6,12 +6,14 @@ use serde::Deserialize;
 use springwatch_alarm::AlarmConfig;
 use springwatch_estimator::EstimatorConfig;
 use springwatch_model::config::{self, Checker, ConfigError};
+use springwatch_mqtt::config::MqttConfig;
 
 #[derive(Debug, Clone, Default, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PipelineConfig {
     pub estimator: EstimatorConfig,
     pub alarm: AlarmConfig,
+    pub mqtt: MqttConfig,
 }
 
 impl PipelineConfig {
@@ -39,6 +41,7 @@ impl PipelineConfig {
         let mut c = Checker::new();
         self.estimator.check("estimator", &mut c);
         self.alarm.check("alarm", &mut c);
+        self.mqtt.check("mqtt", &mut c);
         c.finish(origin)?;
         Ok(self)
     }

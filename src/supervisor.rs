@@ -22,6 +22,8 @@ pub enum Role {
     Producer,
     Estimator,
     Alarm,
+    /// The Sparkplug B bridge (`--mqtt`).
+    Mqtt,
 }
 
 impl Role {
@@ -30,14 +32,15 @@ impl Role {
             Role::Producer => "producer",
             Role::Estimator => "estimator",
             Role::Alarm => "alarm",
+            Role::Mqtt => "mqtt",
         }
     }
 
     /// The producer ends at the end of its scenario and the estimator after the last frame,
-    /// both with success; the alarm process exits only when told to, so any exit of it is a
-    /// death.
+    /// both with success; the alarm process and the bridge exit only when told to, so any exit
+    /// of them is a death.
     fn finishes_on_its_own(self) -> bool {
-        self != Role::Alarm
+        !matches!(self, Role::Alarm | Role::Mqtt)
     }
 }
 
@@ -409,6 +412,14 @@ impl Supervisor {
         supervisor.children[2].spawn()?;
         supervisor.write_pids();
         Ok(supervisor)
+    }
+
+    /// Starts one more child (the bridge), supervised like the others and stopped after them.
+    pub fn add(&mut self, mut child: Child) -> anyhow::Result<()> {
+        child.spawn()?;
+        self.children.push(child);
+        self.write_pids();
+        Ok(())
     }
 
     /// One round of supervision over every child; the pid file follows.

@@ -1,4 +1,4 @@
-//! The estimator and the alarm never see the producer's ground truth: neither depends on the
+//! The estimator, the alarm and the MQTT bridge never see the producer's ground truth: none depends on the
 //! producer crate, neither enables the wire crate's `ground-truth` feature, and neither source
 //! tree names the truth types.
 
@@ -23,7 +23,7 @@ fn metadata() -> serde_json::Value {
 fn estimator_and_alarm_cannot_reach_the_ground_truth() {
     let m = metadata();
     let packages = m["packages"].as_array().expect("packages");
-    for name in ["springwatch-estimator", "springwatch-alarm"] {
+    for name in ["springwatch-estimator", "springwatch-alarm", "springwatch-mqtt"] {
         let p = packages
             .iter()
             .find(|p| p["name"] == name)
@@ -49,7 +49,7 @@ fn estimator_and_alarm_cannot_reach_the_ground_truth() {
         }
     }
     // And the source trees do not name the truth.
-    for dir in ["estimator/src", "alarm/src"] {
+    for dir in ["estimator/src", "alarm/src", "mqtt/src"] {
         let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(dir);
         let mut stack = vec![root];
         while let Some(d) = stack.pop() {

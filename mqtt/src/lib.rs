@@ -9,7 +9,11 @@
 //! - [`spool`]: what waits on disk while the broker is away.
 //! - [`process`]: the shell: iceoryx2 in, the MQTT client out, commands back.
 
+pub mod command;
+pub mod config;
+pub mod link;
 pub mod metrics;
+pub mod process;
 pub mod session;
 #[rustfmt::skip]
 #[allow(clippy::all, clippy::pedantic, missing_docs)]

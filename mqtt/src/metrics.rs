@@ -61,13 +61,16 @@ pub enum Deadband {
     Absolute(f64),
     /// Only with the periodic refresh (a counter that moves on every estimate).
     Periodic,
+    /// Only with its event (an alarm transition, sent whole), and in births: never refreshed,
+    /// so that each transition reaches a host once.
+    Event,
 }
 
 impl Deadband {
     /// Whether `now` differs enough from `sent` to be sent.
     pub fn exceeded(self, sent: &Value, now: &Value) -> bool {
         match (self, sent, now) {
-            (Deadband::Periodic, _, _) => false,
+            (Deadband::Periodic | Deadband::Event, _, _) => false,
             (Deadband::Relative(r), Value::Double(a), Value::Double(b)) => (b - a).abs() > r * a.abs(),
             (Deadband::Absolute(d), Value::Double(a), Value::Double(b)) => (b - a).abs() > d,
             _ => sent != now,
@@ -259,26 +262,18 @@ pub fn device_catalogue(groups: &[String], alarm_sources: &[String], d: &Deadban
 
 /// An alarm source's block; a source first seen after the birth is added this way.
 pub fn push_alarm(c: &mut Catalogue, source: &str) {
-    c.push(names::alarm(source, "State"), DataType::String, Deadband::AnyChange);
-    c.push(names::alarm(source, "Priority"), DataType::String, Deadband::AnyChange);
-    c.push(names::alarm(source, "Active"), DataType::Boolean, Deadband::AnyChange);
-    c.push(
-        names::alarm(source, "Acknowledged"),
-        DataType::Boolean,
-        Deadband::AnyChange,
-    );
-    c.push(names::alarm(source, "Message"), DataType::String, Deadband::AnyChange);
+    c.push(names::alarm(source, "State"), DataType::String, Deadband::Event);
+    c.push(names::alarm(source, "Priority"), DataType::String, Deadband::Event);
+    c.push(names::alarm(source, "Active"), DataType::Boolean, Deadband::Event);
+    c.push(names::alarm(source, "Acknowledged"), DataType::Boolean, Deadband::Event);
+    c.push(names::alarm(source, "Message"), DataType::String, Deadband::Event);
     // The journal's sequence number of the transition: a host can tell a historical
     // transition it already has from one it has not.
-    c.push(
-        names::alarm(source, "JournalSeq"),
-        DataType::UInt64,
-        Deadband::AnyChange,
-    );
+    c.push(names::alarm(source, "JournalSeq"), DataType::UInt64, Deadband::Event);
     c.push_def(MetricDef {
         name: names::alarm(source, names::ACKNOWLEDGE),
         datatype: DataType::String,
-        deadband: Deadband::AnyChange,
+        deadband: Deadband::Event,
         writable: true,
     });
 }
@@ -287,7 +282,7 @@ pub fn push_alarm(c: &mut Catalogue, source: &str) {
 pub fn group_name(e: &StiffnessEstimate, g: usize) -> String {
     let members: Vec<SpringId> = (0..SPRINGS)
         .filter(|&s| e.group_members[g] & (1 << s) != 0)
-        .filter_map(|s| SpringId::from_index(s))
+        .filter_map(SpringId::from_index)
         .collect();
     spring_set_name(&members)
 }

@@ -4,7 +4,7 @@
 
 use prost::Message;
 
-use crate::metrics::{Catalogue, DataType, MetricDef, Value, names, node_catalogue, push_alarm};
+use crate::metrics::{Catalogue, DataType, Deadband, MetricDef, Value, names, node_catalogue, push_alarm};
 use crate::sparkplug_b::Payload;
 use crate::sparkplug_b::payload::{Metric, metric};
 use crate::topic::{DeviceMessage, EdgeNodeId, NodeMessage};
@@ -213,9 +213,9 @@ impl EdgeSession {
     pub fn due(&mut self, now_ms: u64) -> Vec<Sample> {
         let mut out = Vec::new();
         for (def, st) in self.device_metrics.defs().iter().zip(&mut self.state) {
-            // A command metric is the host's to write; a value never set is not news (the
-            // birth declared it null).
-            if def.writable || st.unix_ms == 0 {
+            // A command metric is the host's to write; an alarm's go with its transitions; a
+            // value never set is not news (the birth declared it null).
+            if def.writable || def.deadband == Deadband::Event || st.unix_ms == 0 {
                 continue;
             }
             let due = match &st.sent {

@@ -136,11 +136,17 @@ impl Spool {
             self.bytes = self.bytes.saturating_sub(record_bytes(&r));
         }
         self.write(&Line::Done(id), false);
-        if self.lines > 10_000 && self.lines > 4 * self.pending.len() {
-            if let Err(e) = self.compact() {
-                tracing::warn!(error = %e, "spool compaction failed: the file keeps growing until it works");
-            }
+        if self.lines > 10_000
+            && self.lines > 4 * self.pending.len()
+            && let Err(e) = self.compact()
+        {
+            tracing::warn!(error = %e, "spool compaction failed: the file keeps growing until it works");
         }
+    }
+
+    /// The id the next record gets.
+    pub fn next_id(&self) -> u64 {
+        self.next_id
     }
 
     pub fn pending(&self) -> &VecDeque<Record> {

@@ -65,6 +65,9 @@ pub struct RunArgs {
     /// A child that sends no watchdog ping for this long is killed and restarted, s.
     #[arg(long, default_value_t = DEFAULT_WATCHDOG_S)]
     pub watchdog_s: f64,
+    /// Publish to the plant's MQTT broker (Sparkplug B): starts and supervises springwatch-mqtt.
+    #[command(flatten)]
+    pub mqtt: crate::daemons::MqttOptions,
 }
 
 /// The children ping four times per timeout; 5 s leaves a loaded 2-core machine room.
@@ -86,6 +89,7 @@ impl RunArgs {
             pid_file: None,
             baseline: None,
             watchdog_s: DEFAULT_WATCHDOG_S,
+            mqtt: crate::daemons::MqttOptions::default(),
         }
     }
 }
@@ -105,6 +109,8 @@ struct RunPlan {
     producer_args: Vec<String>,
     estimator_args: Vec<String>,
     alarm_args: Vec<String>,
+    /// The bridge's, when there is a broker (`--mqtt` or `[mqtt] url`).
+    mqtt_args: Option<Vec<String>>,
 }
 
 impl RunPlan {
@@ -116,7 +122,7 @@ impl RunPlan {
         };
         let screen_path = args.screen.clone().or(scenario.screen.clone());
         let screen = super::load_screen(screen_path.as_deref())?;
-        crate::pipeline::PipelineConfig::load_or_default(args.config.as_deref())?;
+        let pipeline = crate::pipeline::PipelineConfig::load_or_default(args.config.as_deref())?;
         let prefix = args
             .prefix
             .clone()
@@ -160,6 +166,15 @@ impl RunPlan {
             check_baseline(b, &screen)?;
             estimator_args.extend(["--baseline".into(), b.display().to_string()]);
         }
+        let mqtt_args = (args.mqtt.url.is_some() || pipeline.mqtt.url.is_some()).then(|| {
+            let mut a = common.clone();
+            a.extend(["--journal".into(), journal_path.display().to_string()]);
+            a.extend(args.mqtt.to_args());
+            if let Some(c) = &args.config {
+                a.extend(["--config".into(), c.display().to_string()]);
+            }
+            a
+        });
         Ok(RunPlan {
             scenario,
             screen,
@@ -172,6 +187,7 @@ impl RunPlan {
             producer_args,
             estimator_args,
             alarm_args,
+            mqtt_args,
         })
     }
 
@@ -212,6 +228,9 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         plan.settings.clone(),
         args.pid_file.clone(),
     )?;
+    if let Some(a) = &plan.mqtt_args {
+        supervisor.add(child(Role::Mqtt, a)?)?;
+    }
     // The launcher listens too, for the progress display and the final estimates.
     let mut tap = PipelineTap::subscribe(&plan.settings, &plan.screen.name)?;
     let started = Instant::now();

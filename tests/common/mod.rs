@@ -14,6 +14,7 @@ pub fn bin(name: &str) -> PathBuf {
         "springwatch-producer" => PathBuf::from(env!("CARGO_BIN_EXE_springwatch-producer")),
         "springwatch-estimator" => PathBuf::from(env!("CARGO_BIN_EXE_springwatch-estimator")),
         "springwatch-alarm" => PathBuf::from(env!("CARGO_BIN_EXE_springwatch-alarm")),
+        "springwatch-mqtt" => PathBuf::from(env!("CARGO_BIN_EXE_springwatch-mqtt")),
         other => panic!("unknown binary {other}"),
     }
 }

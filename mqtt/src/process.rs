@@ -1,0 +1,674 @@
+//! The bridge process: one screen's estimates, alarm events and stream status in over
+//! iceoryx2, Sparkplug B out to the broker, host commands back to the alarm process.
+//!
+//! Off every hot path: it is one more subscriber of services the estimator and the alarm
+//! process publish anyway (their publishers never wait for it in real time), it takes only the
+//! newest estimate each turn, and it does its own work in its own process.
+
+use std::collections::{HashMap, VecDeque};
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use springwatch_alarm::process::from_event;
+use springwatch_alarm::{AlarmConfig, AlarmCore, Transition, journal};
+use springwatch_model::{ScreenModel, ScreenParams, spring_set_name};
+use springwatch_wire::alarm::AlarmEvent;
+use springwatch_wire::estimate::{STIFFNESS_ESTIMATE_VERSION, StiffnessEstimate, health};
+use springwatch_wire::ipc::{
+    self, CommandService, EventService, IpcError, IpcNode, IpcSettings, Listener, PubSubService, ServiceNames,
+    Subscriber,
+};
+use springwatch_wire::status::{STREAM_STATUS_VERSION, StreamStatus};
+use springwatch_wire::watchdog::Watchdog;
+
+use crate::command::CommandRelay;
+use crate::config::{Broker, MqttConfig};
+use crate::link::{Link, LinkEvent, LinkSettings};
+use crate::metrics::{self, Deadbands, PROCESSES, Value, names};
+use crate::session::{EdgeSession, HostCommand, Qos, Sample, SessionConfig};
+use crate::spool::{Spool, SpoolError};
+use crate::topic::{EdgeNodeId, IdError, host_state_topic};
+
+/// Records in flight to the broker at once (historical data are sent at this pace).
+const MAX_IN_FLIGHT: usize = 64;
+/// How often process restarts are looked for.
+const CENSUS_EVERY: Duration = Duration::from_secs(1);
+
+#[derive(Debug, Clone)]
+pub struct BridgeConfig {
+    pub screen: ScreenParams,
+    pub ipc: IpcSettings,
+    pub mqtt: MqttConfig,
+    pub broker: Broker,
+    pub node_id: String,
+    pub password: Option<String>,
+    /// The alarm journal: the alarms' states at start.
+    pub journal: Option<PathBuf>,
+    pub spool: PathBuf,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum BridgeError {
+    #[error(transparent)]
+    Ipc(#[from] IpcError),
+    #[error(transparent)]
+    Spool(#[from] SpoolError),
+    #[error(transparent)]
+    Id(#[from] IdError),
+    #[error("{0}")]
+    Tls(String),
+    #[error("alarm journal: {0}")]
+    Journal(#[from] springwatch_alarm::journal::JournalError),
+}
+
+/// What the bridge did (printed as JSON at exit).
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct BridgeSummary {
+    pub estimates: u64,
+    pub alarm_events: u64,
+    /// Inputs of another layout version, or with codes this build does not know: not published.
+    pub refused_inputs: u64,
+    pub connections: u64,
+    pub births: u64,
+    pub data_messages: u64,
+    pub historical_messages: u64,
+    pub host_commands: u64,
+    pub refused_host_commands: u64,
+    pub dropped_estimates: u64,
+    pub spool_pending: u64,
+    pub spool_write_failures: u64,
+}
+
+/// Stream time to wall clock: anchored at the first estimate (and again when the stream starts
+/// over), so that at real time a value's timestamp is when the plant was in that state.
+#[derive(Debug, Default)]
+struct StreamClock {
+    anchor: Option<(f64, u64)>,
+}
+
+impl StreamClock {
+    fn unix_ms(&mut self, t_s: f64) -> u64 {
+        let (t0, ms0) = match self.anchor {
+            Some((t0, ms0)) if t_s >= t0 => (t0, ms0),
+            _ => {
+                let a = (t_s, wall_ms());
+                self.anchor = Some(a);
+                a
+            }
+        };
+        ms0 + ((t_s - t0) * 1000.0).round() as u64
+    }
+}
+
+pub fn wall_ms() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_millis() as u64)
+        .unwrap_or(0)
+}
+
+/// The bridge's ports. Fields drop in declaration order: ports, services, node.
+struct Ports {
+    estimates: Subscriber<StiffnessEstimate>,
+    alarms: Subscriber<AlarmEvent>,
+    status: Subscriber<StreamStatus>,
+    listener: Listener,
+    commands: CommandService,
+    _estimates_ready: EventService,
+    _estimates: PubSubService<StiffnessEstimate>,
+    _alarms: PubSubService<AlarmEvent>,
+    _status: PubSubService<StreamStatus>,
+    _node: IpcNode,
+}
+
+impl Ports {
+    fn open(cfg: &BridgeConfig) -> Result<Ports, IpcError> {
+        let names = ServiceNames::new(&cfg.screen.name);
+        let node = cfg.ipc.node(ipc::node_names::MQTT)?;
+        let estimates_service = ipc::pubsub::<StiffnessEstimate>(&node, &names.estimates()?)?;
+        let alarms_service = ipc::pubsub::<AlarmEvent>(&node, &names.alarms()?)?;
+        let status_service = ipc::pubsub::<StreamStatus>(&node, &names.status()?)?;
+        let estimates_ready = ipc::event(&node, &names.estimates_ready()?)?;
+        let commands_service = ipc::command_service(&node, &names)?;
+        Ok(Ports {
+            estimates: ipc::subscriber(&estimates_service, "create estimate subscriber")?,
+            alarms: ipc::subscriber(&alarms_service, "create alarm subscriber")?,
+            status: ipc::subscriber(&status_service, "create status subscriber")?,
+            listener: ipc::listener(&estimates_ready, "create listener")?,
+            commands: commands_service,
+            _estimates_ready: estimates_ready,
+            _estimates: estimates_service,
+            _alarms: alarms_service,
+            _status: status_service,
+            _node: node,
+        })
+    }
+}
+
+/// Where the connection to the broker stands.
+enum LinkState {
+    /// No connection; the next attempt at this time.
+    Down { retry_at: Instant },
+    /// Connecting, or connected and waiting for the primary host.
+    Connecting(Link),
+    /// Births sent: data flow. Spool records below `live_from` are late (historical).
+    Online { link: Link, live_from: u64 },
+}
+
+/// Publishes in flight: which spool record each publish carries, matched to packet ids.
+#[derive(Default)]
+struct InFlight {
+    /// One entry per publish handed to the link, in order (None: nothing to confirm).
+    handed: VecDeque<Option<u64>>,
+    by_packet: HashMap<u16, u64>,
+    /// Spool records sent in this connection and not yet confirmed (each is sent once per
+    /// connection).
+    records: std::collections::HashSet<u64>,
+}
+
+/// Process restarts seen in the node list.
+#[derive(Default)]
+struct RestartWatch {
+    pids: [Option<u32>; 3],
+    restarts: [u64; 3],
+    last: Option<Instant>,
+}
+
+pub fn run(cfg: BridgeConfig, shutdown: &AtomicBool) -> Result<BridgeSummary, BridgeError> {
+    let mut bridge = Bridge::new(&cfg)?;
+    let ports = Ports::open(&cfg)?;
+    // Declared after the ports: the client drops before its service.
+    let mut relay = CommandRelay::new(ipc::command_client(&ports.commands)?);
+    let mut watchdog = Watchdog::from_env();
+    watchdog.ready();
+    tracing::info!(broker = %format!("{}:{}", cfg.broker.host, cfg.broker.port), group = %cfg.mqtt.group,
+        node = %cfg.node_id, device = %cfg.screen.name, pending = bridge.spool.pending().len(), "bridge started");
+    while !shutdown.load(Ordering::Relaxed) {
+        // Woken by an estimate, or every 20 ms for the rest.
+        let _ = ports.listener.timed_wait(|_| {}, Duration::from_millis(20));
+        bridge.take_inputs(&ports);
+        bridge.watch_restarts(&cfg.ipc);
+        bridge.drive_link();
+        for c in bridge.take_commands() {
+            relay.send(c);
+        }
+        relay.poll();
+        bridge.publish();
+        watchdog.ping();
+    }
+    watchdog.stopping();
+    bridge.stop();
+    let mut s = bridge.summary;
+    s.host_commands = relay.sent();
+    s.refused_host_commands += relay.refused();
+    s.dropped_estimates = bridge.spool.dropped_estimates();
+    s.spool_pending = bridge.spool.pending().len() as u64;
+    s.spool_write_failures = bridge.spool.write_failures();
+    Ok(s)
+}
+
+struct Bridge {
+    session: EdgeSession,
+    spool: Spool,
+    link_settings: LinkSettings,
+    state: LinkState,
+    in_flight: InFlight,
+    backoff: Duration,
+    backoff_min: Duration,
+    backoff_max: Duration,
+    alarm_qos: Qos,
+    primary_host: Option<String>,
+    host_online: bool,
+    node: EdgeNodeId,
+    clock: StreamClock,
+    restarts: RestartWatch,
+    commands: Vec<HostCommand>,
+    bd_seq_path: PathBuf,
+    summary: BridgeSummary,
+    refused_logged: u64,
+}
+
+impl Bridge {
+    fn new(cfg: &BridgeConfig) -> Result<Bridge, BridgeError> {
+        let node = EdgeNodeId::new(&cfg.mqtt.group, &cfg.node_id)?;
+        crate::topic::check_id("device", &cfg.screen.name)?;
+        let groups: Vec<String> = ScreenModel::new(&cfg.screen)
+            .spring_combinations()
+            .iter()
+            .map(|m| spring_set_name(m))
+            .collect();
+        let sources: Vec<String> = AlarmCore::new(&cfg.screen, AlarmConfig::default())
+            .snapshot()
+            .into_iter()
+            .map(|a| a.source)
+            .collect();
+        let deadbands: Deadbands = cfg.mqtt.deadband;
+        let catalogue = metrics::device_catalogue(&groups, &sources, &deadbands);
+        let bd_seq_path = cfg.spool.with_extension("bdseq");
+        let bd_seq = std::fs::read_to_string(&bd_seq_path)
+            .ok()
+            .and_then(|s| s.trim().parse::<u64>().ok())
+            .unwrap_or(0);
+        let mut session = EdgeSession::new(
+            SessionConfig {
+                node: node.clone(),
+                device: cfg.screen.name.clone(),
+                max_interval_ms: (cfg.mqtt.max_interval_s * 1000.0) as u64,
+                version: env!("CARGO_PKG_VERSION").into(),
+            },
+            catalogue,
+            bd_seq,
+        );
+        let start_ms = wall_ms();
+        for s in &sources {
+            session.update(&stamped(metrics::alarm_defaults(s), start_ms));
+        }
+        if let Some(path) = &cfg.journal
+            && path.exists()
+        {
+            let contents = journal::read(path)?;
+            let mut last: HashMap<&str, &Transition> = HashMap::new();
+            for t in &contents.entries {
+                last.insert(&t.source, t);
+            }
+            for t in last.values() {
+                session.update(&stamped(metrics::alarm_values(t), t.unix_ms));
+            }
+        }
+        let (spool, restored) = Spool::open(&cfg.spool, (cfg.mqtt.spool_max_mib * 1024.0 * 1024.0) as usize)?;
+        if restored.pending > 0 || restored.torn_tail {
+            tracing::info!(pending = restored.pending, torn_tail = restored.torn_tail, path = %cfg.spool.display(),
+                "spool restored: sent as historical data after the next birth");
+        }
+        let tls = if cfg.broker.tls {
+            Some(crate::link::tls_config(cfg.mqtt.ca_file.as_deref()).map_err(BridgeError::Tls)?)
+        } else {
+            None
+        };
+        let client_id = if cfg.mqtt.client_id.is_empty() {
+            format!("springwatch-{}", cfg.node_id)
+        } else {
+            cfg.mqtt.client_id.clone()
+        };
+        let backoff_min = Duration::from_secs_f64(cfg.mqtt.reconnect_min_s);
+        Ok(Bridge {
+            session,
+            spool,
+            link_settings: LinkSettings {
+                broker: cfg.broker.clone(),
+                client_id,
+                credentials: cfg.mqtt.user.clone().zip(cfg.password.clone()),
+                tls,
+                keep_alive: Duration::from_secs_f64(cfg.mqtt.keep_alive_s),
+            },
+            state: LinkState::Down {
+                retry_at: Instant::now(),
+            },
+            in_flight: InFlight::default(),
+            backoff: backoff_min,
+            backoff_min,
+            backoff_max: Duration::from_secs_f64(cfg.mqtt.reconnect_max_s),
+            alarm_qos: if cfg.mqtt.alarm_qos == 0 {
+                Qos::AtMostOnce
+            } else {
+                Qos::AtLeastOnce
+            },
+            primary_host: cfg.mqtt.primary_host.clone(),
+            host_online: cfg.mqtt.primary_host.is_none(),
+            node,
+            clock: StreamClock::default(),
+            restarts: RestartWatch::default(),
+            commands: Vec::new(),
+            bd_seq_path,
+            summary: BridgeSummary::default(),
+            refused_logged: 0,
+        })
+    }
+
+    /// The newest estimate and status, and every alarm event, into the session (and the
+    /// alarm transitions into the spool, in order).
+    fn take_inputs(&mut self, ports: &Ports) {
+        let mut newest: Option<StiffnessEstimate> = None;
+        while let Ok(Some(e)) = ports.estimates.receive() {
+            if e.version == STIFFNESS_ESTIMATE_VERSION && e.t_s.is_finite() {
+                self.summary.estimates += 1;
+                newest = Some(*e);
+            } else {
+                self.refused(format!("an estimate of layout version {}", e.version));
+            }
+        }
+        if let Some(e) = newest {
+            let ms = self.clock.unix_ms(e.t_s);
+            self.session.update(&stamped(metrics::estimate_values(&e), ms));
+        }
+        while let Ok(Some(a)) = ports.alarms.receive() {
+            match from_event(&a) {
+                Ok(t) => {
+                    self.summary.alarm_events += 1;
+                    let samples = stamped(metrics::alarm_values(&t), self.clock.unix_ms(t.t_s));
+                    self.session.update(&samples);
+                    self.session.mark_sent(&samples, wall_ms());
+                    self.spool.put(true, samples);
+                }
+                Err(e) => self.refused(format!("an alarm event: {e}")),
+            }
+        }
+        let mut stale = None;
+        while let Ok(Some(s)) = ports.status.receive() {
+            if s.version == STREAM_STATUS_VERSION {
+                stale = Some(s.health & health::STREAM_STALE != 0 && s.ended == 0);
+            } else {
+                self.refused(format!("a stream status of layout version {}", s.version));
+            }
+        }
+        if let Some(stale) = stale {
+            self.session.update(&stamped(metrics::status_values(stale), wall_ms()));
+        }
+    }
+
+    fn refused(&mut self, what: String) {
+        self.summary.refused_inputs += 1;
+        self.refused_logged += 1;
+        if self.refused_logged.is_power_of_two() {
+            tracing::warn!(refused = self.summary.refused_inputs, "not published: {what}");
+        }
+    }
+
+    /// `Health/Restarts/<process>`: a pipeline node that came back with another pid.
+    fn watch_restarts(&mut self, settings: &IpcSettings) {
+        if self.restarts.last.is_some_and(|t| t.elapsed() < CENSUS_EVERY) {
+            return;
+        }
+        self.restarts.last = Some(Instant::now());
+        let Ok((alive, _)) = ipc::node_census(settings) else {
+            return;
+        };
+        let node_names = [
+            ipc::node_names::PRODUCER,
+            ipc::node_names::ESTIMATOR,
+            ipc::node_names::ALARM,
+        ];
+        let mut samples = Vec::new();
+        for (i, name) in node_names.iter().enumerate() {
+            let Some(pid) = alive.iter().find(|n| n.name == *name).and_then(|n| n.pid) else {
+                continue;
+            };
+            if self.restarts.pids[i].is_some_and(|p| p != pid) {
+                self.restarts.restarts[i] += 1;
+            }
+            samples.push(Sample {
+                name: names::restarts(PROCESSES[i]),
+                unix_ms: wall_ms(),
+                value: Value::UInt64(self.restarts.restarts[i]),
+            });
+            self.restarts.pids[i] = Some(pid);
+        }
+        self.session.update(&samples);
+    }
+
+    /// Connection events; connects when it is time to.
+    fn drive_link(&mut self) {
+        let events: Vec<LinkEvent> = match &self.state {
+            LinkState::Down { retry_at } => {
+                if Instant::now() >= *retry_at {
+                    self.connect();
+                }
+                return;
+            }
+            LinkState::Connecting(link) | LinkState::Online { link, .. } => link.events().try_iter().collect(),
+        };
+        for event in events {
+            self.on_link_event(event);
+        }
+    }
+
+    fn connect(&mut self) {
+        // The next connection's bdSeq survives a restart of the bridge, so a host never sees a
+        // birth that repeats the last one.
+        let _ = std::fs::write(&self.bd_seq_path, format!("{}\n", (self.session.bd_seq() + 1) % 256));
+        let will = self.session.death(wall_ms());
+        self.summary.connections += 1;
+        self.in_flight = InFlight::default();
+        self.state = LinkState::Connecting(Link::open(&self.link_settings, &will));
+    }
+
+    fn on_link_event(&mut self, event: LinkEvent) {
+        match event {
+            LinkEvent::Connected => {
+                let LinkState::Connecting(link) = &self.state else {
+                    return;
+                };
+                tracing::info!(bd_seq = self.session.bd_seq(), "connected to the broker");
+                self.backoff = self.backoff_min;
+                for filter in self.node.command_filters() {
+                    link.subscribe(&filter);
+                }
+                if let Some(h) = &self.primary_host {
+                    link.subscribe(&host_state_topic(h));
+                }
+                self.go_online();
+            }
+            LinkEvent::Sent(_) | LinkEvent::Acked(_) => self.confirm(&event),
+            LinkEvent::Message { topic, payload } => self.on_message(&topic, &payload),
+            LinkEvent::Down { reason, refused } => {
+                let wait = self.backoff;
+                if refused {
+                    tracing::error!(retry_in_s = wait.as_secs_f64(), "{reason}");
+                } else {
+                    tracing::warn!(retry_in_s = wait.as_secs_f64(), %reason, "broker connection lost: data are kept in the spool");
+                }
+                self.backoff = (self.backoff * 2).min(self.backoff_max);
+                self.in_flight = InFlight::default();
+                self.session.next_connection();
+                self.state = LinkState::Down {
+                    retry_at: Instant::now() + wait,
+                };
+            }
+        }
+    }
+
+    /// Which spool record a publish carried, and the broker's acknowledgement of it.
+    fn confirm(&mut self, event: &LinkEvent) {
+        match *event {
+            LinkEvent::Sent(packet) => match self.in_flight.handed.pop_front() {
+                Some(Some(id)) if packet != 0 => {
+                    self.in_flight.by_packet.insert(packet, id);
+                }
+                // QoS 0: written to the connection is all there is.
+                Some(Some(id)) => self.delivered(id),
+                _ => {}
+            },
+            LinkEvent::Acked(packet) => {
+                if let Some(id) = self.in_flight.by_packet.remove(&packet) {
+                    self.delivered(id);
+                }
+            }
+            _ => {}
+        }
+    }
+
+    fn delivered(&mut self, id: u64) {
+        self.spool.done(id);
+        self.in_flight.records.remove(&id);
+    }
+
+    /// Births (if the primary host, when configured, is online), then data flow.
+    fn go_online(&mut self) {
+        if !self.host_online {
+            return;
+        }
+        let state = std::mem::replace(
+            &mut self.state,
+            LinkState::Down {
+                retry_at: Instant::now(),
+            },
+        );
+        let link = match state {
+            LinkState::Connecting(link) | LinkState::Online { link, .. } => link,
+            down => {
+                self.state = down;
+                return;
+            }
+        };
+        self.birth(&link);
+        self.state = LinkState::Online {
+            link,
+            live_from: self.spool.next_id(),
+        };
+    }
+
+    fn birth(&mut self, link: &Link) {
+        for m in self.session.births(wall_ms()) {
+            self.in_flight.handed.push_back(None);
+            link.publish(m);
+        }
+        self.summary.births += 1;
+    }
+
+    fn on_message(&mut self, topic: &str, payload: &[u8]) {
+        if let Some(h) = &self.primary_host
+            && topic == host_state_topic(h)
+        {
+            let online = serde_json::from_slice::<serde_json::Value>(payload)
+                .ok()
+                .and_then(|v| v.get("online").and_then(|o| o.as_bool()))
+                .unwrap_or(false);
+            tracing::info!(host = %h, online, "primary host state");
+            self.host_online = online;
+            match (&self.state, online) {
+                (LinkState::Connecting(_), true) => self.go_online(),
+                (LinkState::Online { .. }, false) => {
+                    // Data wait in the spool until the host is back; then births again.
+                    if let LinkState::Online { link, .. } = std::mem::replace(
+                        &mut self.state,
+                        LinkState::Down {
+                            retry_at: Instant::now(),
+                        },
+                    ) {
+                        self.state = LinkState::Connecting(link);
+                    }
+                }
+                _ => {}
+            }
+            return;
+        }
+        let Some(device) = self.node.parse_command(topic) else {
+            return;
+        };
+        for c in self.session.command(device, payload) {
+            match &c {
+                HostCommand::Rebirth => {
+                    tracing::info!("rebirth requested by a host");
+                    self.rebirth();
+                }
+                HostCommand::Refused(why) => {
+                    self.summary.refused_host_commands += 1;
+                    tracing::warn!(%topic, "host command refused: {why}");
+                }
+                HostCommand::Acknowledge { .. } => self.commands.push(c),
+            }
+        }
+    }
+
+    fn rebirth(&mut self) {
+        let state = std::mem::replace(
+            &mut self.state,
+            LinkState::Down {
+                retry_at: Instant::now(),
+            },
+        );
+        match state {
+            LinkState::Online { link, live_from } => {
+                self.birth(&link);
+                self.state = LinkState::Online { link, live_from };
+            }
+            other => self.state = other,
+        }
+    }
+
+    fn take_commands(&mut self) -> Vec<HostCommand> {
+        std::mem::take(&mut self.commands)
+    }
+
+    /// What is due: births again if a new metric appeared, the spool's records in order (late
+    /// ones flagged historical), and the metrics due by exception.
+    fn publish(&mut self) {
+        let now = wall_ms();
+        if self.session.birth_is_stale() {
+            self.rebirth();
+        }
+        let due = self.session.due(now);
+        let LinkState::Online { link, live_from } = &self.state else {
+            if !due.is_empty() {
+                self.spool.put(false, due);
+            }
+            return;
+        };
+        let live_from = *live_from;
+        for record in self.spool.pending() {
+            if self.in_flight.records.len() >= MAX_IN_FLIGHT {
+                break;
+            }
+            if self.in_flight.records.contains(&record.id) {
+                continue;
+            }
+            let historical = record.id < live_from;
+            let qos = if historical || record.alarm {
+                self.alarm_qos
+            } else {
+                Qos::AtMostOnce
+            };
+            let m = self.session.device_data(&record.samples, historical, now, qos);
+            if !link.publish(m) {
+                break;
+            }
+            self.in_flight.handed.push_back(Some(record.id));
+            self.in_flight.records.insert(record.id);
+            self.summary.data_messages += 1;
+            self.summary.historical_messages += u64::from(historical);
+        }
+        if !due.is_empty() {
+            let m = self.session.device_data(&due, false, now, Qos::AtMostOnce);
+            if link.publish(m) {
+                self.in_flight.handed.push_back(None);
+                self.summary.data_messages += 1;
+            }
+        }
+    }
+
+    /// A clean end: an NDEATH of our own, then DISCONNECT, after what is in flight was
+    /// acknowledged (up to a second).
+    fn stop(&mut self) {
+        let link = match std::mem::replace(
+            &mut self.state,
+            LinkState::Down {
+                retry_at: Instant::now(),
+            },
+        ) {
+            LinkState::Online { link, .. } | LinkState::Connecting(link) => link,
+            LinkState::Down { .. } => return,
+        };
+        let deadline = Instant::now() + Duration::from_secs(1);
+        while !(self.in_flight.by_packet.is_empty() && self.in_flight.handed.iter().all(Option::is_none))
+            && Instant::now() < deadline
+        {
+            match link.events().recv_timeout(Duration::from_millis(20)) {
+                Ok(LinkEvent::Down { .. }) => return,
+                Ok(e) => self.confirm(&e),
+                Err(_) => {}
+            }
+        }
+        link.publish(self.session.death(wall_ms()));
+        std::thread::sleep(Duration::from_millis(100));
+        link.disconnect();
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+fn stamped(values: Vec<(String, Value)>, unix_ms: u64) -> Vec<Sample> {
+    values
+        .into_iter()
+        .map(|(name, value)| Sample { name, unix_ms, value })
+        .collect()
+}

@@ -1,0 +1,654 @@
+//! The Sparkplug B bridge against a real mosquitto broker, with a Sparkplug host in Rust and an
+//! independent decoder (mosquitto_sub capturing the raw payloads, protoc decoding them).
+
+mod common;
+mod sparkplug;
+
+use std::collections::{BTreeMap, HashMap};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use common::Run;
+use sparkplug::{Host, Mosquitto, Received, V, assert_seq_continuous, bd_seq, device_points, write_metric};
+use springwatch_mqtt::sparkplug_b::payload::metric;
+
+const GROUP: &str = "plant1";
+const NODE: &str = "edge-test";
+const DEVICE: &str = "slk3661w";
+
+/// `mosquitto_sub` printing every payload in hex: the independent capture.
+struct Capture {
+    child: std::process::Child,
+    path: std::path::PathBuf,
+}
+
+impl Capture {
+    fn start(port: u16, path: std::path::PathBuf) -> Capture {
+        let out = std::fs::File::create(&path).expect("capture file");
+        let child = Command::new("mosquitto_sub")
+            .args([
+                "-h",
+                "127.0.0.1",
+                "-p",
+                &port.to_string(),
+                "-t",
+                "spBv1.0/#",
+                "-F",
+                "%t %x",
+                "-q",
+                "1",
+            ])
+            .stdin(Stdio::null())
+            .stdout(out)
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("mosquitto_sub (.ci/run installs mosquitto-clients)");
+        std::thread::sleep(Duration::from_millis(300));
+        Capture { child, path }
+    }
+
+    fn lines(&self) -> Vec<(String, Vec<u8>)> {
+        std::fs::read_to_string(&self.path)
+            .unwrap_or_default()
+            .lines()
+            .filter_map(|l| l.split_once(' '))
+            .map(|(t, h)| (t.to_string(), hex::decode(h.trim()).expect("hex payload")))
+            .collect()
+    }
+}
+
+impl Drop for Capture {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// One metric as `protoc --decode` prints it.
+#[derive(Debug, Default, Clone)]
+struct Decoded {
+    name: Option<String>,
+    alias: Option<u64>,
+    double: Option<f64>,
+    string: Option<String>,
+}
+
+/// Decodes a payload with protoc (C++ protobuf, not prost) against the schema file.
+fn protoc_decode(payload: &[u8]) -> Vec<Decoded> {
+    let proto_dir = common::repo().join("mqtt/proto");
+    let mut child = Command::new("protoc")
+        .arg("--decode=org.eclipse.tahu.protobuf.Payload")
+        .arg("-I")
+        .arg(&proto_dir)
+        .arg("sparkplug_b.proto")
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("protoc (.ci/run installs protobuf-compiler)");
+    {
+        use std::io::Write;
+        let mut stdin = child.stdin.take().expect("stdin");
+        stdin.write_all(payload).expect("write payload");
+    }
+    let out = child.wait_with_output().expect("protoc");
+    assert!(out.status.success(), "protoc: {}", String::from_utf8_lossy(&out.stderr));
+    let text = String::from_utf8(out.stdout).expect("utf-8");
+    let mut metrics = Vec::new();
+    for block in text.split("metrics {").skip(1) {
+        let mut d = Decoded::default();
+        for line in block.lines().map(str::trim) {
+            if let Some(v) = line.strip_prefix("name: ") {
+                d.name = Some(v.trim_matches('"').to_string());
+            } else if let Some(v) = line.strip_prefix("alias: ") {
+                d.alias = v.parse().ok();
+            } else if let Some(v) = line.strip_prefix("double_value: ") {
+                d.double = v.parse().ok();
+            } else if let Some(v) = line.strip_prefix("string_value: ") {
+                d.string = Some(v.trim_matches('"').to_string());
+            }
+        }
+        metrics.push(d);
+    }
+    metrics
+}
+
+/// The metric names README's tables document, with the placeholders filled in for this screen.
+fn documented_metrics() -> (Vec<String>, Vec<String>) {
+    let readme = std::fs::read_to_string(common::repo().join("README.md")).expect("README.md");
+    let section = readme
+        .split("## SCADA over MQTT (Sparkplug B)")
+        .nth(1)
+        .and_then(|s| s.split("\n## ").next())
+        .expect("README section SCADA over MQTT");
+    let (device, node) = section
+        .split_once("The node metrics (NBIRTH):")
+        .expect("the node metrics table");
+    let names = |table: &str| -> Vec<String> {
+        table
+            .lines()
+            .filter_map(|l| l.strip_prefix("| `"))
+            .filter_map(|l| l.split_once('`'))
+            .map(|(name, _)| name.to_string())
+            .collect()
+    };
+    let expand = |name: &str| -> Vec<String> {
+        let mut out = vec![name.to_string()];
+        for (placeholder, values) in [
+            ("<group>", &["k1y", "k2y", "k3y", "k4y"][..]),
+            (
+                "<source>",
+                &["k1y", "stream", "sensor:2y", "process:estimator", "modes"][..],
+            ),
+            ("<process>", &["producer", "estimator", "alarm"][..]),
+        ] {
+            out = out
+                .iter()
+                .flat_map(|n| {
+                    if n.contains(placeholder) {
+                        values.iter().map(|v| n.replace(placeholder, v)).collect()
+                    } else {
+                        vec![n.clone()]
+                    }
+                })
+                .collect();
+        }
+        out
+    };
+    let device: Vec<String> = names(device).iter().flat_map(|n| expand(n)).collect();
+    let node: Vec<String> = names(node).iter().flat_map(|n| expand(n)).collect();
+    assert!(
+        device.len() > 30 && node.len() == 4,
+        "README tables: {device:?} {node:?}"
+    );
+    (device, node)
+}
+
+fn first(received: &[Received], kind: &str) -> usize {
+    received
+        .iter()
+        .position(|r| r.kind() == kind)
+        .unwrap_or_else(|| panic!("no {kind}"))
+}
+
+fn state_seen(received: &[Received], source: &str, state: &str) -> bool {
+    device_points(received)
+        .iter()
+        .any(|p| p.name == format!("Alarms/{source}/State") && p.value == V::S(state.into()))
+}
+
+/// `springwatch run --mqtt` on the demo: births with every documented metric, k1y's stiffness
+/// falling and its alarm raised, a host's DCMD acknowledge journalled with the operator's
+/// name, seq continuous, the clean stop's NDEATH; and the same bytes decoded by protoc.
+#[test]
+fn run_with_mqtt_publishes_the_documented_metrics_the_break_and_takes_an_acknowledge() {
+    let mut run = Run::new("mqtt-run");
+    let mosquitto = Mosquitto::start(&run.dir, "allow_anonymous true");
+    let host = Host::connect(mosquitto.port, "test-host", false, None);
+    let capture = Capture::start(mosquitto.port, run.path("raw.txt"));
+    let journal = run.path("alarms.jsonl");
+    let logs = run.path("logs");
+    let url = mosquitto.url();
+    let pipeline = run.spawn(
+        "run",
+        "springwatch",
+        &[
+            "run",
+            "--speed",
+            "4",
+            "--mqtt",
+            &url,
+            "--mqtt-group",
+            GROUP,
+            "--mqtt-node",
+            NODE,
+            "--journal",
+            journal.to_str().expect("path"),
+            "--log-dir",
+            logs.to_str().expect("path"),
+        ],
+    );
+    host.wait_for("the births", Duration::from_secs(30), |r| {
+        r.iter().any(|m| m.kind() == "DBIRTH")
+    });
+    host.wait_for("k1y unacknowledged", Duration::from_secs(60), |r| {
+        state_seen(r, "k1y", "unacknowledged")
+    });
+    let dcmd = format!("spBv1.0/{GROUP}/DCMD/{NODE}/{DEVICE}");
+    host.publish(
+        &dcmd,
+        write_metric("Alarms/k1y/Acknowledge", metric::Value::StringValue("maria".into())),
+    );
+    host.wait_for("k1y acknowledged", Duration::from_secs(20), |r| {
+        state_seen(r, "k1y", "acknowledged")
+    });
+    let status = run.wait(pipeline, Duration::from_secs(90));
+    assert!(status.success(), "springwatch run: {}", run.stdout("run"));
+    host.wait_for("the NDEATH of the clean stop", Duration::from_secs(10), |r| {
+        r.iter().any(|m| m.kind() == "NDEATH")
+    });
+    let received = host.snapshot();
+
+    // The births: every documented metric, declared with an alias.
+    let nbirth = &received[first(&received, "NBIRTH")];
+    let dbirth = &received[first(&received, "DBIRTH")];
+    let (device_names, node_names) = documented_metrics();
+    let declared = |r: &Received| -> HashMap<String, u64> {
+        r.payload
+            .metrics
+            .iter()
+            .map(|m| (m.name.clone().expect("named in a birth"), m.alias.expect("alias")))
+            .collect()
+    };
+    let (node_declared, device_declared) = (declared(nbirth), declared(dbirth));
+    for n in &node_names {
+        assert!(node_declared.contains_key(n), "NBIRTH lacks {n}");
+    }
+    for n in &device_names {
+        assert!(device_declared.contains_key(n), "DBIRTH lacks the documented {n}");
+    }
+    assert_eq!(
+        bd_seq(nbirth),
+        bd_seq(&received[first(&received, "NDEATH")]),
+        "NDEATH's bdSeq"
+    );
+    assert_seq_continuous(&received, NODE, 0, received.len());
+
+    // The break: k1y falls 20 %, and every data metric goes by alias only.
+    let points = device_points(&received);
+    let k1y: Vec<f64> = points
+        .iter()
+        .filter(|p| p.name == "Springs/k1y/Stiffness")
+        .filter_map(|p| if let V::D(x) = p.value { Some(x) } else { None })
+        .collect();
+    let (before, after) = (k1y[0], *k1y.last().expect("values"));
+    assert!(after < 0.85 * before, "k1y {before} → {after}");
+    assert!(
+        received
+            .iter()
+            .filter(|r| r.kind() == "DDATA")
+            .flat_map(|r| &r.payload.metrics)
+            .all(|m| m.name.is_none() && m.alias.is_some() && m.timestamp.is_some()),
+        "DDATA by alias, each metric with its timestamp"
+    );
+    let mass = points.iter().filter(|p| p.name == "Load/Mass").count();
+    assert!(mass >= 2, "the load mass is published ({mass} values)");
+
+    // The acknowledge is journalled with the operator's name.
+    let journalled = std::fs::read_to_string(&journal).expect("journal");
+    assert!(
+        journalled.lines().any(|l| l.contains("\"source\":\"k1y\"")
+            && l.contains("\"action\":\"ack\"")
+            && l.contains("\"operator\":\"maria\"")),
+        "no ack by maria in the journal:\n{journalled}"
+    );
+
+    // The independent decoder sees the same: births by name, k1y falling, its state raised.
+    let raw = capture.lines();
+    let mut aliases: HashMap<u64, String> = HashMap::new();
+    let mut k1y_raw = Vec::new();
+    let mut states = Vec::new();
+    for (topic, bytes) in &raw {
+        let kind = topic.split('/').nth(2).unwrap_or("");
+        let decoded = protoc_decode(bytes);
+        if kind == "DBIRTH" {
+            for d in &decoded {
+                aliases.insert(d.alias.expect("alias"), d.name.clone().expect("name"));
+            }
+        }
+        if kind == "DDATA" {
+            for d in decoded {
+                let name = d.alias.and_then(|a| aliases.get(&a)).cloned().unwrap_or_default();
+                if name == "Springs/k1y/Stiffness" {
+                    k1y_raw.extend(d.double);
+                }
+                if name == "Alarms/k1y/State" {
+                    states.extend(d.string);
+                }
+            }
+        }
+    }
+    for n in &device_names {
+        assert!(aliases.values().any(|a| a == n), "protoc: DBIRTH lacks {n}");
+    }
+    assert!(
+        k1y_raw.len() >= 2 && *k1y_raw.last().expect("k1y") < 0.85 * k1y_raw[0],
+        "protoc: k1y {k1y_raw:?}"
+    );
+    assert!(
+        states.iter().any(|s| s == "unacknowledged") && states.iter().any(|s| s == "acknowledged"),
+        "protoc: k1y states {states:?}"
+    );
+    drop(capture);
+    drop(mosquitto);
+    run.finish();
+}
+
+/// A scenario with two breaks 20 s apart, long enough for an outage in between.
+const TWO_BREAKS: &str = r#"
+name = "two-breaks"
+seed = 7
+sample_rate_hz = 10240
+frame_len = 256
+[[phase]]
+kind = "run-up"
+duration_s = 8.0
+[[phase]]
+kind = "steady"
+duration_s = 112.0
+[[spring_change]]
+spring = "k1y"
+at_s = 30.0
+factor = 0.8
+[[spring_change]]
+spring = "k3y"
+at_s = 50.0
+factor = 0.8
+"#;
+
+/// The broker is SIGKILLed during the breaks and comes back after `SPRINGWATCH_OUTAGE_S` (20 s
+/// by default) of wall time; an operator acknowledges k1y meanwhile. The host, on a
+/// persistent session, sees a new birth with the next bdSeq, and every alarm transition of the
+/// journal exactly once, those of the outage as historical and in order; seq is continuous
+/// after each birth.
+#[test]
+fn a_broker_outage_during_the_breaks_loses_no_alarm_transition() {
+    let outage = Duration::from_secs_f64(
+        std::env::var("SPRINGWATCH_OUTAGE_S")
+            .ok()
+            .and_then(|s| s.parse().ok())
+            .unwrap_or(20.0),
+    );
+    let mut run = Run::new("mqtt-outage");
+    let persist = run.path("broker");
+    std::fs::create_dir_all(&persist).expect("broker dir");
+    let mut mosquitto = Mosquitto::start(
+        &run.dir,
+        &format!(
+            "allow_anonymous true\npersistence true\npersistence_location {}/\nautosave_interval 1\n\
+             queue_qos0_messages true\nmax_queued_messages 0\n",
+            persist.display()
+        ),
+    );
+    let host = Host::connect(mosquitto.port, "outage-host", true, None);
+    let scenario = run.path("two-breaks.toml");
+    std::fs::write(&scenario, TWO_BREAKS).expect("scenario");
+    let settings = run.path("pipeline.toml");
+    std::fs::write(&settings, "[mqtt]\nreconnect_max_s = 1.0\nkeep_alive_s = 2.0\n").expect("settings");
+    let journal = run.path("alarms.jsonl");
+    let logs = run.path("logs");
+    let url = mosquitto.url();
+    let speed = 120.0 / (outage.as_secs_f64() + 40.0);
+    let pipeline = run.spawn(
+        "run",
+        "springwatch",
+        &[
+            "run",
+            "--scenario",
+            scenario.to_str().expect("path"),
+            "--speed",
+            &format!("{speed:.3}"),
+            "--config",
+            settings.to_str().expect("path"),
+            "--mqtt",
+            &url,
+            "--mqtt-group",
+            GROUP,
+            "--mqtt-node",
+            NODE,
+            "--journal",
+            journal.to_str().expect("path"),
+            "--log-dir",
+            logs.to_str().expect("path"),
+        ],
+    );
+    host.wait_for("the births", Duration::from_secs(30), |r| {
+        r.iter().any(|m| m.kind() == "DBIRTH")
+    });
+    // The outage begins 5 s of plant time before the first break, and lasts past the second.
+    let first_birth = Instant::now();
+    let kill_at = first_birth + Duration::from_secs_f64(20.0 / speed);
+    std::thread::sleep(kill_at.saturating_duration_since(Instant::now()));
+    mosquitto.kill();
+    let killed = Instant::now();
+    let killed_unix_ms = springwatch_mqtt::process::wall_ms();
+    // The operator acknowledges k1y while the broker is away (once it is raised).
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        let out = run.output(
+            "springwatch",
+            &["ack", "k1y", "--operator", "olga", "--prefix", &run.prefix],
+            Duration::from_secs(10),
+        );
+        if out.status.success() {
+            break;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "ack: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        std::thread::sleep(Duration::from_millis(500));
+    }
+    std::thread::sleep((killed + outage).saturating_duration_since(Instant::now()));
+    let restored_unix_ms = springwatch_mqtt::process::wall_ms();
+    mosquitto.restart();
+    let status = run.wait(pipeline, Duration::from_secs(240));
+    assert!(status.success(), "springwatch run: {}", run.stdout("run"));
+    host.wait_for("the NDEATH of the clean stop", Duration::from_secs(15), |r| {
+        r.iter().filter(|m| m.kind() == "NBIRTH").count() >= 2 && r.last().is_some_and(|m| m.kind() == "NDEATH")
+    });
+    let received = host.snapshot();
+
+    // Two births, the second with a later bdSeq (it goes up with every CONNECT, and the bridge
+    // tried several during the outage).
+    let births: Vec<usize> = (0..received.len())
+        .filter(|&i| received[i].kind() == "NBIRTH")
+        .collect();
+    assert_eq!(births.len(), 2, "one birth per connection");
+    let (b0, b1) = (
+        bd_seq(&received[births[0]]).expect("bdSeq"),
+        bd_seq(&received[births[1]]).expect("bdSeq"),
+    );
+    assert!(b1 != b0, "bdSeq of the reconnection: {b0} then {b1}");
+    let before_kill = received.iter().position(|r| r.at >= killed).unwrap_or(received.len());
+    assert_seq_continuous(&received, NODE, births[0], before_kill.min(births[1]));
+    assert_seq_continuous(&received, NODE, births[1], received.len());
+
+    // Every journalled transition exactly once in the data messages.
+    let journalled: Vec<serde_json::Value> = std::fs::read_to_string(&journal)
+        .expect("journal")
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("journal line"))
+        .collect();
+    let journal_seqs: Vec<u64> = journalled.iter().map(|t| t["seq"].as_u64().expect("seq")).collect();
+    let points = device_points(&received);
+    let mut seen: BTreeMap<u64, (usize, bool)> = BTreeMap::new();
+    let mut historical_order = Vec::new();
+    for p in points.iter().filter(|p| p.name.ends_with("/JournalSeq")) {
+        if received[p.message].kind() != "DDATA" {
+            continue;
+        }
+        let V::L(seq) = p.value else { continue };
+        let e = seen.entry(seq).or_insert((0, p.historical));
+        e.0 += 1;
+        if p.historical {
+            historical_order.push(seq);
+        }
+    }
+    let duplicated: Vec<u64> = seen.iter().filter(|(_, (n, _))| *n > 1).map(|(s, _)| *s).collect();
+    let missing: Vec<u64> = journal_seqs.iter().filter(|s| !seen.contains_key(s)).copied().collect();
+    let detail = |seqs: &[u64]| -> Vec<String> {
+        journalled
+            .iter()
+            .filter(|t| seqs.contains(&t["seq"].as_u64().unwrap_or(u64::MAX)))
+            .map(|t| format!("{} {} {} at {} ms", t["seq"], t["source"], t["state"], t["unix_ms"]))
+            .collect()
+    };
+    assert!(
+        missing.is_empty() && duplicated.is_empty(),
+        "missing {:?}, duplicated {:?}; outage {killed_unix_ms}–{restored_unix_ms} ms",
+        detail(&missing),
+        detail(&duplicated)
+    );
+    assert!(
+        historical_order.windows(2).all(|w| w[0] < w[1]),
+        "historical order {historical_order:?}"
+    );
+    // Those of the outage came as historical, among them both breaks and olga's acknowledge.
+    let in_outage: Vec<&serde_json::Value> = journalled
+        .iter()
+        .filter(|t| {
+            let ms = t["unix_ms"].as_u64().expect("unix_ms");
+            ms > killed_unix_ms + 500 && ms < restored_unix_ms
+        })
+        .collect();
+    for t in &in_outage {
+        let seq = t["seq"].as_u64().expect("seq");
+        assert!(
+            seen[&seq].1,
+            "transition {seq} of the outage not flagged historical: {t}"
+        );
+    }
+    let sources: Vec<(&str, &str)> = in_outage
+        .iter()
+        .map(|t| (t["source"].as_str().unwrap_or(""), t["action"].as_str().unwrap_or("")))
+        .collect();
+    for expected in [("k1y", "condition"), ("k1y", "ack"), ("k3y", "condition")] {
+        assert!(
+            sources.contains(&expected),
+            "{expected:?} not in the outage: {sources:?}"
+        );
+    }
+    assert!(
+        journalled.iter().any(|t| t["operator"] == "olga"),
+        "olga's acknowledge journalled"
+    );
+    let bridge: serde_json::Value = serde_json::from_str(
+        std::fs::read_to_string(logs.join("mqtt-1.out"))
+            .expect("bridge output")
+            .lines()
+            .last()
+            .expect("summary"),
+    )
+    .expect("bridge summary");
+    assert_eq!(bridge["spool_pending"], 0, "the spool is empty at the end: {bridge}");
+    assert!(bridge["historical_messages"].as_u64() > Some(0), "{bridge}");
+    drop(mosquitto);
+    run.finish();
+}
+
+/// The will announces a killed bridge with its bdSeq; a restart births with the next one; a
+/// host's rebirth request is honoured; a wrong password is refused by name.
+#[test]
+fn the_will_announces_a_killed_bridge_and_a_wrong_password_is_refused_by_name() {
+    let mut run = Run::new("mqtt-will");
+    let passwd = run.path("passwd");
+    let made = Command::new("mosquitto_passwd")
+        .args(["-b", "-c", passwd.to_str().expect("path"), "edge", "s3cret"])
+        .status()
+        .expect("mosquitto_passwd (.ci/run installs mosquitto)");
+    assert!(made.success());
+    let mosquitto = Mosquitto::start(
+        &run.dir,
+        &format!("allow_anonymous false\npassword_file {}\n", passwd.display()),
+    );
+    let host = Host::connect(mosquitto.port, "will-host", false, Some(("edge", "s3cret")));
+    let (good, bad) = (run.path("good.pw"), run.path("bad.pw"));
+    std::fs::write(&good, "s3cret\n").expect("password file");
+    std::fs::write(&bad, "guess\n").expect("password file");
+    let url = mosquitto.url();
+    let spool = run.path("spool.jsonl");
+    let journal = run.path("alarms.jsonl");
+    let bridge = |run: &mut Run, label: &str, pw: &std::path::Path| {
+        run.spawn(
+            label,
+            "springwatch-mqtt",
+            &[
+                "--mqtt",
+                &url,
+                "--mqtt-group",
+                GROUP,
+                "--mqtt-node",
+                NODE,
+                "--mqtt-user",
+                "edge",
+                "--mqtt-password-file",
+                pw.to_str().expect("path"),
+                "--spool",
+                spool.to_str().expect("path"),
+                "--journal",
+                journal.to_str().expect("path"),
+            ],
+        )
+    };
+    // A wrong password: refused, and the log says why.
+    let refused = bridge(&mut run, "refused", &bad);
+    let start = Instant::now();
+    while !run.stderr("refused").contains("refused the connection") {
+        assert!(
+            start.elapsed() < Duration::from_secs(15),
+            "no refusal logged: {}",
+            run.stderr("refused")
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let log = run.stderr("refused");
+    assert!(log.contains("user name or password"), "{log}");
+    run.signal(refused, libc::SIGTERM);
+    run.wait(refused, Duration::from_secs(10));
+    assert!(
+        host.snapshot().iter().all(|r| r.kind() != "NBIRTH"),
+        "no birth without a login"
+    );
+
+    // The right one: births.
+    let first = bridge(&mut run, "bridge-1", &good);
+    host.wait_for("the births", Duration::from_secs(15), |r| {
+        r.iter().any(|m| m.kind() == "DBIRTH")
+    });
+    let b0 = bd_seq(&host.snapshot()[first_of(&host, "NBIRTH")]).expect("bdSeq");
+    // A rebirth request: the births again, same bdSeq, seq from 0.
+    host.publish(
+        &format!("spBv1.0/{GROUP}/NCMD/{NODE}"),
+        write_metric("Node Control/Rebirth", metric::Value::BooleanValue(true)),
+    );
+    host.wait_for("the rebirth", Duration::from_secs(10), |r| {
+        r.iter().filter(|m| m.kind() == "DBIRTH").count() == 2
+    });
+    let births: Vec<Received> = host.snapshot().into_iter().filter(|r| r.kind() == "NBIRTH").collect();
+    assert_eq!(bd_seq(&births[1]), Some(b0));
+    assert_eq!(births[1].payload.seq, Some(0));
+    // SIGKILL: the broker publishes the will, the NDEATH with the same bdSeq.
+    run.signal(first, libc::SIGKILL);
+    run.wait(first, Duration::from_secs(10));
+    host.wait_for("the will", Duration::from_secs(10), |r| {
+        r.iter().any(|m| m.kind() == "NDEATH")
+    });
+    let death = host.snapshot()[first_of(&host, "NDEATH")].clone();
+    assert_eq!(bd_seq(&death), Some(b0), "the will's bdSeq");
+    assert_eq!(death.payload.seq, None, "an NDEATH carries no seq");
+    // Restarted: the next bdSeq.
+    let second = bridge(&mut run, "bridge-2", &good);
+    host.wait_for("the births after the restart", Duration::from_secs(15), |r| {
+        r.iter().filter(|m| m.kind() == "NBIRTH").count() == 3
+    });
+    let last_birth = host
+        .snapshot()
+        .into_iter()
+        .rfind(|r| r.kind() == "NBIRTH")
+        .expect("birth");
+    assert_eq!(bd_seq(&last_birth), Some((b0 + 1) % 256));
+    run.signal(second, libc::SIGTERM);
+    assert!(
+        run.wait(second, Duration::from_secs(10)).success(),
+        "{}",
+        run.stderr("bridge-2")
+    );
+    drop(mosquitto);
+    run.finish();
+}
+
+fn first_of(host: &Host, kind: &str) -> usize {
+    first(&host.snapshot(), kind)
+}
