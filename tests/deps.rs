@@ -1,6 +1,6 @@
-//! The estimator, the alarm and the MQTT bridge never see the producer's ground truth: none depends on the
-//! producer crate, neither enables the wire crate's `ground-truth` feature, and neither source
-//! tree names the truth types.
+//! The estimator, the alarm and the MQTT bridge never see the producer's ground truth: none
+//! depends on the producer crate, none enables the wire crate's `ground-truth` feature, and no
+//! source tree of theirs names the truth types.
 
 use std::process::Command;
 

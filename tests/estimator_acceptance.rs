@@ -256,6 +256,7 @@ fn the_shipped_pipeline_file_holds_the_defaults() {
     .expect("pipeline.toml");
     assert_eq!(p.estimator, springwatch_estimator::EstimatorConfig::default());
     assert_eq!(p.alarm, springwatch_alarm::AlarmConfig::default());
+    assert_eq!(p.mqtt, springwatch_mqtt::config::MqttConfig::default());
 }
 
 #[test]

@@ -37,6 +37,7 @@ fn systemd_units_start_the_real_binaries() {
         ("springwatch-producer.service", "springwatch-producer"),
         ("springwatch-estimator.service", "springwatch-estimator"),
         ("springwatch-alarm.service", "springwatch-alarm"),
+        ("springwatch-mqtt.service", "springwatch-mqtt"),
     ] {
         let text = read(&format!("configs/systemd/{unit}"));
         assert!(text.contains(&format!("/opt/springwatch/bin/{bin} --prefix")), "{unit}");
