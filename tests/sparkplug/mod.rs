@@ -46,7 +46,11 @@ impl Mosquitto {
             .open(&self.log)
             .expect("mosquitto log");
         // Debian puts it in /usr/sbin, which a user's PATH may lack.
-        let binary = if Path::new("/usr/sbin/mosquitto").exists() { "/usr/sbin/mosquitto" } else { "mosquitto" };
+        let binary = if Path::new("/usr/sbin/mosquitto").exists() {
+            "/usr/sbin/mosquitto"
+        } else {
+            "mosquitto"
+        };
         let child = Command::new(binary)
             .arg("-c")
             .arg(&self.conf)
