@@ -347,7 +347,8 @@ factor = 0.8
 "#;
 
 /// The broker is SIGKILLed during the breaks and comes back after `SPRINGWATCH_OUTAGE_S` (20 s
-/// by default) of wall time; an operator acknowledges k1y meanwhile. The host, on a
+/// by default) of wall time; an operator acknowledges k1y meanwhile, and the bridge itself is
+/// SIGKILLed (the launcher restarts it). The host, on a
 /// persistent session, sees a new birth with the next bdSeq, and every alarm transition of the
 /// journal exactly once, those of the outage as historical and in order; seq is continuous
 /// after each birth.
@@ -377,6 +378,7 @@ fn a_broker_outage_during_the_breaks_loses_no_alarm_transition() {
     std::fs::write(&settings, "[mqtt]\nreconnect_max_s = 1.0\nkeep_alive_s = 2.0\n").expect("settings");
     let journal = run.path("alarms.jsonl");
     let logs = run.path("logs");
+    let pid_file = run.path("pids.json");
     let url = mosquitto.url();
     let speed = 120.0 / (outage.as_secs_f64() + 40.0);
     let pipeline = run.spawn(
@@ -400,6 +402,8 @@ fn a_broker_outage_during_the_breaks_loses_no_alarm_transition() {
             journal.to_str().expect("path"),
             "--log-dir",
             logs.to_str().expect("path"),
+            "--pid-file",
+            pid_file.to_str().expect("path"),
         ],
     );
     host.wait_for("the births", Duration::from_secs(30), |r| {
@@ -429,6 +433,15 @@ fn a_broker_outage_during_the_breaks_loses_no_alarm_transition() {
             String::from_utf8_lossy(&out.stderr)
         );
         std::thread::sleep(Duration::from_millis(500));
+    }
+    // The bridge itself is killed during the outage: what it spooled must survive its restart
+    // (the launcher restarts it), and what it missed meanwhile comes from the journal.
+    let pids: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&pid_file).expect("pid file")).expect("pids");
+    let bridge_pid = pids["mqtt"].as_i64().expect("the bridge's pid") as libc::pid_t;
+    // SAFETY: kill(2) on a process of this test's pipeline.
+    unsafe {
+        libc::kill(bridge_pid, libc::SIGKILL);
     }
     std::thread::sleep((killed + outage).saturating_duration_since(Instant::now()));
     let restored_unix_ms = springwatch_mqtt::process::wall_ms();
@@ -524,9 +537,10 @@ fn a_broker_outage_during_the_breaks_loses_no_alarm_transition() {
         journalled.iter().any(|t| t["operator"] == "olga"),
         "olga's acknowledge journalled"
     );
+    // The restarted bridge (its second run) sent the spool of the first as historical data.
     let bridge: serde_json::Value = serde_json::from_str(
-        std::fs::read_to_string(logs.join("mqtt-1.out"))
-            .expect("bridge output")
+        std::fs::read_to_string(logs.join("mqtt-2.out"))
+            .expect("the restarted bridge's output")
             .lines()
             .last()
             .expect("summary"),
@@ -651,4 +665,302 @@ fn the_will_announces_a_killed_bridge_and_a_wrong_password_is_refused_by_name() 
 
 fn first_of(host: &Host, kind: &str) -> usize {
     first(&host.snapshot(), kind)
+}
+
+/// Runs openssl with these arguments in `dir`.
+fn openssl(dir: &std::path::Path, args: &[&str]) {
+    let out = Command::new("openssl")
+        .args(args)
+        .current_dir(dir)
+        .output()
+        .expect("openssl (.ci/run installs it)");
+    assert!(
+        out.status.success(),
+        "openssl {args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// A CA and a broker certificate for 127.0.0.1 signed by it, in `dir`.
+fn make_certificates(dir: &std::path::Path) {
+    let days = ["-days", "2"];
+    openssl(
+        dir,
+        &[
+            &[
+                "req",
+                "-x509",
+                "-newkey",
+                "rsa:2048",
+                "-nodes",
+                "-keyout",
+                "ca.key",
+                "-out",
+                "ca.crt",
+                "-subj",
+                "/CN=springwatch test CA",
+            ][..],
+            &days,
+        ]
+        .concat(),
+    );
+    openssl(
+        dir,
+        &[
+            "req",
+            "-newkey",
+            "rsa:2048",
+            "-nodes",
+            "-keyout",
+            "broker.key",
+            "-out",
+            "broker.csr",
+            "-subj",
+            "/CN=127.0.0.1",
+        ],
+    );
+    std::fs::write(dir.join("ext.cnf"), "subjectAltName=IP:127.0.0.1,DNS:localhost\n").expect("ext.cnf");
+    openssl(
+        dir,
+        &[
+            &[
+                "x509",
+                "-req",
+                "-in",
+                "broker.csr",
+                "-CA",
+                "ca.crt",
+                "-CAkey",
+                "ca.key",
+                "-CAcreateserial",
+                "-out",
+                "broker.crt",
+                "-extfile",
+                "ext.cnf",
+            ][..],
+            &days,
+        ]
+        .concat(),
+    );
+    // Another CA, which did not sign the broker's certificate.
+    openssl(
+        dir,
+        &[
+            &[
+                "req",
+                "-x509",
+                "-newkey",
+                "rsa:2048",
+                "-nodes",
+                "-keyout",
+                "other.key",
+                "-out",
+                "other.crt",
+                "-subj",
+                "/CN=another CA",
+            ][..],
+            &days,
+        ]
+        .concat(),
+    );
+}
+
+/// TLS through rustls with the broker's CA file: births arrive; with another CA the bridge says
+/// the certificate is not trusted. With a primary host configured, nothing is published until
+/// that host's STATE is online.
+#[test]
+fn tls_with_a_ca_file_and_a_primary_host_gate() {
+    let mut run = Run::new("mqtt-tls");
+    make_certificates(&run.dir);
+    let tls_port = sparkplug::free_port();
+    let d = run.dir.display().to_string();
+    let mosquitto = Mosquitto::start(
+        &run.dir,
+        &format!(
+            "allow_anonymous true\nlistener {tls_port} 127.0.0.1\ncafile {d}/ca.crt\ncertfile {d}/broker.crt\nkeyfile {d}/broker.key\n"
+        ),
+    );
+    let host = Host::connect(mosquitto.port, "tls-host", false, None);
+    let tls_url = format!("mqtts://127.0.0.1:{tls_port}");
+    let ca = run.path("ca.crt");
+    let other = run.path("other.crt");
+    let journal = run.path("alarms.jsonl");
+    let bridge = |run: &mut Run, label: &str, ca: &std::path::Path, node: &str, extra: &[&str]| {
+        let spool = run.path(&format!("{label}.spool.jsonl"));
+        let mut args = vec![
+            "--mqtt".to_string(),
+            tls_url.clone(),
+            "--mqtt-group".into(),
+            GROUP.into(),
+            "--mqtt-node".into(),
+            node.into(),
+            "--mqtt-ca".into(),
+            ca.display().to_string(),
+            "--spool".into(),
+            spool.display().to_string(),
+            "--journal".into(),
+            journal.display().to_string(),
+        ];
+        args.extend(extra.iter().map(|s| s.to_string()));
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        run.spawn(label, "springwatch-mqtt", &args)
+    };
+    // The right CA: births over TLS.
+    let trusted = bridge(&mut run, "trusted", &ca, "edge-tls", &[]);
+    host.wait_for("births over TLS", Duration::from_secs(15), |r| {
+        r.iter().any(|m| m.kind() == "DBIRTH" && m.topic.contains("/edge-tls/"))
+    });
+    run.signal(trusted, libc::SIGTERM);
+    assert!(
+        run.wait(trusted, Duration::from_secs(10)).success(),
+        "{}",
+        run.stderr("trusted")
+    );
+    // Another CA: refused, and the log says why.
+    let untrusted = bridge(&mut run, "untrusted", &other, "edge-untrusted", &[]);
+    let start = Instant::now();
+    while !run.stderr("untrusted").to_lowercase().contains("certificate") {
+        assert!(
+            start.elapsed() < Duration::from_secs(15),
+            "no certificate error logged: {}",
+            run.stderr("untrusted")
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    run.signal(untrusted, libc::SIGTERM);
+    run.wait(untrusted, Duration::from_secs(10));
+    assert!(host.snapshot().iter().all(|r| !r.topic.contains("/edge-untrusted")));
+    // A primary host: silence until its STATE is online.
+    let settings = run.path("pipeline.toml");
+    std::fs::write(&settings, "[mqtt]\nprimary_host = \"scada\"\n").expect("settings");
+    let gated = bridge(
+        &mut run,
+        "gated",
+        &ca,
+        "edge-gated",
+        &["--config", settings.to_str().expect("path")],
+    );
+    let start = Instant::now();
+    while !run.stderr("gated").contains("connected to the broker") {
+        assert!(start.elapsed() < Duration::from_secs(15), "{}", run.stderr("gated"));
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_secs(1));
+    assert!(
+        host.snapshot().iter().all(|r| !r.topic.contains("/edge-gated")),
+        "published before the primary host was online"
+    );
+    host.publish_retained("spBv1.0/STATE/scada", br#"{"online":true,"timestamp":1}"#.to_vec());
+    host.wait_for("births once the primary host is online", Duration::from_secs(10), |r| {
+        r.iter()
+            .any(|m| m.kind() == "NBIRTH" && m.topic.contains("/edge-gated"))
+    });
+    run.signal(gated, libc::SIGTERM);
+    assert!(
+        run.wait(gated, Duration::from_secs(10)).success(),
+        "{}",
+        run.stderr("gated")
+    );
+    drop(mosquitto);
+    run.finish();
+}
+
+/// One journal line: `source` going to `state` as transition `seq`.
+fn journal_line(seq: u64, source: &str, state: &str, unix_ms: u64) -> String {
+    format!(
+        "{{\"seq\":{seq},\"kind\":\"spring\",\"source\":\"{source}\",\"state\":\"{state}\",\"previous_state\":\"normal\",\
+         \"priority\":\"warning\",\"action\":\"condition\",\"operator\":\"\",\"message\":\"{source} {state}\",\"loss\":0.1,\
+         \"loss_sigma\":0.01,\"loss_bound\":0.08,\"first_crossed_s\":1.0,\"first_crossed_unix_ms\":{unix_ms},\"t_s\":{seq}.0,\
+         \"unix_ms\":{unix_ms},\"shelved_until_unix_ms\":0,\"opinion\":\"none\",\"opinion_agrees\":true,\"active\":true,\
+         \"acknowledged\":false,\"input_seq\":0}}\n"
+    )
+}
+
+/// Transitions journalled while the bridge was down (after the mark it keeps beside its spool)
+/// reach the host once, in order, as historical data; a restart does not send them again.
+#[test]
+fn transitions_journalled_while_the_bridge_was_down_reach_the_host_as_historical() {
+    let mut run = Run::new("mqtt-catch-up");
+    let mosquitto = Mosquitto::start(&run.dir, "allow_anonymous true");
+    let host = Host::connect(mosquitto.port, "catch-up-host", false, None);
+    let journal = run.path("alarms.jsonl");
+    let spool = run.path("spool.jsonl");
+    let states = [
+        "unacknowledged",
+        "acknowledged",
+        "returned-to-normal-unacknowledged",
+        "unacknowledged",
+        "acknowledged",
+    ];
+    let text: String = states
+        .iter()
+        .enumerate()
+        .map(|(i, s)| journal_line(i as u64, "k2y", s, 1_800_000_000_000 + i as u64))
+        .collect();
+    std::fs::write(&journal, text).expect("journal");
+    // The bridge had taken transitions 0 and 1 before it went down.
+    std::fs::write(spool.with_extension("journal-seq"), "1\n").expect("mark");
+    let url = mosquitto.url();
+    let args = [
+        "--mqtt",
+        url.as_str(),
+        "--mqtt-group",
+        GROUP,
+        "--mqtt-node",
+        NODE,
+        "--spool",
+        spool.to_str().expect("path"),
+        "--journal",
+        journal.to_str().expect("path"),
+    ];
+    let bridge = run.spawn("bridge-1", "springwatch-mqtt", &args);
+    let journal_seqs = |r: &[Received]| -> Vec<(u64, bool)> {
+        device_points(r)
+            .iter()
+            .filter(|p| p.name == "Alarms/k2y/JournalSeq" && r[p.message].kind() == "DDATA")
+            .filter_map(|p| {
+                if let V::L(s) = p.value {
+                    Some((s, p.historical))
+                } else {
+                    None
+                }
+            })
+            .collect()
+    };
+    host.wait_for("the missed transitions", Duration::from_secs(15), |r| {
+        journal_seqs(r).len() >= 3
+    });
+    std::thread::sleep(Duration::from_millis(500));
+    let received = host.snapshot();
+    assert_eq!(journal_seqs(&received), vec![(2, true), (3, true), (4, true)]);
+    let birth_state = device_points(&received)
+        .into_iter()
+        .find(|p| p.name == "Alarms/k2y/State" && received[p.message].kind() == "DBIRTH")
+        .expect("k2y in the birth");
+    assert_eq!(
+        birth_state.value,
+        V::S("acknowledged".into()),
+        "the birth carries the journal's last state"
+    );
+    run.signal(bridge, libc::SIGTERM);
+    assert!(
+        run.wait(bridge, Duration::from_secs(10)).success(),
+        "{}",
+        run.stderr("bridge-1")
+    );
+    // Restarted: nothing new to send.
+    let again = run.spawn("bridge-2", "springwatch-mqtt", &args);
+    host.wait_for("the second birth", Duration::from_secs(15), |r| {
+        r.iter().filter(|m| m.kind() == "DBIRTH").count() == 2
+    });
+    std::thread::sleep(Duration::from_millis(500));
+    assert_eq!(journal_seqs(&host.snapshot()).len(), 3, "sent once");
+    run.signal(again, libc::SIGTERM);
+    assert!(
+        run.wait(again, Duration::from_secs(10)).success(),
+        "{}",
+        run.stderr("bridge-2")
+    );
+    drop(mosquitto);
+    run.finish();
 }

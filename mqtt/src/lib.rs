@@ -6,11 +6,13 @@
 //! - [`topic`]: Sparkplug topics and ids.
 //! - [`metrics`]: the metric names an integrator maps (README "SCADA over MQTT").
 //! - [`session`]: the pure edge-node core: births, seq and bdSeq, aliases, report by exception.
-//! - [`spool`]: what waits on disk while the broker is away.
+//! - [`spool`]: what waits on disk while the broker is away; [`follow`]: what the journal
+//!   holds that the wire did not bring.
 //! - [`process`]: the shell: iceoryx2 in, the MQTT client out, commands back.
 
 pub mod command;
 pub mod config;
+pub mod follow;
 pub mod link;
 pub mod metrics;
 pub mod process;

@@ -147,6 +147,12 @@ fn down(e: &ConnectionError) -> LinkEvent {
             },
             refused: true,
         },
+        ConnectionError::Tls(e) => LinkEvent::Down {
+            reason: format!(
+                "TLS with the broker failed: {e} (is the CA file the one that signed the broker's certificate, and does the certificate name this host?)"
+            ),
+            refused: true,
+        },
         other => LinkEvent::Down {
             reason: other.to_string(),
             refused: false,

@@ -24,6 +24,7 @@ use springwatch_wire::watchdog::Watchdog;
 
 use crate::command::CommandRelay;
 use crate::config::{Broker, MqttConfig};
+use crate::follow::JournalFollower;
 use crate::link::{Link, LinkEvent, LinkSettings};
 use crate::metrics::{self, Deadbands, PROCESSES, Value, names};
 use crate::session::{EdgeSession, HostCommand, Qos, Sample, SessionConfig};
@@ -211,6 +212,7 @@ pub fn run(cfg: BridgeConfig, shutdown: &AtomicBool) -> Result<BridgeSummary, Br
 struct Bridge {
     session: EdgeSession,
     spool: Spool,
+    follower: JournalFollower,
     link_settings: LinkSettings,
     state: LinkState,
     in_flight: InFlight,
@@ -276,10 +278,21 @@ impl Bridge {
                 session.update(&stamped(metrics::alarm_values(t), t.unix_ms));
             }
         }
-        let (spool, restored) = Spool::open(&cfg.spool, (cfg.mqtt.spool_max_mib * 1024.0 * 1024.0) as usize)?;
+        let (mut spool, restored) = Spool::open(&cfg.spool, (cfg.mqtt.spool_max_mib * 1024.0 * 1024.0) as usize)?;
         if restored.pending > 0 || restored.torn_tail {
             tracing::info!(pending = restored.pending, torn_tail = restored.torn_tail, path = %cfg.spool.display(),
                 "spool restored: sent as historical data after the next birth");
+        }
+        let mut follower = JournalFollower::open(cfg.journal.clone(), cfg.spool.with_extension("journal-seq"));
+        let missed = follower.since_mark()?;
+        if !missed.is_empty() {
+            tracing::info!(
+                transitions = missed.len(),
+                "alarm transitions journalled while the bridge was down: spooled"
+            );
+        }
+        for t in &missed {
+            spool.put(true, stamped(metrics::alarm_values(t), t.unix_ms));
         }
         let tls = if cfg.broker.tls {
             Some(crate::link::tls_config(cfg.mqtt.ca_file.as_deref()).map_err(BridgeError::Tls)?)
@@ -295,6 +308,7 @@ impl Bridge {
         Ok(Bridge {
             session,
             spool,
+            follower,
             link_settings: LinkSettings {
                 broker: cfg.broker.clone(),
                 client_id,
@@ -344,13 +358,7 @@ impl Bridge {
         }
         while let Ok(Some(a)) = ports.alarms.receive() {
             match from_event(&a) {
-                Ok(t) => {
-                    self.summary.alarm_events += 1;
-                    let samples = stamped(metrics::alarm_values(&t), self.clock.unix_ms(t.t_s));
-                    self.session.update(&samples);
-                    self.session.mark_sent(&samples, wall_ms());
-                    self.spool.put(true, samples);
-                }
+                Ok(t) => self.take_transition(&t),
                 Err(e) => self.refused(format!("an alarm event: {e}")),
             }
         }
@@ -365,6 +373,33 @@ impl Bridge {
         if let Some(stale) = stale {
             self.session.update(&stamped(metrics::status_values(stale), wall_ms()));
         }
+    }
+
+    /// An alarm transition from the wire into the spool, after those the journal holds and the
+    /// wire skipped; one already taken (from the journal) is not taken again.
+    fn take_transition(&mut self, t: &Transition) {
+        let skipped = match self.follower.take(t) {
+            Ok(Some(skipped)) => skipped,
+            Ok(None) => return,
+            Err(e) => {
+                tracing::error!(error = %e, seq = t.seq, "a transition was skipped on the wire and the journal cannot be read: it is not sent");
+                Vec::new()
+            }
+        };
+        if !skipped.is_empty() {
+            tracing::warn!(
+                transitions = skipped.len(),
+                "alarm events missed on the wire: taken from the journal"
+            );
+        }
+        for j in &skipped {
+            self.spool.put(true, stamped(metrics::alarm_values(j), j.unix_ms));
+        }
+        self.summary.alarm_events += 1;
+        let samples = stamped(metrics::alarm_values(t), self.clock.unix_ms(t.t_s));
+        self.session.update(&samples);
+        self.session.mark_sent(&samples, wall_ms());
+        self.spool.put(true, samples);
     }
 
     fn refused(&mut self, what: String) {

@@ -27,7 +27,9 @@ impl Mosquitto {
     pub fn start(dir: &Path, extra: &str) -> Mosquitto {
         let port = free_port();
         let conf = dir.join("mosquitto.conf");
-        std::fs::write(&conf, format!("listener {port} 127.0.0.1\n{extra}\n")).expect("mosquitto.conf");
+        // Started as root, mosquitto would become the `mosquitto` user, who cannot read the test's
+        // files (keys, persistence); as any other user this line has no effect.
+        std::fs::write(&conf, format!("user root\nlistener {port} 127.0.0.1\n{extra}\n")).expect("mosquitto.conf");
         let mut m = Mosquitto {
             port,
             conf,
@@ -207,6 +209,13 @@ impl Host {
             );
             std::thread::sleep(Duration::from_millis(20));
         }
+    }
+
+    /// A retained message (a host application's STATE).
+    pub fn publish_retained(&self, topic: &str, payload: Vec<u8>) {
+        self.client
+            .try_publish(topic, QoS::AtLeastOnce, true, payload)
+            .expect("publish");
     }
 
     pub fn publish(&self, topic: &str, payload: Vec<u8>) {
