@@ -57,6 +57,8 @@ pub struct AlarmCore {
     refused_statuses: u64,
     last_loss_mono_s: Option<f64>,
     producer_alive: bool,
+    /// Since when the producer's node has been gone (mono s).
+    producer_gone_since_mono_s: Option<f64>,
     estimator_alive: bool,
     producer_seen: bool,
     estimator_seen: bool,
@@ -133,6 +135,7 @@ impl AlarmCore {
             last_frames_invalid: 0,
             refused_statuses: 0,
             last_loss_mono_s: None,
+            producer_gone_since_mono_s: None,
             producer_alive: false,
             estimator_alive: false,
             producer_seen: false,

@@ -318,12 +318,16 @@ fn stream_and_process_health_alarms() {
         tr.iter().any(|t| t.source == "stream" && t.state == "unacknowledged"),
         "{tr:?}"
     );
-    // The producer's node is gone.
+    // The producer's node is gone: dead once gone for the status deadline (1 s) without the
+    // stream having ended.
     c.on_liveness(false, true, now(6.2));
+    c.tick(now(6.9));
+    assert!(!c.take_transitions().any(|t| t.source == "process:producer"), "not yet");
+    c.tick(now(7.25));
     assert!(c.take_transitions().any(|t| t.source == "process:producer"));
     // It comes back: the alarms return to normal after the health off-delay.
     for k in 0..20 {
-        let tt = 6.3 + 0.1 * k as f64;
+        let tt = 7.3 + 0.1 * k as f64;
         c.on_status(&status(false, 0), now(tt));
         c.on_liveness(true, true, now(tt));
     }
@@ -334,11 +338,11 @@ fn stream_and_process_health_alarms() {
         "{tr:?}"
     );
     // The estimator falls silent: no status for longer than its deadline.
-    c.tick(now(10.0));
+    c.tick(now(10.5));
     let tr: Vec<Transition> = c.take_transitions().collect();
     assert!(tr.iter().any(|t| t.source == "process:estimator"), "{tr:?}");
     // Lost frames.
-    c.on_status(&status(false, 3), now(10.1));
+    c.on_status(&status(false, 3), now(10.6));
     assert!(c.take_transitions().any(|t| t.source == "frames"));
 }
 
@@ -591,4 +595,25 @@ fn refused_frames_raise_the_frames_alarm_and_foreign_statuses_are_refused() {
     again.frames_invalid = 2;
     c.on_status(&again, now(t2));
     assert!(view(&c, "frames").active, "a restarted estimator's refusals count");
+}
+
+/// A producer that leaves after its last frame, before the estimator's status says the stream
+/// ended (it is still working through the frames before the end), is no dead producer.
+#[test]
+fn a_producer_leaving_at_the_end_of_the_stream_is_not_alarmed() {
+    let mut c = core();
+    let t = healthy_start(&mut c);
+    let _ = c.take_transitions().count();
+    c.on_liveness(false, true, now(t + 0.1));
+    c.on_status(&status(false, 0), now(t + 0.2));
+    c.tick(now(t + 0.6));
+    let mut ended = status(false, 0);
+    ended.ended = 1;
+    c.on_status(&ended, now(t + 0.7));
+    c.on_liveness(false, false, now(t + 0.8));
+    for k in 0..30 {
+        c.tick(now(t + 1.0 + 0.1 * k as f64));
+    }
+    let tr: Vec<Transition> = c.take_transitions().collect();
+    assert!(!tr.iter().any(|t| t.source.starts_with("process:")), "{tr:?}");
 }

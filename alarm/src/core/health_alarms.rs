@@ -61,7 +61,20 @@ impl AlarmCore {
             && (self.estimator_missing(now)
                 || (self.liveness_known && gone(self.estimator_alive, self.estimator_seen)));
         let stream = (self.stream_stale || self.estimator_missing(now)) && !self.stream_ended;
-        let producer = self.liveness_known && !self.stream_ended && gone(self.producer_alive, self.producer_seen);
+        // A producer leaves after its last frame, while the estimator may still be working
+        // through the frames before it (the last modal window at the end takes tens of ms): the
+        // stream's end is known only from the estimator's status. So a producer counts as dead
+        // once it has been gone for the status deadline without the stream having ended.
+        let producer_gone = self.liveness_known && gone(self.producer_alive, self.producer_seen);
+        if !producer_gone {
+            self.producer_gone_since_mono_s = None;
+        } else if self.producer_gone_since_mono_s.is_none() {
+            self.producer_gone_since_mono_s = Some(now.mono_s);
+        }
+        let producer = !self.stream_ended
+            && self
+                .producer_gone_since_mono_s
+                .is_some_and(|t| now.mono_s - t >= self.cfg.status_deadline_s);
         for i in 0..self.alarms.len() {
             match self.alarms[i].watch {
                 Watch::Stream => self.health_condition(i, stream, Priority::Alarm, now, None, now.mono_s),
