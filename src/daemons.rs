@@ -524,3 +524,55 @@ pub fn mqtt(args: &MqttArgs) -> anyhow::Result<()> {
     println!("{}", serde_json::to_string(&summary)?);
     Ok(())
 }
+
+/// Serves the live view (a web page, its JSON API and server-sent events) of one screen.
+#[derive(Debug, Clone, clap::Args)]
+pub struct HmiArgs {
+    /// Screen file; the paper's SLK3661W if omitted.
+    #[arg(long)]
+    pub screen: Option<PathBuf>,
+    #[command(flatten)]
+    pub settings: DaemonSettings,
+    /// Where to serve (overrides `[hmi] bind`; an address other than loopback needs
+    /// `allow_remote = true` in `[hmi]`).
+    #[arg(long)]
+    pub bind: Option<String>,
+    /// The users who may act (overrides `[hmi] users_file`).
+    #[arg(long)]
+    pub users: Option<PathBuf>,
+    /// The alarm journal, read at start for the alarms' states (default: the alarm process's).
+    #[arg(long)]
+    pub journal: Option<PathBuf>,
+}
+
+pub fn hmi(args: &HmiArgs) -> anyhow::Result<()> {
+    let shutdown = crate::proc::shutdown_flag()?;
+    let screen = crate::commands::load_screen(args.screen.as_deref())?;
+    let pipeline = PipelineConfig::load_or_default(args.settings.config.as_deref())?;
+    let mut settings = pipeline.hmi;
+    if let Some(b) = &args.bind {
+        settings.bind = b.clone();
+    }
+    if let Some(u) = &args.users {
+        settings.users_file = Some(u.clone());
+    }
+    let mut checker = springwatch_model::config::Checker::new();
+    settings.check("hmi", &mut checker);
+    checker.finish("the --bind option and [hmi] settings")?;
+    let bind: std::net::SocketAddr = settings.bind.parse().context("bind address")?;
+    let journal = args
+        .journal
+        .clone()
+        .unwrap_or_else(|| default_journal(&args.settings.prefix, &screen.name));
+    let cfg = springwatch_hmi::process::HmiConfig {
+        screen,
+        ipc: IpcSettings::new(&args.settings.prefix)?,
+        bind,
+        users: settings.users_file.clone(),
+        read_requires_login: settings.read_requires_login,
+        session_ttl: Duration::from_secs_f64(settings.session_ttl_s),
+        journal: Some(journal),
+    };
+    springwatch_hmi::process::run(cfg, shutdown)?;
+    Ok(())
+}

@@ -45,6 +45,11 @@ enum Command {
     /// The alarm process (as `springwatch-alarm`).
     #[command(hide = true)]
     Alarm(springwatch::daemons::AlarmArgs),
+    /// The live view (as `springwatch-hmi`).
+    #[command(hide = true)]
+    Hmi(springwatch::daemons::HmiArgs),
+    /// A users-file entry for the HMI: the password from standard input, hashed with argon2id.
+    HmiUser(commands::hmi_user::HmiUserArgs),
     /// The Sparkplug B bridge (as `springwatch-mqtt`).
     #[command(hide = true)]
     Mqtt(springwatch::daemons::MqttArgs),
@@ -66,7 +71,7 @@ fn main() -> anyhow::Result<()> {
     // The daemons log at info; the tools only warn.
     let daemon = std::env::args()
         .nth(1)
-        .is_some_and(|a| matches!(a.as_str(), "producer" | "estimator" | "alarm" | "mqtt"));
+        .is_some_and(|a| matches!(a.as_str(), "producer" | "estimator" | "alarm" | "mqtt" | "hmi"));
     springwatch::proc::init(if daemon { "info" } else { "warn" });
     let cli = Cli::parse();
     let Some(command) = &cli.command else {
@@ -78,6 +83,8 @@ fn main() -> anyhow::Result<()> {
         Command::Estimator(a) => springwatch::daemons::estimator(a),
         Command::Alarm(a) => springwatch::daemons::alarm(a),
         Command::Mqtt(a) => springwatch::daemons::mqtt(a),
+        Command::Hmi(a) => springwatch::daemons::hmi(a),
+        Command::HmiUser(a) => commands::hmi_user::run(a),
         Command::Bench(BenchCommand::Latency(a)) => springwatch::latency::bench::run(a),
         Command::BenchPeer(a) => springwatch::latency::transports::peer_main(a),
         Command::Steady(a) => commands::steady::run(a),

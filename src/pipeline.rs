@@ -14,6 +14,7 @@ pub struct PipelineConfig {
     pub estimator: EstimatorConfig,
     pub alarm: AlarmConfig,
     pub mqtt: MqttConfig,
+    pub hmi: springwatch_hmi::config::HmiSettings,
 }
 
 impl PipelineConfig {
@@ -42,6 +43,7 @@ impl PipelineConfig {
         self.estimator.check("estimator", &mut c);
         self.alarm.check("alarm", &mut c);
         self.mqtt.check("mqtt", &mut c);
+        self.hmi.check("hmi", &mut c);
         c.finish(origin)?;
         Ok(self)
     }

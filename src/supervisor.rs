@@ -24,6 +24,8 @@ pub enum Role {
     Alarm,
     /// The Sparkplug B bridge (`--mqtt`).
     Mqtt,
+    /// The web view (`--hmi`).
+    Hmi,
 }
 
 impl Role {
@@ -33,6 +35,7 @@ impl Role {
             Role::Estimator => "estimator",
             Role::Alarm => "alarm",
             Role::Mqtt => "mqtt",
+            Role::Hmi => "hmi",
         }
     }
 
@@ -40,7 +43,7 @@ impl Role {
     /// both with success; the alarm process and the bridge exit only when told to, so any exit
     /// of them is a death.
     fn finishes_on_its_own(self) -> bool {
-        !matches!(self, Role::Alarm | Role::Mqtt)
+        !matches!(self, Role::Alarm | Role::Mqtt | Role::Hmi)
     }
 }
 

@@ -1,4 +1,4 @@
-//! The estimator, the alarm and the MQTT bridge never see the producer's ground truth: none
+//! The estimator, the alarm, the MQTT bridge and the HMI never see the producer's ground truth: none
 //! depends on the producer crate, none enables the wire crate's `ground-truth` feature, and no
 //! source tree of theirs names the truth types.
 
@@ -23,7 +23,7 @@ fn metadata() -> serde_json::Value {
 fn estimator_and_alarm_cannot_reach_the_ground_truth() {
     let m = metadata();
     let packages = m["packages"].as_array().expect("packages");
-    for name in ["springwatch-estimator", "springwatch-alarm", "springwatch-mqtt"] {
+    for name in ["springwatch-estimator", "springwatch-alarm", "springwatch-mqtt", "springwatch-hmi"] {
         let p = packages
             .iter()
             .find(|p| p["name"] == name)
@@ -49,7 +49,7 @@ fn estimator_and_alarm_cannot_reach_the_ground_truth() {
         }
     }
     // And the source trees do not name the truth.
-    for dir in ["estimator/src", "alarm/src", "mqtt/src"] {
+    for dir in ["estimator/src", "alarm/src", "mqtt/src", "hmi/src"] {
         let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(dir);
         let mut stack = vec![root];
         while let Some(d) = stack.pop() {

@@ -3,6 +3,7 @@
 pub mod alarms;
 pub mod commission;
 pub mod evaluate;
+pub mod hmi_user;
 pub mod operator;
 pub mod record;
 pub mod reproduce;

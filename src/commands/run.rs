@@ -68,6 +68,12 @@ pub struct RunArgs {
     /// Publish to the plant's MQTT broker (Sparkplug B): starts and supervises springwatch-mqtt.
     #[command(flatten)]
     pub mqtt: crate::daemons::MqttOptions,
+    /// Serve the live view (a web page) on ADDR:PORT: starts and supervises springwatch-hmi.
+    #[arg(long, value_name = "ADDR:PORT")]
+    pub hmi: Option<String>,
+    /// The HMI's users (who may acknowledge and shelve), a users file (`springwatch hmi-user`).
+    #[arg(long, requires = "hmi")]
+    pub hmi_users: Option<PathBuf>,
 }
 
 /// The children ping four times per timeout; 5 s leaves a loaded 2-core machine room.
@@ -90,6 +96,8 @@ impl RunArgs {
             baseline: None,
             watchdog_s: DEFAULT_WATCHDOG_S,
             mqtt: crate::daemons::MqttOptions::default(),
+            hmi: None,
+            hmi_users: None,
         }
     }
 }
@@ -111,6 +119,8 @@ struct RunPlan {
     alarm_args: Vec<String>,
     /// The bridge's, when there is a broker (`--mqtt` or `[mqtt] url`).
     mqtt_args: Option<Vec<String>>,
+    /// The HMI's, with `--hmi`.
+    hmi_args: Option<Vec<String>>,
 }
 
 impl RunPlan {
@@ -175,6 +185,22 @@ impl RunPlan {
             }
             a
         });
+        let hmi_args = args.hmi.as_ref().map(|bind| {
+            let mut a = common.clone();
+            a.extend([
+                "--journal".into(),
+                journal_path.display().to_string(),
+                "--bind".into(),
+                bind.clone(),
+            ]);
+            if let Some(u) = &args.hmi_users {
+                a.extend(["--users".into(), u.display().to_string()]);
+            }
+            if let Some(c) = &args.config {
+                a.extend(["--config".into(), c.display().to_string()]);
+            }
+            a
+        });
         Ok(RunPlan {
             scenario,
             screen,
@@ -188,6 +214,7 @@ impl RunPlan {
             estimator_args,
             alarm_args,
             mqtt_args,
+            hmi_args,
         })
     }
 
@@ -230,6 +257,9 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
     )?;
     if let Some(a) = &plan.mqtt_args {
         supervisor.add(child(Role::Mqtt, a)?)?;
+    }
+    if let Some(a) = &plan.hmi_args {
+        supervisor.add(child(Role::Hmi, a)?)?;
     }
     // The launcher listens too, for the progress display and the final estimates.
     let mut tap = PipelineTap::subscribe(&plan.settings, &plan.screen.name)?;

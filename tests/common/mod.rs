@@ -15,6 +15,7 @@ pub fn bin(name: &str) -> PathBuf {
         "springwatch-estimator" => PathBuf::from(env!("CARGO_BIN_EXE_springwatch-estimator")),
         "springwatch-alarm" => PathBuf::from(env!("CARGO_BIN_EXE_springwatch-alarm")),
         "springwatch-mqtt" => PathBuf::from(env!("CARGO_BIN_EXE_springwatch-mqtt")),
+        "springwatch-hmi" => PathBuf::from(env!("CARGO_BIN_EXE_springwatch-hmi")),
         other => panic!("unknown binary {other}"),
     }
 }

@@ -138,6 +138,8 @@ pub mod node_names {
     pub const OPERATOR: &str = "springwatch-operator";
     /// `springwatch record --live`.
     pub const RECORD: &str = "springwatch-record";
+    /// `springwatch-hmi`, the web view.
+    pub const HMI: &str = "springwatch-hmi";
     /// `springwatch-mqtt`, the Sparkplug B bridge.
     pub const MQTT: &str = "springwatch-mqtt";
     /// `springwatch run`, the launcher listening for its progress display.

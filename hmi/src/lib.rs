@@ -1,0 +1,14 @@
+//! springwatch-hmi: the live view for people, a web page served from the edge PC (ISA-101
+//! conventions), with its JSON API, server-sent events and logged-in operator actions.
+//!
+//! - [`view`]: the pure core: what the page shows, from estimates and alarm transitions.
+//! - [`auth`]: users (argon2), sessions (HttpOnly, SameSite=Strict cookie), CSRF tokens.
+//! - [`web`]: the HTTP routes (axum); the page and uPlot are embedded (`assets/`).
+//! - [`process`]: the shell: iceoryx2 in, operator actions out, the server.
+//! - [`config`]: the `hmi` table of the pipeline settings.
+
+pub mod auth;
+pub mod config;
+pub mod process;
+pub mod view;
+pub mod web;

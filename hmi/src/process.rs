@@ -1,0 +1,264 @@
+//! The HMI process: an ingest thread (iceoryx2 in, the HMI state, the operator actions out to
+//! the alarm process) and the HTTP server on a small tokio runtime. Off every hot path: one
+//! more subscriber of services that publish in real-time mode, taking the newest estimate.
+
+use std::collections::HashMap;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use iceoryx2::pending_response::PendingResponse;
+use iceoryx2::prelude::ipc as iox;
+use springwatch_alarm::process::{from_event, unix_ms};
+use springwatch_alarm::{Transition, journal};
+use springwatch_model::ScreenParams;
+use springwatch_wire::alarm::{
+    AlarmEvent, AlarmState, CommandReply, OPERATOR_COMMAND_VERSION, OperatorCommand, get_str, put_str,
+};
+use springwatch_wire::estimate::{STIFFNESS_ESTIMATE_VERSION, StiffnessEstimate};
+use springwatch_wire::ipc::{self, CommandClient, IpcError, IpcSettings, ServiceNames};
+use springwatch_wire::watchdog::Watchdog;
+use tokio::sync::broadcast;
+
+use crate::auth::{Sessions, Users, UsersError};
+use crate::view::HmiState;
+use crate::web::{ActionRequest, Shared, router};
+
+#[derive(Debug, Clone)]
+pub struct HmiConfig {
+    pub screen: ScreenParams,
+    pub ipc: IpcSettings,
+    pub bind: SocketAddr,
+    pub users: Option<PathBuf>,
+    pub read_requires_login: bool,
+    pub session_ttl: Duration,
+    /// The alarm journal: the alarms' states at start.
+    pub journal: Option<PathBuf>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum HmiError {
+    #[error(transparent)]
+    Ipc(#[from] IpcError),
+    #[error(transparent)]
+    Users(#[from] UsersError),
+    #[error("alarm journal: {0}")]
+    Journal(#[from] springwatch_alarm::journal::JournalError),
+    #[error("cannot serve on {addr}: {source}")]
+    Bind { addr: SocketAddr, source: std::io::Error },
+    #[error("HTTP server: {0}")]
+    Server(std::io::Error),
+}
+
+/// Pushed to the pages at least this often (their staleness check needs a pulse).
+const PUSH_EVERY: Duration = Duration::from_millis(500);
+/// … and at most this often.
+const PUSH_AT_MOST: Duration = Duration::from_millis(200);
+
+pub fn run(cfg: HmiConfig, shutdown: Arc<AtomicBool>) -> Result<(), HmiError> {
+    let users = match &cfg.users {
+        Some(p) => Users::load(p)?,
+        None => Users::default(),
+    };
+    if users.is_empty() {
+        tracing::warn!("no users file (or no user in it): nobody can log in, the page is read-only");
+    }
+    let mut hmi = HmiState::new(&cfg.screen);
+    if let Some(path) = cfg.journal.as_ref().filter(|p| p.exists()) {
+        let mut last: HashMap<String, Transition> = HashMap::new();
+        for t in journal::read(path)?.entries {
+            last.insert(t.source.clone(), t);
+        }
+        for (_, t) in last {
+            hmi.on_transition(t);
+        }
+    }
+    let (updates, _) = broadcast::channel(16);
+    let (actions, requests) = crossbeam::channel::bounded(64);
+    let shared = Arc::new(Shared {
+        hmi: Mutex::new(hmi),
+        updates,
+        sessions: Mutex::new(Sessions::new(cfg.session_ttl)),
+        users,
+        read_requires_login: cfg.read_requires_login,
+        actions,
+    });
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .map_err(HmiError::Server)?;
+    let listener = runtime
+        .block_on(tokio::net::TcpListener::bind(cfg.bind))
+        .map_err(|source| HmiError::Bind { addr: cfg.bind, source })?;
+    tracing::info!(addr = %cfg.bind, "HMI serving");
+    let ingest = {
+        let (shared, shutdown, cfg) = (Arc::clone(&shared), Arc::clone(&shutdown), cfg.clone());
+        std::thread::Builder::new()
+            .name("hmi-ingest".into())
+            .spawn(move || ingest(&cfg, &shared, &requests, &shutdown))
+            .map_err(HmiError::Server)?
+    };
+    let stop = Arc::clone(&shutdown);
+    let served = runtime.block_on(async move {
+        axum::serve(listener, router(shared))
+            .with_graceful_shutdown(async move {
+                while !stop.load(Ordering::Relaxed) {
+                    tokio::time::sleep(Duration::from_millis(50)).await;
+                }
+            })
+            .await
+    });
+    shutdown.store(true, Ordering::Relaxed);
+    let ingested = ingest
+        .join()
+        .map_err(|_| HmiError::Server(std::io::Error::other("the ingest thread panicked")))?;
+    served.map_err(HmiError::Server)?;
+    ingested
+}
+
+/// An operator action sent, waiting for its answer.
+struct Pending {
+    command: OperatorCommand,
+    response: Option<PendingResponse<iox::Service, OperatorCommand, (), CommandReply, ()>>,
+    reply: tokio::sync::oneshot::Sender<Result<String, String>>,
+    since: Instant,
+    sent: Instant,
+}
+
+fn ingest(
+    cfg: &HmiConfig,
+    shared: &Shared,
+    requests: &crossbeam::channel::Receiver<ActionRequest>,
+    shutdown: &AtomicBool,
+) -> Result<(), HmiError> {
+    let names = ServiceNames::new(&cfg.screen.name);
+    let node = cfg.ipc.node(ipc::node_names::HMI)?;
+    let estimates_service = ipc::pubsub::<StiffnessEstimate>(&node, &names.estimates()?)?;
+    let alarms_service = ipc::pubsub::<AlarmEvent>(&node, &names.alarms()?)?;
+    let ready = ipc::event(&node, &names.estimates_ready()?)?;
+    let commands = ipc::command_service(&node, &names)?;
+    let estimates = ipc::subscriber(&estimates_service, "create estimate subscriber")?;
+    let alarms = ipc::subscriber(&alarms_service, "create alarm subscriber")?;
+    let listener = ipc::listener(&ready, "create listener")?;
+    let client: CommandClient = ipc::command_client(&commands)?;
+    let mut pending: Vec<Pending> = Vec::new();
+    let mut next_id = unix_ms() << 16;
+    let mut last_push = Instant::now() - PUSH_EVERY;
+    let mut changed = true;
+    let mut watchdog = Watchdog::from_env();
+    watchdog.ready();
+    while !shutdown.load(Ordering::Relaxed) {
+        let _ = listener.timed_wait(|_| {}, Duration::from_millis(50));
+        let mut newest = None;
+        while let Ok(Some(e)) = estimates.receive() {
+            if e.version == STIFFNESS_ESTIMATE_VERSION && e.t_s.is_finite() {
+                newest = Some(*e);
+            }
+        }
+        let mut transitions = Vec::new();
+        while let Ok(Some(a)) = alarms.receive() {
+            match from_event(&a) {
+                Ok(t) => transitions.push(t),
+                Err(e) => tracing::warn!(error = %e, "alarm event not understood: not shown"),
+            }
+        }
+        if newest.is_some() || !transitions.is_empty() {
+            if let Ok(mut hmi) = shared.hmi.lock() {
+                if let Some(e) = &newest {
+                    hmi.on_estimate(e, unix_ms());
+                }
+                for t in transitions {
+                    hmi.on_transition(t);
+                }
+            }
+            changed = true;
+        }
+        while let Ok(r) = requests.try_recv() {
+            next_id += 1;
+            send_action(&client, r, next_id, &mut pending);
+        }
+        answer_actions(&client, &mut pending);
+        let due = (changed && last_push.elapsed() >= PUSH_AT_MOST) || last_push.elapsed() >= PUSH_EVERY;
+        if due {
+            push(shared);
+            last_push = Instant::now();
+            changed = false;
+        }
+        watchdog.ping();
+    }
+    watchdog.stopping();
+    Ok(())
+}
+
+/// The state to every page (a page with no update for 2 s shows itself stale).
+fn push(shared: &Shared) {
+    let view = match shared.hmi.lock() {
+        Ok(mut hmi) => hmi.view(unix_ms(), true),
+        Err(_) => return,
+    };
+    if let Ok(json) = serde_json::to_string(&view) {
+        // No page listening is no error.
+        let _ = shared.updates.send(json);
+    }
+}
+
+fn send_action(client: &CommandClient, r: ActionRequest, request_id: u64, pending: &mut Vec<Pending>) {
+    let mut cmd = OperatorCommand {
+        version: OPERATOR_COMMAND_VERSION,
+        action: r.action.into(),
+        source: [0; 32],
+        operator: [0; 32],
+        duration_s: r.duration_s,
+        issued_unix_ms: unix_ms(),
+        request_id,
+        reason: [0; 64],
+    };
+    put_str(&mut cmd.source, &r.source);
+    put_str(&mut cmd.operator, &r.operator);
+    put_str(&mut cmd.reason, &r.reason);
+    let now = Instant::now();
+    pending.push(Pending {
+        command: cmd,
+        response: client.send_copy(cmd).ok(),
+        reply: r.reply,
+        since: now,
+        sent: now,
+    });
+}
+
+/// Takes the answers; a request unanswered for 500 ms is sent again (the same id: the alarm
+/// process applies it once), and given up after 4 s.
+fn answer_actions(client: &CommandClient, pending: &mut Vec<Pending>) {
+    let mut i = 0;
+    while i < pending.len() {
+        let p = &mut pending[i];
+        let mut answer = None;
+        while let Some(Ok(Some(reply))) = p.response.as_ref().map(|r| r.receive()) {
+            if reply.version == OPERATOR_COMMAND_VERSION && reply.request_id == p.command.request_id {
+                answer = Some(if reply.ok == 1 {
+                    Ok(AlarmState::try_from(reply.state)
+                        .map(|s| s.to_string())
+                        .unwrap_or_else(|e| e.to_string()))
+                } else {
+                    Err(get_str(&reply.message))
+                });
+                break;
+            }
+        }
+        if answer.is_none() && p.since.elapsed() > Duration::from_secs(4) {
+            answer = Some(Err("the alarm process did not answer".into()));
+        } else if answer.is_none() && p.sent.elapsed() > Duration::from_millis(500) {
+            p.response = client.send_copy(p.command).ok();
+            p.sent = Instant::now();
+        }
+        match answer {
+            Some(a) => {
+                let p = pending.swap_remove(i);
+                let _ = p.reply.send(a);
+            }
+            None => i += 1,
+        }
+    }
+}

@@ -1,0 +1,302 @@
+//! What the page shows, as JSON (`GET /api/state`, the `state` events): the newest estimate,
+//! every alarm's current state, the health, and an hour of history. Names as in the journal
+//! and the MQTT metrics. A pure core: inputs in, views out, time as data.
+
+use std::collections::{BTreeMap, VecDeque};
+
+use serde::Serialize;
+use springwatch_alarm::{AlarmConfig, AlarmCore, Transition};
+use springwatch_model::{ScreenModel, ScreenParams, SpringId, spring_set_name};
+use springwatch_wire::OperatingPhase;
+use springwatch_wire::estimate::{MAX_GROUPS, MODES, SPRINGS, StiffnessEstimate, health};
+
+/// History kept for the trends, s.
+pub const HISTORY_S: f64 = 3600.0;
+/// One history point per this much wall time at most, ms.
+const HISTORY_STEP_MS: u64 = 1000;
+/// No estimate for this long: the data are stale, s.
+pub const STALE_AFTER_S: f64 = 1.5;
+
+#[derive(Debug, Clone, Serialize)]
+pub struct GroupView {
+    pub name: String,
+    pub value: f64,
+    pub sigma: f64,
+    pub nominal: f64,
+    /// Relative change against the baseline (nominal while uncommissioned).
+    pub change: f64,
+    pub change_sigma: f64,
+    pub identifiable: bool,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct ModeView {
+    pub freq_hz: f64,
+    pub sigma_freq_hz: f64,
+    pub nominal_freq_hz: f64,
+    pub identified: bool,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct EstimateView {
+    pub t_s: f64,
+    pub phase: String,
+    pub speed_rad_s: f64,
+    pub commissioned: bool,
+    pub model_verified: bool,
+    /// Health conditions by name (`channel-flagged`, `frame-gap`, …).
+    pub health: Vec<&'static str>,
+    pub frames_received: u64,
+    pub frames_lost: u64,
+    pub load_mass_kg: f64,
+    pub load_mass_sigma_kg: f64,
+    pub groups: Vec<GroupView>,
+    pub modes: Vec<ModeView>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct SupportView {
+    /// 1–4, as the screen file numbers them.
+    pub index: usize,
+    pub x_m: f64,
+    pub z_m: f64,
+    /// The spring groups this support's springs belong to.
+    pub groups: Vec<String>,
+}
+
+/// One point of the trends: each k_iy as a fraction of nominal with its σ, and the load.
+#[derive(Debug, Clone, Serialize)]
+pub struct HistoryPoint {
+    pub unix_ms: u64,
+    /// k1y..k4y: [value/nominal, σ/nominal], or null before they are known.
+    pub springs: [Option<[f64; 2]>; 4],
+    pub load: LoadPoint,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct LoadPoint {
+    pub unix_ms: u64,
+    pub value: f64,
+    pub sigma: f64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct StateView {
+    pub screen: String,
+    pub now_unix_ms: u64,
+    /// Wall time since the newest estimate arrived, s (infinite before the first).
+    pub data_age_s: f64,
+    pub stale: bool,
+    pub stream_ended: bool,
+    pub estimate: Option<EstimateView>,
+    pub supports: Vec<SupportView>,
+    pub alarms: Vec<Transition>,
+    /// The newest history point, in live updates.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub point: Option<HistoryPoint>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct HistoryView {
+    pub springs: Vec<HistoryPoint>,
+    pub load: Vec<LoadPoint>,
+}
+
+/// The HMI's picture of one screen.
+pub struct HmiState {
+    screen: String,
+    supports: Vec<SupportView>,
+    estimate: Option<EstimateView>,
+    last_estimate_ms: Option<u64>,
+    stream_ended: bool,
+    alarms: BTreeMap<String, Transition>,
+    history: VecDeque<HistoryPoint>,
+    newest_point: Option<HistoryPoint>,
+}
+
+impl HmiState {
+    pub fn new(screen: &ScreenParams) -> HmiState {
+        let combinations = ScreenModel::new(screen).spring_combinations();
+        let supports = (0..screen.supports.len())
+            .map(|i| SupportView {
+                index: i + 1,
+                x_m: screen.supports[i].position_m[0],
+                z_m: screen.supports[i].position_m[2],
+                groups: combinations
+                    .iter()
+                    .filter(|members| members.iter().any(|s| s.index() / 3 == i))
+                    .map(|m| spring_set_name(m))
+                    .collect(),
+            })
+            .collect();
+        // Every alarm source starts normal (a fresh journal), until the journal or the wire says.
+        let mut alarms = BTreeMap::new();
+        for a in AlarmCore::new(screen, AlarmConfig::default()).snapshot() {
+            alarms.insert(a.source.clone(), normal(&a.source, a.kind));
+        }
+        HmiState {
+            screen: screen.name.clone(),
+            supports,
+            estimate: None,
+            last_estimate_ms: None,
+            stream_ended: false,
+            alarms,
+            history: VecDeque::new(),
+            newest_point: None,
+        }
+    }
+
+    pub fn on_estimate(&mut self, e: &StiffnessEstimate, now_ms: u64) {
+        let view = estimate_view(e);
+        let springs = ["k1y", "k2y", "k3y", "k4y"].map(|name| {
+            view.groups
+                .iter()
+                .find(|g| g.name == name && g.nominal > 0.0)
+                .map(|g| [g.value / g.nominal, g.sigma / g.nominal])
+                .filter(|v| v.iter().all(|x| x.is_finite()))
+        });
+        let point = HistoryPoint {
+            unix_ms: now_ms,
+            springs,
+            load: LoadPoint {
+                unix_ms: now_ms,
+                value: view.load_mass_kg,
+                sigma: view.load_mass_sigma_kg,
+            },
+        };
+        let due = self
+            .history
+            .back()
+            .is_none_or(|p| now_ms >= p.unix_ms + HISTORY_STEP_MS);
+        if due {
+            self.history.push_back(point.clone());
+            self.newest_point = Some(point);
+            let keep_from = now_ms.saturating_sub((HISTORY_S * 1000.0) as u64);
+            while self.history.front().is_some_and(|p| p.unix_ms < keep_from) {
+                self.history.pop_front();
+            }
+        }
+        self.stream_ended = e.reason == springwatch_wire::estimate::reason::END_OF_STREAM;
+        self.estimate = Some(view);
+        self.last_estimate_ms = Some(now_ms);
+    }
+
+    pub fn on_transition(&mut self, t: Transition) {
+        self.alarms.insert(t.source.clone(), t);
+    }
+
+    /// The view now; `with_point` adds the history point taken since the last call.
+    pub fn view(&mut self, now_ms: u64, with_point: bool) -> StateView {
+        let data_age_s = self
+            .last_estimate_ms
+            .map(|t| now_ms.saturating_sub(t) as f64 / 1000.0)
+            .unwrap_or(f64::INFINITY);
+        StateView {
+            screen: self.screen.clone(),
+            now_unix_ms: now_ms,
+            data_age_s: if data_age_s.is_finite() { data_age_s } else { 1e9 },
+            stale: data_age_s > STALE_AFTER_S,
+            stream_ended: self.stream_ended,
+            estimate: self.estimate.clone(),
+            supports: self.supports.clone(),
+            alarms: self.alarms.values().cloned().collect(),
+            point: if with_point { self.newest_point.take() } else { None },
+        }
+    }
+
+    pub fn history(&self, since_ms: u64) -> HistoryView {
+        let springs: Vec<HistoryPoint> = self.history.iter().filter(|p| p.unix_ms >= since_ms).cloned().collect();
+        let load = springs.iter().map(|p| p.load.clone()).collect();
+        HistoryView { springs, load }
+    }
+}
+
+fn normal(source: &str, kind: springwatch_wire::AlarmKind) -> Transition {
+    use springwatch_wire::{AlarmState, OperatorAction, Priority};
+    Transition {
+        seq: 0,
+        kind,
+        source: source.to_string(),
+        state: AlarmState::Normal,
+        previous_state: AlarmState::Normal,
+        priority: Priority::None,
+        action: OperatorAction::Condition,
+        operator: String::new(),
+        message: String::new(),
+        loss: 0.0,
+        loss_sigma: 0.0,
+        loss_bound: 0.0,
+        first_crossed_s: 0.0,
+        first_crossed_unix_ms: 0,
+        t_s: 0.0,
+        unix_ms: 0,
+        shelved_until_unix_ms: 0,
+        opinion: String::new(),
+        opinion_agrees: false,
+        active: false,
+        acknowledged: true,
+        input_seq: 0,
+    }
+}
+
+/// Health bits by name.
+const HEALTH_NAMES: [(u32, &str); 8] = [
+    (health::FRAME_GAP, "frame-gap"),
+    (health::CHANNEL_FLAGGED, "channel-flagged"),
+    (health::INSUFFICIENT_CHANNELS, "insufficient-channels"),
+    (health::NO_EXCITATION, "no-excitation"),
+    (health::SETTLING, "settling"),
+    (health::STREAM_STALE, "stream-stale"),
+    (health::BAD_FRAME, "bad-frame"),
+    (health::MODES_DISAGREE, "modes-disagree"),
+];
+
+fn estimate_view(e: &StiffnessEstimate) -> EstimateView {
+    let groups = (0..(e.n_groups as usize).min(MAX_GROUPS))
+        .map(|g| {
+            let members: Vec<SpringId> = (0..SPRINGS)
+                .filter(|&s| e.group_members[g] & (1 << s) != 0)
+                .filter_map(SpringId::from_index)
+                .collect();
+            let p = &e.groups[g];
+            GroupView {
+                name: spring_set_name(&members),
+                value: p.value,
+                sigma: p.sigma,
+                nominal: p.nominal,
+                change: -p.loss(),
+                change_sigma: p.loss_sigma(),
+                identifiable: p.identifiable(),
+            }
+        })
+        .collect();
+    EstimateView {
+        t_s: e.t_s,
+        phase: OperatingPhase::try_from(e.phase)
+            .map(|p| p.as_str().to_string())
+            .unwrap_or_else(|_| "unknown".into()),
+        speed_rad_s: e.speed_rad_s,
+        commissioned: e.health & health::NOT_COMMISSIONED == 0,
+        model_verified: e.health & health::MODEL_UNVERIFIED == 0,
+        health: HEALTH_NAMES
+            .iter()
+            .filter(|(bit, _)| e.health & bit != 0)
+            .map(|(_, n)| *n)
+            .collect(),
+        frames_received: e.frames_received,
+        frames_lost: e.frames_lost,
+        load_mass_kg: e.load_mass_kg.value,
+        load_mass_sigma_kg: e.load_mass_kg.sigma,
+        groups,
+        modes: e.modes[..MODES]
+            .iter()
+            .filter(|m| m.tracked())
+            .map(|m| ModeView {
+                freq_hz: m.freq_hz,
+                sigma_freq_hz: m.sigma_freq_hz,
+                nominal_freq_hz: m.nominal_freq_hz,
+                identified: m.identified(),
+            })
+            .collect(),
+    }
+}

@@ -1,0 +1,270 @@
+//! The HTTP side (axum): the page and its assets, embedded; the JSON API; server-sent events;
+//! login, logout and the operator actions, each write checked for a session and its CSRF token.
+
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use axum::extract::{Path, Query, State};
+use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
+use axum::response::sse::{Event, KeepAlive, Sse};
+use axum::response::{IntoResponse, Response};
+use axum::routing::{get, post};
+use axum::{Json, Router};
+use serde::Deserialize;
+use tokio::sync::{broadcast, oneshot};
+use tokio_stream::StreamExt;
+use tokio_stream::wrappers::BroadcastStream;
+
+use crate::auth::{self, Sessions, Users};
+use crate::view::HmiState;
+
+/// What a page's write asks of the alarm process.
+#[derive(Debug)]
+pub struct ActionRequest {
+    pub action: springwatch_wire::OperatorAction,
+    pub source: String,
+    pub operator: String,
+    pub duration_s: f64,
+    pub reason: String,
+    /// The alarm process's answer: the state afterwards, or why not.
+    pub reply: oneshot::Sender<Result<String, String>>,
+}
+
+/// Everything the handlers share.
+pub struct Shared {
+    pub hmi: Mutex<HmiState>,
+    pub updates: broadcast::Sender<String>,
+    pub sessions: Mutex<Sessions>,
+    pub users: Users,
+    pub read_requires_login: bool,
+    pub actions: crossbeam::channel::Sender<ActionRequest>,
+}
+
+const INDEX_HTML: &str = include_str!("../assets/index.html");
+const APP_JS: &str = include_str!("../assets/app.js");
+const STYLE_CSS: &str = include_str!("../assets/style.css");
+const UPLOT_JS: &str = include_str!("../assets/uPlot.iife.min.js");
+const UPLOT_CSS: &str = include_str!("../assets/uPlot.min.css");
+const UPLOT_LICENSE: &str = include_str!("../assets/LICENSE-uPlot");
+
+pub fn router(shared: Arc<Shared>) -> Router {
+    Router::new()
+        .route("/", get(index))
+        .route("/assets/{file}", get(asset))
+        .route("/api/state", get(state))
+        .route("/api/events", get(events))
+        .route("/api/history", get(history))
+        .route("/api/session", get(session))
+        .route("/api/login", post(login))
+        .route("/api/logout", post(logout))
+        .route("/api/alarms/{source}/{action}", post(alarm_action))
+        .with_state(shared)
+}
+
+fn now_ms() -> u64 {
+    springwatch_alarm::process::unix_ms()
+}
+
+fn refused(status: StatusCode, why: &str) -> Response {
+    (status, Json(serde_json::json!({ "error": why }))).into_response()
+}
+
+/// The session of this request, if it has a live one.
+fn session_of(shared: &Shared, headers: &HeaderMap) -> Option<(String, auth::Session)> {
+    let cookie = headers.get(header::COOKIE)?.to_str().ok()?;
+    let token = auth::token_in(cookie)?;
+    let sessions = shared.sessions.lock().ok()?;
+    sessions.get(token).map(|s| (token.to_string(), s.clone()))
+}
+
+/// Reading is open unless the settings say otherwise.
+fn may_read(shared: &Shared, headers: &HeaderMap) -> Result<(), Response> {
+    if shared.read_requires_login && session_of(shared, headers).is_none() {
+        return Err(refused(StatusCode::UNAUTHORIZED, "log in to read"));
+    }
+    Ok(())
+}
+
+/// A write needs a session and its CSRF token in the header.
+fn writer(shared: &Shared, headers: &HeaderMap) -> Result<(String, auth::Session), Response> {
+    let Some((token, s)) = session_of(shared, headers) else {
+        return Err(refused(StatusCode::UNAUTHORIZED, "not logged in"));
+    };
+    let csrf = headers
+        .get(auth::CSRF_HEADER)
+        .and_then(|v| v.to_str().ok())
+        .unwrap_or("");
+    if !auth::same(csrf, &s.csrf) {
+        return Err(refused(StatusCode::FORBIDDEN, "missing or wrong CSRF token"));
+    }
+    Ok((token, s))
+}
+
+async fn index() -> Response {
+    ([(header::CONTENT_TYPE, "text/html; charset=utf-8")], INDEX_HTML).into_response()
+}
+
+async fn asset(Path(file): Path<String>) -> Response {
+    let (body, kind) = match file.as_str() {
+        "app.js" => (APP_JS, "text/javascript; charset=utf-8"),
+        "style.css" => (STYLE_CSS, "text/css; charset=utf-8"),
+        "uPlot.iife.min.js" => (UPLOT_JS, "text/javascript; charset=utf-8"),
+        "uPlot.min.css" => (UPLOT_CSS, "text/css; charset=utf-8"),
+        "LICENSE-uPlot" => (UPLOT_LICENSE, "text/plain; charset=utf-8"),
+        _ => return refused(StatusCode::NOT_FOUND, "no such asset"),
+    };
+    ([(header::CONTENT_TYPE, kind)], body).into_response()
+}
+
+async fn state(State(shared): State<Arc<Shared>>, headers: HeaderMap) -> Response {
+    if let Err(r) = may_read(&shared, &headers) {
+        return r;
+    }
+    let Ok(mut hmi) = shared.hmi.lock() else {
+        return refused(StatusCode::INTERNAL_SERVER_ERROR, "state unavailable");
+    };
+    Json(hmi.view(now_ms(), false)).into_response()
+}
+
+async fn events(State(shared): State<Arc<Shared>>, headers: HeaderMap) -> Response {
+    if let Err(r) = may_read(&shared, &headers) {
+        return r;
+    }
+    let stream = BroadcastStream::new(shared.updates.subscribe()).filter_map(|m| {
+        // A client too slow for the updates misses some (lagged): the next one is whole.
+        m.ok()
+            .map(|json| Ok::<Event, std::convert::Infallible>(Event::default().event("state").data(json)))
+    });
+    Sse::new(stream)
+        .keep_alive(KeepAlive::new().interval(Duration::from_secs(5)))
+        .into_response()
+}
+
+#[derive(Debug, Deserialize)]
+struct HistoryQuery {
+    /// From this time, Unix ms (default: the whole hour kept).
+    since: Option<u64>,
+}
+
+async fn history(State(shared): State<Arc<Shared>>, headers: HeaderMap, Query(q): Query<HistoryQuery>) -> Response {
+    if let Err(r) = may_read(&shared, &headers) {
+        return r;
+    }
+    let Ok(hmi) = shared.hmi.lock() else {
+        return refused(StatusCode::INTERNAL_SERVER_ERROR, "state unavailable");
+    };
+    Json(hmi.history(q.since.unwrap_or(0))).into_response()
+}
+
+async fn session(State(shared): State<Arc<Shared>>, headers: HeaderMap) -> Response {
+    let s = session_of(&shared, &headers);
+    Json(serde_json::json!({
+        "user": s.as_ref().map(|(_, s)| s.user.clone()),
+        "csrf": s.as_ref().map(|(_, s)| s.csrf.clone()),
+    }))
+    .into_response()
+}
+
+#[derive(Debug, Deserialize)]
+struct Login {
+    user: String,
+    password: String,
+}
+
+async fn login(State(shared): State<Arc<Shared>>, Json(l): Json<Login>) -> Response {
+    let users = shared.users.clone();
+    let (user, password) = (l.user.clone(), l.password);
+    // argon2 is deliberately slow: off the async workers.
+    let ok = tokio::task::spawn_blocking(move || users.verify(&user, &password))
+        .await
+        .unwrap_or(false);
+    if !ok {
+        tracing::warn!(user = %l.user, "login refused");
+        return refused(StatusCode::UNAUTHORIZED, "wrong user name or password");
+    }
+    let Ok(mut sessions) = shared.sessions.lock() else {
+        return refused(StatusCode::INTERNAL_SERVER_ERROR, "sessions unavailable");
+    };
+    let Some((token, s)) = sessions.open(&l.user) else {
+        return refused(StatusCode::INTERNAL_SERVER_ERROR, "no random source for a session");
+    };
+    tracing::info!(user = %l.user, "logged in");
+    let mut r = Json(serde_json::json!({ "user": s.user, "csrf": s.csrf })).into_response();
+    if let Ok(v) = HeaderValue::from_str(&sessions.cookie(&token)) {
+        r.headers_mut().insert(header::SET_COOKIE, v);
+    }
+    r
+}
+
+async fn logout(State(shared): State<Arc<Shared>>, headers: HeaderMap) -> Response {
+    let (token, _) = match writer(&shared, &headers) {
+        Ok(w) => w,
+        Err(r) => return r,
+    };
+    if let Ok(mut sessions) = shared.sessions.lock() {
+        sessions.close(&token);
+    }
+    let mut r = Json(serde_json::json!({ "user": null })).into_response();
+    if let Ok(v) = HeaderValue::from_str(&Sessions::expired_cookie()) {
+        r.headers_mut().insert(header::SET_COOKIE, v);
+    }
+    r
+}
+
+#[derive(Debug, Default, Deserialize)]
+struct ActionBody {
+    #[serde(default)]
+    duration_s: f64,
+    #[serde(default)]
+    reason: String,
+}
+
+async fn alarm_action(
+    State(shared): State<Arc<Shared>>,
+    headers: HeaderMap,
+    Path((source, action)): Path<(String, String)>,
+    body: Option<Json<ActionBody>>,
+) -> Response {
+    use springwatch_wire::OperatorAction;
+    let (_, s) = match writer(&shared, &headers) {
+        Ok(w) => w,
+        Err(r) => return r,
+    };
+    let action = match action.as_str() {
+        "ack" => OperatorAction::Ack,
+        "shelve" => OperatorAction::Shelve,
+        "unshelve" => OperatorAction::Unshelve,
+        _ => return refused(StatusCode::NOT_FOUND, "actions are ack, shelve and unshelve"),
+    };
+    let body = body.map(|Json(b)| b).unwrap_or_default();
+    let max = springwatch_wire::alarm::MAX_COMMAND_DURATION_S;
+    if action == OperatorAction::Shelve && !(body.duration_s > 0.0 && body.duration_s <= max) {
+        return refused(
+            StatusCode::BAD_REQUEST,
+            "shelve needs duration_s, more than 0 and at most a year",
+        );
+    }
+    let (reply, answer) = oneshot::channel();
+    let request = ActionRequest {
+        action,
+        source: source.clone(),
+        operator: s.user.clone(),
+        duration_s: body.duration_s,
+        reason: body.reason,
+        reply,
+    };
+    if shared.actions.send(request).is_err() {
+        return refused(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "the HMI's link to the alarm process is down",
+        );
+    }
+    match tokio::time::timeout(Duration::from_secs(5), answer).await {
+        Ok(Ok(Ok(state))) => {
+            tracing::info!(%source, %action, operator = %s.user, %state, "operator action done");
+            Json(serde_json::json!({ "source": source, "state": state })).into_response()
+        }
+        Ok(Ok(Err(why))) => refused(StatusCode::CONFLICT, &why),
+        _ => refused(StatusCode::GATEWAY_TIMEOUT, "the alarm process did not answer"),
+    }
+}

@@ -1,0 +1,281 @@
+//! The live view in a real browser: `springwatch run --hmi` on the demo, headless Chromium
+//! driven over WebDriver (chromedriver, fantoccini). And the HMI's security from outside: no
+//! write without a session and its CSRF token, the cookie's flags, the bind address.
+
+mod common;
+
+use std::io::{Read, Write};
+use std::net::TcpStream;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use common::Run;
+use fantoccini::{ClientBuilder, Locator};
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .expect("bind")
+        .local_addr()
+        .expect("addr")
+        .port()
+}
+
+/// One raw HTTP/1.1 request; the status code, the headers and the body.
+fn http(port: u16, request: &str) -> (u16, String, String) {
+    let mut s = TcpStream::connect(("127.0.0.1", port)).expect("connect to the HMI");
+    s.set_read_timeout(Some(Duration::from_secs(10))).expect("timeout");
+    s.write_all(request.as_bytes()).expect("send");
+    let mut out = String::new();
+    let _ = s.read_to_string(&mut out);
+    let (head, body) = out.split_once("\r\n\r\n").unwrap_or((&out, ""));
+    let code = head.split_whitespace().nth(1).and_then(|c| c.parse().ok()).unwrap_or(0);
+    (code, head.to_string(), body.to_string())
+}
+
+fn post(port: u16, path: &str, headers: &str, body: &str) -> (u16, String, String) {
+    http(
+        port,
+        &format!(
+            "POST {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n{headers}\r\n{body}",
+            body.len()
+        ),
+    )
+}
+
+/// A users file made by `springwatch hmi-user` (the password on standard input).
+fn users_file(run: &Run, name: &str, password: &str) -> std::path::PathBuf {
+    let mut child = Command::new(common::bin("springwatch"))
+        .args(["hmi-user", name])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("springwatch hmi-user");
+    child
+        .stdin
+        .take()
+        .expect("stdin")
+        .write_all(format!("{password}\n").as_bytes())
+        .expect("password");
+    let out = child.wait_with_output().expect("hmi-user");
+    assert!(out.status.success());
+    let text = String::from_utf8(out.stdout).expect("utf-8");
+    assert!(text.contains("$argon2id$"), "{text}");
+    assert!(!text.contains(password), "the password itself is not in the file");
+    let path = run.path("users.toml");
+    std::fs::write(&path, text).expect("users file");
+    path
+}
+
+struct Driver(std::process::Child);
+
+impl Drop for Driver {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn chromedriver(port: u16) -> Driver {
+    let child = Command::new("chromedriver")
+        .arg(format!("--port={port}"))
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("chromedriver (.ci/run installs chromium-driver)");
+    let start = Instant::now();
+    while TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(start.elapsed() < Duration::from_secs(20), "chromedriver did not listen");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    Driver(child)
+}
+
+fn wait_for_port(port: u16, limit: Duration) {
+    let start = Instant::now();
+    while TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(start.elapsed() < limit, "nothing listens on {port}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// Polls a script until it returns true.
+async fn until(c: &fantoccini::Client, what: &str, limit: Duration, script: &str) {
+    let start = Instant::now();
+    loop {
+        let v = c.execute(script, vec![]).await.expect("script");
+        if v == serde_json::Value::Bool(true) {
+            return;
+        }
+        let errors = c.execute("return window.__errors || []", vec![]).await.ok();
+        assert!(
+            start.elapsed() < limit,
+            "timed out after {limit:?} waiting for {what}; page errors {errors:?}"
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+}
+
+#[test]
+fn the_page_shows_the_break_takes_an_acknowledge_and_goes_stale_in_a_real_browser() {
+    let mut run = Run::new("hmi-browser");
+    let users = users_file(&run, "maria", "springs-2026");
+    let (hmi_port, driver_port) = (free_port(), free_port());
+    let journal = run.path("alarms.jsonl");
+    let pids = run.path("pids.json");
+    let bind = format!("127.0.0.1:{hmi_port}");
+    let pipeline = run.spawn(
+        "run",
+        "springwatch",
+        &[
+            "run",
+            "--speed",
+            "2",
+            "--hmi",
+            &bind,
+            "--hmi-users",
+            users.to_str().expect("path"),
+            "--journal",
+            journal.to_str().expect("path"),
+            "--pid-file",
+            pids.to_str().expect("path"),
+        ],
+    );
+    wait_for_port(hmi_port, Duration::from_secs(30));
+
+    // Security from outside: no write without a session; none without the CSRF token; the
+    // cookie's flags; a wrong password.
+    let (code, _, _) = post(hmi_port, "/api/alarms/k1y/ack", "", "{}");
+    assert_eq!(code, 401, "a write without a session");
+    let (code, _, _) = post(hmi_port, "/api/login", "", r#"{"user":"maria","password":"guess"}"#);
+    assert_eq!(code, 401, "a wrong password");
+    let (code, head, body) = post(
+        hmi_port,
+        "/api/login",
+        "",
+        r#"{"user":"maria","password":"springs-2026"}"#,
+    );
+    assert_eq!(code, 200, "{head}{body}");
+    let cookie_line = head
+        .lines()
+        .find(|l| l.to_ascii_lowercase().starts_with("set-cookie:"))
+        .expect("a session cookie");
+    assert!(
+        cookie_line.contains("HttpOnly") && cookie_line.contains("SameSite=Strict"),
+        "{cookie_line}"
+    );
+    let cookie = cookie_line
+        .split_once(':')
+        .map(|(_, v)| v.trim())
+        .and_then(|v| v.split(';').next())
+        .expect("cookie")
+        .to_string();
+    let (code, _, _) = post(hmi_port, "/api/alarms/k1y/ack", &format!("Cookie: {cookie}\r\n"), "{}");
+    assert_eq!(code, 403, "a write with the session but without its CSRF token");
+
+    let _driver = chromedriver(driver_port);
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .expect("runtime");
+    let shot = run.path("hmi-alarm.png");
+    runtime.block_on(async {
+        let mut caps = serde_json::Map::new();
+        caps.insert(
+            "goog:chromeOptions".into(),
+            serde_json::json!({
+                "args": ["--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage", "--window-size=1400,1000"]
+            }),
+        );
+        let c = ClientBuilder::new(hyper_util::client::legacy::connect::HttpConnector::new())
+            .capabilities(caps)
+            .connect(&format!("http://127.0.0.1:{driver_port}"))
+            .await
+            .expect("a Chromium session");
+        c.goto(&format!("http://{bind}/")).await.expect("open the page");
+        until(&c, "the supports", Duration::from_secs(20), "return !!document.getElementById('spring-k1y')").await;
+        // The demo breaks k1y at 35 s of plant time (17.5 s here): its tile turns to alarm.
+        until(
+            &c,
+            "the k1y tile in alarm",
+            Duration::from_secs(60),
+            "const t = document.getElementById('spring-k1y').closest('.support'); return t.dataset.priority === 'alarm' || t.dataset.priority === 'critical'",
+        )
+        .await;
+        // The trend shows the drop: k1y from about 100 % of nominal to about 80 %.
+        let trend = c
+            .execute("return springData[1].filter(x => x !== null)", vec![])
+            .await
+            .expect("trend");
+        let k1y: Vec<f64> = trend
+            .as_array()
+            .expect("array")
+            .iter()
+            .filter_map(|v| v.as_f64())
+            .collect();
+        let (first, last) = (k1y.iter().copied().fold(f64::MIN, f64::max), *k1y.last().expect("points"));
+        assert!(first > 95.0 && last < 85.0, "k1y trend {k1y:?}");
+        let png = c.screenshot().await.expect("screenshot");
+        std::fs::write(&shot, &png).expect("write the screenshot");
+        // Log in, acknowledge: journalled with the operator's name.
+        c.find(Locator::Id("user")).await.expect("user").send_keys("maria").await.expect("type");
+        c.find(Locator::Id("password")).await.expect("password").send_keys("springs-2026").await.expect("type");
+        c.find(Locator::Id("login-button")).await.expect("button").click().await.expect("click");
+        until(&c, "the acknowledge button", Duration::from_secs(10), "return !!document.getElementById('ack-k1y')").await;
+        c.find(Locator::Id("ack-k1y")).await.expect("ack").click().await.expect("click");
+        until(
+            &c,
+            "k1y acknowledged",
+            Duration::from_secs(10),
+            "const r = document.getElementById('alarm-k1y'); return !!r && r.querySelector('.state').textContent === 'acknowledged'",
+        )
+        .await;
+        // The producer stops: within 2 s the page shows the data as stale.
+        let pid: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&pids).expect("pids")).expect("pid json");
+        let producer = pid["producer"].as_i64().expect("producer pid") as libc::pid_t;
+        until(&c, "live", Duration::from_secs(5), "return document.body.dataset.stale === 'false'").await;
+        // SAFETY: kill(2) on this test's producer.
+        unsafe {
+            libc::kill(producer, libc::SIGSTOP);
+        }
+        let stopped = Instant::now();
+        until(&c, "stale", Duration::from_secs(5), "return document.body.dataset.stale === 'true'").await;
+        let after = stopped.elapsed();
+        unsafe {
+            libc::kill(producer, libc::SIGCONT);
+        }
+        assert!(after <= Duration::from_secs(2), "stale {after:?} after the producer stopped");
+        let errors = c.execute("return window.__errors", vec![]).await.expect("errors");
+        assert_eq!(errors, serde_json::json!([]), "page errors");
+        c.close().await.expect("close");
+    });
+    let status = run.wait(pipeline, Duration::from_secs(120));
+    assert!(status.success(), "{}", run.stdout("run"));
+    let journalled = std::fs::read_to_string(&journal).expect("journal");
+    assert!(
+        journalled.lines().any(|l| l.contains("\"source\":\"k1y\"")
+            && l.contains("\"action\":\"ack\"")
+            && l.contains("\"operator\":\"maria\"")),
+        "no ack by maria in the journal"
+    );
+    // The screenshot of the page in alarm is kept as an artifact.
+    let artifact = common::repo().join("target/hmi-alarm.png");
+    let _ = std::fs::copy(&shot, &artifact);
+    run.finish();
+}
+
+#[test]
+fn an_address_other_than_loopback_needs_an_explicit_setting() {
+    let run = Run::new("hmi-bind");
+    let out = run.output(
+        "springwatch-hmi",
+        &["--bind", "0.0.0.0:0", "--prefix", &run.prefix],
+        Duration::from_secs(20),
+    );
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("hmi.bind") && err.contains("allow_remote"), "{err}");
+    run.finish();
+}
