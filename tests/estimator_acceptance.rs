@@ -257,6 +257,7 @@ fn the_shipped_pipeline_file_holds_the_defaults() {
     assert_eq!(p.estimator, springwatch_estimator::EstimatorConfig::default());
     assert_eq!(p.alarm, springwatch_alarm::AlarmConfig::default());
     assert_eq!(p.mqtt, springwatch_mqtt::config::MqttConfig::default());
+    assert_eq!(p.hmi, springwatch_hmi::config::HmiSettings::default());
 }
 
 #[test]

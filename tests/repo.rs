@@ -38,6 +38,7 @@ fn systemd_units_start_the_real_binaries() {
         ("springwatch-estimator.service", "springwatch-estimator"),
         ("springwatch-alarm.service", "springwatch-alarm"),
         ("springwatch-mqtt.service", "springwatch-mqtt"),
+        ("springwatch-hmi.service", "springwatch-hmi"),
     ] {
         let text = read(&format!("configs/systemd/{unit}"));
         assert!(text.contains(&format!("/opt/springwatch/bin/{bin} --prefix")), "{unit}");
