@@ -23,7 +23,12 @@ fn metadata() -> serde_json::Value {
 fn estimator_and_alarm_cannot_reach_the_ground_truth() {
     let m = metadata();
     let packages = m["packages"].as_array().expect("packages");
-    for name in ["springwatch-estimator", "springwatch-alarm", "springwatch-mqtt", "springwatch-hmi"] {
+    for name in [
+        "springwatch-estimator",
+        "springwatch-alarm",
+        "springwatch-mqtt",
+        "springwatch-hmi",
+    ] {
         let p = packages
             .iter()
             .find(|p| p["name"] == name)
