@@ -9,7 +9,9 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use common::Run;
-use sparkplug::{Host, Mosquitto, Received, V, assert_seq_continuous, bd_seq, device_points, write_metric};
+use sparkplug::{
+    Host, Mosquitto, Received, V, assert_seq_continuous, bd_seq, device_points, write_metric, write_metrics,
+};
 use springwatch_mqtt::sparkplug_b::payload::metric;
 
 const GROUP: &str = "plant1";
@@ -195,7 +197,7 @@ fn run_with_mqtt_publishes_the_documented_metrics_the_break_and_takes_an_acknowl
         &[
             "run",
             "--speed",
-            "4",
+            "3",
             "--mqtt",
             &url,
             "--mqtt-group",
@@ -217,11 +219,42 @@ fn run_with_mqtt_publishes_the_documented_metrics_the_break_and_takes_an_acknowl
     let dcmd = format!("spBv1.0/{GROUP}/DCMD/{NODE}/{DEVICE}");
     host.publish(
         &dcmd,
-        write_metric("Alarms/k1y/Acknowledge", metric::Value::StringValue("maria".into())),
+        write_metrics(vec![
+            ("Alarms/k1y/Acknowledge", metric::Value::BooleanValue(true)),
+            ("Operator", metric::Value::StringValue("maria".into())),
+        ]),
     );
     host.wait_for("k1y acknowledged", Duration::from_secs(20), |r| {
         state_seen(r, "k1y", "acknowledged")
     });
+    // Shelved for an hour, then unshelved, by the same means.
+    host.publish(
+        &dcmd,
+        write_metrics(vec![
+            ("Operator", metric::Value::StringValue("maria".into())),
+            ("Alarms/k1y/Shelve", metric::Value::LongValue(3600)),
+        ]),
+    );
+    host.wait_for("k1y shelved", Duration::from_secs(10), |r| {
+        state_seen(r, "k1y", "shelved")
+    });
+    host.publish(
+        &dcmd,
+        write_metrics(vec![
+            ("Alarms/k1y/Unshelve", metric::Value::BooleanValue(true)),
+            ("Operator", metric::Value::StringValue("maria".into())),
+        ]),
+    );
+    host.wait_for("k1y unshelved", Duration::from_secs(10), |r| {
+        let states: Vec<V> = device_points(r)
+            .into_iter()
+            .filter(|p| p.name == "Alarms/k1y/State" && r[p.message].kind() == "DDATA")
+            .map(|p| p.value)
+            .collect();
+        states.last().is_some_and(|s| *s != V::S("shelved".into())) && states.contains(&V::S("shelved".into()))
+    });
+    // An action without the operator's name is refused and never applied.
+    host.publish(&dcmd, write_metric("Alarms/k1y/Shelve", metric::Value::LongValue(60)));
     let status = run.wait(pipeline, Duration::from_secs(90));
     assert!(status.success(), "springwatch run: {}", run.stdout("run"));
     host.wait_for("the NDEATH of the clean stop", Duration::from_secs(10), |r| {
@@ -276,12 +309,21 @@ fn run_with_mqtt_publishes_the_documented_metrics_the_break_and_takes_an_acknowl
 
     // The acknowledge is journalled with the operator's name.
     let journalled = std::fs::read_to_string(&journal).expect("journal");
-    assert!(
-        journalled.lines().any(|l| l.contains("\"source\":\"k1y\"")
-            && l.contains("\"action\":\"ack\"")
-            && l.contains("\"operator\":\"maria\"")),
-        "no ack by maria in the journal:\n{journalled}"
-    );
+    for action in ["ack", "shelve", "unshelve"] {
+        assert!(
+            journalled.lines().any(|l| l.contains("\"source\":\"k1y\"")
+                && l.contains(&format!("\"action\":\"{action}\""))
+                && l.contains("\"operator\":\"maria\"")),
+            "no {action} by maria in the journal:\n{journalled}"
+        );
+    }
+    let shelves = journalled
+        .lines()
+        .filter(|l| l.contains("\"action\":\"shelve\""))
+        .count();
+    assert_eq!(shelves, 1, "the shelve without an operator was not applied");
+    let bridge_log = std::fs::read_to_string(logs.join("mqtt-1.log")).expect("bridge log");
+    assert!(bridge_log.contains("`Operator`"), "the refusal names what is missing");
 
     // The independent decoder sees the same: births by name, k1y falling, its state raised.
     let raw = capture.lines();

@@ -1,13 +1,12 @@
-//! Host commands to the alarm process: a DCMD acknowledge becomes an operator command over the
-//! alarm's request-response service, journalled there with the operator's name.
+//! Host commands to the alarm process: a DCMD acknowledge, shelve or unshelve becomes an
+//! operator command over the alarm's request-response service, journalled there with the
+//! operator's name.
 
 use std::time::{Duration, Instant};
 
 use iceoryx2::pending_response::PendingResponse;
 use iceoryx2::prelude::ipc;
-use springwatch_wire::alarm::{
-    AlarmState, CommandReply, OPERATOR_COMMAND_VERSION, OperatorAction, OperatorCommand, get_str, put_str,
-};
+use springwatch_wire::alarm::{AlarmState, CommandReply, OPERATOR_COMMAND_VERSION, OperatorCommand, get_str, put_str};
 use springwatch_wire::ipc::CommandClient;
 
 use crate::session::HostCommand;
@@ -53,23 +52,29 @@ impl CommandRelay {
     }
 
     pub fn send(&mut self, c: HostCommand) {
-        let HostCommand::Acknowledge { source, operator } = c else {
+        let HostCommand::Alarm {
+            action,
+            source,
+            operator,
+            duration_s,
+        } = c
+        else {
             return;
         };
         self.next_id += 1;
         let mut command = OperatorCommand {
             version: OPERATOR_COMMAND_VERSION,
-            action: OperatorAction::Ack.into(),
+            action: action.into(),
             source: [0; 32],
             operator: [0; 32],
-            duration_s: 0.0,
+            duration_s,
             issued_unix_ms: crate::process::wall_ms(),
             request_id: self.next_id,
             reason: [0; 64],
         };
         put_str(&mut command.source, &source);
         put_str(&mut command.operator, &operator);
-        tracing::info!(%source, %operator, "acknowledge from a host: sent to the alarm process");
+        tracing::info!(%source, %operator, %action, duration_s, "operator action from a host: sent to the alarm process");
         self.sent += 1;
         let now = Instant::now();
         let response = self.client.send_copy(command).ok();
@@ -91,7 +96,7 @@ impl CommandRelay {
             }
             let p = &mut self.pending[i];
             if p.first.elapsed() > GIVE_UP_AFTER {
-                tracing::warn!(source = %get_str(&p.command.source), "acknowledge not answered by the alarm process: given up");
+                tracing::warn!(source = %get_str(&p.command.source), "operator action not answered by the alarm process: given up");
                 self.refused += 1;
                 self.pending.swap_remove(i);
                 continue;
@@ -118,10 +123,10 @@ impl CommandRelay {
                 let state = AlarmState::try_from(reply.state)
                     .map(|s| s.to_string())
                     .unwrap_or_else(|e| e.to_string());
-                tracing::info!(%source, %state, "acknowledged");
+                tracing::info!(%source, %state, "operator action done");
             } else {
                 self.refused += 1;
-                tracing::warn!(%source, reason = %get_str(&reply.message), "acknowledge refused by the alarm process");
+                tracing::warn!(%source, reason = %get_str(&reply.message), "operator action refused by the alarm process");
             }
             return true;
         }

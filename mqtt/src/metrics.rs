@@ -193,8 +193,14 @@ pub mod names {
     pub fn alarm(source: &str, leaf: &str) -> String {
         format!("Alarms/{source}/{leaf}")
     }
-    /// Written by a host (DCMD) with the operator's name: acknowledges the alarm.
+    /// Written true by a host (DCMD): acknowledges the alarm.
     pub const ACKNOWLEDGE: &str = "Acknowledge";
+    /// Written by a host with a duration, s (Int64): shelves the alarm for it.
+    pub const SHELVE: &str = "Shelve";
+    /// Written true by a host: unshelves the alarm.
+    pub const UNSHELVE: &str = "Unshelve";
+    /// The operator's name, written in the same DCMD as the action (device level).
+    pub const OPERATOR: &str = "Operator";
 }
 
 /// The processes whose restarts `Health/Restarts/<process>` counts.
@@ -254,6 +260,13 @@ pub fn device_catalogue(groups: &[String], alarm_sources: &[String], d: &Deadban
     for p in PROCESSES {
         c.push(names::restarts(p), DataType::UInt64, Deadband::AnyChange);
     }
+    // The operator's name of a command (DCMD): written with each alarm action.
+    c.push_def(MetricDef {
+        name: names::OPERATOR.into(),
+        datatype: DataType::String,
+        deadband: Deadband::Event,
+        writable: true,
+    });
     for s in alarm_sources {
         push_alarm(&mut c, s);
     }
@@ -270,12 +283,18 @@ pub fn push_alarm(c: &mut Catalogue, source: &str) {
     // The journal's sequence number of the transition: a host can tell a historical
     // transition it already has from one it has not.
     c.push(names::alarm(source, "JournalSeq"), DataType::UInt64, Deadband::Event);
-    c.push_def(MetricDef {
-        name: names::alarm(source, names::ACKNOWLEDGE),
-        datatype: DataType::String,
-        deadband: Deadband::Event,
-        writable: true,
-    });
+    for (leaf, datatype) in [
+        (names::ACKNOWLEDGE, DataType::Boolean),
+        (names::SHELVE, DataType::Int64),
+        (names::UNSHELVE, DataType::Boolean),
+    ] {
+        c.push_def(MetricDef {
+            name: names::alarm(source, leaf),
+            datatype,
+            deadband: Deadband::Event,
+            writable: true,
+        });
+    }
 }
 
 /// The name of an estimate's group `g` (its springs, as the alarm names it).
@@ -347,7 +366,9 @@ pub fn alarm_defaults(source: &str) -> Vec<(String, Value)> {
         (names::alarm(source, "Acknowledged"), Value::Bool(true)),
         (names::alarm(source, "Message"), Value::Text(String::new())),
         (names::alarm(source, "JournalSeq"), Value::Null),
-        (names::alarm(source, names::ACKNOWLEDGE), Value::Text(String::new())),
+        (names::alarm(source, names::ACKNOWLEDGE), Value::Bool(false)),
+        (names::alarm(source, names::SHELVE), Value::Int64(0)),
+        (names::alarm(source, names::UNSHELVE), Value::Bool(false)),
     ]
 }
 

@@ -601,7 +601,7 @@ impl Bridge {
                     self.summary.refused_host_commands += 1;
                     tracing::warn!(%topic, "host command refused: {why}");
                 }
-                HostCommand::Acknowledge { .. } => self.commands.push(c),
+                HostCommand::Alarm { .. } => self.commands.push(c),
             }
         }
     }

@@ -34,12 +34,18 @@ pub struct Sample {
 }
 
 /// What a host asked for (NCMD, DCMD).
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq)]
 pub enum HostCommand {
     /// `Node Control/Rebirth`: send the births again.
     Rebirth,
-    /// `Alarms/<source>/Acknowledge` written with the operator's name.
-    Acknowledge { source: String, operator: String },
+    /// `Alarms/<source>/Acknowledge` (true), `…/Shelve` (seconds) or `…/Unshelve` (true),
+    /// with the operator's name from the `Operator` metric of the same DCMD.
+    Alarm {
+        action: springwatch_wire::OperatorAction,
+        source: String,
+        operator: String,
+        duration_s: f64,
+    },
     /// Not understood: why (logged, never acted on).
     Refused(String),
 }
@@ -307,42 +313,77 @@ impl EdgeSession {
             Some(d) if d == self.cfg.device => &self.device_metrics,
             Some(d) => return vec![HostCommand::Refused(format!("no device `{d}` on this node"))],
         };
-        p.metrics.iter().map(|m| read_command(catalogue, m)).collect()
+        // The operator's name rides in the same command (`Operator`); actions without it are
+        // refused, since the journal must say who acted.
+        let operator = p
+            .metrics
+            .iter()
+            .find(|m| resolve(catalogue, m).is_some_and(|d| d.name == names::OPERATOR))
+            .and_then(|m| match &m.value {
+                Some(metric::Value::StringValue(s)) => Some(s.trim().to_string()),
+                _ => None,
+            });
+        p.metrics
+            .iter()
+            .filter(|m| !resolve(catalogue, m).is_some_and(|d| d.name == names::OPERATOR))
+            .map(|m| read_command(catalogue, m, operator.as_deref()))
+            .collect()
     }
 }
 
-/// One written metric of a command, by its name or its alias.
-fn read_command(catalogue: &Catalogue, m: &Metric) -> HostCommand {
+/// The definition a written metric names, by its name or its alias.
+fn resolve<'a>(catalogue: &'a Catalogue, m: &Metric) -> Option<&'a MetricDef> {
     let index = match (&m.name, m.alias) {
         (Some(n), _) => catalogue.index(n),
         (None, Some(a)) => catalogue.by_alias(a),
         (None, None) => None,
     };
-    let Some(def) = index.map(|i| &catalogue.defs()[i]) else {
+    index.map(|i| &catalogue.defs()[i])
+}
+
+/// One written metric of a command.
+fn read_command(catalogue: &Catalogue, m: &Metric, operator: Option<&str>) -> HostCommand {
+    use springwatch_wire::OperatorAction;
+    let Some(def) = resolve(catalogue, m) else {
         return HostCommand::Refused(format!("unknown metric {:?} (alias {:?})", m.name, m.alias));
     };
     if !def.writable {
         return HostCommand::Refused(format!("`{}` is not writable", def.name));
     }
-    match (def.name.as_str(), &m.value) {
-        (names::REBIRTH, Some(metric::Value::BooleanValue(true))) => HostCommand::Rebirth,
-        (name, Some(metric::Value::StringValue(operator))) if name.ends_with(names::ACKNOWLEDGE) => {
-            let source = name
-                .strip_prefix("Alarms/")
-                .and_then(|r| r.strip_suffix(names::ACKNOWLEDGE))
-                .and_then(|r| r.strip_suffix('/'))
-                .unwrap_or_default();
-            let operator = operator.trim();
-            if operator.is_empty() || operator.len() > 32 {
-                HostCommand::Refused(format!("`{name}`: the operator's name must be 1–32 bytes"))
-            } else {
-                HostCommand::Acknowledge {
-                    source: source.to_string(),
-                    operator: operator.to_string(),
-                }
-            }
+    let name = def.name.as_str();
+    if name == names::REBIRTH {
+        return match m.value {
+            Some(metric::Value::BooleanValue(true)) => HostCommand::Rebirth,
+            ref v => HostCommand::Refused(format!("`{name}`: expected true, got {v:?}")),
+        };
+    }
+    let Some((source, leaf)) = name.strip_prefix("Alarms/").and_then(|r| r.rsplit_once('/')) else {
+        return HostCommand::Refused(format!("`{name}`: not a command"));
+    };
+    let max_s = springwatch_wire::alarm::MAX_COMMAND_DURATION_S;
+    let (action, duration_s) = match (leaf, &m.value) {
+        (names::ACKNOWLEDGE, Some(metric::Value::BooleanValue(true))) => (OperatorAction::Ack, 0.0),
+        (names::UNSHELVE, Some(metric::Value::BooleanValue(true))) => (OperatorAction::Unshelve, 0.0),
+        // Int64 travels as long_value (two's complement in a uint64).
+        (names::SHELVE, Some(metric::Value::LongValue(n))) if (1..=max_s as u64).contains(n) => {
+            (OperatorAction::Shelve, *n as f64)
         }
-        (name, v) => HostCommand::Refused(format!("`{name}`: unexpected value {v:?}")),
+        (_, v) => {
+            return HostCommand::Refused(format!(
+                "`{name}`: {v:?} is not a command value (Acknowledge and Unshelve take true, Shelve a duration of 1 s to a year)"
+            ));
+        }
+    };
+    match operator {
+        Some(op) if !op.is_empty() && op.len() <= 32 && !op.chars().any(char::is_control) => HostCommand::Alarm {
+            action,
+            source: source.to_string(),
+            operator: op.to_string(),
+            duration_s,
+        },
+        _ => HostCommand::Refused(format!(
+            "`{name}`: the command needs the operator's name (1–32 bytes) in `Operator`"
+        )),
     }
 }
 
@@ -472,39 +513,68 @@ mod tests {
     }
 
     #[test]
-    fn commands_by_name_or_alias_and_refusals_that_say_why() {
+    fn commands_by_name_or_alias_with_the_operator_and_refusals_that_say_why() {
+        use springwatch_wire::OperatorAction;
         let s = session();
         let ack_alias = Catalogue::alias(s.device_catalogue().index("Alarms/k1y/Acknowledge").expect("declared"));
-        let cmd = |m: Metric| {
+        let cmd = |ms: Vec<Metric>| {
             Payload {
-                metrics: vec![m],
+                metrics: ms,
                 ..Default::default()
             }
             .encode_to_vec()
         };
-        let by_alias = cmd(Metric {
-            alias: Some(ack_alias),
-            value: Some(metric::Value::StringValue("maria".into())),
+        let operator = |name: &str| Metric {
+            name: Some("Operator".into()),
+            value: Some(metric::Value::StringValue(name.into())),
             ..Default::default()
-        });
+        };
+        let ack_by_alias = Metric {
+            alias: Some(ack_alias),
+            value: Some(metric::Value::BooleanValue(true)),
+            ..Default::default()
+        };
         assert_eq!(
-            s.command(Some("s"), &by_alias),
-            vec![HostCommand::Acknowledge {
+            s.command(Some("s"), &cmd(vec![ack_by_alias.clone(), operator("maria")])),
+            vec![HostCommand::Alarm {
+                action: OperatorAction::Ack,
                 source: "k1y".into(),
-                operator: "maria".into()
+                operator: "maria".into(),
+                duration_s: 0.0
             }]
         );
-        let rebirth = cmd(Metric {
+        let shelve = Metric {
+            name: Some("Alarms/k1y/Shelve".into()),
+            value: Some(metric::Value::LongValue(3600)),
+            ..Default::default()
+        };
+        assert!(matches!(
+            &s.command(Some("s"), &cmd(vec![operator("olga"), shelve]))[0],
+            HostCommand::Alarm { action: OperatorAction::Shelve, duration_s, .. } if *duration_s == 3600.0
+        ));
+        // Without the operator's name, or with a value no command has: refused, saying why.
+        assert!(
+            matches!(&s.command(Some("s"), &cmd(vec![ack_by_alias]))[0], HostCommand::Refused(w) if w.contains("Operator"))
+        );
+        let negative = Metric {
+            name: Some("Alarms/k1y/Shelve".into()),
+            value: Some(metric::Value::LongValue(-5i64 as u64)),
+            ..Default::default()
+        };
+        assert!(
+            matches!(&s.command(Some("s"), &cmd(vec![operator("olga"), negative]))[0], HostCommand::Refused(w) if w.contains("duration"))
+        );
+        let rebirth = cmd(vec![Metric {
             name: Some("Node Control/Rebirth".into()),
             value: Some(metric::Value::BooleanValue(true)),
             ..Default::default()
-        });
+        }]);
         assert_eq!(s.command(None, &rebirth), vec![HostCommand::Rebirth]);
-        let not_writable = cmd(Metric {
+        let not_writable = cmd(vec![Metric {
             name: Some("Springs/k1y/Stiffness".into()),
             value: Some(metric::Value::DoubleValue(0.0)),
             ..Default::default()
-        });
+        }]);
         assert!(
             matches!(&s.command(Some("s"), &not_writable)[0], HostCommand::Refused(w) if w.contains("not writable"))
         );

@@ -309,13 +309,21 @@ pub fn bd_seq(r: &Received) -> Option<u64> {
 
 /// A command payload writing one metric by name.
 pub fn write_metric(name: &str, v: metric::Value) -> Vec<u8> {
+    write_metrics(vec![(name, v)])
+}
+
+/// A command payload writing these metrics by name.
+pub fn write_metrics(metrics: Vec<(&str, metric::Value)>) -> Vec<u8> {
     Payload {
         timestamp: Some(0),
-        metrics: vec![Metric {
-            name: Some(name.into()),
-            value: Some(v),
-            ..Default::default()
-        }],
+        metrics: metrics
+            .into_iter()
+            .map(|(name, v)| Metric {
+                name: Some(name.into()),
+                value: Some(v),
+                ..Default::default()
+            })
+            .collect(),
         seq: None,
         ..Default::default()
     }
