@@ -325,7 +325,7 @@ impl EdgeSession {
             });
         p.metrics
             .iter()
-            .filter(|m| !resolve(catalogue, m).is_some_and(|d| d.name == names::OPERATOR))
+            .filter(|m| resolve(catalogue, m).is_none_or(|d| d.name != names::OPERATOR))
             .map(|m| read_command(catalogue, m, operator.as_deref()))
             .collect()
     }
