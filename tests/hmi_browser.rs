@@ -174,6 +174,22 @@ fn the_page_shows_the_break_takes_an_acknowledge_and_goes_stale_in_a_real_browse
     let (code, _, _) = post(hmi_port, "/api/alarms/k1y/ack", &format!("Cookie: {cookie}\r\n"), "{}");
     assert_eq!(code, 403, "a write with the session but without its CSRF token");
 
+    // The API's history of one series.
+    let (code, _, body) = http(
+        hmi_port,
+        "GET /api/history?source=k1y HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n",
+    );
+    assert_eq!(code, 200, "{body}");
+    assert!(
+        body.contains("\"source\":\"k1y\"") && body.contains("\"points\""),
+        "{body}"
+    );
+    let (code, _, _) = http(
+        hmi_port,
+        "GET /api/history?source=k9y HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n",
+    );
+    assert_eq!(code, 404);
+
     let _driver = chromedriver(driver_port);
     let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_all()
@@ -223,7 +239,7 @@ fn the_page_shows_the_break_takes_an_acknowledge_and_goes_stale_in_a_real_browse
         c.find(Locator::Id("password")).await.expect("password").send_keys("springs-2026").await.expect("type");
         c.find(Locator::Id("login-button")).await.expect("button").click().await.expect("click");
         until(&c, "the acknowledge button", Duration::from_secs(10), "return !!document.getElementById('ack-k1y')").await;
-        c.find(Locator::Id("ack-k1y")).await.expect("ack").click().await.expect("click");
+        c.find(Locator::Id("ack-k1y")).await.expect("ack").click().await.expect("click the button");
         until(
             &c,
             "k1y acknowledged",

@@ -6,6 +6,8 @@
 window.__errors = [];
 window.addEventListener("error", (e) => window.__errors.push(String(e.message)));
 window.addEventListener("unhandledrejection", (e) => window.__errors.push(String(e.reason)));
+const consoleError = console.error.bind(console);
+console.error = (...args) => { window.__errors.push(args.map(String).join(" ")); consoleError(...args); };
 
 const SPRINGS = ["k1y", "k2y", "k3y", "k4y"];
 const TREND_COLOURS = ["#1f4e79", "#2e6b30", "#5b2a86", "#5d4037"];
@@ -92,11 +94,18 @@ function renderSupports() {
   }
 }
 
+// The rows are rebuilt only when an alarm or the login changed: a button does not vanish
+// under the operator's pointer with every update.
+let alarmsShown = "";
+
 function renderAlarms() {
   const body = $("alarms").tBodies[0];
-  body.textContent = "";
   const shown = state.alarms.filter((a) => a.state !== "normal" && a.kind !== "notice");
   shown.sort((a, b) => PRIORITY_RANK[b.priority] - PRIORITY_RANK[a.priority] || a.first_crossed_unix_ms - b.first_crossed_unix_ms);
+  const key = JSON.stringify([session.user, shown]);
+  if (key === alarmsShown) return;
+  alarmsShown = key;
+  body.textContent = "";
   $("no-alarms").hidden = shown.length > 0;
   for (const a of shown) {
     const tr = el("tr", a.state);
@@ -259,6 +268,6 @@ async function start() {
   initCharts(await api("/api/history?since=" + (Date.now() - HOUR_S * 1000)));
   const events = new EventSource("/api/events");
   events.addEventListener("state", (ev) => onState(JSON.parse(ev.data)));
-  setInterval(watchStaleness, 250);
+  setInterval(watchStaleness, 100);
 }
 start().catch((e) => { window.__errors.push(String(e)); $("link").textContent = "error: " + e.message; });

@@ -147,6 +147,7 @@ fn ingest(
     let mut next_id = unix_ms() << 16;
     let mut last_push = Instant::now() - PUSH_EVERY;
     let mut changed = true;
+    let mut pushed_stale = true;
     let mut watchdog = Watchdog::from_env();
     watchdog.ready();
     while !shutdown.load(Ordering::Relaxed) {
@@ -180,7 +181,12 @@ fn ingest(
             send_action(&client, r, next_id, &mut pending);
         }
         answer_actions(&client, &mut pending);
-        let due = (changed && last_push.elapsed() >= PUSH_AT_MOST) || last_push.elapsed() >= PUSH_EVERY;
+        // Data going stale is news at once, not at the next pulse.
+        let stale = shared.hmi.lock().map(|h| h.is_stale(unix_ms())).unwrap_or(true);
+        let due = (changed && last_push.elapsed() >= PUSH_AT_MOST)
+            || last_push.elapsed() >= PUSH_EVERY
+            || stale != pushed_stale;
+        pushed_stale = stale;
         if due {
             push(shared);
             last_push = Instant::now();

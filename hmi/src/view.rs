@@ -102,6 +102,23 @@ pub struct HistoryView {
     pub load: Vec<LoadPoint>,
 }
 
+impl HistoryView {
+    /// One series as `[unix_ms, value, sigma]` points: `k1y` … `k4y` as fractions of nominal
+    /// (a point before the spring is known is left out), `load` in kg.
+    pub fn series(&self, source: &str) -> Option<Vec<[f64; 3]>> {
+        if source == "load" {
+            return Some(self.load.iter().map(|p| [p.unix_ms as f64, p.value, p.sigma]).collect());
+        }
+        let i = ["k1y", "k2y", "k3y", "k4y"].iter().position(|s| *s == source)?;
+        Some(
+            self.springs
+                .iter()
+                .filter_map(|p| p.springs[i].map(|[v, s]| [p.unix_ms as f64, v, s]))
+                .collect(),
+        )
+    }
+}
+
 /// The HMI's picture of one screen.
 pub struct HmiState {
     screen: String,
@@ -183,6 +200,12 @@ impl HmiState {
 
     pub fn on_transition(&mut self, t: Transition) {
         self.alarms.insert(t.source.clone(), t);
+    }
+
+    /// Whether the data are stale now (no estimate for [`STALE_AFTER_S`]).
+    pub fn is_stale(&self, now_ms: u64) -> bool {
+        self.last_estimate_ms
+            .is_none_or(|t| now_ms.saturating_sub(t) as f64 / 1000.0 > STALE_AFTER_S)
     }
 
     /// The view now; `with_point` adds the history point taken since the last call.

@@ -142,6 +142,8 @@ async fn events(State(shared): State<Arc<Shared>>, headers: HeaderMap) -> Respon
 
 #[derive(Debug, Deserialize)]
 struct HistoryQuery {
+    /// One series: `k1y` … `k4y` (fraction of nominal) or `load` (kg); none: all of them.
+    source: Option<String>,
     /// From this time, Unix ms (default: the whole hour kept).
     since: Option<u64>,
 }
@@ -153,7 +155,14 @@ async fn history(State(shared): State<Arc<Shared>>, headers: HeaderMap, Query(q)
     let Ok(hmi) = shared.hmi.lock() else {
         return refused(StatusCode::INTERNAL_SERVER_ERROR, "state unavailable");
     };
-    Json(hmi.history(q.since.unwrap_or(0))).into_response()
+    let history = hmi.history(q.since.unwrap_or(0));
+    match q.source.as_deref() {
+        None => Json(history).into_response(),
+        Some(source) => match history.series(source) {
+            Some(points) => Json(serde_json::json!({ "source": source, "points": points })).into_response(),
+            None => refused(StatusCode::NOT_FOUND, "history is kept for k1y, k2y, k3y, k4y and load"),
+        },
+    }
 }
 
 async fn session(State(shared): State<Arc<Shared>>, headers: HeaderMap) -> Response {
