@@ -247,6 +247,26 @@ fn the_page_shows_the_break_takes_an_acknowledge_and_goes_stale_in_a_real_browse
             "const r = document.getElementById('alarm-k1y'); return !!r && r.querySelector('.state').textContent === 'acknowledged'",
         )
         .await;
+        // Shelve for 2 h with a reason typed in the row, then unshelve.
+        c.find(Locator::Id("shelve-hours-k1y")).await.expect("hours").clear().await.expect("clear");
+        c.find(Locator::Id("shelve-hours-k1y")).await.expect("hours").send_keys("2").await.expect("type");
+        c.find(Locator::Id("shelve-reason-k1y")).await.expect("reason").send_keys("spring ordered").await.expect("type");
+        c.find(Locator::Id("shelve-k1y")).await.expect("shelve").click().await.expect("click");
+        until(
+            &c,
+            "k1y shelved",
+            Duration::from_secs(10),
+            "const r = document.getElementById('alarm-k1y'); return !!r && r.querySelector('.state').textContent === 'shelved'",
+        )
+        .await;
+        c.find(Locator::Id("unshelve-k1y")).await.expect("unshelve").click().await.expect("click");
+        until(
+            &c,
+            "k1y unshelved",
+            Duration::from_secs(10),
+            "const r = document.getElementById('alarm-k1y'); return !!r && r.querySelector('.state').textContent !== 'shelved'",
+        )
+        .await;
         // The producer stops: within 2 s the page shows the data as stale.
         let pid: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(&pids).expect("pids")).expect("pid json");
@@ -270,12 +290,14 @@ fn the_page_shows_the_break_takes_an_acknowledge_and_goes_stale_in_a_real_browse
     let status = run.wait(pipeline, Duration::from_secs(120));
     assert!(status.success(), "{}", run.stdout("run"));
     let journalled = std::fs::read_to_string(&journal).expect("journal");
-    assert!(
-        journalled.lines().any(|l| l.contains("\"source\":\"k1y\"")
-            && l.contains("\"action\":\"ack\"")
-            && l.contains("\"operator\":\"maria\"")),
-        "no ack by maria in the journal"
-    );
+    for action in ["ack", "shelve", "unshelve"] {
+        assert!(
+            journalled.lines().any(|l| l.contains("\"source\":\"k1y\"")
+                && l.contains(&format!("\"action\":\"{action}\""))
+                && l.contains("\"operator\":\"maria\"")),
+            "no {action} by maria in the journal"
+        );
+    }
     // The screenshot of the page in alarm is kept as an artifact.
     let artifact = common::repo().join("target/hmi-alarm.png");
     let _ = std::fs::copy(&shot, &artifact);

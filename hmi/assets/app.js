@@ -120,11 +120,18 @@ function renderAlarms() {
     if (session.user) {
       if (a.state === "unacknowledged" || a.state === "returned-to-normal-unacknowledged") actions.appendChild(button("Acknowledge", "ack-" + a.source, () => act(a.source, "ack", {})));
       if (a.state === "shelved") actions.appendChild(button("Unshelve", "unshelve-" + a.source, () => act(a.source, "unshelve", {})));
-      else actions.appendChild(button("Shelve", "shelve-" + a.source, () => {
-        const hours = parseFloat(prompt("Shelve " + a.source + " for how many hours?", "8"));
-        const reason = prompt("Reason", "") || "";
-        if (hours > 0) act(a.source, "shelve", { duration_s: hours * 3600, reason });
-      }));
+      else {
+        // Shelving needs a duration and a reason, typed in the row.
+        const hours = el("input"); hours.id = "shelve-hours-" + a.source; hours.value = "8"; hours.size = 3; hours.title = "hours";
+        const reason = el("input"); reason.id = "shelve-reason-" + a.source; reason.placeholder = "reason"; reason.size = 14;
+        actions.appendChild(hours); actions.appendChild(document.createTextNode(" h "));
+        actions.appendChild(reason);
+        actions.appendChild(button("Shelve", "shelve-" + a.source, () => {
+          const h = parseFloat(hours.value);
+          if (!(h > 0) || !reason.value.trim()) { alert("Shelving needs a duration in hours and a reason."); return; }
+          act(a.source, "shelve", { duration_s: h * 3600, reason: reason.value.trim() });
+        }));
+      }
     }
     tr.appendChild(actions);
     body.appendChild(tr);
