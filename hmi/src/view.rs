@@ -6,9 +6,9 @@ use std::collections::{BTreeMap, VecDeque};
 
 use serde::Serialize;
 use springwatch_alarm::{AlarmConfig, AlarmCore, Transition};
-use springwatch_model::{ScreenModel, ScreenParams, SpringId, spring_set_name};
+use springwatch_model::{ScreenModel, ScreenParams, spring_set_name, springs_in_mask};
 use springwatch_wire::OperatingPhase;
-use springwatch_wire::estimate::{MAX_GROUPS, MODES, SPRINGS, StiffnessEstimate, health};
+use springwatch_wire::estimate::{MAX_GROUPS, MODES, StiffnessEstimate, health};
 
 /// History kept for the trends, s.
 pub const HISTORY_S: f64 = 3600.0;
@@ -277,13 +277,9 @@ const HEALTH_NAMES: [(u32, &str); 8] = [
 fn estimate_view(e: &StiffnessEstimate) -> EstimateView {
     let groups = (0..(e.n_groups as usize).min(MAX_GROUPS))
         .map(|g| {
-            let members: Vec<SpringId> = (0..SPRINGS)
-                .filter(|&s| e.group_members[g] & (1 << s) != 0)
-                .filter_map(SpringId::from_index)
-                .collect();
             let p = &e.groups[g];
             GroupView {
-                name: spring_set_name(&members),
+                name: spring_set_name(&springs_in_mask(e.group_members[g])),
                 value: p.value,
                 sigma: p.sigma,
                 nominal: p.nominal,

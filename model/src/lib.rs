@@ -25,7 +25,9 @@ pub use matrices::{ScreenModel, StiffnessModel, spring_line, support_map};
 pub use modes::{Mode, matching_modes, suspension_modes};
 pub use newmark::{Newmark, NewmarkError, System};
 pub use params::{ScreenParams, UncertaintyParams};
-pub use springs::{Axis, CHANNELS, ChannelId, DOF, DOF_NAMES, SPRINGS, SUPPORTS, SpringId, spring_set_name};
+pub use springs::{
+    Axis, CHANNELS, ChannelId, DOF, DOF_NAMES, SPRINGS, SUPPORTS, SpringId, spring_set_name, springs_in_mask,
+};
 pub use steady::{OperatingPoint, SingularAtSpeed, SteadyState, steady_state};
 
 use nalgebra::Vector6;

@@ -146,6 +146,14 @@ pub fn spring_set_name(springs: &[SpringId]) -> String {
     springs.iter().map(|s| s.to_string()).collect::<Vec<_>>().join("+")
 }
 
+/// The springs of a bitmask (bit = spring index), as an estimate's `group_members` gives them.
+pub fn springs_in_mask(mask: u32) -> Vec<SpringId> {
+    (0..SPRINGS)
+        .filter(|&j| mask & (1 << j) != 0)
+        .filter_map(SpringId::from_index)
+        .collect()
+}
+
 impl SpringId {
     /// The four vertical springs k1y..k4y.
     pub fn vertical() -> impl Iterator<Item = SpringId> {

@@ -5,9 +5,9 @@
 use std::collections::HashMap;
 
 use springwatch_alarm::Transition;
-use springwatch_model::{SpringId, spring_set_name};
+use springwatch_model::{spring_set_name, springs_in_mask};
 use springwatch_wire::OperatingPhase;
-use springwatch_wire::estimate::{MAX_GROUPS, ParamEstimate, SPRINGS, StiffnessEstimate, health};
+use springwatch_wire::estimate::{MAX_GROUPS, ParamEstimate, StiffnessEstimate, health};
 
 /// Sparkplug datatypes springwatch uses (Sparkplug 3.0, 6.4.16).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -299,11 +299,7 @@ pub fn push_alarm(c: &mut Catalogue, source: &str) {
 
 /// The name of an estimate's group `g` (its springs, as the alarm names it).
 pub fn group_name(e: &StiffnessEstimate, g: usize) -> String {
-    let members: Vec<SpringId> = (0..SPRINGS)
-        .filter(|&s| e.group_members[g] & (1 << s) != 0)
-        .filter_map(SpringId::from_index)
-        .collect();
-    spring_set_name(&members)
+    spring_set_name(&springs_in_mask(e.group_members[g]))
 }
 
 /// The values an estimate gives, by metric name.

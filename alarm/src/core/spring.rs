@@ -2,7 +2,7 @@
 //! with a deadband and on/off delays on stream time against chatter (EEMUA 191), and the
 //! suppression by design while the data cannot give a verdict.
 
-use springwatch_model::{SPRINGS, SpringId, spring_set_name};
+use springwatch_model::{SpringId, spring_set_name, springs_in_mask};
 use springwatch_wire::alarm::{AlarmKind, OperatorAction, Priority};
 use springwatch_wire::estimate::StiffnessEstimate;
 
@@ -28,12 +28,7 @@ impl AlarmCore {
             return;
         }
         for g in 0..(e.n_groups as usize).min(e.groups.len()) {
-            let members = e.group_members[g];
-            let springs: Vec<SpringId> = (0..SPRINGS)
-                .filter(|j| members & (1 << j) != 0)
-                .filter_map(SpringId::from_index)
-                .collect();
-            let name = spring_set_name(&springs);
+            let name = spring_set_name(&springs_in_mask(e.group_members[g]));
             if name.is_empty() {
                 continue;
             }
