@@ -543,6 +543,10 @@ pub struct HmiArgs {
     /// The alarm journal, read at start for the alarms' states (default: the alarm process's).
     #[arg(long)]
     pub journal: Option<PathBuf>,
+    /// The trends' minute-by-minute history, kept across restarts (overrides `[hmi]
+    /// history_file`; default: beside the journal).
+    #[arg(long)]
+    pub history: Option<PathBuf>,
 }
 
 pub fn hmi(args: &HmiArgs) -> anyhow::Result<()> {
@@ -571,6 +575,13 @@ pub fn hmi(args: &HmiArgs) -> anyhow::Result<()> {
         users: settings.users_file.clone(),
         read_requires_login: settings.read_requires_login,
         session_ttl: Duration::from_secs_f64(settings.session_ttl_s),
+        history_file: Some(
+            args.history
+                .clone()
+                .or_else(|| settings.history_file.clone())
+                .unwrap_or_else(|| journal.with_extension("hmi-history.jsonl")),
+        ),
+        history_days: settings.history_days,
         journal: Some(journal),
     };
     springwatch_hmi::process::run(cfg, shutdown)?;

@@ -301,3 +301,51 @@ fn frame_sequence_gaps_are_counted_flagged_and_survived() {
     let loss = 1.0 - k3y.value / k3y.nominal;
     assert!((loss - 0.2).abs() < 0.02, "k3y loss {loss}");
 }
+
+/// The published support phasors (what the HMI draws the orbits from) are the plant's steady
+/// response, against MODEL.md's steady-state solution at the published speed: each channel's
+/// phasor within 1 % of the largest support amplitude, after one common phase shift (the
+/// tachometer's offset is not physical).
+#[test]
+fn the_published_support_phasors_are_the_plants_steady_response() {
+    use nalgebra::Complex;
+    use springwatch_model::{OperatingPoint, ScreenModel, steady_state};
+    for (name, screen) in [("paper", paper()), ("light", light())] {
+        let ev = run(&screen, &steady(311, 40.0, ""));
+        let e = ev
+            .published
+            .iter()
+            .rev()
+            .find(|e| e.phase == phase::STEADY && e.support_amplitude_m.iter().any(|&a| a > 0.0))
+            .expect("a steady estimate with phasors");
+        let model = ScreenModel::new(&screen);
+        let op = OperatingPoint {
+            speed_rad_s: e.speed_rad_s,
+            force_n: model.force_amplitude_n(e.speed_rad_s),
+            ..OperatingPoint::rated(&model)
+        };
+        let truth = steady_state(&model, &op).expect("solve").support_phasors(&model);
+        let want: Vec<Complex<f64>> = (0..12).map(|c| truth[c / 3][c % 3]).collect();
+        let seen: Vec<Complex<f64>> = (0..12)
+            .map(|c| Complex::from_polar(e.support_amplitude_m[c], e.support_phase_rad[c]))
+            .collect();
+        // The common shift that best maps seen onto want (least squares).
+        let cross: Complex<f64> = (0..12).map(|c| want[c] * seen[c].conj()).sum();
+        let shift = cross / cross.norm();
+        let largest = want.iter().map(|w| w.norm()).fold(0.0, f64::max);
+        for c in 0..12 {
+            let err = (seen[c] * shift - want[c]).norm() / largest;
+            assert!(
+                err < 0.01,
+                "{name}: channel {c}: published {:.3e} m at {:.1}°, model {:.3e} m at {:.1}° (shifted), off by {:.2} % of the largest",
+                e.support_amplitude_m[c],
+                (seen[c] * shift).arg().to_degrees(),
+                want[c].norm(),
+                want[c].arg().to_degrees(),
+                100.0 * err
+            );
+        }
+        let shift_deg = shift.arg().to_degrees();
+        assert!(shift_deg.abs() < 10.0, "{name}: common phase shift {shift_deg:.1}°");
+    }
+}

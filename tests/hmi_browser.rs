@@ -124,6 +124,21 @@ fn the_page_shows_the_break_takes_an_acknowledge_and_goes_stale_in_a_real_browse
     let (hmi_port, driver_port) = (free_port(), free_port());
     let journal = run.path("alarms.jsonl");
     let pids = run.path("pids.json");
+    // Two hours of minutes kept by an earlier HMI, ending an hour ago: the longer range shows
+    // them after the restart.
+    let now_ms = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .expect("clock")
+        .as_millis() as u64;
+    let old_minutes: String = (0..120u64)
+        .map(|m| {
+            let t = now_ms - 3 * 3_600_000 + 60_000 * m;
+            format!(
+                "{{\"unix_ms\":{t},\"springs\":[[0.99,0.01],[1.0,0.01],[1.0,0.01],[1.0,0.01]],\"load\":{{\"unix_ms\":{t},\"value\":0.0,\"sigma\":40.0}}}}\n"
+            )
+        })
+        .collect();
+    std::fs::write(run.path("alarms.hmi-history.jsonl"), old_minutes).expect("history file");
     let bind = format!("127.0.0.1:{hmi_port}");
     let pipeline = run.spawn(
         "run",
@@ -189,6 +204,23 @@ fn the_page_shows_the_break_takes_an_acknowledge_and_goes_stale_in_a_real_browse
         "GET /api/history?source=k9y HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n",
     );
     assert_eq!(code, 404);
+    // The minutes from the file are served beyond the hour.
+    let (code, _, body) = http(
+        hmi_port,
+        &format!(
+            "GET /api/history?source=k1y&since={} HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n",
+            now_ms - 4 * 3_600_000
+        ),
+    );
+    assert_eq!(code, 200, "{body}");
+    let v: serde_json::Value = serde_json::from_str(&body).expect("json");
+    let old = v["points"]
+        .as_array()
+        .expect("points")
+        .iter()
+        .filter(|p| p[0].as_f64().is_some_and(|t| t < (now_ms - 3_600_000) as f64))
+        .count();
+    assert_eq!(old, 120, "the two hours of minutes from the history file: {body}");
 
     let _driver = chromedriver(driver_port);
     let runtime = tokio::runtime::Builder::new_current_thread()
@@ -219,6 +251,23 @@ fn the_page_shows_the_break_takes_an_acknowledge_and_goes_stale_in_a_real_browse
             "const t = document.getElementById('spring-k1y').closest('.support'); return t.dataset.priority === 'alarm' || t.dataset.priority === 'critical'",
         )
         .await;
+        // The four support orbits, x–y and z–y, drawn from the published phasors: closed
+        // curves of some extent, with the stroke in mm.
+        let orbits = c
+            .execute(
+                "return [...document.querySelectorAll('svg.orbit polyline')].map(p => { const b = p.getBBox(); return Math.max(b.width, b.height); })",
+                vec![],
+            )
+            .await
+            .expect("orbits");
+        let extents: Vec<f64> = orbits.as_array().expect("array").iter().filter_map(|v| v.as_f64()).collect();
+        assert_eq!(extents.len(), 8, "x–y and z–y for four supports: {extents:?}");
+        assert!(extents.iter().all(|&e| e > 0.2 && e <= 2.01), "orbit extents {extents:?}");
+        let caption = c
+            .execute("return document.getElementById('orbit-1').textContent", vec![])
+            .await
+            .expect("caption");
+        assert!(caption.as_str().is_some_and(|t| t.contains("mm at")), "{caption}");
         // The trend shows the drop: k1y from about 100 % of nominal to about 80 %.
         let trend = c
             .execute("return springData[1].filter(x => x !== null)", vec![])
@@ -234,6 +283,15 @@ fn the_page_shows_the_break_takes_an_acknowledge_and_goes_stale_in_a_real_browse
         assert!(first > 95.0 && last < 85.0, "k1y trend {k1y:?}");
         let png = c.screenshot().await.expect("screenshot");
         std::fs::write(&shot, &png).expect("write the screenshot");
+        // The 8 h range brings the minutes from before the hour onto the trend.
+        c.find(Locator::Id("range-8h")).await.expect("8 h").click().await.expect("click");
+        until(
+            &c,
+            "the minutes beyond the hour on the trend",
+            Duration::from_secs(10),
+            "return springData[0].length > 0 && springData[0][0] < Date.now() / 1000 - 2.5 * 3600 && Math.abs(springData[1][0] - 99) < 1e-6",
+        )
+        .await;
         // Log in, acknowledge: journalled with the operator's name.
         c.find(Locator::Id("user")).await.expect("user").send_keys("maria").await.expect("type");
         c.find(Locator::Id("password")).await.expect("password").send_keys("springs-2026").await.expect("type");

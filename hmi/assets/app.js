@@ -12,6 +12,10 @@ console.error = (...args) => { window.__errors.push(args.map(String).join(" "));
 const SPRINGS = ["k1y", "k2y", "k3y", "k4y"];
 const TREND_COLOURS = ["#1f4e79", "#2e6b30", "#5b2a86", "#5d4037"];
 const HOUR_S = 3600;
+// The trend ranges offered: beyond the hour the HMI keeps a point a minute.
+const RANGES = [["1 h", HOUR_S], ["8 h", 8 * HOUR_S], ["24 h", 24 * HOUR_S], ["7 d", 7 * 24 * HOUR_S]];
+let rangeS = HOUR_S;
+const SVG = "http://www.w3.org/2000/svg";
 const STALE_AFTER_MS = 2000;
 const PRIORITY_RANK = { none: 0, warning: 1, alarm: 2, critical: 3 };
 
@@ -55,6 +59,7 @@ function renderSupports() {
     if (p !== "none") tile.classList.add("prio-" + p);
     tile.dataset.priority = p;
     tile.appendChild(el("h3", null, "support " + s.index));
+    tile.appendChild(orbitFigure(s.index));
     for (const name of s.groups) {
       const g = groups.get(name);
       const row = el("div", "spring");
@@ -161,11 +166,56 @@ function renderHealth() {
     for (const h of e.health) item(h, true);
   }
   for (const a of state.alarms.filter((a) => a.kind === "health" && a.active)) item(`${a.source}: ${a.message}`, true);
+  if (state.hmi_problem) item("this view: " + state.hmi_problem, true);
   const modes = $("modes");
   modes.textContent = "";
   for (const m of (e ? e.modes : [])) modes.appendChild(el("li", null, m.identified ? `${m.freq_hz.toFixed(3)} ± ${m.sigma_freq_hz.toFixed(3)} Hz (screen file ${m.nominal_freq_hz.toFixed(2)} Hz)` : `not identified (screen file ${m.nominal_freq_hz.toFixed(2)} Hz)`));
   $("phase").textContent = e ? `${e.phase}, ${(e.speed_rad_s / (2 * Math.PI)).toFixed(2)} Hz` : "";
   $("screen").textContent = "springwatch · " + state.screen;
+}
+
+// The support orbits at the exciter harmonic, x–y and z–y, one scale for all four supports
+// (so that one support moving more than the others shows). d(t) = a·sin(ψ + φ) per axis.
+function orbitPoints(o, h, v) {
+  const pts = [];
+  for (let k = 0; k <= 48; k++) {
+    const psi = (2 * Math.PI * k) / 48;
+    pts.push([o.amplitude_m[h] * Math.sin(psi + o.phase_rad[h]), o.amplitude_m[v] * Math.sin(psi + o.phase_rad[v])]);
+  }
+  return pts;
+}
+
+function orbitFigure(index) {
+  const fig = el("figure", "orbits");
+  fig.id = "orbit-" + index;
+  const orbits = state.estimate ? state.estimate.orbits : [];
+  const o = orbits.find((x) => x.support === index);
+  if (!o) { fig.appendChild(el("figcaption", "quiet", "orbit: steady operation only")); return fig; }
+  const scale = Math.max(1e-9, ...orbits.flatMap((x) => x.amplitude_m));
+  for (const [name, h] of [["x–y", 0], ["z–y", 2]]) {
+    const pts = orbitPoints(o, h, 1);
+    const svg = document.createElementNS(SVG, "svg");
+    svg.setAttribute("viewBox", "-1.1 -1.1 2.2 2.2");
+    svg.setAttribute("class", "orbit");
+    svg.dataset.plane = name;
+    const axes = document.createElementNS(SVG, "path");
+    axes.setAttribute("d", "M-1 0H1M0 -1V1");
+    axes.setAttribute("class", "axes");
+    svg.appendChild(axes);
+    const path = document.createElementNS(SVG, "polyline");
+    // y up on the page.
+    path.setAttribute("points", pts.map(([a, b]) => `${(a / scale).toFixed(4)},${(-b / scale).toFixed(4)}`).join(" "));
+    svg.appendChild(path);
+    // Stroke (peak to peak along the major axis) and its angle from the horizontal.
+    const far = pts.reduce((m, p) => (Math.hypot(p[0], p[1]) > Math.hypot(m[0], m[1]) ? p : m), [0, 0]);
+    let angle = (Math.atan2(far[1], far[0]) * 180) / Math.PI;
+    if (angle < 0) angle += 180;
+    const cell = el("div", "orbit-cell");
+    cell.appendChild(svg);
+    cell.appendChild(el("span", "quiet", `${name} ${(2000 * Math.hypot(far[0], far[1])).toFixed(1)} mm at ${angle.toFixed(0)}°`));
+    fig.appendChild(cell);
+  }
+  return fig;
 }
 
 function render() {
@@ -178,8 +228,29 @@ function chartOptions(title, series, width) {
   return { width, height: 220, title, scales: { x: { time: true } }, series, legend: { show: false } };
 }
 
+function fillCharts(history) {
+  for (const a of springData.concat(loadData)) a.length = 0;
+  for (const h of history.springs) appendSpring(h);
+  for (const p of history.load) appendLoad(p);
+}
+
+// A range beyond the hour comes from the HMI's minute history.
+async function showRange(label, seconds) {
+  rangeS = seconds;
+  for (const b of $("trend-ranges").children) b.classList.toggle("chosen", b.textContent === label);
+  $("trend-range").textContent = label === "1 h" ? "last hour" : "last " + label + " (a point a minute before the last hour)";
+  fillCharts(await api("/api/history?since=" + (Date.now() - seconds * 1000)));
+  springChart.setData(springData);
+  loadChart.setData(loadData);
+}
+
 function initCharts(history) {
   const width = Math.max(380, $("trends-view").clientWidth - 30);
+  for (const [label, seconds] of RANGES) {
+    const b = button(label, "range-" + label.replace(" ", ""), () => showRange(label, seconds).catch((e) => window.__errors.push(String(e))));
+    if (seconds === rangeS) b.classList.add("chosen");
+    $("trend-ranges").appendChild(b);
+  }
   const series = [{}];
   const bands = [];
   SPRINGS.forEach((s, i) => {
@@ -188,11 +259,10 @@ function initCharts(history) {
     series.push({ label: s + " −2σ", stroke: "transparent", show: true });
     bands.push({ series: [3 * i + 2, 3 * i + 3], fill: "rgba(60,60,60,0.12)" });
   });
-  for (const h of history.springs) appendSpring(h);
+  fillCharts(history);
   const legend = $("trend-legend");
   SPRINGS.forEach((s, i) => { const k = el("span", "key", s); k.style.borderColor = TREND_COLOURS[i]; legend.appendChild(k); });
   springChart = new uPlot(Object.assign(chartOptions("", series, width), { bands }), springData, $("trend-springs"));
-  for (const p of history.load) appendLoad(p);
   loadChart = new uPlot(Object.assign(chartOptions("", [{}, { label: "load kg", stroke: "#303030", width: 1.5 }, { stroke: "transparent" }, { stroke: "transparent" }], width), { bands: [{ series: [2, 3], fill: "rgba(60,60,60,0.12)" }] }), loadData, $("trend-load"));
 }
 
@@ -220,7 +290,7 @@ function appendLoad(p) {
 }
 
 function trim(data) {
-  const cut = data[0].length ? data[0][data[0].length - 1] - HOUR_S : 0;
+  const cut = data[0].length ? data[0][data[0].length - 1] - rangeS : 0;
   let n = 0;
   while (n < data[0].length && data[0][n] < cut) n++;
   if (n) for (const a of data) a.splice(0, n);

@@ -20,6 +20,11 @@ pub struct HmiSettings {
     pub read_requires_login: bool,
     /// A login lasts this long, s.
     pub session_ttl_s: f64,
+    /// The trends' minute-by-minute history, kept across restarts; none: beside the alarm
+    /// journal (`<journal>.hmi-history.jsonl`).
+    pub history_file: Option<PathBuf>,
+    /// How long that history is kept, days.
+    pub history_days: f64,
 }
 
 impl Default for HmiSettings {
@@ -30,6 +35,8 @@ impl Default for HmiSettings {
             users_file: None,
             read_requires_login: false,
             session_ttl_s: 8.0 * 3600.0,
+            history_file: None,
+            history_days: 7.0,
         }
     }
 }
@@ -47,6 +54,8 @@ impl HmiSettings {
             Err(_) => c.fail(k("bind"), "ADDRESS:PORT, such as 127.0.0.1:8080", &self.bind),
         }
         c.within(k("session_ttl_s"), self.session_ttl_s, 60.0, 7.0 * 86_400.0, "s");
+        // A minute is about 150 bytes: a year is some 80 MB.
+        c.within(k("history_days"), self.history_days, 1.0 / 24.0, 366.0, "days");
     }
 }
 

@@ -23,6 +23,7 @@ use springwatch_wire::watchdog::Watchdog;
 use tokio::sync::broadcast;
 
 use crate::auth::{Sessions, Users, UsersError};
+use crate::history::{self, HistoryFile};
 use crate::view::HmiState;
 use crate::web::{ActionRequest, Shared, router};
 
@@ -36,6 +37,10 @@ pub struct HmiConfig {
     pub session_ttl: Duration,
     /// The alarm journal: the alarms' states at start.
     pub journal: Option<PathBuf>,
+    /// The trends' minutes, kept across restarts (none: in memory only).
+    pub history_file: Option<PathBuf>,
+    /// How long the minutes are kept, days.
+    pub history_days: f64,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -65,7 +70,8 @@ pub fn run(cfg: HmiConfig, shutdown: Arc<AtomicBool>) -> Result<(), HmiError> {
     if users.is_empty() {
         tracing::warn!("no users file (or no user in it): nobody can log in, the page is read-only");
     }
-    let mut hmi = HmiState::new(&cfg.screen);
+    let mut hmi = HmiState::new(&cfg.screen, cfg.history_days);
+    let history_file = open_history(cfg.history_file.as_deref(), &mut hmi);
     if let Some(path) = cfg.journal.as_ref().filter(|p| p.exists()) {
         let mut last: HashMap<String, Transition> = HashMap::new();
         for t in journal::read(path)?.entries {
@@ -97,7 +103,7 @@ pub fn run(cfg: HmiConfig, shutdown: Arc<AtomicBool>) -> Result<(), HmiError> {
         let (shared, shutdown, cfg) = (Arc::clone(&shared), Arc::clone(&shutdown), cfg.clone());
         std::thread::Builder::new()
             .name("hmi-ingest".into())
-            .spawn(move || ingest(&cfg, &shared, &requests, &shutdown))
+            .spawn(move || ingest(&cfg, &shared, &requests, history_file, &shutdown))
             .map_err(HmiError::Server)?
     };
     let stop = Arc::clone(&shutdown);
@@ -127,10 +133,39 @@ struct Pending {
     sent: Instant,
 }
 
+/// Reads the trends' minutes back and rewrites the file with those still kept. A file that
+/// cannot be read or written is logged and shown on the page; the HMI runs on, its history in
+/// memory only.
+fn open_history(path: Option<&std::path::Path>, hmi: &mut HmiState) -> Option<HistoryFile> {
+    let path = path?;
+    match history::load(path) {
+        Ok(loaded) => {
+            if loaded.skipped_lines > 0 {
+                tracing::warn!(path = %path.display(), skipped = loaded.skipped_lines,
+                    "history file: lines that are not a trend point skipped (a torn last line after a power cut, or damage)");
+            }
+            hmi.restore_minutes(loaded.points);
+        }
+        Err(e) => {
+            tracing::warn!(error = %e, "history file not read: the trends start empty");
+            hmi.set_problem(Some(e.to_string()));
+        }
+    }
+    match HistoryFile::rewrite(path, hmi.minutes()) {
+        Ok(f) => Some(f),
+        Err(e) => {
+            tracing::warn!(error = %e, "history file not writable: the trends beyond the hour are kept in memory only");
+            hmi.set_problem(Some(e.to_string()));
+            None
+        }
+    }
+}
+
 fn ingest(
     cfg: &HmiConfig,
     shared: &Shared,
     requests: &crossbeam::channel::Receiver<ActionRequest>,
+    mut history_file: Option<HistoryFile>,
     shutdown: &AtomicBool,
 ) -> Result<(), HmiError> {
     let names = ServiceNames::new(&cfg.screen.name);
@@ -166,12 +201,23 @@ fn ingest(
             }
         }
         if newest.is_some() || !transitions.is_empty() {
+            let mut closed_minute = None;
             if let Ok(mut hmi) = shared.hmi.lock() {
                 if let Some(e) = &newest {
-                    hmi.on_estimate(e, unix_ms());
+                    closed_minute = hmi.on_estimate(e, unix_ms());
                 }
                 for t in transitions {
                     hmi.on_transition(t);
+                }
+            }
+            if let (Some(m), Some(f)) = (closed_minute, history_file.as_mut()) {
+                // The file is written outside the lock: a slow disk never holds up a page.
+                let problem = f.append(&m).err().map(|e| e.to_string());
+                if let Some(p) = &problem {
+                    tracing::warn!(error = %p, "history minute not written: kept in memory");
+                }
+                if let Ok(mut hmi) = shared.hmi.lock() {
+                    hmi.set_problem(problem);
                 }
             }
             changed = true;

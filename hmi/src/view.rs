@@ -1,8 +1,8 @@
 //! What the page shows, as JSON (`GET /api/state`, the `state` events): the newest estimate,
-//! every alarm's current state, the health, and an hour of history. Names as in the journal
-//! and the MQTT metrics. A pure core: inputs in, views out, time as data.
+//! every alarm's current state, the health, the support orbits and the history. Names as in
+//! the journal and the MQTT metrics. A pure core: inputs in, views out, time as data.
 
-use std::collections::{BTreeMap, VecDeque};
+use std::collections::BTreeMap;
 
 use serde::Serialize;
 use springwatch_alarm::{AlarmConfig, AlarmCore, Transition};
@@ -10,10 +10,7 @@ use springwatch_model::{ScreenModel, ScreenParams, spring_set_name, springs_in_m
 use springwatch_wire::OperatingPhase;
 use springwatch_wire::estimate::{MAX_GROUPS, MODES, StiffnessEstimate, health};
 
-/// History kept for the trends, s.
-pub const HISTORY_S: f64 = 3600.0;
-/// One history point per this much wall time at most, ms.
-const HISTORY_STEP_MS: u64 = 1000;
+pub use crate::history::{History, HistoryPoint, LoadPoint};
 /// No estimate for this long: the data are stale, s.
 pub const STALE_AFTER_S: f64 = 1.5;
 
@@ -52,6 +49,22 @@ pub struct EstimateView {
     pub load_mass_sigma_kg: f64,
     pub groups: Vec<GroupView>,
     pub modes: Vec<ModeView>,
+    /// The support orbits at the exciter harmonic, support 1 to 4 (empty outside steady
+    /// operation, where the estimator publishes no phasors).
+    pub orbits: Vec<OrbitView>,
+}
+
+/// One support's motion at the exciter harmonic: d(t) = amplitude · sin(ψ + phase) per axis
+/// (MODEL.md's convention), so x–y and z–y trace ellipses. Phases are relative to the
+/// tachometer; only their differences shape the orbit.
+#[derive(Debug, Clone, Serialize)]
+pub struct OrbitView {
+    /// 1–4.
+    pub support: usize,
+    /// Single (zero-to-peak) amplitudes x, y, z, m.
+    pub amplitude_m: [f64; 3],
+    /// Phases x, y, z, rad.
+    pub phase_rad: [f64; 3],
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -62,22 +75,6 @@ pub struct SupportView {
     pub z_m: f64,
     /// The spring groups this support's springs belong to.
     pub groups: Vec<String>,
-}
-
-/// One point of the trends: each k_iy as a fraction of nominal with its σ, and the load.
-#[derive(Debug, Clone, Serialize)]
-pub struct HistoryPoint {
-    pub unix_ms: u64,
-    /// k1y..k4y: [value/nominal, σ/nominal], or null before they are known.
-    pub springs: [Option<[f64; 2]>; 4],
-    pub load: LoadPoint,
-}
-
-#[derive(Debug, Clone, Serialize)]
-pub struct LoadPoint {
-    pub unix_ms: u64,
-    pub value: f64,
-    pub sigma: f64,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -91,6 +88,8 @@ pub struct StateView {
     pub estimate: Option<EstimateView>,
     pub supports: Vec<SupportView>,
     pub alarms: Vec<Transition>,
+    /// What is wrong with the HMI itself (its history file), for the health list.
+    pub hmi_problem: Option<String>,
     /// The newest history point, in live updates.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub point: Option<HistoryPoint>,
@@ -127,12 +126,14 @@ pub struct HmiState {
     last_estimate_ms: Option<u64>,
     stream_ended: bool,
     alarms: BTreeMap<String, Transition>,
-    history: VecDeque<HistoryPoint>,
+    history: History,
     newest_point: Option<HistoryPoint>,
+    problem: Option<String>,
 }
 
 impl HmiState {
-    pub fn new(screen: &ScreenParams) -> HmiState {
+    /// `history_days`: how long the minute-by-minute trend history is kept.
+    pub fn new(screen: &ScreenParams, history_days: f64) -> HmiState {
         let combinations = ScreenModel::new(screen).spring_combinations();
         let supports = (0..screen.supports.len())
             .map(|i| SupportView {
@@ -158,12 +159,14 @@ impl HmiState {
             last_estimate_ms: None,
             stream_ended: false,
             alarms,
-            history: VecDeque::new(),
+            history: History::new(history_days),
             newest_point: None,
+            problem: None,
         }
     }
 
-    pub fn on_estimate(&mut self, e: &StiffnessEstimate, now_ms: u64) {
+    /// Takes an estimate; returns the trend minute it closed, if any, for the history file.
+    pub fn on_estimate(&mut self, e: &StiffnessEstimate, now_ms: u64) -> Option<HistoryPoint> {
         let view = estimate_view(e);
         let springs = ["k1y", "k2y", "k3y", "k4y"].map(|name| {
             view.groups
@@ -181,21 +184,31 @@ impl HmiState {
                 sigma: view.load_mass_sigma_kg,
             },
         };
-        let due = self
-            .history
-            .back()
-            .is_none_or(|p| now_ms >= p.unix_ms + HISTORY_STEP_MS);
-        if due {
-            self.history.push_back(point.clone());
+        let (taken, closed_minute) = self.history.push(point.clone());
+        if taken {
             self.newest_point = Some(point);
-            let keep_from = now_ms.saturating_sub((HISTORY_S * 1000.0) as u64);
-            while self.history.front().is_some_and(|p| p.unix_ms < keep_from) {
-                self.history.pop_front();
-            }
         }
         self.stream_ended = e.reason == springwatch_wire::estimate::reason::END_OF_STREAM;
         self.estimate = Some(view);
         self.last_estimate_ms = Some(now_ms);
+        closed_minute
+    }
+
+    /// What is wrong with the HMI itself, if anything (None: mended).
+    pub fn set_problem(&mut self, problem: Option<String>) {
+        self.problem = problem;
+    }
+
+    /// Minutes of trend read back from the history file at start (oldest first).
+    pub fn restore_minutes(&mut self, minutes: impl IntoIterator<Item = HistoryPoint>) {
+        for m in minutes {
+            self.history.add_coarse(m);
+        }
+    }
+
+    /// The minutes kept, for rewriting the history file.
+    pub fn minutes(&self) -> impl Iterator<Item = &HistoryPoint> {
+        self.history.minutes()
     }
 
     pub fn on_transition(&mut self, t: Transition) {
@@ -223,12 +236,15 @@ impl HmiState {
             estimate: self.estimate.clone(),
             supports: self.supports.clone(),
             alarms: self.alarms.values().cloned().collect(),
+            hmi_problem: self.problem.clone(),
             point: if with_point { self.newest_point.take() } else { None },
         }
     }
 
+    /// The trends since `since_ms`: a point a second over the last hour, a point a minute
+    /// before it.
     pub fn history(&self, since_ms: u64) -> HistoryView {
-        let springs: Vec<HistoryPoint> = self.history.iter().filter(|p| p.unix_ms >= since_ms).cloned().collect();
+        let springs: Vec<HistoryPoint> = self.history.since(since_ms);
         let load = springs.iter().map(|p| p.load.clone()).collect();
         HistoryView { springs, load }
     }
@@ -317,5 +333,55 @@ fn estimate_view(e: &StiffnessEstimate) -> EstimateView {
                 identified: m.identified(),
             })
             .collect(),
+        orbits: orbits(e),
+    }
+}
+
+/// The support orbits from the published phasors (none outside steady operation, or if any
+/// phasor is not a finite number).
+fn orbits(e: &StiffnessEstimate) -> Vec<OrbitView> {
+    let (a, p) = (&e.support_amplitude_m, &e.support_phase_rad);
+    let usable = a.iter().any(|&x| x > 0.0) && a.iter().chain(p.iter()).all(|x| x.is_finite());
+    if !usable {
+        return Vec::new();
+    }
+    (0..a.len() / 3)
+        .map(|i| OrbitView {
+            support: i + 1,
+            amplitude_m: [a[3 * i], a[3 * i + 1], a[3 * i + 2]],
+            phase_rad: [p[3 * i], p[3 * i + 1], p[3 * i + 2]],
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn orbits_come_from_the_phasors_and_only_in_steady_operation() {
+        let screen = ScreenParams::slk3661w();
+        let mut hmi = HmiState::new(&screen, 7.0);
+        let mut e = StiffnessEstimate::zeroed();
+        e.t_s = 1.0;
+        hmi.on_estimate(&e, 1_000);
+        let v = hmi.view(1_000, false);
+        assert!(v.estimate.expect("estimate").orbits.is_empty(), "no phasors, no orbit");
+        for c in 0..12 {
+            e.support_amplitude_m[c] = 1e-3 * (1.0 + c as f64);
+            e.support_phase_rad[c] = 0.1 * c as f64;
+        }
+        hmi.on_estimate(&e, 2_000);
+        let orbits = hmi.view(2_000, false).estimate.expect("estimate").orbits;
+        assert_eq!(orbits.len(), 4);
+        assert_eq!(orbits[2].support, 3);
+        assert_eq!(orbits[2].amplitude_m, [7.0, 8.0, 9.0].map(|k| 1e-3 * k));
+        assert_eq!(orbits[2].phase_rad, [0.1 * 6.0, 0.1 * 7.0, 0.1 * 8.0]);
+        e.support_phase_rad[4] = f64::NAN;
+        hmi.on_estimate(&e, 3_000);
+        assert!(
+            hmi.view(3_000, false).estimate.expect("estimate").orbits.is_empty(),
+            "a NaN phasor is not drawn"
+        );
     }
 }

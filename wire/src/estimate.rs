@@ -8,8 +8,8 @@ use crate::frame::CHANNELS;
 /// Layout version of [`StiffnessEstimate`]. 2: `groups` hold the published combinations
 /// (springs the data determine only as a sum) with their members. 3: `modes`, the tracked
 /// suspension modes. 4: each mode's predicted frequency, `modes_check` and
-/// `detections_set_aside`. 5: `speed_rad_s`.
-pub const STIFFNESS_ESTIMATE_VERSION: u32 = 5;
+/// `detections_set_aside`. 5: `speed_rad_s`. 6: `support_phase_rad`, for the support orbits.
+pub const STIFFNESS_ESTIMATE_VERSION: u32 = 6;
 /// Suspension modes an estimate carries: the six rigid-body modes.
 pub const MODES: usize = 6;
 /// Springs, order k1x k1y k1z k2x … k4z.
@@ -285,6 +285,12 @@ pub struct StiffnessEstimate {
     pub channels: [ChannelStatus; CHANNELS],
     /// Displacement amplitude at the exciter harmonic of each channel, m (steady only; 0 else).
     pub support_amplitude_m: [f64; CHANNELS],
+    /// Phase of each channel's displacement at the exciter harmonic, rad, in MODEL.md's
+    /// convention d(t) = amplitude · sin(ψ + phase), ψ the exciter phase from the tachometer
+    /// (steady only; 0 else). Only the differences between channels are physical: the
+    /// tachometer's own phase offset shifts every channel alike. With the amplitudes, the
+    /// support orbits (x–y, z–y) follow.
+    pub support_phase_rad: [f64; CHANNELS],
     /// The suspension modes, lowest nominal frequency first (all unidentified while modes are
     /// not tracked: before a full window of steady operation, or with tracking off).
     pub modes: [ModeEstimate; MODES],
@@ -327,6 +333,7 @@ impl StiffnessEstimate {
             speed_rad_s: 0.0,
             channels: [ChannelStatus::default(); CHANNELS],
             support_amplitude_m: [0.0; CHANNELS],
+            support_phase_rad: [0.0; CHANNELS],
             modes: [ModeEstimate::default(); MODES],
             modes_check: ModesCheck::default(),
             frames_received: 0,

@@ -233,17 +233,21 @@ impl EstimatorCore {
         }
     }
 
-    /// Support amplitudes from the steady harmonic (acceleration phasor / ω²); the harmonic
-    /// sums restart.
+    /// Support displacement phasors from the steady harmonic; the harmonic sums restart.
+    /// `harmonic` = Σ a·e^{−iψ} = n·A/2 for a(t) = Re(A e^{iψ}); in MODEL.md's convention
+    /// a(t) = Im(iA e^{iψ}), and the displacement phasor is D = −iA/ω².
     fn fill_support_amplitudes(&mut self, out: &mut StiffnessEstimate) {
         if self.harmonic_n > 0 {
             let w = self.harmonic_speed / self.harmonic_n as f64;
             let scale = 2.0 / self.harmonic_n as f64 / (w * w).max(1e-9);
             for c in 0..CHANNELS {
-                out.support_amplitude_m[c] = self.harmonic[c].norm() * scale;
+                let d = self.harmonic[c] * Complex::new(0.0, -scale);
+                out.support_amplitude_m[c] = d.norm();
+                out.support_phase_rad[c] = d.arg();
             }
         } else {
             out.support_amplitude_m = [0.0; CHANNELS];
+            out.support_phase_rad = [0.0; CHANNELS];
         }
         self.harmonic = [Complex::new(0.0, 0.0); CHANNELS];
         self.harmonic_n = 0;
