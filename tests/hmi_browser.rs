@@ -375,3 +375,97 @@ fn an_address_other_than_loopback_needs_an_explicit_setting() {
     assert!(err.contains("hmi.bind") && err.contains("allow_remote"), "{err}");
     run.finish();
 }
+
+/// `--stay`: once the stream has ended, the live view and the alarm process stay up, so the
+/// result can be looked at and acknowledged; Ctrl-C ends the run cleanly.
+#[test]
+fn with_stay_the_view_and_the_alarm_process_outlive_the_stream() {
+    let mut run = Run::new("hmi-stay");
+    let users = users_file(&run, "ana", "screen-deck-7");
+    let hmi_port = free_port();
+    let journal = run.path("alarms.jsonl");
+    let bind = format!("127.0.0.1:{hmi_port}");
+    let pipeline = run.spawn(
+        "run",
+        "springwatch",
+        &[
+            "run",
+            "--max-speed",
+            "--hmi",
+            &bind,
+            "--hmi-users",
+            users.to_str().expect("path"),
+            "--journal",
+            journal.to_str().expect("path"),
+            "--stay",
+        ],
+    );
+    let start = Instant::now();
+    while !run.stdout("run").contains("The stream has ended") {
+        assert!(
+            start.elapsed() < Duration::from_secs(90),
+            "no end of stream announced: {}{}",
+            run.stdout("run"),
+            run.stderr("run")
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    assert!(
+        run.stdout("run").contains(&format!("http://{bind}/")),
+        "{}",
+        run.stdout("run")
+    );
+    std::thread::sleep(Duration::from_secs(2));
+    let (code, _, body) = http(
+        hmi_port,
+        "GET /api/state HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n",
+    );
+    assert_eq!(code, 200, "the view is still served: {body}");
+    let state: serde_json::Value = serde_json::from_str(&body).expect("json");
+    let k1y = state["alarms"]
+        .as_array()
+        .expect("alarms")
+        .iter()
+        .find(|a| a["source"] == "k1y")
+        .expect("k1y")
+        .clone();
+    assert_eq!(k1y["state"], "unacknowledged", "{k1y}");
+    // Acknowledged after the end: the alarm process is still there to take it.
+    let (code, head, body) = post(
+        hmi_port,
+        "/api/login",
+        "",
+        r#"{"user":"ana","password":"screen-deck-7"}"#,
+    );
+    assert_eq!(code, 200, "{head}{body}");
+    let cookie = head
+        .lines()
+        .find(|l| l.to_ascii_lowercase().starts_with("set-cookie:"))
+        .and_then(|l| l.split_once(':'))
+        .and_then(|(_, v)| v.trim().split(';').next())
+        .expect("cookie")
+        .to_string();
+    let csrf = serde_json::from_str::<serde_json::Value>(&body).expect("json")["csrf"]
+        .as_str()
+        .expect("csrf")
+        .to_string();
+    let (code, _, body) = post(
+        hmi_port,
+        "/api/alarms/k1y/ack",
+        &format!("Cookie: {cookie}\r\nX-CSRF-Token: {csrf}\r\n"),
+        "{}",
+    );
+    assert_eq!(code, 200, "{body}");
+    assert!(body.contains("acknowledged"), "{body}");
+    run.signal(pipeline, libc::SIGINT);
+    let status = run.wait(pipeline, Duration::from_secs(20));
+    assert!(status.success(), "{}{}", run.stdout("run"), run.stderr("run"));
+    let journalled = std::fs::read_to_string(&journal).expect("journal");
+    assert!(
+        journalled.lines().any(|l| l.contains("\"source\":\"k1y\"")
+            && l.contains("\"action\":\"ack\"")
+            && l.contains("\"operator\":\"ana\"")),
+        "no ack by ana in the journal"
+    );
+    run.finish();
+}

@@ -74,6 +74,10 @@ pub struct RunArgs {
     /// The HMI's users (who may acknowledge and shelve), a users file (`springwatch hmi-user`).
     #[arg(long, requires = "hmi")]
     pub hmi_users: Option<PathBuf>,
+    /// When the stream has ended, keep the alarm process, the MQTT bridge and the live view up
+    /// until Ctrl-C: to look at the result in the browser, and acknowledge it.
+    #[arg(long)]
+    pub stay: bool,
 }
 
 /// The children ping four times per timeout; 5 s leaves a loaded 2-core machine room.
@@ -98,6 +102,7 @@ impl RunArgs {
             mqtt: crate::daemons::MqttOptions::default(),
             hmi: None,
             hmi_users: None,
+            stay: false,
         }
     }
 }
@@ -121,6 +126,8 @@ struct RunPlan {
     mqtt_args: Option<Vec<String>>,
     /// The HMI's, with `--hmi`.
     hmi_args: Option<Vec<String>>,
+    /// `--stay`.
+    stay: bool,
 }
 
 impl RunPlan {
@@ -215,6 +222,7 @@ impl RunPlan {
             alarm_args,
             mqtt_args,
             hmi_args,
+            stay: args.stay,
         })
     }
 
@@ -339,6 +347,10 @@ fn supervise(
             && (supervisor.is_finished(Role::Estimator) || t.elapsed() > Duration::from_secs(20))
         {
             std::thread::sleep(Duration::from_millis(700));
+            if plan.stay {
+                progress.finish();
+                return stay(plan, supervisor, shutdown);
+            }
             break false;
         }
         progress.update(tap, started.elapsed().as_secs_f64());
@@ -346,6 +358,23 @@ fn supervise(
     };
     progress.finish();
     Ok(interrupted)
+}
+
+/// `--stay`: the stream has ended; the alarm process, the bridge and the live view run on
+/// (supervised as before) until a signal. The stream was not cut short: false.
+fn stay(plan: &RunPlan, supervisor: &mut Supervisor, shutdown: &AtomicBool) -> anyhow::Result<bool> {
+    let view = plan
+        .hmi_args
+        .as_ref()
+        .and_then(|a| a.iter().position(|x| x == "--bind").and_then(|i| a.get(i + 1)))
+        .map(|bind| format!(", the live view at http://{bind}/"))
+        .unwrap_or_default();
+    println!("The stream has ended. The alarm process{view} stay up: Ctrl-C to end.");
+    while !shutdown.load(Ordering::Relaxed) {
+        supervisor.supervise()?;
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    Ok(false)
 }
 
 /// The run's alarm events: the journal's, completed by those the launcher saw published that
