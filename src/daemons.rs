@@ -9,11 +9,12 @@ use std::time::Duration;
 use anyhow::Context;
 use serde::{Deserialize, Deserializer, Serialize};
 use springwatch_alarm::process::{AlarmProcessConfig, AlarmSummary, default_journal};
-use springwatch_estimator::process::{EstimatorProcessConfig, EstimatorSummary, WaitMode};
+use springwatch_estimator::process::{EstimatorProcessConfig, EstimatorSummary};
 use springwatch_producer::Scenario;
 use springwatch_producer::process::{Pacing, ProducerConfig, ProducerSummary, Source};
 use springwatch_wire::frame::RefusedFrames;
 use springwatch_wire::ipc::{DEFAULT_PREFIX, IpcSettings};
+use springwatch_wire::wake::{WakeMode, WakeSettings};
 
 use crate::args::{DaemonSettings, checked_speed, duration_option};
 use crate::pipeline::PipelineConfig;
@@ -121,9 +122,13 @@ pub struct EstimatorArgs {
     pub screen: Option<PathBuf>,
     #[command(flatten)]
     pub settings: DaemonSettings,
-    /// Spin on the frame subscriber instead of sleeping until the producer's event.
+    /// Spin on the frame subscriber instead of sleeping until the producer's event (the same as
+    /// `--wake busy-poll`).
     #[arg(long)]
     pub busy_poll: bool,
+    /// How to wait for frames: event, predictive or busy-poll (overrides `[wake] mode`).
+    #[arg(long, value_parser = parse_wake_mode)]
+    pub wake: Option<WakeMode>,
     /// Exit after the last frame of a scenario or recording.
     #[arg(long)]
     pub exit_on_end: bool,
@@ -149,11 +154,14 @@ pub fn estimator(args: &EstimatorArgs) -> anyhow::Result<()> {
         screen,
         estimator: pipeline.estimator,
         ipc: IpcSettings::new(&args.settings.prefix)?,
-        wait: if args.busy_poll {
-            WaitMode::BusyPoll
-        } else {
-            WaitMode::Event
-        },
+        wake: wake_settings(
+            pipeline.wake,
+            if args.busy_poll {
+                Some(WakeMode::BusyPoll)
+            } else {
+                args.wake
+            },
+        ),
         status_every: Duration::from_millis(100),
         stale_after,
         startup_grace: Duration::from_secs(5),
@@ -220,6 +228,21 @@ pub struct AlarmArgs {
     /// At exit, write the estimate hop, processing and frame-to-decision latency percentiles here.
     #[arg(long)]
     pub latency_json: Option<PathBuf>,
+    /// How to wait for estimates: event, predictive or busy-poll (overrides `[wake] mode`).
+    #[arg(long, value_parser = parse_wake_mode)]
+    pub wake: Option<WakeMode>,
+}
+
+fn parse_wake_mode(s: &str) -> Result<WakeMode, String> {
+    WakeMode::parse(s).ok_or_else(|| format!("{s:?}: one of event, predictive, busy-poll"))
+}
+
+/// The `[wake]` settings with the command line's mode, if it gives one.
+fn wake_settings(settings: WakeSettings, mode: Option<WakeMode>) -> WakeSettings {
+    WakeSettings {
+        mode: mode.unwrap_or(settings.mode),
+        ..settings
+    }
 }
 
 pub fn alarm(args: &AlarmArgs) -> anyhow::Result<()> {
@@ -237,6 +260,7 @@ pub fn alarm(args: &AlarmArgs) -> anyhow::Result<()> {
         journal,
         liveness_every: Duration::from_millis(100),
         latency_json: args.latency_json.clone(),
+        wake: wake_settings(pipeline.wake, args.wake),
     };
     let summary = springwatch_alarm::process::run(cfg, &shutdown)?;
     println!("{}", serde_json::to_string(&AlarmSummaryLine::from(&summary))?);

@@ -15,6 +15,8 @@ pub struct PipelineConfig {
     pub alarm: AlarmConfig,
     pub mqtt: MqttConfig,
     pub hmi: springwatch_hmi::config::HmiSettings,
+    /// How the estimator and the alarm process wait for their input.
+    pub wake: springwatch_wire::wake::WakeSettings,
 }
 
 impl PipelineConfig {
@@ -44,6 +46,8 @@ impl PipelineConfig {
         self.alarm.check("alarm", &mut c);
         self.mqtt.check("mqtt", &mut c);
         self.hmi.check("hmi", &mut c);
+        c.within("wake.lead_us", self.wake.lead_us, 0.0, 100_000.0, "µs");
+        c.within("wake.spin_max_us", self.wake.spin_max_us, 0.0, 100_000.0, "µs");
         c.finish(origin)?;
         Ok(self)
     }

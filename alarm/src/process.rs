@@ -23,6 +23,7 @@ use springwatch_wire::ipc::{
 };
 use springwatch_wire::latency::LatencyHistogram;
 use springwatch_wire::status::StreamStatus;
+use springwatch_wire::wake::{Pacer, WakeCounts, WakeMode, WakeSettings, wait_for_input};
 use springwatch_wire::watchdog::Watchdog;
 
 use crate::config::AlarmConfig;
@@ -39,6 +40,8 @@ pub struct AlarmProcessConfig {
     pub liveness_every: Duration,
     /// Write the latency histograms (estimate hop, processing, frame-to-decision) here at exit.
     pub latency_json: Option<PathBuf>,
+    /// How the process waits for estimates (`[wake]`).
+    pub wake: WakeSettings,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -213,6 +216,7 @@ pub struct AlarmLatencyFile {
     pub estimates_received: u64,
     pub estimator_to_alarm: springwatch_wire::latency::LatencySummary,
     pub pipeline_processing: springwatch_wire::latency::LatencySummary,
+    pub wake: WakeCounts,
 }
 
 /// The latency histograms the process writes at exit.
@@ -223,6 +227,8 @@ struct Latencies {
     /// Per decision: the estimator's processing of the frame that completed the estimate plus
     /// ours — the pipeline's own compute, without the estimator's averaging window or transport.
     pipeline_processing: LatencyHistogram,
+    /// How the estimates were met.
+    wake: WakeCounts,
 }
 
 impl Latencies {
@@ -232,6 +238,7 @@ impl Latencies {
             processing: LatencyHistogram::new(),
             end_to_end: LatencyHistogram::new(),
             pipeline_processing: LatencyHistogram::new(),
+            wake: WakeCounts::default(),
         }
     }
 
@@ -252,6 +259,7 @@ impl Latencies {
             estimates_received: estimates,
             estimator_to_alarm: self.hop.summary(),
             pipeline_processing: self.pipeline_processing.summary(),
+            wake: self.wake,
         };
         // Through a `Value`, whose keys are sorted at every level: the same text as before.
         let written = serde_json::to_value(file)
@@ -339,10 +347,20 @@ impl Shell {
     }
 
     /// Decides on every estimate waiting; returns the last one's input times.
-    fn receive_estimates(&mut self, ports: &Ports) -> Result<Option<Input>, IpcError> {
+    /// Takes every estimate waiting; the pacer learns their period from their arrivals. `spun`:
+    /// the wait before was a busy-poll.
+    fn receive_estimates(&mut self, ports: &Ports, pacer: &mut Pacer, spun: bool) -> Result<Option<Input>, IpcError> {
         let mut input = None;
         while let Some(e) = ports.estimates.receive().iox("receive estimate")? {
             let received = monotonic_ns();
+            pacer.on_arrival(e.publish_ns, received);
+            if input.is_none() {
+                if spun {
+                    self.latencies.wake.caught_spinning += 1;
+                } else {
+                    self.latencies.wake.caught_waking += 1;
+                }
+            }
             let t0 = Instant::now();
             // The stream clock follows only estimates the core can read (a refused one's time
             // may be anything).
@@ -578,16 +596,38 @@ pub fn run(cfg: AlarmProcessConfig, shutdown: &AtomicBool) -> Result<AlarmSummar
     let mut shell = Shell::new(journal, core, summary);
     let mut last_liveness = Instant::now() - cfg.liveness_every;
     let waitset = ipc::waitset()?;
-    let _guard = waitset.attach_notification(&ports.listener).iox("attach listener")?;
+    let _guard = match cfg.wake.mode {
+        WakeMode::Event | WakeMode::Predictive => {
+            Some(waitset.attach_notification(&ports.listener).iox("attach listener")?)
+        }
+        WakeMode::BusyPoll => None,
+    };
+    let event_timeout = Duration::from_millis(50);
+    let mut pacer = Pacer::new(&cfg.wake, event_timeout);
+    let slack = cfg.wake.mode == WakeMode::Predictive && springwatch_wire::wake::tighten_timer_slack();
+    tracing::info!(
+        wake = cfg.wake.mode.as_str(),
+        timer_slack_1us = slack,
+        "waiting for estimates"
+    );
     let mut watchdog = Watchdog::from_env();
     watchdog.ready();
 
     while !shutdown.load(Ordering::Relaxed) {
         watchdog.ping();
-        let _ =
-            waitset.wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, Duration::from_millis(50));
+        let spun = wait_for_input(
+            cfg.wake.mode,
+            &pacer,
+            event_timeout,
+            // Interrupt (a signal) and timeouts both just return to the loop.
+            |timeout| {
+                let _ = waitset.wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, timeout);
+            },
+            || ports.estimates.has_samples().unwrap_or(true),
+            &mut shell.latencies.wake,
+        );
         let _ = ports.listener.try_wait(|_| {});
-        let input = shell.receive_estimates(&ports)?;
+        let input = shell.receive_estimates(&ports, &mut pacer, spun)?;
         shell.receive_status(&ports)?;
         if last_liveness.elapsed() >= cfg.liveness_every {
             last_liveness = Instant::now();

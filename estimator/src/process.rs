@@ -16,26 +16,19 @@ use springwatch_wire::ipc::{
 };
 use springwatch_wire::latency::LatencyHistogram;
 use springwatch_wire::status::{STREAM_STATUS_VERSION, StreamStatus};
+use springwatch_wire::wake::{Pacer, WakeCounts, WakeMode, WakeSettings, wait_for_input};
 use springwatch_wire::watchdog::Watchdog;
 
 use crate::config::EstimatorConfig;
 use crate::core::{EstimatorCore, EstimatorError};
-
-/// How the process waits for frames.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum WaitMode {
-    /// Sleep in a WaitSet, woken by the producer's event (a few µs of wake-up latency).
-    Event,
-    /// Spin on the subscriber (lowest latency, one core busy).
-    BusyPoll,
-}
 
 #[derive(Debug, Clone)]
 pub struct EstimatorProcessConfig {
     pub screen: ScreenParams,
     pub estimator: EstimatorConfig,
     pub ipc: IpcSettings,
-    pub wait: WaitMode,
+    /// How the process waits for frames (`[wake]`).
+    pub wake: WakeSettings,
     /// Heartbeat period, wall time.
     pub status_every: Duration,
     /// After frames stop for this long, the stream is stale.
@@ -155,6 +148,8 @@ struct Latencies {
     hop: LatencyHistogram,
     /// Our processing, per frame.
     processing: LatencyHistogram,
+    /// How the frames were met.
+    wake: WakeCounts,
 }
 
 /// What the process loop works on besides its ports.
@@ -191,6 +186,7 @@ impl Shell {
             latencies: Latencies {
                 hop: LatencyHistogram::new(),
                 processing: LatencyHistogram::new(),
+                wake: WakeCounts::default(),
             },
             summary: EstimatorSummary::default(),
             started: Instant::now(),
@@ -209,8 +205,10 @@ impl Shell {
 
     /// The producer's lifecycle events: a dead producer (its node cleaned up by anyone) is a
     /// stale stream at once, whatever the frame timing says. Busy-polling looks every 1 ms.
-    fn listen(&mut self, ports: &Ports, wait: WaitMode) {
-        if wait == WaitMode::Event || self.last_listen.elapsed() >= Duration::from_millis(1) {
+    fn listen(&mut self, ports: &Ports, wake: WakeMode) {
+        // Waking on events, the listener is drained every time (else the next wait returns at
+        // once).
+        if wake != WakeMode::BusyPoll || self.last_listen.elapsed() >= Duration::from_millis(1) {
             self.last_listen = Instant::now();
             let producer = &mut self.producer;
             let _ = ports.listener.try_wait(|ev| {
@@ -221,10 +219,21 @@ impl Shell {
         }
     }
 
-    /// Steps the core on every frame waiting, publishing each estimate it completes.
-    fn receive_frames(&mut self, ports: &Ports) -> Result<(), IpcError> {
+    /// Steps the core on every frame waiting, publishing each estimate it completes; the pacer
+    /// learns the frames' period from their arrivals. `spun`: the wait before was a busy-poll.
+    fn receive_frames(&mut self, ports: &Ports, pacer: &mut Pacer, spun: bool) -> Result<(), IpcError> {
+        let mut first = true;
         while let Some(sample) = ports.frames.receive().iox("receive frame")? {
             let receive_ns = monotonic_ns();
+            pacer.on_arrival(sample.publish_ns, receive_ns);
+            if first {
+                first = false;
+                if spun {
+                    self.latencies.wake.caught_spinning += 1;
+                } else {
+                    self.latencies.wake.caught_waking += 1;
+                }
+            }
             let t = Instant::now();
             let published = self.step(&sample, t, receive_ns);
             drop(sample);
@@ -363,6 +372,7 @@ impl Shell {
             estimator_processing: self.latencies.processing.summary(),
             frames_lost: self.core.frames_lost(),
             producer_to_estimator: self.latencies.hop.summary(),
+            wake: self.latencies.wake,
         };
         // Through a `Value`, whose keys are sorted at every level: the same text as before.
         let written = serde_json::to_value(file)
@@ -375,35 +385,42 @@ impl Shell {
 }
 
 /// Waits for the next wake-up: in the WaitSet (a frame's event, a signal, or the timeout), or
-/// one spin.
-fn wait(waitset: &WaitSet, cfg: &EstimatorProcessConfig) {
-    match cfg.wait {
-        WaitMode::Event => {
-            let timeout = cfg.status_every.min(Duration::from_millis(50));
-            // Interrupt (a signal) and timeouts both just return to the loop.
+/// spinning on the subscriber; true if it spun.
+fn wait(waitset: &WaitSet, ports: &Ports, cfg: &EstimatorProcessConfig, pacer: &Pacer, wake: &mut WakeCounts) -> bool {
+    wait_for_input(
+        cfg.wake.mode,
+        pacer,
+        cfg.status_every.min(Duration::from_millis(50)),
+        // Interrupt (a signal) and timeouts both just return to the loop.
+        |timeout| {
             let _ = waitset.wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, timeout);
-        }
-        WaitMode::BusyPoll => std::hint::spin_loop(),
-    }
+        },
+        || ports.frames.has_samples().unwrap_or(true),
+        wake,
+    )
 }
 
 pub fn run(cfg: EstimatorProcessConfig, shutdown: &AtomicBool) -> Result<EstimatorSummary, EstimatorProcessError> {
     let ports = Ports::open(&cfg)?;
     let mut shell = Shell::new(&cfg)?;
     let waitset = ipc::waitset()?;
-    let _guard = match cfg.wait {
-        WaitMode::Event => Some(waitset.attach_notification(&ports.listener).iox("attach listener")?),
-        WaitMode::BusyPoll => None,
+    let _guard = match cfg.wake.mode {
+        WakeMode::Event | WakeMode::Predictive => {
+            Some(waitset.attach_notification(&ports.listener).iox("attach listener")?)
+        }
+        WakeMode::BusyPoll => None,
     };
-    tracing::info!(screen = %cfg.screen.name, prefix = %cfg.ipc.prefix, wait = ?cfg.wait, "estimator started");
+    let mut pacer = Pacer::new(&cfg.wake, cfg.status_every.min(Duration::from_millis(50)));
+    let slack = cfg.wake.mode == WakeMode::Predictive && springwatch_wire::wake::tighten_timer_slack();
+    tracing::info!(screen = %cfg.screen.name, prefix = %cfg.ipc.prefix, wake = cfg.wake.mode.as_str(), timer_slack_1us = slack, "estimator started");
     let mut watchdog = Watchdog::from_env();
     watchdog.ready();
 
     while !shutdown.load(Ordering::Relaxed) {
         watchdog.ping();
-        wait(&waitset, &cfg);
-        shell.listen(&ports, cfg.wait);
-        shell.receive_frames(&ports)?;
+        let spun = wait(&waitset, &ports, &cfg, &pacer, &mut shell.latencies.wake);
+        shell.listen(&ports, cfg.wake.mode);
+        shell.receive_frames(&ports, &mut pacer, spun)?;
         let now = Instant::now();
         shell.clean_up_dead_nodes(&ports, now);
         let exiting = shell.ended && cfg.exit_on_end;
@@ -424,4 +441,5 @@ pub struct EstimatorLatencyFile {
     pub estimator_processing: springwatch_wire::latency::LatencySummary,
     pub frames_lost: u64,
     pub producer_to_estimator: springwatch_wire::latency::LatencySummary,
+    pub wake: WakeCounts,
 }

@@ -13,6 +13,7 @@ use serde::Serialize;
 use springwatch_alarm::process::AlarmLatencyFile;
 use springwatch_estimator::process::EstimatorLatencyFile;
 use springwatch_wire::latency::LatencySummary;
+use springwatch_wire::wake::{WakeCounts, WakeMode, WakeSettings};
 
 use super::transports::{PAYLOAD_12K, PAYLOAD_48K, RunOptions, TransportKind, TransportRun, measure};
 
@@ -37,9 +38,16 @@ pub struct LatencyArgs {
     /// Skip the pipeline (transports only).
     #[arg(long)]
     pub no_pipeline: bool,
-    /// Run the pipeline's estimator busy-polling (one core spinning) instead of waking on events.
+    /// How the pipeline's estimator and alarm process wait for their input: event, predictive
+    /// or busy-poll (the default: the pipeline's own, `[wake] mode`). The real-time pipeline is
+    /// measured in the other two modes as well, for the trade-off.
+    #[arg(long, value_parser = |s: &str| WakeMode::parse(s).ok_or_else(|| format!("{s:?}: one of event, predictive, busy-poll")))]
+    pub wake: Option<WakeMode>,
+    /// Pin the pipeline's processes: the producer to the first CPU, the estimator and the alarm
+    /// process (which take turns: the alarm works on what the estimator just finished) to the
+    /// last. On a plant PC: `CPUAffinity=` in the systemd units.
     #[arg(long)]
-    pub estimator_busy_poll: bool,
+    pub pin: bool,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -74,6 +82,21 @@ pub struct PipelineLatency {
     pub frames_lost: u64,
     /// Estimates the estimator published that the alarm never received.
     pub estimates_lost: u64,
+    /// How the estimator and the alarm process waited (`event`, `predictive`, `busy-poll`).
+    pub wake_mode: String,
+    /// CPU time of each process over the measurement (from `/proc`, all its threads), % of one
+    /// core.
+    pub cpu_percent: CpuPercent,
+    /// How the inputs were met: caught while busy-polling, after a wait, spins that found none.
+    pub estimator_wake: WakeCounts,
+    pub alarm_wake: WakeCounts,
+}
+
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct CpuPercent {
+    pub producer: f64,
+    pub estimator: f64,
+    pub alarm: f64,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -83,11 +106,19 @@ pub struct LatencyReport {
     pub pipeline: PipelineLatency,
     /// At max speed (the producer waits for the estimator).
     pub pipeline_max_speed: PipelineLatency,
+    /// At real time in each wake mode (the default's row is `pipeline` itself), in alternation
+    /// with nothing else running.
+    pub pipeline_wake_modes: Vec<PipelineLatency>,
+    /// The real-time pipeline's frame-to-decision p50 over iceoryx2 busy-poll's p50 at 48 KiB,
+    /// same run: how far the pipeline is from the transport's floor.
+    pub real_time_p50_over_transport_p50: f64,
     pub seconds: f64,
     pub rounds: usize,
     pub rate_hz: f64,
     /// Cores the machine reports (the tails are the machine's).
     pub cores: usize,
+    /// `--pin`: the producer on the first CPU, the estimator and the alarm on the last.
+    pub pinned: bool,
 }
 
 fn median(mut v: Vec<u64>) -> u64 {
@@ -159,26 +190,51 @@ pub fn transports(seconds_each: f64, rounds: usize, rate_hz: f64) -> anyhow::Res
     Ok(rows)
 }
 
-fn spawn(args: &[String], log: &Path) -> anyhow::Result<std::process::Child> {
+/// Starts a pipeline process, on CPU `cpu` only if given.
+fn spawn(args: &[String], log: &Path, cpu: Option<usize>) -> anyhow::Result<std::process::Child> {
+    use std::os::unix::process::CommandExt;
     let me = std::env::current_exe().context("locating springwatch")?;
     let err = std::fs::File::create(log)?;
-    Command::new(me)
+    let mut command = Command::new(me);
+    command
         .args(args)
         .stdin(Stdio::null())
         .stdout(Stdio::null())
-        .stderr(err)
-        .spawn()
-        .context("starting a pipeline process")
+        .stderr(err);
+    if let Some(cpu) = cpu {
+        // SAFETY: between fork and exec only sched_setaffinity(2) runs, on a set built on the
+        // stack: no allocation, no lock.
+        unsafe {
+            command.pre_exec(move || {
+                let mut set: libc::cpu_set_t = std::mem::zeroed();
+                libc::CPU_SET(cpu, &mut set);
+                if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                Ok(())
+            });
+        }
+    }
+    command.spawn().context("starting a pipeline process")
+}
+
+/// Where each pipeline process runs: none, or (producer, estimator and alarm).
+#[derive(Debug, Clone, Copy)]
+pub struct Pinning {
+    pub producer: usize,
+    pub estimator_and_alarm: usize,
 }
 
 /// The real pipeline, three processes over iceoryx2, each measuring its own hop.
 pub fn pipeline(
     plant_s: f64,
     speed: Option<f64>,
-    busy_poll: bool,
+    wake: WakeMode,
+    pin: Option<Pinning>,
     dir: &Path,
     tag: &str,
 ) -> anyhow::Result<PipelineLatency> {
+    let (pin_producer, pin_rest) = (pin.map(|p| p.producer), pin.map(|p| p.estimator_and_alarm));
     let prefix = format!("latp{}{tag}", std::process::id());
     let settings = springwatch_wire::ipc::IpcSettings::new(&prefix)?;
     let scenario = dir.join(format!("{tag}.toml"));
@@ -193,7 +249,7 @@ pub fn pipeline(
     let est_json = dir.join(format!("{tag}-estimator.json"));
     let alarm_json = dir.join(format!("{tag}-alarm.json"));
     let s = |x: &str| x.to_string();
-    let mut eargs = vec![
+    let eargs = vec![
         s("estimator"),
         s("--prefix"),
         prefix.clone(),
@@ -202,11 +258,10 @@ pub fn pipeline(
         s("--exit-on-end"),
         s("--latency-json"),
         est_json.display().to_string(),
+        s("--wake"),
+        s(wake.as_str()),
     ];
-    if busy_poll {
-        eargs.push(s("--busy-poll"));
-    }
-    let mut est = spawn(&eargs, &dir.join(format!("{tag}-estimator.log")))?;
+    let mut est = spawn(&eargs, &dir.join(format!("{tag}-estimator.log")), pin_rest)?;
     let mut alarm = spawn(
         &[
             s("alarm"),
@@ -216,8 +271,11 @@ pub fn pipeline(
             dir.join(format!("{tag}-alarms.jsonl")).display().to_string(),
             s("--latency-json"),
             alarm_json.display().to_string(),
+            s("--wake"),
+            s(wake.as_str()),
         ],
         &dir.join(format!("{tag}-alarm.log")),
+        pin_rest,
     )?;
     std::thread::sleep(Duration::from_millis(300));
     let mut pargs = vec![
@@ -233,9 +291,9 @@ pub fn pipeline(
         Some(v) => pargs.extend([s("--speed"), v.to_string()]),
         None => pargs.push(s("--max-speed")),
     }
-    let mut prod = spawn(&pargs, &dir.join(format!("{tag}-producer.log")))?;
+    let mut prod = spawn(&pargs, &dir.join(format!("{tag}-producer.log")), pin_producer)?;
     let deadline = Instant::now() + Duration::from_secs_f64(plant_s / speed.unwrap_or(50.0) + 60.0);
-    let finished = wait_then_stop(&mut prod, &mut est, &mut alarm, deadline);
+    let (finished, cpu_percent) = wait_then_stop(&mut prod, &mut est, &mut alarm, deadline);
     let _ = springwatch_wire::ipc::remove_run_resources(&settings);
     if !finished {
         return Err(pipeline_failed(dir, tag));
@@ -251,22 +309,103 @@ pub fn pipeline(
         pipeline_processing: a.pipeline_processing,
         frames_lost: e.frames_lost,
         estimates_lost: e.estimates_published.saturating_sub(a.estimates_received),
+        wake_mode: wake.as_str().to_string(),
+        cpu_percent,
+        estimator_wake: e.wake,
+        alarm_wake: a.wake,
     })
+}
+
+/// CPU time of a process so far, ns: the sum over its threads of the time on a CPU
+/// (`/proc/<pid>/task/*/schedstat`, first field; utime + stime in `stat` count only in clock
+/// ticks, 10 ms, too coarse for a process using 1 % of a core over a few seconds). None once
+/// it is gone.
+fn cpu_ns(pid: u32) -> Option<u64> {
+    let mut total = 0u64;
+    for task in std::fs::read_dir(format!("/proc/{pid}/task")).ok()? {
+        let path = task.ok()?.path().join("schedstat");
+        // A thread that ended between the listing and the read counts nothing.
+        if let Ok(text) = std::fs::read_to_string(path) {
+            total += text
+                .split_whitespace()
+                .next()
+                .and_then(|f| f.parse::<u64>().ok())
+                .unwrap_or(0);
+        }
+    }
+    Some(total)
+}
+
+/// CPU use of the three processes over the measurement: from the first look after their first
+/// second to the last look while all three ran.
+struct CpuWatch {
+    pids: [u32; 3],
+    first: Option<(Instant, [u64; 3])>,
+    last: Option<(Instant, [u64; 3])>,
+    started: Instant,
+}
+
+impl CpuWatch {
+    fn new(pids: [u32; 3]) -> CpuWatch {
+        CpuWatch {
+            pids,
+            first: None,
+            last: None,
+            started: Instant::now(),
+        }
+    }
+
+    fn look(&mut self) {
+        if self.started.elapsed() < Duration::from_secs(1) {
+            return;
+        }
+        let used = self.pids.map(cpu_ns);
+        if let [Some(a), Some(b), Some(c)] = used {
+            let now = (Instant::now(), [a, b, c]);
+            if self.first.is_none() {
+                self.first = Some(now);
+            }
+            self.last = Some(now);
+        }
+    }
+
+    fn percent(&self) -> CpuPercent {
+        let (Some((t0, a)), Some((t1, b))) = (self.first, self.last) else {
+            return CpuPercent::default();
+        };
+        let wall = (t1 - t0).as_secs_f64();
+        if wall <= 0.0 {
+            return CpuPercent::default();
+        }
+        let pct = |i: usize| 100.0 * b[i].saturating_sub(a[i]) as f64 / 1e9 / wall;
+        CpuPercent {
+            producer: pct(0),
+            estimator: pct(1),
+            alarm: pct(2),
+        }
+    }
 }
 
 /// Waits for the producer (until `deadline`) and then the estimator (20 s) to finish, stops the
 /// alarm process (it writes its figures at exit), then kills what is left; true if the producer
-/// and the estimator finished, the estimator with success.
+/// and the estimator finished, the estimator with success. The CPU use of the three is watched
+/// meanwhile (a look every 100 ms).
 fn wait_then_stop(
     prod: &mut std::process::Child,
     est: &mut std::process::Child,
     alarm: &mut std::process::Child,
     deadline: Instant,
-) -> bool {
-    let wait = |c: &mut std::process::Child, until: Instant| -> bool {
+) -> (bool, CpuPercent) {
+    let mut cpu = CpuWatch::new([prod.id(), est.id(), alarm.id()]);
+    let mut last_look = Instant::now();
+    let mut wait = |c: &mut std::process::Child, until: Instant| -> bool {
         while Instant::now() < until {
             if let Ok(Some(_)) = c.try_wait() {
                 return true;
+            }
+            if last_look.elapsed() >= Duration::from_millis(100) {
+                last_look = Instant::now();
+                cpu.look();
             }
             std::thread::sleep(Duration::from_millis(10));
         }
@@ -285,7 +424,7 @@ fn wait_then_stop(
         let _ = c.kill();
         let _ = c.wait();
     }
-    ok && !est_failed
+    (ok && !est_failed, cpu.percent())
 }
 
 /// The error of a pipeline that did not finish, with the start of the estimator's log.
@@ -323,37 +462,62 @@ pub fn run(args: &LatencyArgs) -> anyhow::Result<()> {
     let dir = std::env::temp_dir().join(format!("springwatch-bench-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
     let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+    let wake = args.wake.unwrap_or(WakeSettings::default().mode);
+    let pin = args.pin.then_some(Pinning {
+        producer: 0,
+        estimator_and_alarm: cores.saturating_sub(1),
+    });
     let (pipeline_rt, pipeline_max) = if args.no_pipeline {
         (PipelineLatency::default(), PipelineLatency::default())
     } else {
         eprintln!("pipeline at real time for {} s …", args.seconds);
         // Plus the processes' first second (40 frames, 5 estimates), which they leave out of
         // their histograms: start-up is not what the figures are about.
-        let rt = pipeline(args.seconds + 1.0, Some(1.0), args.estimator_busy_poll, &dir, "rt")?;
+        let rt = pipeline(args.seconds + 1.0, Some(1.0), wake, pin, &dir, "rt")?;
         eprintln!("pipeline at max speed …");
-        let max = pipeline(
-            (args.seconds * 60.0).min(3600.0),
-            None,
-            args.estimator_busy_poll,
-            &dir,
-            "max",
-        )?;
+        let max = pipeline((args.seconds * 60.0).min(3600.0), None, wake, pin, &dir, "max")?;
         (rt, max)
     };
+    let mut modes = Vec::new();
+    if !args.no_pipeline {
+        for other in [WakeMode::Event, WakeMode::Predictive, WakeMode::BusyPoll] {
+            if other == wake {
+                modes.push(pipeline_rt.clone());
+                continue;
+            }
+            eprintln!("pipeline at real time, wake {} …", other.as_str());
+            modes.push(pipeline(
+                args.seconds + 1.0,
+                Some(1.0),
+                other,
+                pin,
+                &dir,
+                &format!("rt-{}", other.as_str()),
+            )?);
+        }
+    }
     // Ten configurations × rounds share the remaining budget (half of --seconds per config).
     let each = (args.seconds / 2.0 / args.rounds as f64).max(0.3);
     eprintln!("transports: {} rounds of {each:.2} s each …", args.rounds);
     let rows = transports(each, args.rounds, args.rate_hz)?;
+    let real_time_p50_over_transport_p50 = rows
+        .iter()
+        .find(|t| t.name == TransportKind::Iceoryx2Poll.name() && t.payload_bytes == PAYLOAD_48K)
+        .map_or(0.0, |t| pipeline_rt.end_to_end.p50_ns as f64 / t.p50_ns.max(1) as f64);
     let report = LatencyReport {
         transports: rows,
         pipeline: pipeline_rt,
         pipeline_max_speed: pipeline_max,
+        real_time_p50_over_transport_p50,
+        pipeline_wake_modes: modes,
         seconds: args.seconds,
         rounds: args.rounds,
         rate_hz: args.rate_hz,
         cores,
+        pinned: pin.is_some(),
     };
     print_report(&report);
+    print_wake_modes(&report);
     if let Some(p) = &args.json {
         std::fs::write(p, serde_json::to_string_pretty(&report)?)
             .with_context(|| format!("writing {}", p.display()))?;
@@ -397,8 +561,13 @@ fn print_report(r: &LatencyReport) {
         ("pipeline at max speed", &r.pipeline_max_speed),
     ] {
         println!(
-            "\n{title}, µs ({} frames lost, {} estimates lost)",
-            p.frames_lost, p.estimates_lost
+            "\n{title}, wake {}, µs ({} frames lost, {} estimates lost; CPU % of a core: producer {:.1}, estimator {:.1}, alarm {:.1})",
+            p.wake_mode,
+            p.frames_lost,
+            p.estimates_lost,
+            p.cpu_percent.producer,
+            p.cpu_percent.estimator,
+            p.cpu_percent.alarm
         );
         println!(
             "{:<24} {:>9} {:>9} {:>9} {:>9} {:>9} {:>10}",
@@ -417,6 +586,38 @@ fn print_report(r: &LatencyReport) {
             );
         }
     }
+}
+
+/// The real-time pipeline per wake mode: the trade-off between latency and CPU.
+fn print_wake_modes(r: &LatencyReport) {
+    if r.pipeline_wake_modes.is_empty() {
+        return;
+    }
+    println!("\npipeline at real time by wake mode, µs (CPU % of one core)");
+    println!(
+        "{:<11} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}",
+        "wake", "hop p50", "hop p99", "e2e p50", "e2e p99", "proc p99", "est CPU", "alarm CPU", "spun/all"
+    );
+    for p in &r.pipeline_wake_modes {
+        let w = p.estimator_wake;
+        println!(
+            "{:<11} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9.2} {:>9.2} {:>4}/{:<4}",
+            p.wake_mode,
+            us(p.producer_to_estimator.p50_ns),
+            us(p.producer_to_estimator.p99_ns),
+            us(p.end_to_end.p50_ns),
+            us(p.end_to_end.p99_ns),
+            us(p.pipeline_processing.p99_ns),
+            p.cpu_percent.estimator,
+            p.cpu_percent.alarm,
+            w.caught_spinning,
+            w.caught_spinning + w.caught_waking
+        );
+    }
+    println!(
+        "real-time frame-to-decision p50 over iceoryx2 busy-poll p50 (48 KiB): {:.0}×",
+        r.real_time_p50_over_transport_p50
+    );
 }
 
 fn pipeline_rows(p: &PipelineLatency) -> [(&'static str, LatencySummary); 6] {

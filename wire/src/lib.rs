@@ -14,6 +14,7 @@ pub mod ports;
 pub mod status;
 #[cfg(feature = "ground-truth")]
 pub mod truth;
+pub mod wake;
 pub mod watchdog;
 
 pub use alarm::{AlarmKind, AlarmState, OperatorAction, Priority};
