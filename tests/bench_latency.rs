@@ -93,6 +93,37 @@ fn bench_latency_reports_every_transport_and_hop_and_cleans_up() {
         assert_eq!(report[part]["frames_lost"].as_u64(), Some(0), "{part}");
         assert!(report[part]["estimates_lost"].is_u64(), "{part}: estimates_lost");
     }
+    // Each pipeline says how it waited and what it cost; the real-time pipeline is measured in
+    // every wake mode, and set against the transport's floor.
+    for part in ["pipeline", "pipeline_max_speed"] {
+        assert_eq!(report[part]["wake_mode"], "predictive", "{part}: the default wake mode");
+        for process in ["producer", "estimator", "alarm"] {
+            let cpu = report[part]["cpu_percent"][process].as_f64().unwrap_or(-1.0);
+            assert!((0.0..=200.0).contains(&cpu), "{part}: {process} CPU {cpu}");
+        }
+    }
+    let modes: Vec<&str> = report["pipeline_wake_modes"]
+        .as_array()
+        .expect("pipeline_wake_modes")
+        .iter()
+        .map(|m| m["wake_mode"].as_str().expect("wake_mode"))
+        .collect();
+    assert_eq!(modes, ["event", "predictive", "busy-poll"]);
+    for m in report["pipeline_wake_modes"].as_array().expect("modes") {
+        let w = &m["estimator_wake"];
+        let caught = w["caught_spinning"].as_u64().expect("caught_spinning") + w["caught_waking"].as_u64().expect("caught_waking");
+        assert!(caught > 5, "{}: {w}", m["wake_mode"]);
+        if m["wake_mode"] == "event" {
+            assert_eq!(w["caught_spinning"].as_u64(), Some(0), "waking on events never spins: {w}");
+        }
+        if m["wake_mode"] == "busy-poll" {
+            assert_eq!(w["caught_waking"].as_u64(), Some(0), "busy-polling never sleeps: {w}");
+            // Spinning costs a core: the figure must show it.
+            assert!(m["cpu_percent"]["estimator"].as_f64().unwrap_or(0.0) > 20.0, "{m}");
+        }
+    }
+    let ratio = report["real_time_p50_over_transport_p50"].as_f64().expect("ratio");
+    assert!(ratio.is_finite() && ratio > 1.0, "ratio to the transport's floor {ratio}");
     // At real time the alarm keeps up with every estimate.
     assert_eq!(report["pipeline"]["estimates_lost"].as_u64(), Some(0));
     let csv = std::fs::read_to_string(&csv).expect("csv");
