@@ -111,10 +111,15 @@ fn bench_latency_reports_every_transport_and_hop_and_cleans_up() {
     assert_eq!(modes, ["event", "predictive", "busy-poll"]);
     for m in report["pipeline_wake_modes"].as_array().expect("modes") {
         let w = &m["estimator_wake"];
-        let caught = w["caught_spinning"].as_u64().expect("caught_spinning") + w["caught_waking"].as_u64().expect("caught_waking");
+        let caught = w["caught_spinning"].as_u64().expect("caught_spinning")
+            + w["caught_waking"].as_u64().expect("caught_waking");
         assert!(caught > 5, "{}: {w}", m["wake_mode"]);
         if m["wake_mode"] == "event" {
-            assert_eq!(w["caught_spinning"].as_u64(), Some(0), "waking on events never spins: {w}");
+            assert_eq!(
+                w["caught_spinning"].as_u64(),
+                Some(0),
+                "waking on events never spins: {w}"
+            );
         }
         if m["wake_mode"] == "busy-poll" {
             assert_eq!(w["caught_waking"].as_u64(), Some(0), "busy-polling never sleeps: {w}");
@@ -123,7 +128,10 @@ fn bench_latency_reports_every_transport_and_hop_and_cleans_up() {
         }
     }
     let ratio = report["real_time_p50_over_transport_p50"].as_f64().expect("ratio");
-    assert!(ratio.is_finite() && ratio > 1.0, "ratio to the transport's floor {ratio}");
+    assert!(
+        ratio.is_finite() && ratio > 1.0,
+        "ratio to the transport's floor {ratio}"
+    );
     // At real time the alarm keeps up with every estimate.
     assert_eq!(report["pipeline"]["estimates_lost"].as_u64(), Some(0));
     let csv = std::fs::read_to_string(&csv).expect("csv");

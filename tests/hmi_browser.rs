@@ -6,6 +6,7 @@ mod common;
 
 use std::io::{Read, Write};
 use std::net::TcpStream;
+use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -65,6 +66,57 @@ fn users_file(run: &Run, name: &str, password: &str) -> std::path::PathBuf {
     let path = run.path("users.toml");
     std::fs::write(&path, text).expect("users file");
     path
+}
+
+/// `springwatch run` with the live view on `bind`, its users and journal, and `extra` options.
+fn run_with_hmi(run: &mut Run, bind: &str, users: &Path, journal: &Path, extra: &[&str]) -> usize {
+    let mut args = vec![
+        "run",
+        "--hmi",
+        bind,
+        "--hmi-users",
+        users.to_str().expect("path"),
+        "--journal",
+        journal.to_str().expect("path"),
+    ];
+    args.extend_from_slice(extra);
+    run.spawn("run", "springwatch", &args)
+}
+
+/// A login through the API: the `Set-Cookie` line, the cookie itself and the CSRF token.
+struct Login {
+    cookie_line: String,
+    cookie: String,
+    csrf: String,
+}
+
+fn login(port: u16, user: &str, password: &str) -> Login {
+    let (code, head, body) = post(
+        port,
+        "/api/login",
+        "",
+        &format!(r#"{{"user":"{user}","password":"{password}"}}"#),
+    );
+    assert_eq!(code, 200, "{head}{body}");
+    let cookie_line = head
+        .lines()
+        .find(|l| l.to_ascii_lowercase().starts_with("set-cookie:"))
+        .expect("a session cookie")
+        .to_string();
+    let cookie = cookie_line
+        .split_once(':')
+        .and_then(|(_, v)| v.trim().split(';').next())
+        .expect("cookie")
+        .to_string();
+    let csrf = serde_json::from_str::<serde_json::Value>(&body).expect("json")["csrf"]
+        .as_str()
+        .expect("csrf")
+        .to_string();
+    Login {
+        cookie_line,
+        cookie,
+        csrf,
+    }
 }
 
 struct Driver(std::process::Child);
@@ -140,22 +192,12 @@ fn the_page_shows_the_break_takes_an_acknowledge_and_goes_stale_in_a_real_browse
         .collect();
     std::fs::write(run.path("alarms.hmi-history.jsonl"), old_minutes).expect("history file");
     let bind = format!("127.0.0.1:{hmi_port}");
-    let pipeline = run.spawn(
-        "run",
-        "springwatch",
-        &[
-            "run",
-            "--speed",
-            "2",
-            "--hmi",
-            &bind,
-            "--hmi-users",
-            users.to_str().expect("path"),
-            "--journal",
-            journal.to_str().expect("path"),
-            "--pid-file",
-            pids.to_str().expect("path"),
-        ],
+    let pipeline = run_with_hmi(
+        &mut run,
+        &bind,
+        &users,
+        &journal,
+        &["--speed", "2", "--pid-file", pids.to_str().expect("path")],
     );
     wait_for_port(hmi_port, Duration::from_secs(30));
 
@@ -165,27 +207,13 @@ fn the_page_shows_the_break_takes_an_acknowledge_and_goes_stale_in_a_real_browse
     assert_eq!(code, 401, "a write without a session");
     let (code, _, _) = post(hmi_port, "/api/login", "", r#"{"user":"maria","password":"guess"}"#);
     assert_eq!(code, 401, "a wrong password");
-    let (code, head, body) = post(
-        hmi_port,
-        "/api/login",
-        "",
-        r#"{"user":"maria","password":"springs-2026"}"#,
-    );
-    assert_eq!(code, 200, "{head}{body}");
-    let cookie_line = head
-        .lines()
-        .find(|l| l.to_ascii_lowercase().starts_with("set-cookie:"))
-        .expect("a session cookie");
+    let Login {
+        cookie_line, cookie, ..
+    } = login(hmi_port, "maria", "springs-2026");
     assert!(
         cookie_line.contains("HttpOnly") && cookie_line.contains("SameSite=Strict"),
         "{cookie_line}"
     );
-    let cookie = cookie_line
-        .split_once(':')
-        .map(|(_, v)| v.trim())
-        .and_then(|v| v.split(';').next())
-        .expect("cookie")
-        .to_string();
     let (code, _, _) = post(hmi_port, "/api/alarms/k1y/ack", &format!("Cookie: {cookie}\r\n"), "{}");
     assert_eq!(code, 403, "a write with the session but without its CSRF token");
 
@@ -347,12 +375,9 @@ fn the_page_shows_the_break_takes_an_acknowledge_and_goes_stale_in_a_real_browse
     });
     let status = run.wait(pipeline, Duration::from_secs(120));
     assert!(status.success(), "{}", run.stdout("run"));
-    let journalled = std::fs::read_to_string(&journal).expect("journal");
     for action in ["ack", "shelve", "unshelve"] {
         assert!(
-            journalled.lines().any(|l| l.contains("\"source\":\"k1y\"")
-                && l.contains(&format!("\"action\":\"{action}\""))
-                && l.contains("\"operator\":\"maria\"")),
+            common::journalled(&journal, "k1y", action, "maria"),
             "no {action} by maria in the journal"
         );
     }
@@ -431,24 +456,7 @@ fn with_stay_the_view_and_the_alarm_process_outlive_the_stream() {
         .clone();
     assert_eq!(k1y["state"], "unacknowledged", "{k1y}");
     // Acknowledged after the end: the alarm process is still there to take it.
-    let (code, head, body) = post(
-        hmi_port,
-        "/api/login",
-        "",
-        r#"{"user":"ana","password":"screen-deck-7"}"#,
-    );
-    assert_eq!(code, 200, "{head}{body}");
-    let cookie = head
-        .lines()
-        .find(|l| l.to_ascii_lowercase().starts_with("set-cookie:"))
-        .and_then(|l| l.split_once(':'))
-        .and_then(|(_, v)| v.trim().split(';').next())
-        .expect("cookie")
-        .to_string();
-    let csrf = serde_json::from_str::<serde_json::Value>(&body).expect("json")["csrf"]
-        .as_str()
-        .expect("csrf")
-        .to_string();
+    let Login { cookie, csrf, .. } = login(hmi_port, "ana", "screen-deck-7");
     let (code, _, body) = post(
         hmi_port,
         "/api/alarms/k1y/ack",
@@ -460,11 +468,8 @@ fn with_stay_the_view_and_the_alarm_process_outlive_the_stream() {
     run.signal(pipeline, libc::SIGINT);
     let status = run.wait(pipeline, Duration::from_secs(20));
     assert!(status.success(), "{}{}", run.stdout("run"), run.stderr("run"));
-    let journalled = std::fs::read_to_string(&journal).expect("journal");
     assert!(
-        journalled.lines().any(|l| l.contains("\"source\":\"k1y\"")
-            && l.contains("\"action\":\"ack\"")
-            && l.contains("\"operator\":\"ana\"")),
+        common::journalled(&journal, "k1y", "ack", "ana"),
         "no ack by ana in the journal"
     );
     run.finish();

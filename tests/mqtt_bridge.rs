@@ -311,9 +311,7 @@ fn run_with_mqtt_publishes_the_documented_metrics_the_break_and_takes_an_acknowl
     let journalled = std::fs::read_to_string(&journal).expect("journal");
     for action in ["ack", "shelve", "unshelve"] {
         assert!(
-            journalled.lines().any(|l| l.contains("\"source\":\"k1y\"")
-                && l.contains(&format!("\"action\":\"{action}\""))
-                && l.contains("\"operator\":\"maria\"")),
+            common::journalled(&journal, "k1y", action, "maria"),
             "no {action} by maria in the journal:\n{journalled}"
         );
     }

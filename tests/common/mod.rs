@@ -193,6 +193,16 @@ impl Drop for Run {
     }
 }
 
+/// Whether the journal holds `action` on `source` by `operator`.
+#[allow(dead_code)] // not every test binary asks
+pub fn journalled(journal: &Path, source: &str, action: &str, operator: &str) -> bool {
+    std::fs::read_to_string(journal).expect("journal").lines().any(|l| {
+        l.contains(&format!("\"source\":\"{source}\""))
+            && l.contains(&format!("\"action\":\"{action}\""))
+            && l.contains(&format!("\"operator\":\"{operator}\""))
+    })
+}
+
 pub fn exists(p: &Path) -> bool {
     p.exists()
 }
