@@ -102,6 +102,17 @@ fn bench_latency_reports_every_transport_and_hop_and_cleans_up() {
             assert!((0.0..=200.0).contains(&cpu), "{part}: {process} CPU {cpu}");
         }
     }
+    // How far the estimator and the alarm fell behind (inputs per look) is reported beside the
+    // latencies.
+    for part in ["pipeline", "pipeline_max_speed"] {
+        for queue in ["frames_per_look", "estimates_per_look"] {
+            let q = &report[part][queue];
+            assert!(
+                q["count"].as_u64().unwrap_or(0) > 5 && q["max"].as_u64().unwrap_or(0) >= 1,
+                "{part}.{queue}: {q}"
+            );
+        }
+    }
     let modes: Vec<&str> = report["pipeline_wake_modes"]
         .as_array()
         .expect("pipeline_wake_modes")

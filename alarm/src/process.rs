@@ -217,6 +217,8 @@ pub struct AlarmLatencyFile {
     pub estimator_to_alarm: springwatch_wire::latency::LatencySummary,
     pub pipeline_processing: springwatch_wire::latency::LatencySummary,
     pub wake: WakeCounts,
+    /// Estimates taken back to back per look.
+    pub estimates_per_look: springwatch_wire::latency::InputsPerLook,
 }
 
 /// The latency histograms the process writes at exit.
@@ -229,6 +231,8 @@ struct Latencies {
     pipeline_processing: LatencyHistogram,
     /// How the estimates were met.
     wake: WakeCounts,
+    /// Estimates taken back to back per look (1: the alarm process kept up).
+    queue: LatencyHistogram,
 }
 
 impl Latencies {
@@ -239,6 +243,7 @@ impl Latencies {
             end_to_end: LatencyHistogram::new(),
             pipeline_processing: LatencyHistogram::new(),
             wake: WakeCounts::default(),
+            queue: LatencyHistogram::new(),
         }
     }
 
@@ -260,6 +265,7 @@ impl Latencies {
             estimator_to_alarm: self.hop.summary(),
             pipeline_processing: self.pipeline_processing.summary(),
             wake: self.wake,
+            estimates_per_look: self.queue.inputs_per_look(),
         };
         // Through a `Value`, whose keys are sorted at every level: the same text as before.
         let written = serde_json::to_value(file)
@@ -351,7 +357,9 @@ impl Shell {
     /// the wait before was a busy-poll.
     fn receive_estimates(&mut self, ports: &Ports, pacer: &mut Pacer, spun: bool) -> Result<Option<Input>, IpcError> {
         let mut input = None;
+        let mut taken = 0u64;
         while let Some(e) = ports.estimates.receive().iox("receive estimate")? {
+            taken += 1;
             let received = monotonic_ns();
             pacer.on_arrival(e.publish_ns, received);
             if input.is_none() {
@@ -374,6 +382,9 @@ impl Shell {
                 self.latencies.record(&e, received, decided);
             }
             input = Some((e.publish_ns, received, t0));
+        }
+        if taken > 0 && self.summary.estimates > 5 {
+            self.latencies.queue.record(taken);
         }
         self.summary.refused_estimates = self.core.refused_estimates();
         self.summary.refused_statuses = self.core.refused_statuses();

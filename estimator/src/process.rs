@@ -150,6 +150,8 @@ struct Latencies {
     processing: LatencyHistogram,
     /// How the frames were met.
     wake: WakeCounts,
+    /// Frames taken back to back per look (1: the estimator kept up).
+    queue: LatencyHistogram,
 }
 
 /// What the process loop works on besides its ports.
@@ -187,6 +189,7 @@ impl Shell {
                 hop: LatencyHistogram::new(),
                 processing: LatencyHistogram::new(),
                 wake: WakeCounts::default(),
+                queue: LatencyHistogram::new(),
             },
             summary: EstimatorSummary::default(),
             started: Instant::now(),
@@ -222,12 +225,12 @@ impl Shell {
     /// Steps the core on every frame waiting, publishing each estimate it completes; the pacer
     /// learns the frames' period from their arrivals. `spun`: the wait before was a busy-poll.
     fn receive_frames(&mut self, ports: &Ports, pacer: &mut Pacer, spun: bool) -> Result<(), IpcError> {
-        let mut first = true;
+        let mut taken = 0u64;
         while let Some(sample) = ports.frames.receive().iox("receive frame")? {
+            taken += 1;
             let receive_ns = monotonic_ns();
             pacer.on_arrival(sample.publish_ns, receive_ns);
-            if first {
-                first = false;
+            if taken == 1 {
                 if spun {
                     self.latencies.wake.caught_spinning += 1;
                 } else {
@@ -241,6 +244,11 @@ impl Shell {
             if published {
                 self.publish_estimate(ports, t, receive_ns)?;
             }
+        }
+        // The queue: frames taken in this look, those that came while it worked included
+        // (after the first second, as the latencies).
+        if taken > 0 && self.core.frames() > 40 {
+            self.latencies.queue.record(taken);
         }
         Ok(())
     }
@@ -373,6 +381,7 @@ impl Shell {
             frames_lost: self.core.frames_lost(),
             producer_to_estimator: self.latencies.hop.summary(),
             wake: self.latencies.wake,
+            frames_per_look: self.latencies.queue.inputs_per_look(),
         };
         // Through a `Value`, whose keys are sorted at every level: the same text as before.
         let written = serde_json::to_value(file)
@@ -442,4 +451,6 @@ pub struct EstimatorLatencyFile {
     pub frames_lost: u64,
     pub producer_to_estimator: springwatch_wire::latency::LatencySummary,
     pub wake: WakeCounts,
+    /// Frames taken back to back per look.
+    pub frames_per_look: springwatch_wire::latency::InputsPerLook,
 }

@@ -12,7 +12,7 @@ use anyhow::{Context, bail};
 use serde::Serialize;
 use springwatch_alarm::process::AlarmLatencyFile;
 use springwatch_estimator::process::EstimatorLatencyFile;
-use springwatch_wire::latency::LatencySummary;
+use springwatch_wire::latency::{InputsPerLook, LatencySummary};
 use springwatch_wire::wake::{WakeCounts, WakeMode, WakeSettings};
 
 use super::transports::{PAYLOAD_12K, PAYLOAD_48K, RunOptions, TransportKind, TransportRun, measure};
@@ -90,6 +90,10 @@ pub struct PipelineLatency {
     /// How the inputs were met: caught while busy-polling, after a wait, spins that found none.
     pub estimator_wake: WakeCounts,
     pub alarm_wake: WakeCounts,
+    /// Inputs taken back to back per look: frames by the estimator, estimates by the alarm
+    /// (1: it kept up; see `InputsPerLook`).
+    pub frames_per_look: InputsPerLook,
+    pub estimates_per_look: InputsPerLook,
 }
 
 #[derive(Debug, Clone, Copy, Default, Serialize)]
@@ -313,6 +317,8 @@ pub fn pipeline(
         cpu_percent,
         estimator_wake: e.wake,
         alarm_wake: a.wake,
+        frames_per_look: e.frames_per_look,
+        estimates_per_look: a.estimates_per_look,
     })
 }
 
@@ -568,6 +574,15 @@ fn print_report(r: &LatencyReport) {
             p.cpu_percent.producer,
             p.cpu_percent.estimator,
             p.cpu_percent.alarm
+        );
+        println!(
+            "inputs taken back to back per look (1: kept up) p50/p99/max: frames {}/{}/{}, estimates {}/{}/{}",
+            p.frames_per_look.p50,
+            p.frames_per_look.p99,
+            p.frames_per_look.max,
+            p.estimates_per_look.p50,
+            p.estimates_per_look.p99,
+            p.estimates_per_look.max
         );
         println!(
             "{:<24} {:>9} {:>9} {:>9} {:>9} {:>9} {:>10}",

@@ -16,6 +16,32 @@ pub struct LatencySummary {
     pub max_ns: u64,
 }
 
+/// How many inputs a process took back to back in one look, without waiting in between: 1
+/// means it kept up (each input found it idle); more means inputs were waiting, or kept coming
+/// while it worked. Not the queue's depth itself (iceoryx2 does not tell it without taking the
+/// inputs): at max speed one look lasts as long as the sender keeps the process busy.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, serde::Deserialize)]
+pub struct InputsPerLook {
+    /// Looks that found at least one input.
+    pub count: u64,
+    pub p50: u64,
+    pub p99: u64,
+    pub max: u64,
+}
+
+impl LatencyHistogram {
+    /// The histogram read as inputs per look (each value recorded is a count, not ns).
+    pub fn inputs_per_look(&self) -> InputsPerLook {
+        let s = self.summary();
+        InputsPerLook {
+            count: s.count,
+            p50: s.p50_ns,
+            p99: s.p99_ns,
+            max: s.max_ns,
+        }
+    }
+}
+
 /// A latency histogram: 1 ns to 60 s at 3 significant digits, allocated once.
 #[derive(Debug, Clone)]
 pub struct LatencyHistogram {
