@@ -352,9 +352,8 @@ impl Shell {
         }
     }
 
-    /// Decides on every estimate waiting; returns the last one's input times.
-    /// Takes every estimate waiting; the pacer learns their period from their arrivals. `spun`:
-    /// the wait before was a busy-poll.
+    /// Decides on every estimate waiting; returns the last one's input times. The pacer learns
+    /// their period from their arrivals; `spun`: the wait before was a busy-poll.
     fn receive_estimates(&mut self, ports: &Ports, pacer: &mut Pacer, spun: bool) -> Result<Option<Input>, IpcError> {
         let mut input = None;
         let mut taken = 0u64;
@@ -362,12 +361,8 @@ impl Shell {
             taken += 1;
             let received = monotonic_ns();
             pacer.on_arrival(e.publish_ns, received);
-            if input.is_none() {
-                if spun {
-                    self.latencies.wake.caught_spinning += 1;
-                } else {
-                    self.latencies.wake.caught_waking += 1;
-                }
+            if taken == 1 {
+                self.latencies.wake.met(spun);
             }
             let t0 = Instant::now();
             // The stream clock follows only estimates the core can read (a refused one's time

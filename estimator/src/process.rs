@@ -231,11 +231,7 @@ impl Shell {
             let receive_ns = monotonic_ns();
             pacer.on_arrival(sample.publish_ns, receive_ns);
             if taken == 1 {
-                if spun {
-                    self.latencies.wake.caught_spinning += 1;
-                } else {
-                    self.latencies.wake.caught_waking += 1;
-                }
+                self.latencies.wake.met(spun);
             }
             let t = Instant::now();
             let published = self.step(&sample, t, receive_ns);

@@ -126,6 +126,8 @@ struct RunPlan {
     mqtt_args: Option<Vec<String>>,
     /// The HMI's, with `--hmi`.
     hmi_args: Option<Vec<String>>,
+    /// `--hmi`: where the live view is served.
+    hmi_bind: Option<String>,
     /// `--stay`.
     stay: bool,
 }
@@ -222,6 +224,7 @@ impl RunPlan {
             alarm_args,
             mqtt_args,
             hmi_args,
+            hmi_bind: args.hmi.clone(),
             stay: args.stay,
         })
     }
@@ -364,9 +367,8 @@ fn supervise(
 /// (supervised as before) until a signal. The stream was not cut short: false.
 fn stay(plan: &RunPlan, supervisor: &mut Supervisor, shutdown: &AtomicBool) -> anyhow::Result<bool> {
     let view = plan
-        .hmi_args
+        .hmi_bind
         .as_ref()
-        .and_then(|a| a.iter().position(|x| x == "--bind").and_then(|i| a.get(i + 1)))
         .map(|bind| format!(", the live view at http://{bind}/"))
         .unwrap_or_default();
     println!("The stream has ended. The alarm process{view} stay up: Ctrl-C to end.");

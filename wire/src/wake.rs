@@ -229,6 +229,17 @@ pub struct WakeCounts {
     pub spins_missed: u64,
 }
 
+impl WakeCounts {
+    /// A look after a wait found its first input; `spun`: the wait was a busy-poll.
+    pub fn met(&mut self, spun: bool) {
+        if spun {
+            self.caught_spinning += 1;
+        } else {
+            self.caught_waking += 1;
+        }
+    }
+}
+
 /// Asks the kernel for a 1 µs timer slack for this thread (the default, 50 µs, makes a
 /// predictive sleep overshoot by that much). Returns whether it was granted.
 pub fn tighten_timer_slack() -> bool {
