@@ -21,6 +21,10 @@ pub struct PipelineTarget {
     pub prefix: String,
     #[arg(long)]
     pub screen: Option<PathBuf>,
+    /// This screen's name on the plant (its services, journal and Sparkplug device), when one
+    /// screen file serves several screens; default: the screen file's `name`.
+    #[arg(long)]
+    pub screen_name: Option<String>,
 }
 
 /// `--config` and `--prefix` of the estimator and the alarm process.

@@ -25,6 +25,10 @@ pub struct ProducerArgs {
     /// Screen file; the scenario's, else the paper's SLK3661W.
     #[arg(long)]
     pub screen: Option<PathBuf>,
+    /// This screen's name on the plant (its services, journal and Sparkplug device), when one
+    /// screen file serves several screens; default: the screen file's `name`.
+    #[arg(long)]
+    pub screen_name: Option<String>,
     /// Scenario file; the embedded demo if neither this nor --replay is given.
     #[arg(long, conflicts_with = "replay")]
     pub scenario: Option<PathBuf>,
@@ -59,7 +63,10 @@ pub fn producer(args: &ProducerArgs) -> anyhow::Result<()> {
         }
         (None, None) => (Source::Simulate(Box::new(Scenario::demo()?)), None),
     };
-    let screen = crate::commands::load_screen(args.screen.as_deref().or(scenario_screen.as_deref()))?;
+    let screen = crate::commands::load_screen_as(
+        args.screen.as_deref().or(scenario_screen.as_deref()),
+        args.screen_name.as_deref(),
+    )?;
     let pacing = match checked_speed(args.speed, args.max_speed, 1.0)? {
         Some(speed) => Pacing::Paced { speed },
         None => Pacing::MaxSpeed,
@@ -120,6 +127,10 @@ pub struct EstimatorArgs {
     /// Screen file (nominal geometry, mass, inertia, damping, exciter); the paper's SLK3661W if omitted.
     #[arg(long)]
     pub screen: Option<PathBuf>,
+    /// This screen's name on the plant (its services, journal and Sparkplug device), when one
+    /// screen file serves several screens; default: the screen file's `name`.
+    #[arg(long)]
+    pub screen_name: Option<String>,
     #[command(flatten)]
     pub settings: DaemonSettings,
     /// Spin on the frame subscriber instead of sleeping until the producer's event (the same as
@@ -147,7 +158,7 @@ pub struct EstimatorArgs {
 
 pub fn estimator(args: &EstimatorArgs) -> anyhow::Result<()> {
     let shutdown = crate::proc::shutdown_flag()?;
-    let screen = crate::commands::load_screen(args.screen.as_deref())?;
+    let screen = crate::commands::load_screen_as(args.screen.as_deref(), args.screen_name.as_deref())?;
     let pipeline = PipelineConfig::load_or_default(args.settings.config.as_deref())?;
     let stale_after = duration_option("--stale-after-s", args.stale_after_s, 1e-3)?;
     let cfg = EstimatorProcessConfig {
@@ -220,6 +231,10 @@ pub struct AlarmArgs {
     /// Screen file; the paper's SLK3661W if omitted.
     #[arg(long)]
     pub screen: Option<PathBuf>,
+    /// This screen's name on the plant (its services, journal and Sparkplug device), when one
+    /// screen file serves several screens; default: the screen file's `name`.
+    #[arg(long)]
+    pub screen_name: Option<String>,
     #[command(flatten)]
     pub settings: DaemonSettings,
     /// The journal (JSON Lines); default: the user's state directory, per prefix and screen.
@@ -247,7 +262,7 @@ fn wake_settings(settings: WakeSettings, mode: Option<WakeMode>) -> WakeSettings
 
 pub fn alarm(args: &AlarmArgs) -> anyhow::Result<()> {
     let shutdown = crate::proc::shutdown_flag()?;
-    let screen = crate::commands::load_screen(args.screen.as_deref())?;
+    let screen = crate::commands::load_screen_as(args.screen.as_deref(), args.screen_name.as_deref())?;
     let pipeline = PipelineConfig::load_or_default(args.settings.config.as_deref())?;
     let journal = args
         .journal
@@ -491,6 +506,10 @@ pub struct MqttArgs {
     /// Screen file; the paper's SLK3661W if omitted.
     #[arg(long)]
     pub screen: Option<PathBuf>,
+    /// This screen's name on the plant (its services, journal and Sparkplug device), when one
+    /// screen file serves several screens; default: the screen file's `name`.
+    #[arg(long)]
+    pub screen_name: Option<String>,
     #[command(flatten)]
     pub settings: DaemonSettings,
     #[command(flatten)]
@@ -505,7 +524,7 @@ pub struct MqttArgs {
 
 pub fn mqtt(args: &MqttArgs) -> anyhow::Result<()> {
     let shutdown = crate::proc::shutdown_flag()?;
-    let screen = crate::commands::load_screen(args.screen.as_deref())?;
+    let screen = crate::commands::load_screen_as(args.screen.as_deref(), args.screen_name.as_deref())?;
     let pipeline = PipelineConfig::load_or_default(args.settings.config.as_deref())?;
     let mqtt = args.mqtt.apply(pipeline.mqtt);
     // The options are checked as the file's keys are.
@@ -549,12 +568,25 @@ pub fn mqtt(args: &MqttArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Serves the live view (a web page, its JSON API and server-sent events) of one screen.
+/// Serves the live view (a web page, its JSON API and server-sent events) of one screen, or
+/// of every screen of a plant PC (`--plant`, with a screen picker).
 #[derive(Debug, Clone, clap::Args)]
 pub struct HmiArgs {
     /// Screen file; the paper's SLK3661W if omitted.
     #[arg(long)]
     pub screen: Option<PathBuf>,
+    /// This screen's name on the plant (its services, journal and Sparkplug device), when one
+    /// screen file serves several screens; default: the screen file's `name`.
+    #[arg(long)]
+    pub screen_name: Option<String>,
+    /// Every screen of this PC's plant file (configs/plant.toml), each with its journal and its
+    /// history beside it.
+    #[arg(long, conflicts_with_all = ["screen", "screen_name", "journal", "history"])]
+    pub plant: Option<PathBuf>,
+    /// With `--plant`: the screens' journals are `DIR/<screen>.alarms.jsonl` (default: the
+    /// plant file's `journal_dir`, else the alarm process's default).
+    #[arg(long, requires = "plant")]
+    pub journal_dir: Option<PathBuf>,
     #[command(flatten)]
     pub settings: DaemonSettings,
     /// Where to serve (overrides `[hmi] bind`; an address other than loopback needs
@@ -575,7 +607,6 @@ pub struct HmiArgs {
 
 pub fn hmi(args: &HmiArgs) -> anyhow::Result<()> {
     let shutdown = crate::proc::shutdown_flag()?;
-    let screen = crate::commands::load_screen(args.screen.as_deref())?;
     let pipeline = PipelineConfig::load_or_default(args.settings.config.as_deref())?;
     let mut settings = pipeline.hmi;
     if let Some(b) = &args.bind {
@@ -588,25 +619,55 @@ pub fn hmi(args: &HmiArgs) -> anyhow::Result<()> {
     settings.check("hmi", &mut checker);
     checker.finish("the --bind option and [hmi] settings")?;
     let bind: std::net::SocketAddr = settings.bind.parse().context("bind address")?;
-    let journal = args
-        .journal
-        .clone()
-        .unwrap_or_else(|| default_journal(&args.settings.prefix, &screen.name));
+    let prefix = &args.settings.prefix;
+    let beside = |journal: &std::path::Path| journal.with_extension("hmi-history.jsonl");
+    let screens = match &args.plant {
+        Some(p) => {
+            let plant = crate::plant::Plant::load(p)?;
+            if settings.history_file.is_some() {
+                anyhow::bail!(
+                    "[hmi] history_file names one file; with --plant each screen keeps its history beside its journal: remove the key"
+                );
+            }
+            plant
+                .screens
+                .iter()
+                .map(|s| {
+                    let journal = plant.journal_of(s.name(), args.journal_dir.as_deref(), prefix);
+                    springwatch_hmi::process::HmiScreen {
+                        screen: s.params.clone(),
+                        history_file: Some(beside(&journal)),
+                        journal: Some(journal),
+                    }
+                })
+                .collect()
+        }
+        None => {
+            let screen = crate::commands::load_screen_as(args.screen.as_deref(), args.screen_name.as_deref())?;
+            let journal = args
+                .journal
+                .clone()
+                .unwrap_or_else(|| default_journal(prefix, &screen.name));
+            vec![springwatch_hmi::process::HmiScreen {
+                screen,
+                history_file: Some(
+                    args.history
+                        .clone()
+                        .or_else(|| settings.history_file.clone())
+                        .unwrap_or_else(|| beside(&journal)),
+                ),
+                journal: Some(journal),
+            }]
+        }
+    };
     let cfg = springwatch_hmi::process::HmiConfig {
-        screen,
-        ipc: IpcSettings::new(&args.settings.prefix)?,
+        screens,
+        ipc: IpcSettings::new(prefix)?,
         bind,
         users: settings.users_file.clone(),
         read_requires_login: settings.read_requires_login,
         session_ttl: Duration::from_secs_f64(settings.session_ttl_s),
-        history_file: Some(
-            args.history
-                .clone()
-                .or_else(|| settings.history_file.clone())
-                .unwrap_or_else(|| journal.with_extension("hmi-history.jsonl")),
-        ),
         history_days: settings.history_days,
-        journal: Some(journal),
     };
     springwatch_hmi::process::run(cfg, shutdown)?;
     Ok(())

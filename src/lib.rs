@@ -7,6 +7,7 @@ pub mod daemons;
 pub mod evaluate;
 pub mod latency;
 pub mod pipeline;
+pub mod plant;
 pub mod proc;
 pub mod sources;
 pub mod supervisor;

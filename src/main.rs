@@ -50,6 +50,8 @@ enum Command {
     Hmi(springwatch::daemons::HmiArgs),
     /// A users-file entry for the HMI: the password from standard input, hashed with argon2id.
     HmiUser(commands::hmi_user::HmiUserArgs),
+    /// An iceoryx2 config file for a prefix, so `iox2 node list` / `iox2 service list` show it.
+    Iox2Config(commands::iox2_config::Iox2ConfigArgs),
     /// The Sparkplug B bridge (as `springwatch-mqtt`).
     #[command(hide = true)]
     Mqtt(springwatch::daemons::MqttArgs),
@@ -65,6 +67,8 @@ enum Command {
 enum BenchCommand {
     /// Latency per hop and end to end in the pipeline, and against other transports.
     Latency(springwatch::latency::bench::LatencyArgs),
+    /// N screens on this PC at real time (`run --plant`): CPU, memory, processing p99.
+    Plant(springwatch::latency::scaling::PlantBenchArgs),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -85,7 +89,9 @@ fn main() -> anyhow::Result<()> {
         Command::Mqtt(a) => springwatch::daemons::mqtt(a),
         Command::Hmi(a) => springwatch::daemons::hmi(a),
         Command::HmiUser(a) => commands::hmi_user::run(a),
+        Command::Iox2Config(a) => commands::iox2_config::run(a),
         Command::Bench(BenchCommand::Latency(a)) => springwatch::latency::bench::run(a),
+        Command::Bench(BenchCommand::Plant(a)) => springwatch::latency::scaling::run(a),
         Command::BenchPeer(a) => springwatch::latency::transports::peer_main(a),
         Command::Steady(a) => commands::steady::run(a),
         Command::Reproduce(a) => commands::reproduce::run(a),

@@ -56,6 +56,8 @@ pub fn restart_backoff(restarts: u32) -> Duration {
 #[derive(Debug)]
 pub struct Child {
     role: Role,
+    /// The screen a pipeline child serves on a plant PC (`run --plant`); none for one screen.
+    screen: Option<String>,
     args: Vec<String>,
     process: Option<std::process::Child>,
     restarts: u32,
@@ -172,6 +174,7 @@ impl Child {
     pub fn new(role: Role, args: Vec<String>, log_dir: &Path) -> Child {
         Child {
             role,
+            screen: None,
             args,
             process: None,
             restarts: 0,
@@ -184,10 +187,29 @@ impl Child {
         }
     }
 
+    /// The child serves this screen of a plant PC: its logs, its socket and its name in the
+    /// summaries carry the screen (`producer.screen-2`).
+    pub fn of_screen(mut self, screen: &str) -> Child {
+        self.screen = Some(screen.to_string());
+        self
+    }
+
+    /// `producer`, or `producer.<screen>` on a plant PC.
+    pub fn name(&self) -> String {
+        match &self.screen {
+            Some(s) => format!("{}.{s}", self.role.name()),
+            None => self.role.name().to_string(),
+        }
+    }
+
+    pub fn screen(&self) -> Option<&str> {
+        self.screen.as_deref()
+    }
+
     /// Watched: a run that sends no ping for `timeout` (after READY) is killed and restarted.
     /// `socket_dir` holds the notify socket (a short path: sockets are limited to 107 bytes).
     pub fn with_watchdog(mut self, socket_dir: &Path, timeout: Duration) -> anyhow::Result<Child> {
-        let path = socket_dir.join(format!("{}.notify", self.role.name()));
+        let path = socket_dir.join(format!("{}.notify", self.name()));
         self.watchdog = Some(ChildWatchdog::bind(path, timeout)?);
         Ok(self)
     }
@@ -213,7 +235,7 @@ impl Child {
     }
 
     fn log_path(&self, run: u32, ext: &str) -> PathBuf {
-        self.log_dir.join(format!("{}-{run}.{ext}", self.role.name()))
+        self.log_dir.join(format!("{}-{run}.{ext}", self.name()))
     }
 
     /// Starts a new run: stdout to `<role>-<n>.out`, stderr to `<role>-<n>.log`.
@@ -236,8 +258,8 @@ impl Child {
             .stdout(out)
             .stderr(err)
             .spawn()
-            .with_context(|| format!("starting the {}", self.role.name()))?;
-        tracing::info!(child = self.role.name(), pid = process.id(), run = self.runs, "started");
+            .with_context(|| format!("starting the {}", self.name()))?;
+        tracing::info!(child = %self.name(), pid = process.id(), run = self.runs, "started");
         self.process = Some(process);
         self.restart_at = None;
         Ok(())
@@ -253,7 +275,7 @@ impl Child {
         if let Some(status) = self.try_reap().or_else(|| self.kill_if_hung()) {
             if status.success() && self.role.finishes_on_its_own() {
                 self.finished = true;
-                tracing::info!(child = self.role.name(), "finished");
+                tracing::info!(child = %self.name(), "finished");
                 return Ok(());
             }
             self.schedule_restart(status, settings);
@@ -267,6 +289,7 @@ impl Child {
     /// A running child that stopped pinging is killed (SIGKILL: a stopped or spinning process
     /// would not act on SIGTERM); the reap that follows restarts it.
     fn kill_if_hung(&mut self) -> Option<ExitStatus> {
+        let name = self.name();
         let (Some(w), Some(process)) = (&mut self.watchdog, &mut self.process) else {
             return None;
         };
@@ -274,7 +297,7 @@ impl Child {
         let silent = w.overdue()?;
         self.hangs += 1;
         tracing::error!(
-            child = self.role.name(),
+            child = %name,
             pid = process.id(),
             silent_ms = silent.as_millis() as u64,
             ready = w.ready,
@@ -300,7 +323,7 @@ impl Child {
         self.restarts += 1;
         self.restart_at = Some(Instant::now() + backoff);
         tracing::warn!(
-            child = self.role.name(),
+            child = %self.name(),
             status = %status,
             restart_in_ms = backoff.as_millis() as u64,
             "child died: restarting"
@@ -332,8 +355,8 @@ impl Child {
         for run in 1..=self.runs {
             let path = self.log_path(run, "out");
             let text = std::fs::read_to_string(&path)
-                .with_context(|| format!("reading the {}'s output {}", self.role.name(), path.display()))?;
-            let summary = read_summary_line(&text, &path).with_context(|| format!("the {}", self.role.name()))?;
+                .with_context(|| format!("reading the {}'s output {}", self.name(), path.display()))?;
+            let summary = read_summary_line(&text, &path).with_context(|| format!("the {}", self.name()))?;
             summaries.extend(summary);
         }
         Ok(summaries)
@@ -395,26 +418,35 @@ pub struct Supervisor {
 }
 
 impl Supervisor {
-    /// Starts the alarm and the estimator, then, after 300 ms, the producer: its first frame has
-    /// somebody to go to.
-    pub fn start(
-        alarm: Child,
-        estimator: Child,
-        producer: Child,
-        settings: IpcSettings,
-        pid_file: Option<PathBuf>,
-    ) -> anyhow::Result<Supervisor> {
-        let mut supervisor = Supervisor {
-            children: vec![alarm, estimator, producer],
+    /// No children yet: [`Supervisor::start_screens`], then [`Supervisor::add`].
+    pub fn new(settings: IpcSettings, pid_file: Option<PathBuf>) -> Supervisor {
+        Supervisor {
+            children: Vec::new(),
             settings,
             pid_file,
-        };
-        supervisor.children[0].spawn()?;
-        supervisor.children[1].spawn()?;
-        std::thread::sleep(Duration::from_millis(300));
-        supervisor.children[2].spawn()?;
-        supervisor.write_pids();
-        Ok(supervisor)
+        }
+    }
+
+    /// Starts every screen's alarm process and estimator, then, after 300 ms, the producers (a
+    /// screen without one is fed by an external publisher): a first frame has somebody to go to.
+    pub fn start_screens(&mut self, screens: Vec<(Child, Child, Option<Child>)>) -> anyhow::Result<()> {
+        let mut producers = Vec::new();
+        for (alarm, estimator, producer) in screens {
+            for mut c in [alarm, estimator] {
+                c.spawn()?;
+                self.children.push(c);
+            }
+            producers.extend(producer);
+        }
+        if !producers.is_empty() {
+            std::thread::sleep(Duration::from_millis(300));
+        }
+        for mut p in producers {
+            p.spawn()?;
+            self.children.push(p);
+        }
+        self.write_pids();
+        Ok(())
     }
 
     /// Starts one more child (the bridge), supervised like the others and stopped after them.
@@ -434,28 +466,24 @@ impl Supervisor {
         Ok(())
     }
 
-    pub fn child(&self, role: Role) -> Option<&Child> {
-        self.children.iter().find(|c| c.role() == role)
+    /// The child of this role for this screen (`None`: the one of a single-screen run, or the
+    /// PC's bridge or HMI).
+    pub fn child(&self, role: Role, screen: Option<&str>) -> Option<&Child> {
+        self.children.iter().find(|c| c.role() == role && c.screen() == screen)
     }
 
-    pub fn is_finished(&self, role: Role) -> bool {
-        self.child(role).is_some_and(Child::is_finished)
+    pub fn is_finished(&self, role: Role, screen: Option<&str>) -> bool {
+        self.child(role, screen).is_some_and(Child::is_finished)
     }
 
     /// Runs killed for making no progress, per child, by name.
     pub fn hangs(&self) -> BTreeMap<String, u32> {
-        self.children
-            .iter()
-            .map(|c| (c.role().name().to_string(), c.hangs()))
-            .collect()
+        self.children.iter().map(|c| (c.name(), c.hangs())).collect()
     }
 
     /// Restarts per child, by name.
     pub fn restarts(&self) -> BTreeMap<String, u32> {
-        self.children
-            .iter()
-            .map(|c| (c.role().name().to_string(), c.restarts()))
-            .collect()
+        self.children.iter().map(|c| (c.name(), c.restarts())).collect()
     }
 
     /// Stops what is still running (SIGTERM, then SIGKILL 5 s after the first), one after the
@@ -468,11 +496,11 @@ impl Supervisor {
         }
     }
 
-    /// `{"alarm": pid, "estimator": pid, "producer": pid}` (`null` while one is down), replaced
-    /// atomically.
+    /// `{"alarm": pid, "estimator": pid, "producer": pid}` (`null` while one is down; on a
+    /// plant PC `alarm.<screen>` …), replaced atomically.
     fn write_pids(&self) {
         let Some(path) = &self.pid_file else { return };
-        let map: BTreeMap<&str, Option<u32>> = self.children.iter().map(|c| (c.role().name(), c.pid())).collect();
+        let map: BTreeMap<String, Option<u32>> = self.children.iter().map(|c| (c.name(), c.pid())).collect();
         if let Ok(text) = serde_json::to_string(&map) {
             let tmp = path.with_extension("tmp");
             if std::fs::write(&tmp, text).is_ok() {

@@ -474,3 +474,217 @@ fn with_stay_the_view_and_the_alarm_process_outlive_the_stream() {
     );
     run.finish();
 }
+
+/// A browser session on headless Chromium.
+async fn chromium(driver_port: u16) -> fantoccini::Client {
+    let mut caps = serde_json::Map::new();
+    caps.insert(
+        "goog:chromeOptions".into(),
+        serde_json::json!({
+            "args": ["--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage", "--window-size=1400,1000"]
+        }),
+    );
+    ClientBuilder::new(hyper_util::client::legacy::connect::HttpConnector::new())
+        .capabilities(caps)
+        .connect(&format!("http://127.0.0.1:{driver_port}"))
+        .await
+        .expect("a Chromium session")
+}
+
+fn get_json(port: u16, path: &str) -> (u16, serde_json::Value) {
+    let (code, _, body) = http(
+        port,
+        &format!("GET {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n"),
+    );
+    (
+        code,
+        serde_json::from_str(&body).unwrap_or(serde_json::Value::String(body)),
+    )
+}
+
+/// Issue 18: one edge PC, three screens of one screen file under their own names (`run
+/// --plant`). Each screen's break is alarmed on that screen alone, in its own journal; the
+/// HMI's picker lists the three with their worst alarm and opens each; an acknowledge lands in
+/// the right screen's journal; the summary has one entry per screen, no frame dropped.
+#[test]
+fn a_plant_pc_runs_three_screens_each_alarmed_and_acknowledged_on_its_own() {
+    let mut run = Run::new("plant-pc");
+    let users = users_file(&run, "lena", "deck-three-3");
+    let (hmi_port, driver_port) = (free_port(), free_port());
+    let journals = run.path("journals");
+    let scenario = |name: &str| common::config(&format!("scenarios/{name}.toml")).display().to_string();
+    let screen_file = common::config("slk3661w.toml").display().to_string();
+    let plant = run.path("plant.toml");
+    std::fs::write(
+        &plant,
+        format!(
+            "name = \"test-pc\"\njournal_dir = \"{}\"\n\
+             [[screen]]\nname = \"deck-a\"\nscreen = \"{screen_file}\"\nscenario = \"{}\"\n\
+             [[screen]]\nname = \"deck-b\"\nscreen = \"{screen_file}\"\nscenario = \"{}\"\n\
+             [[screen]]\nname = \"deck-c\"\nscreen = \"{screen_file}\"\nscenario = \"{}\"\n",
+            journals.display(),
+            scenario("break-k1y"),
+            scenario("break-k3y"),
+            scenario("healthy"),
+        ),
+    )
+    .expect("plant file");
+    let summary = run.path("summary.json");
+    let bind = format!("127.0.0.1:{hmi_port}");
+    let pipeline = run.spawn(
+        "run",
+        "springwatch",
+        &[
+            "run",
+            "--plant",
+            plant.to_str().expect("path"),
+            "--max-speed",
+            "--hmi",
+            &bind,
+            "--hmi-users",
+            users.to_str().expect("path"),
+            "--summary-json",
+            summary.to_str().expect("path"),
+            "--stay",
+        ],
+    );
+    let start = Instant::now();
+    while !run.stdout("run").contains("The stream has ended") {
+        assert!(
+            start.elapsed() < Duration::from_secs(120),
+            "no end of stream announced: {}{}",
+            run.stdout("run"),
+            run.stderr("run")
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    std::thread::sleep(Duration::from_secs(1));
+
+    // The picker's list: every screen, each with its worst alarm.
+    let (code, screens) = get_json(hmi_port, "/api/screens");
+    assert_eq!(code, 200, "{screens}");
+    let worst: Vec<(String, String)> = screens
+        .as_array()
+        .expect("list")
+        .iter()
+        .map(|s| {
+            (
+                s["name"].as_str().unwrap_or("").into(),
+                s["worst_priority"].as_str().unwrap_or("").into(),
+            )
+        })
+        .collect();
+    let names: Vec<&str> = worst.iter().map(|(n, _)| n.as_str()).collect();
+    assert_eq!(names, ["deck-a", "deck-b", "deck-c"], "{screens}");
+    assert_ne!(worst[0].1, "none", "deck-a's break: {screens}");
+    assert_ne!(worst[1].1, "none", "deck-b's break: {screens}");
+    assert_eq!(worst[2].1, "none", "deck-c is healthy: {screens}");
+    // Each screen's page state is its own: the broken spring there, and no other.
+    let annunciated = |screen: &str| -> Vec<String> {
+        let (code, state) = get_json(hmi_port, &format!("/api/state?screen={screen}"));
+        assert_eq!(code, 200, "{state}");
+        assert_eq!(state["screen"], screen);
+        state["alarms"]
+            .as_array()
+            .expect("alarms")
+            .iter()
+            .filter(|a| a["kind"] != "notice" && a["active"] == true && a["state"] == "unacknowledged")
+            .map(|a| a["source"].as_str().unwrap_or("").to_string())
+            .collect()
+    };
+    assert_eq!(annunciated("deck-a"), ["k1y"]);
+    assert_eq!(annunciated("deck-b"), ["k3y"]);
+    assert!(annunciated("deck-c").is_empty());
+    let (code, body) = get_json(hmi_port, "/api/state?screen=deck-z");
+    assert_eq!(code, 404, "{body}");
+    assert!(body.to_string().contains("deck-a, deck-b, deck-c"), "{body}");
+
+    // An acknowledge on deck-b reaches deck-b's alarm process and journal only.
+    let Login { cookie, csrf, .. } = login(hmi_port, "lena", "deck-three-3");
+    let (code, _, body) = post(
+        hmi_port,
+        "/api/alarms/k3y/ack?screen=deck-b",
+        &format!("Cookie: {cookie}\r\nX-CSRF-Token: {csrf}\r\n"),
+        "{}",
+    );
+    assert_eq!(code, 200, "{body}");
+    let (code, _, body) = post(
+        hmi_port,
+        "/api/alarms/k3y/ack?screen=deck-a",
+        &format!("Cookie: {cookie}\r\nX-CSRF-Token: {csrf}\r\n"),
+        "{}",
+    );
+    assert_ne!(code, 200, "deck-a has no k3y alarm to acknowledge: {body}");
+
+    // The picker in a real browser: the page opened on deck-b names it and offers all three;
+    // choosing deck-a opens deck-a's page.
+    let _driver = chromedriver(driver_port);
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .expect("runtime");
+    runtime.block_on(async {
+        let c = chromium(driver_port).await;
+        c.goto(&format!("http://{bind}/?screen=deck-b")).await.expect("open the page");
+        until(
+            &c,
+            "the picker with three screens",
+            Duration::from_secs(20),
+            "const p = document.getElementById('screen-picker'); return !p.hidden && p.options.length === 3 && p.value === 'deck-b'",
+        )
+        .await;
+        let header = c.find(Locator::Id("screen")).await.expect("header").text().await.expect("text");
+        assert!(header.contains("deck-b"), "{header}");
+        let labels = c
+            .execute("return [...document.getElementById('screen-picker').options].map(o => o.textContent)", vec![])
+            .await
+            .expect("labels");
+        // The streams have ended: every screen is marked stale beside its worst alarm.
+        assert_eq!(
+            labels,
+            serde_json::json!(["deck-a · WARNING · stale", "deck-b · WARNING · stale", "deck-c · stale"]),
+        );
+        c.execute(
+            "const p = document.getElementById('screen-picker'); p.value = 'deck-a'; p.dispatchEvent(new Event('change'));",
+            vec![],
+        )
+        .await
+        .expect("choose deck-a");
+        until(
+            &c,
+            "deck-a's page",
+            Duration::from_secs(20),
+            "return location.search === '?screen=deck-a' && document.getElementById('screen').textContent.includes('deck-a') && !!document.getElementById('spring-k1y') && document.getElementById('spring-k1y').closest('.support').dataset.priority !== 'none'",
+        )
+        .await;
+        let errors = c.execute("return window.__errors", vec![]).await.expect("errors");
+        assert_eq!(errors, serde_json::json!([]), "page errors");
+        c.close().await.expect("close");
+    });
+
+    run.signal(pipeline, libc::SIGINT);
+    let status = run.wait(pipeline, Duration::from_secs(30));
+    assert!(status.success(), "{}{}", run.stdout("run"), run.stderr("run"));
+    let journal = |s: &str| journals.join(format!("{s}.alarms.jsonl"));
+    assert!(common::journalled(&journal("deck-b"), "k3y", "ack", "lena"));
+    assert!(!common::journalled(&journal("deck-a"), "k3y", "ack", "lena"));
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&summary).expect("summary")).expect("json");
+    assert_eq!(summary["plant"], "test-pc");
+    let screens = summary["screens"].as_array().expect("screens");
+    assert_eq!(screens.len(), 3, "{summary}");
+    for (s, broken) in screens.iter().zip([Some("k1y"), Some("k3y"), None]) {
+        let f = &s["frames"];
+        assert!(f["published"].as_u64().unwrap_or(0) > 1000, "{s}");
+        assert_eq!(f["dropped"], 0, "{s}");
+        assert_eq!(f["not_received"], 0, "{s}");
+        let alarmed: Vec<&str> = s["alarms"]
+            .as_array()
+            .expect("alarms")
+            .iter()
+            .filter_map(|a| a["source"].as_str())
+            .collect();
+        assert_eq!(alarmed, broken.into_iter().collect::<Vec<_>>(), "{s}");
+    }
+    run.finish();
+}

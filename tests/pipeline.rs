@@ -326,7 +326,11 @@ fn a_sigkilled_launcher_takes_its_children_along_and_the_next_run_starts_clean()
     );
     let err = String::from_utf8_lossy(&busy.stderr);
     assert!(!busy.status.success(), "a second run on a live prefix is refused");
-    assert!(err.contains("in use") && err.contains("alarm (pid"), "{err}");
+    // Named by role and screen, with the pid.
+    assert!(
+        err.contains("in use") && err.contains("springwatch-alarm/slk3661w (pid"),
+        "{err}"
+    );
     assert!(
         pids.iter().all(|&p| springwatch_wire::ipc::process_exists(p)),
         "and leaves the first alone"

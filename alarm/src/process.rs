@@ -176,7 +176,9 @@ struct Ports {
 impl Ports {
     fn open(cfg: &AlarmProcessConfig) -> Result<Ports, IpcError> {
         let names = ServiceNames::new(&cfg.screen.name);
-        let node = cfg.ipc.node(ipc::node_names::ALARM)?;
+        let node = cfg
+            .ipc
+            .node(&ipc::node_names::of_screen(ipc::node_names::ALARM, &cfg.screen.name))?;
         let estimates_service = ipc::pubsub::<StiffnessEstimate>(&node, &names.estimates()?)?;
         let estimates = ipc::subscriber(&estimates_service, "create estimate subscriber")?;
         let estimates_ready = ipc::event(&node, &names.estimates_ready()?)?;
@@ -395,13 +397,15 @@ impl Shell {
 
     /// Looks which peers are alive, after cleaning up dead nodes so that a killed peer shows as
     /// gone at once.
-    fn check_liveness(&mut self, ports: &Ports, settings: &IpcSettings) {
+    fn check_liveness(&mut self, ports: &Ports, settings: &IpcSettings, screen: &str) {
         let _ = ports.node.try_cleanup_dead_nodes();
         if let Ok((alive, _dead)) = ipc::node_census(settings) {
+            // Only this screen's peers: other screens of the plant PC share the prefix.
             let pids = |role: &str| -> Vec<u32> {
+                let name = ipc::node_names::of_screen(role, screen);
                 let mut p: Vec<u32> = alive
                     .iter()
-                    .filter(|n| n.name == role)
+                    .filter(|n| n.name == name)
                     .map(|n| n.pid.unwrap_or(0))
                     .collect();
                 p.sort_unstable();
@@ -637,7 +641,7 @@ pub fn run(cfg: AlarmProcessConfig, shutdown: &AtomicBool) -> Result<AlarmSummar
         shell.receive_status(&ports)?;
         if last_liveness.elapsed() >= cfg.liveness_every {
             last_liveness = Instant::now();
-            shell.check_liveness(&ports, &cfg.ipc);
+            shell.check_liveness(&ports, &cfg.ipc, &cfg.screen.name);
         }
         shell.core.tick(shell.now());
         shell.serve_commands(&ports)?;

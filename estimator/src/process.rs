@@ -85,7 +85,10 @@ struct Ports {
 impl Ports {
     fn open(cfg: &EstimatorProcessConfig) -> Result<Ports, IpcError> {
         let names = ServiceNames::new(&cfg.screen.name);
-        let node = cfg.ipc.node(ipc::node_names::ESTIMATOR)?;
+        let node = cfg.ipc.node(&ipc::node_names::of_screen(
+            ipc::node_names::ESTIMATOR,
+            &cfg.screen.name,
+        ))?;
         let frames_service = ipc::pubsub::<SensorFrame>(&node, &names.frames()?)?;
         let frames = ipc::subscriber(&frames_service, "create frame subscriber")?;
         let frames_ready = ipc::event(&node, &names.frames_ready()?)?;

@@ -19,6 +19,11 @@ const SVG = "http://www.w3.org/2000/svg";
 const STALE_AFTER_MS = 2000;
 const PRIORITY_RANK = { none: 0, warning: 1, alarm: 2, critical: 3 };
 
+// On a plant PC the HMI shows several screens: the one shown is in the address (?screen=),
+// so a reload or a bookmark keeps it. None: the HMI's first.
+const SCREEN = new URLSearchParams(location.search).get("screen");
+const onScreen = (path) => SCREEN === null ? path : path + (path.includes("?") ? "&" : "?") + "screen=" + encodeURIComponent(SCREEN);
+
 let state = null;
 let session = { user: null, csrf: null };
 let lastMessageMs = 0;
@@ -147,7 +152,7 @@ function button(text, id, onclick) { const b = el("button", null, text); b.id = 
 
 async function act(source, action, body) {
   try {
-    await api(`/api/alarms/${encodeURIComponent(source)}/${action}`, {
+    await api(onScreen(`/api/alarms/${encodeURIComponent(source)}/${action}`), {
       method: "POST", headers: { "Content-Type": "application/json", "X-CSRF-Token": session.csrf || "" }, body: JSON.stringify(body),
     });
   } catch (e) { alert(e.message); }
@@ -239,7 +244,7 @@ async function showRange(label, seconds) {
   rangeS = seconds;
   for (const b of $("trend-ranges").children) b.classList.toggle("chosen", b.textContent === label);
   $("trend-range").textContent = label === "1 h" ? "last hour" : "last " + label + " (a point a minute before the last hour)";
-  fillCharts(await api("/api/history?since=" + (Date.now() - seconds * 1000)));
+  fillCharts(await api(onScreen("/api/history?since=" + (Date.now() - seconds * 1000))));
   springChart.setData(springData);
   loadChart.setData(loadData);
 }
@@ -341,10 +346,32 @@ $("logout").onclick = async () => {
 
 async function start() {
   await refreshSession();
-  onState(await api("/api/state"));
-  initCharts(await api("/api/history?since=" + (Date.now() - HOUR_S * 1000)));
-  const events = new EventSource("/api/events");
+  onState(await api(onScreen("/api/state")));
+  initCharts(await api(onScreen("/api/history?since=" + (Date.now() - HOUR_S * 1000))));
+  const events = new EventSource(onScreen("/api/events"));
   events.addEventListener("state", (ev) => onState(JSON.parse(ev.data)));
   setInterval(watchStaleness, 100);
+  await refreshPicker();
+  setInterval(() => refreshPicker().catch((e) => window.__errors.push(String(e))), 2000);
 }
+
+// The plant PC's screens, each with its worst alarm (ISA-101: the priority shown as text as
+// well as colour); hidden when the HMI shows one screen. Choosing one opens its page.
+async function refreshPicker() {
+  const screens = await api("/api/screens");
+  const picker = $("screen-picker");
+  picker.hidden = screens.length < 2;
+  if (picker.hidden) return;
+  const shown = state ? state.screen : SCREEN;
+  picker.textContent = "";
+  for (const s of screens) {
+    const label = s.name + (s.worst_priority !== "none" ? " · " + s.worst_priority.toUpperCase() : "") + (s.stale ? " · stale" : "");
+    const o = el("option", "prio-" + s.worst_priority, label);
+    o.value = s.name;
+    o.dataset.priority = s.worst_priority;
+    o.selected = s.name === shown;
+    picker.appendChild(o);
+  }
+}
+$("screen-picker").onchange = (ev) => { location.search = "?screen=" + encodeURIComponent(ev.target.value); };
 start().catch((e) => { window.__errors.push(String(e)); $("link").textContent = "error: " + e.message; });

@@ -18,27 +18,37 @@ use springwatch_wire::alarm::{
     AlarmEvent, AlarmState, CommandReply, OPERATOR_COMMAND_VERSION, OperatorCommand, get_str, put_str,
 };
 use springwatch_wire::estimate::{STIFFNESS_ESTIMATE_VERSION, StiffnessEstimate};
-use springwatch_wire::ipc::{self, CommandClient, IpcError, IpcSettings, ServiceNames};
+use springwatch_wire::ipc::{
+    self, CommandClient, CommandService, EventService, IpcError, IpcNode, IpcSettings, Listener, PubSubService,
+    ServiceNames, Subscriber,
+};
 use springwatch_wire::watchdog::Watchdog;
 use tokio::sync::broadcast;
 
 use crate::auth::{Sessions, Users, UsersError};
 use crate::history::{self, HistoryFile};
 use crate::view::HmiState;
-use crate::web::{ActionRequest, Shared, router};
+use crate::web::{ActionRequest, ScreenSlot, Shared, router};
+
+/// One screen the HMI shows: a plant PC's HMI shows each of its screens.
+#[derive(Debug, Clone)]
+pub struct HmiScreen {
+    pub screen: ScreenParams,
+    /// The alarm journal: the alarms' states at start.
+    pub journal: Option<PathBuf>,
+    /// The trends' minutes, kept across restarts (none: in memory only).
+    pub history_file: Option<PathBuf>,
+}
 
 #[derive(Debug, Clone)]
 pub struct HmiConfig {
-    pub screen: ScreenParams,
+    /// The screens, in the picker's order (the first is shown when none is chosen).
+    pub screens: Vec<HmiScreen>,
     pub ipc: IpcSettings,
     pub bind: SocketAddr,
     pub users: Option<PathBuf>,
     pub read_requires_login: bool,
     pub session_ttl: Duration,
-    /// The alarm journal: the alarms' states at start.
-    pub journal: Option<PathBuf>,
-    /// The trends' minutes, kept across restarts (none: in memory only).
-    pub history_file: Option<PathBuf>,
     /// How long the minutes are kept, days.
     pub history_days: f64,
 }
@@ -70,22 +80,30 @@ pub fn run(cfg: HmiConfig, shutdown: Arc<AtomicBool>) -> Result<(), HmiError> {
     if users.is_empty() {
         tracing::warn!("no users file (or no user in it): nobody can log in, the page is read-only");
     }
-    let mut hmi = HmiState::new(&cfg.screen, cfg.history_days);
-    let history_file = open_history(cfg.history_file.as_deref(), &mut hmi);
-    if let Some(path) = cfg.journal.as_ref().filter(|p| p.exists()) {
-        let mut last: HashMap<String, Transition> = HashMap::new();
-        for t in journal::read(path)?.entries {
-            last.insert(t.source.clone(), t);
+    let mut slots = Vec::new();
+    let mut history_files = Vec::new();
+    for s in &cfg.screens {
+        let mut hmi = HmiState::new(&s.screen, cfg.history_days);
+        history_files.push(open_history(s.history_file.as_deref(), &mut hmi));
+        if let Some(path) = s.journal.as_ref().filter(|p| p.exists()) {
+            let mut last: HashMap<String, Transition> = HashMap::new();
+            for t in journal::read(path)?.entries {
+                last.insert(t.source.clone(), t);
+            }
+            for (_, t) in last {
+                hmi.on_transition(t);
+            }
         }
-        for (_, t) in last {
-            hmi.on_transition(t);
-        }
+        let (updates, _) = broadcast::channel(16);
+        slots.push(ScreenSlot {
+            name: s.screen.name.clone(),
+            hmi: Mutex::new(hmi),
+            updates,
+        });
     }
-    let (updates, _) = broadcast::channel(16);
     let (actions, requests) = crossbeam::channel::bounded(64);
     let shared = Arc::new(Shared {
-        hmi: Mutex::new(hmi),
-        updates,
+        screens: slots,
         sessions: Mutex::new(Sessions::new(cfg.session_ttl)),
         users,
         read_requires_login: cfg.read_requires_login,
@@ -103,7 +121,7 @@ pub fn run(cfg: HmiConfig, shutdown: Arc<AtomicBool>) -> Result<(), HmiError> {
         let (shared, shutdown, cfg) = (Arc::clone(&shared), Arc::clone(&shutdown), cfg.clone());
         std::thread::Builder::new()
             .name("hmi-ingest".into())
-            .spawn(move || ingest(&cfg, &shared, &requests, history_file, &shutdown))
+            .spawn(move || ingest(&cfg, &shared, &requests, history_files, &shutdown))
             .map_err(HmiError::Server)?
     };
     let stop = Arc::clone(&shutdown);
@@ -161,82 +179,96 @@ fn open_history(path: Option<&std::path::Path>, hmi: &mut HmiState) -> Option<Hi
     }
 }
 
+/// One screen's ports. Fields drop in declaration order: ports, then services.
+struct ScreenPorts {
+    estimates: Subscriber<StiffnessEstimate>,
+    alarms: Subscriber<AlarmEvent>,
+    listener: Listener,
+    client: CommandClient,
+    _commands: CommandService,
+    _ready: EventService,
+    _alarms: PubSubService<AlarmEvent>,
+    _estimates: PubSubService<StiffnessEstimate>,
+}
+
+impl ScreenPorts {
+    fn open(node: &IpcNode, screen: &str) -> Result<ScreenPorts, HmiError> {
+        let names = ServiceNames::new(screen);
+        let estimates_service = ipc::pubsub::<StiffnessEstimate>(node, &names.estimates()?)?;
+        let alarms_service = ipc::pubsub::<AlarmEvent>(node, &names.alarms()?)?;
+        let ready = ipc::event(node, &names.estimates_ready()?)?;
+        let commands = ipc::command_service(node, &names)?;
+        Ok(ScreenPorts {
+            estimates: ipc::subscriber(&estimates_service, "create estimate subscriber")?,
+            alarms: ipc::subscriber(&alarms_service, "create alarm subscriber")?,
+            listener: ipc::listener(&ready, "create listener")?,
+            client: ipc::command_client(&commands)?,
+            _commands: commands,
+            _ready: ready,
+            _alarms: alarms_service,
+            _estimates: estimates_service,
+        })
+    }
+}
+
+/// What one screen's ingest keeps between turns.
+struct ScreenIngest {
+    ports: ScreenPorts,
+    history_file: Option<HistoryFile>,
+    pending: Vec<Pending>,
+    last_push: Instant,
+    changed: bool,
+    pushed_stale: bool,
+}
+
 fn ingest(
     cfg: &HmiConfig,
     shared: &Shared,
     requests: &crossbeam::channel::Receiver<ActionRequest>,
-    mut history_file: Option<HistoryFile>,
+    history_files: Vec<Option<HistoryFile>>,
     shutdown: &AtomicBool,
 ) -> Result<(), HmiError> {
-    let names = ServiceNames::new(&cfg.screen.name);
     let node = cfg.ipc.node(ipc::node_names::HMI)?;
-    let estimates_service = ipc::pubsub::<StiffnessEstimate>(&node, &names.estimates()?)?;
-    let alarms_service = ipc::pubsub::<AlarmEvent>(&node, &names.alarms()?)?;
-    let ready = ipc::event(&node, &names.estimates_ready()?)?;
-    let commands = ipc::command_service(&node, &names)?;
-    let estimates = ipc::subscriber(&estimates_service, "create estimate subscriber")?;
-    let alarms = ipc::subscriber(&alarms_service, "create alarm subscriber")?;
-    let listener = ipc::listener(&ready, "create listener")?;
-    let client: CommandClient = ipc::command_client(&commands)?;
-    let mut pending: Vec<Pending> = Vec::new();
+    let mut screens = Vec::new();
+    for (s, history_file) in cfg.screens.iter().zip(history_files) {
+        screens.push(ScreenIngest {
+            ports: ScreenPorts::open(&node, &s.screen.name)?,
+            history_file,
+            pending: Vec::new(),
+            last_push: Instant::now() - PUSH_EVERY,
+            changed: true,
+            pushed_stale: true,
+        });
+    }
     let mut next_id = unix_ms() << 16;
-    let mut last_push = Instant::now() - PUSH_EVERY;
-    let mut changed = true;
-    let mut pushed_stale = true;
     let mut watchdog = Watchdog::from_env();
     watchdog.ready();
     while !shutdown.load(Ordering::Relaxed) {
-        let _ = listener.timed_wait(|_| {}, Duration::from_millis(50));
-        let mut newest = None;
-        while let Ok(Some(e)) = estimates.receive() {
-            if e.version == STIFFNESS_ESTIMATE_VERSION && e.t_s.is_finite() {
-                newest = Some(*e);
+        // One screen: woken by its estimates. Several: each turn looks at all of them (the
+        // estimates come at 2 Hz, the page needs no more than 5).
+        match screens.as_slice() {
+            [one] => {
+                let _ = one.ports.listener.timed_wait(|_| {}, Duration::from_millis(50));
             }
+            _ => std::thread::sleep(Duration::from_millis(25)),
         }
-        let mut transitions = Vec::new();
-        while let Ok(Some(a)) = alarms.receive() {
-            match from_event(&a) {
-                Ok(t) => transitions.push(t),
-                Err(e) => tracing::warn!(error = %e, "alarm event not understood: not shown"),
-            }
-        }
-        if newest.is_some() || !transitions.is_empty() {
-            let mut closed_minute = None;
-            if let Ok(mut hmi) = shared.hmi.lock() {
-                if let Some(e) = &newest {
-                    closed_minute = hmi.on_estimate(e, unix_ms());
-                }
-                for t in transitions {
-                    hmi.on_transition(t);
-                }
-            }
-            if let (Some(m), Some(f)) = (closed_minute, history_file.as_mut()) {
-                // The file is written outside the lock: a slow disk never holds up a page.
-                let problem = f.append(&m).err().map(|e| e.to_string());
-                if let Some(p) = &problem {
-                    tracing::warn!(error = %p, "history minute not written: kept in memory");
-                }
-                if let Ok(mut hmi) = shared.hmi.lock() {
-                    hmi.set_problem(problem);
-                }
-            }
-            changed = true;
+        for (i, screen) in screens.iter_mut().enumerate() {
+            // The events only wake; what counts is in the subscribers.
+            let _ = screen.ports.listener.try_wait(|_| {});
+            take_inputs(screen, &shared.screens[i]);
         }
         while let Ok(r) = requests.try_recv() {
             next_id += 1;
-            send_action(&client, r, next_id, &mut pending);
+            match screens.get_mut(r.screen) {
+                Some(s) => send_action(&s.ports.client, r, next_id, &mut s.pending),
+                None => {
+                    let _ = r.reply.send(Err("no such screen on this HMI".into()));
+                }
+            }
         }
-        answer_actions(&client, &mut pending);
-        // Data going stale is news at once, not at the next pulse.
-        let stale = shared.hmi.lock().map(|h| h.is_stale(unix_ms())).unwrap_or(true);
-        let due = (changed && last_push.elapsed() >= PUSH_AT_MOST)
-            || last_push.elapsed() >= PUSH_EVERY
-            || stale != pushed_stale;
-        pushed_stale = stale;
-        if due {
-            push(shared);
-            last_push = Instant::now();
-            changed = false;
+        for (i, screen) in screens.iter_mut().enumerate() {
+            answer_actions(&screen.ports.client, &mut screen.pending);
+            push_if_due(screen, &shared.screens[i]);
         }
         watchdog.ping();
     }
@@ -244,8 +276,63 @@ fn ingest(
     Ok(())
 }
 
+/// The newest estimate and every alarm event into the screen's state; a closed minute to its
+/// history file.
+fn take_inputs(screen: &mut ScreenIngest, slot: &ScreenSlot) {
+    let mut newest = None;
+    while let Ok(Some(e)) = screen.ports.estimates.receive() {
+        if e.version == STIFFNESS_ESTIMATE_VERSION && e.t_s.is_finite() {
+            newest = Some(*e);
+        }
+    }
+    let mut transitions = Vec::new();
+    while let Ok(Some(a)) = screen.ports.alarms.receive() {
+        match from_event(&a) {
+            Ok(t) => transitions.push(t),
+            Err(e) => tracing::warn!(screen = %slot.name, error = %e, "alarm event not understood: not shown"),
+        }
+    }
+    if newest.is_none() && transitions.is_empty() {
+        return;
+    }
+    let mut closed_minute = None;
+    if let Ok(mut hmi) = slot.hmi.lock() {
+        if let Some(e) = &newest {
+            closed_minute = hmi.on_estimate(e, unix_ms());
+        }
+        for t in transitions {
+            hmi.on_transition(t);
+        }
+    }
+    if let (Some(m), Some(f)) = (closed_minute, screen.history_file.as_mut()) {
+        // The file is written outside the lock: a slow disk never holds up a page.
+        let problem = f.append(&m).err().map(|e| e.to_string());
+        if let Some(p) = &problem {
+            tracing::warn!(screen = %slot.name, error = %p, "history minute not written: kept in memory");
+        }
+        if let Ok(mut hmi) = slot.hmi.lock() {
+            hmi.set_problem(problem);
+        }
+    }
+    screen.changed = true;
+}
+
+fn push_if_due(screen: &mut ScreenIngest, slot: &ScreenSlot) {
+    // Data going stale is news at once, not at the next pulse.
+    let stale = slot.hmi.lock().map(|h| h.is_stale(unix_ms())).unwrap_or(true);
+    let due = (screen.changed && screen.last_push.elapsed() >= PUSH_AT_MOST)
+        || screen.last_push.elapsed() >= PUSH_EVERY
+        || stale != screen.pushed_stale;
+    screen.pushed_stale = stale;
+    if due {
+        push(slot);
+        screen.last_push = Instant::now();
+        screen.changed = false;
+    }
+}
+
 /// The state to every page (a page with no update for 2 s shows itself stale).
-fn push(shared: &Shared) {
+fn push(shared: &ScreenSlot) {
     let view = match shared.hmi.lock() {
         Ok(mut hmi) => hmi.view(unix_ms(), true),
         Err(_) => return,

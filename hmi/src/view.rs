@@ -222,6 +222,26 @@ impl HmiState {
     }
 
     /// The view now; `with_point` adds the history point taken since the last call.
+    /// The worst priority among the annunciated, active alarms (notices aside): what the
+    /// plant's screen picker shows beside the screen's name, as the page's tiles do.
+    pub fn worst_priority(&self) -> &'static str {
+        use springwatch_wire::alarm::{AlarmKind, AlarmState};
+        self.alarms
+            .values()
+            .filter(|t| {
+                t.kind != AlarmKind::Notice
+                    && t.active
+                    && matches!(
+                        t.state,
+                        AlarmState::Unacknowledged | AlarmState::Acknowledged | AlarmState::ReturnedUnacknowledged
+                    )
+            })
+            .map(|t| t.priority)
+            .max()
+            .unwrap_or(springwatch_wire::alarm::Priority::None)
+            .as_str()
+    }
+
     pub fn view(&mut self, now_ms: u64, with_point: bool) -> StateView {
         let data_age_s = self
             .last_estimate_ms

@@ -21,6 +21,8 @@ use crate::view::HmiState;
 /// What a page's write asks of the alarm process.
 #[derive(Debug)]
 pub struct ActionRequest {
+    /// Which of the HMI's screens (its index).
+    pub screen: usize,
     pub action: springwatch_wire::OperatorAction,
     pub source: String,
     pub operator: String,
@@ -30,10 +32,17 @@ pub struct ActionRequest {
     pub reply: oneshot::Sender<Result<String, String>>,
 }
 
-/// Everything the handlers share.
-pub struct Shared {
+/// One screen's state and the updates of its pages.
+pub struct ScreenSlot {
+    pub name: String,
     pub hmi: Mutex<HmiState>,
     pub updates: broadcast::Sender<String>,
+}
+
+/// Everything the handlers share.
+pub struct Shared {
+    /// The screens, in the picker's order.
+    pub screens: Vec<ScreenSlot>,
     pub sessions: Mutex<Sessions>,
     pub users: Users,
     pub read_requires_login: bool,
@@ -51,6 +60,7 @@ pub fn router(shared: Arc<Shared>) -> Router {
     Router::new()
         .route("/", get(index))
         .route("/assets/{file}", get(asset))
+        .route("/api/screens", get(screens))
         .route("/api/state", get(state))
         .route("/api/events", get(events))
         .route("/api/history", get(history))
@@ -116,21 +126,76 @@ async fn asset(Path(file): Path<String>) -> Response {
     ([(header::CONTENT_TYPE, kind)], body).into_response()
 }
 
-async fn state(State(shared): State<Arc<Shared>>, headers: HeaderMap) -> Response {
+/// `?screen=NAME`: which screen a request is about (none: the first).
+#[derive(Debug, Deserialize)]
+struct ScreenQuery {
+    screen: Option<String>,
+}
+
+/// The screen a request names, or the refusal that names the screens there are.
+fn screen_of<'a>(shared: &'a Shared, name: Option<&str>) -> Result<(usize, &'a ScreenSlot), Response> {
+    let found = match name {
+        None => shared.screens.first().map(|s| (0, s)),
+        Some(n) => shared.screens.iter().enumerate().find(|(_, s)| s.name == n),
+    };
+    found.ok_or_else(|| {
+        let names: Vec<&str> = shared.screens.iter().map(|s| s.name.as_str()).collect();
+        refused(
+            StatusCode::NOT_FOUND,
+            &format!(
+                "no screen {:?} on this HMI; it shows {}",
+                name.unwrap_or(""),
+                names.join(", ")
+            ),
+        )
+    })
+}
+
+/// The screens, each with its worst annunciated alarm and whether its data are stale: the
+/// picker's list.
+async fn screens(State(shared): State<Arc<Shared>>, headers: HeaderMap) -> Response {
     if let Err(r) = may_read(&shared, &headers) {
         return r;
     }
-    let Ok(mut hmi) = shared.hmi.lock() else {
+    let now = now_ms();
+    let list: Vec<serde_json::Value> = shared
+        .screens
+        .iter()
+        .map(|s| {
+            let (worst, stale) = s
+                .hmi
+                .lock()
+                .map(|h| (h.worst_priority(), h.is_stale(now)))
+                .unwrap_or(("none", true));
+            serde_json::json!({ "name": s.name, "worst_priority": worst, "stale": stale })
+        })
+        .collect();
+    Json(list).into_response()
+}
+
+async fn state(State(shared): State<Arc<Shared>>, headers: HeaderMap, Query(q): Query<ScreenQuery>) -> Response {
+    if let Err(r) = may_read(&shared, &headers) {
+        return r;
+    }
+    let slot = match screen_of(&shared, q.screen.as_deref()) {
+        Ok((_, s)) => s,
+        Err(r) => return r,
+    };
+    let Ok(mut hmi) = slot.hmi.lock() else {
         return refused(StatusCode::INTERNAL_SERVER_ERROR, "state unavailable");
     };
     Json(hmi.view(now_ms(), false)).into_response()
 }
 
-async fn events(State(shared): State<Arc<Shared>>, headers: HeaderMap) -> Response {
+async fn events(State(shared): State<Arc<Shared>>, headers: HeaderMap, Query(q): Query<ScreenQuery>) -> Response {
     if let Err(r) = may_read(&shared, &headers) {
         return r;
     }
-    let stream = BroadcastStream::new(shared.updates.subscribe()).filter_map(|m| {
+    let slot = match screen_of(&shared, q.screen.as_deref()) {
+        Ok((_, s)) => s,
+        Err(r) => return r,
+    };
+    let stream = BroadcastStream::new(slot.updates.subscribe()).filter_map(|m| {
         // A client too slow for the updates misses some (lagged): the next one is whole.
         m.ok()
             .map(|json| Ok::<Event, std::convert::Infallible>(Event::default().event("state").data(json)))
@@ -142,6 +207,7 @@ async fn events(State(shared): State<Arc<Shared>>, headers: HeaderMap) -> Respon
 
 #[derive(Debug, Deserialize)]
 struct HistoryQuery {
+    screen: Option<String>,
     /// One series: `k1y` … `k4y` (fraction of nominal) or `load` (kg); none: all of them.
     source: Option<String>,
     /// From this time, Unix ms (default: the whole hour kept).
@@ -152,7 +218,11 @@ async fn history(State(shared): State<Arc<Shared>>, headers: HeaderMap, Query(q)
     if let Err(r) = may_read(&shared, &headers) {
         return r;
     }
-    let Ok(hmi) = shared.hmi.lock() else {
+    let slot = match screen_of(&shared, q.screen.as_deref()) {
+        Ok((_, s)) => s,
+        Err(r) => return r,
+    };
+    let Ok(hmi) = slot.hmi.lock() else {
         return refused(StatusCode::INTERNAL_SERVER_ERROR, "state unavailable");
     };
     let history = hmi.history(q.since.unwrap_or(0));
@@ -232,6 +302,7 @@ async fn alarm_action(
     State(shared): State<Arc<Shared>>,
     headers: HeaderMap,
     Path((source, action)): Path<(String, String)>,
+    Query(q): Query<ScreenQuery>,
     body: Option<Json<ActionBody>>,
 ) -> Response {
     use springwatch_wire::OperatorAction;
@@ -239,6 +310,11 @@ async fn alarm_action(
         Ok(w) => w,
         Err(r) => return r,
     };
+    let (screen, slot) = match screen_of(&shared, q.screen.as_deref()) {
+        Ok(found) => found,
+        Err(r) => return r,
+    };
+    let screen_name = slot.name.clone();
     let action = match action.as_str() {
         "ack" => OperatorAction::Ack,
         "shelve" => OperatorAction::Shelve,
@@ -255,6 +331,7 @@ async fn alarm_action(
     }
     let (reply, answer) = oneshot::channel();
     let request = ActionRequest {
+        screen,
         action,
         source: source.clone(),
         operator: s.user.clone(),
@@ -270,8 +347,8 @@ async fn alarm_action(
     }
     match tokio::time::timeout(Duration::from_secs(5), answer).await {
         Ok(Ok(Ok(state))) => {
-            tracing::info!(%source, %action, operator = %s.user, %state, "operator action done");
-            Json(serde_json::json!({ "source": source, "state": state })).into_response()
+            tracing::info!(screen = %screen_name, %source, %action, operator = %s.user, %state, "operator action done");
+            Json(serde_json::json!({ "screen": screen_name, "source": source, "state": state })).into_response()
         }
         Ok(Ok(Err(why))) => refused(StatusCode::CONFLICT, &why),
         _ => refused(StatusCode::GATEWAY_TIMEOUT, "the alarm process did not answer"),

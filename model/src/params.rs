@@ -117,6 +117,25 @@ pub struct ScreenParams {
     pub uncertainty: UncertaintyParams,
 }
 
+/// Longest screen name: it is a path component of the iceoryx2 services and a Sparkplug device id.
+pub const MAX_SCREEN_NAME_LEN: usize = 64;
+
+/// A screen's name: what service names, node names, file names and Sparkplug ids all accept.
+fn check_name(c: &mut Checker, key: &str, name: &str) {
+    if name.is_empty()
+        || name.len() > MAX_SCREEN_NAME_LEN
+        || !name
+            .chars()
+            .all(|ch| ch.is_ascii_alphanumeric() || ch == '-' || ch == '_')
+    {
+        c.fail(
+            key,
+            format!("a name of 1 to {MAX_SCREEN_NAME_LEN} letters, digits, '-' or '_'"),
+            format!("{name:?}"),
+        );
+    }
+}
+
 /// Farthest a support or the exciter may sit from the centre of mass, m (a screen is a few
 /// metres; moment arms beyond this overflow K = Σ k·g·gᵀ).
 const MAX_DISTANCE_M: f64 = 100.0;
@@ -150,6 +169,18 @@ impl ScreenParams {
             // that passed its tests.
             Err(e) => panic!("embedded screen file is invalid: {e}"),
         }
+    }
+
+    /// The same screen under another name: one screen file serves every screen of its type on a
+    /// plant, each under its own name (its services, journal and Sparkplug device carry it).
+    pub fn renamed(&self, name: &str, origin: &str) -> Result<ScreenParams, ConfigError> {
+        let mut c = Checker::new();
+        check_name(&mut c, "name", name);
+        c.finish(origin)?;
+        Ok(ScreenParams {
+            name: name.to_string(),
+            ..self.clone()
+        })
     }
 
     fn from_file(file: ScreenFile, origin: &str, fallback_name: String) -> Result<ScreenParams, ConfigError> {
@@ -233,17 +264,7 @@ impl ScreenParams {
             "degrees",
         );
         let name = file.name.clone().unwrap_or(fallback_name);
-        if name.is_empty()
-            || !name
-                .chars()
-                .all(|ch| ch.is_ascii_alphanumeric() || ch == '-' || ch == '_')
-        {
-            c.fail(
-                "name",
-                "a non-empty name of letters, digits, '-' or '_'",
-                format!("{name:?}"),
-            );
-        }
+        check_name(&mut c, "name", &name);
         c.finish(origin)?;
         let supports: [SupportParams; SUPPORTS] = match file.support.try_into() {
             Ok(s) => s,

@@ -189,7 +189,7 @@ pub fn run(cfg: BridgeConfig, shutdown: &AtomicBool) -> Result<BridgeSummary, Br
         // Woken by an estimate, or every 20 ms for the rest.
         let _ = ports.listener.timed_wait(|_| {}, Duration::from_millis(20));
         bridge.take_inputs(&ports);
-        bridge.watch_restarts(&cfg.ipc);
+        bridge.watch_restarts(&cfg.ipc, &cfg.screen.name);
         bridge.drive_link();
         for c in bridge.take_commands() {
             relay.send(c);
@@ -411,7 +411,7 @@ impl Bridge {
     }
 
     /// `Health/Restarts/<process>`: a pipeline node that came back with another pid.
-    fn watch_restarts(&mut self, settings: &IpcSettings) {
+    fn watch_restarts(&mut self, settings: &IpcSettings, screen: &str) {
         if self.restarts.last.is_some_and(|t| t.elapsed() < CENSUS_EVERY) {
             return;
         }
@@ -423,7 +423,8 @@ impl Bridge {
             ipc::node_names::PRODUCER,
             ipc::node_names::ESTIMATOR,
             ipc::node_names::ALARM,
-        ];
+        ]
+        .map(|role| ipc::node_names::of_screen(role, screen));
         let mut samples = Vec::new();
         for (i, name) in node_names.iter().enumerate() {
             let Some(pid) = alive.iter().find(|n| n.name == *name).and_then(|n| n.pid) else {

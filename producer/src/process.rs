@@ -85,7 +85,9 @@ pub const BACKPRESSURE_TIMEOUT: Duration = Duration::from_millis(200);
 /// Runs until the scenario or recording ends, or `shutdown` is set.
 pub fn run(cfg: ProducerConfig, shutdown: &AtomicBool) -> Result<ProducerSummary, ProducerError> {
     let names = ServiceNames::new(&cfg.screen.name);
-    let node = cfg.ipc.node(ipc::node_names::PRODUCER)?;
+    let node = cfg
+        .ipc
+        .node(&ipc::node_names::of_screen(ipc::node_names::PRODUCER, &cfg.screen.name))?;
     let frames_svc = ipc::pubsub::<SensorFrame>(&node, &names.frames()?)?;
     let delivery = match cfg.pacing {
         Pacing::MaxSpeed => Delivery::Backpressure(BACKPRESSURE_TIMEOUT),

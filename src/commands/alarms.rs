@@ -50,7 +50,7 @@ fn when(unix_ms: u64) -> String {
 }
 
 pub fn run(args: &AlarmsArgs) -> anyhow::Result<()> {
-    let screen = super::load_screen(args.target.screen.as_deref())?;
+    let screen = super::load_screen_as(args.target.screen.as_deref(), args.target.screen_name.as_deref())?;
     let path = args
         .journal
         .clone()

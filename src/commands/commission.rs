@@ -16,6 +16,10 @@ pub struct CommissionArgs {
     /// Screen file (the nominal model); the paper's SLK3661W if omitted.
     #[arg(long)]
     pub screen: Option<PathBuf>,
+    /// This screen's name on the plant (its services, journal and Sparkplug device), when one
+    /// screen file serves several screens; default: the screen file's `name`.
+    #[arg(long)]
+    pub screen_name: Option<String>,
     /// Commission from this recording (`springwatch record`).
     #[arg(long, conflicts_with = "live", required_unless_present = "live")]
     pub recording: Option<PathBuf>,
@@ -42,7 +46,7 @@ pub struct CommissionArgs {
 }
 
 pub fn run(args: &CommissionArgs) -> anyhow::Result<()> {
-    let screen = super::load_screen(args.screen.as_deref())?;
+    let screen = super::load_screen_as(args.screen.as_deref(), args.screen_name.as_deref())?;
     let cfg = crate::pipeline::PipelineConfig::load_or_default(args.config.as_deref())?.estimator;
     if let Some(s) = args.seconds
         && !(s.is_finite() && s > 0.0)

@@ -4,6 +4,7 @@ pub mod alarms;
 pub mod commission;
 pub mod evaluate;
 pub mod hmi_user;
+pub mod iox2_config;
 pub mod operator;
 pub mod record;
 pub mod reproduce;
@@ -20,5 +21,14 @@ pub fn load_screen(path: Option<&Path>) -> anyhow::Result<ScreenParams> {
     match path {
         Some(p) => ScreenParams::load(p).with_context(|| format!("loading screen file {}", p.display())),
         None => Ok(ScreenParams::slk3661w()),
+    }
+}
+
+/// The screen file given (or the paper's), under `name` if one is given (`--screen-name`).
+pub fn load_screen_as(path: Option<&Path>, name: Option<&str>) -> anyhow::Result<ScreenParams> {
+    let screen = load_screen(path)?;
+    match name {
+        Some(n) => Ok(screen.renamed(n, "--screen-name")?),
+        None => Ok(screen),
     }
 }

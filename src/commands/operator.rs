@@ -76,7 +76,7 @@ fn new_request_id() -> u64 {
 /// Sends one command and waits for the reply.
 pub fn send(args: &OperatorArgs, action: OperatorAction, duration_s: f64) -> anyhow::Result<()> {
     let timeout = crate::args::duration_option("--timeout-s", args.timeout_s, 0.1)?;
-    let screen = super::load_screen(args.target.screen.as_deref())?;
+    let screen = super::load_screen_as(args.target.screen.as_deref(), args.target.screen_name.as_deref())?;
     let settings = IpcSettings::new(&args.target.prefix)?;
     let names = ServiceNames::new(&screen.name);
     let node = settings.node(ipc::node_names::OPERATOR)?;

@@ -21,6 +21,10 @@ pub struct RecordArgs {
     /// Screen file (its name selects the services); the paper's SLK3661W if omitted.
     #[arg(long)]
     pub screen: Option<PathBuf>,
+    /// This screen's name on the plant (its services, journal and Sparkplug device), when one
+    /// screen file serves several screens; default: the screen file's `name`.
+    #[arg(long)]
+    pub screen_name: Option<String>,
     #[command(flatten)]
     pub ipc: PrefixArg,
     /// Stop after this many frames.
@@ -32,7 +36,7 @@ pub struct RecordArgs {
 }
 
 pub fn run(args: &RecordArgs) -> anyhow::Result<()> {
-    let screen = super::load_screen(args.screen.as_deref())?;
+    let screen = super::load_screen_as(args.screen.as_deref(), args.screen_name.as_deref())?;
     let Recorded { frames, lost, refused } = record_live(
         &screen,
         &args.ipc.prefix,

@@ -25,10 +25,15 @@ use self::progress::{PipelineTap, Progress};
 use crate::args::checked_speed;
 use crate::daemons::{AlarmSummaryLine, EstimatorSummaryLine, ProducerSummaryLine};
 use crate::evaluate::{AlarmEpisode, episodes};
+use crate::plant::{Plant, ScreenSource};
 use crate::supervisor::{Child, Role, Supervisor};
 
 #[derive(Debug, clap::Args)]
 pub struct RunArgs {
+    /// A plant file (configs/plant.toml): every screen of this PC, each with its own producer,
+    /// estimator and alarm process, and one HMI for them all.
+    #[arg(long, conflicts_with_all = ["screen", "scenario", "baseline", "journal"])]
+    pub plant: Option<PathBuf>,
     /// Screen file; else the one the scenario names; else the paper's SLK3661W.
     #[arg(long)]
     pub screen: Option<PathBuf>,
@@ -78,6 +83,10 @@ pub struct RunArgs {
     /// until Ctrl-C: to look at the result in the browser, and acknowledge it.
     #[arg(long)]
     pub stay: bool,
+    /// Each estimator and alarm process writes its latency histograms here at exit
+    /// (`estimator.<screen>.json`, `alarm.<screen>.json`): for `bench plant`.
+    #[arg(long, hide = true)]
+    pub latency_dir: Option<PathBuf>,
 }
 
 /// The children ping four times per timeout; 5 s leaves a loaded 2-core machine room.
@@ -87,6 +96,7 @@ impl RunArgs {
     /// No options: the embedded demo.
     pub fn demo() -> RunArgs {
         RunArgs {
+            plant: None,
             screen: None,
             scenario: None,
             speed: None,
@@ -103,25 +113,23 @@ impl RunArgs {
             hmi: None,
             hmi_users: None,
             stay: false,
+            latency_dir: None,
         }
     }
 }
 
-/// What one run is: the scenario and screen, where it keeps its files, and each child's
-/// command line.
+/// What one run is: its screens (one, or a plant PC's), where it keeps its files, and each
+/// child's command line.
 struct RunPlan {
-    scenario: Scenario,
-    screen: ScreenParams,
+    /// `--plant`: the plant file.
+    plant: Option<Plant>,
+    screens: Vec<ScreenPlan>,
     prefix: String,
     settings: IpcSettings,
     run_dir: PathBuf,
     log_dir: PathBuf,
-    journal_path: PathBuf,
     /// N × real time; `None`: max speed.
     speed: Option<f64>,
-    producer_args: Vec<String>,
-    estimator_args: Vec<String>,
-    alarm_args: Vec<String>,
     /// The bridge's, when there is a broker (`--mqtt` or `[mqtt] url`).
     mqtt_args: Option<Vec<String>>,
     /// The HMI's, with `--hmi`.
@@ -132,15 +140,118 @@ struct RunPlan {
     stay: bool,
 }
 
+/// One screen of a run and its three children's command lines.
+struct ScreenPlan {
+    /// On a plant PC the screen's name, which labels its children; none for a single screen.
+    label: Option<String>,
+    screen: ScreenParams,
+    /// What feeds the screen, by name (the scenario's, a recording's, or "external").
+    source_name: String,
+    /// Plant time the source runs, s (none: a recording or an external publisher).
+    duration_s: Option<f64>,
+    journal_path: PathBuf,
+    /// None: an external publisher feeds the screen.
+    producer_args: Option<Vec<String>>,
+    estimator_args: Vec<String>,
+    alarm_args: Vec<String>,
+}
+
+/// What one screen's children are given, before their command lines are made.
+struct ScreenInput<'a> {
+    label: Option<&'a str>,
+    screen_path: Option<PathBuf>,
+    screen: ScreenParams,
+    source: ScreenSource,
+    /// The simulated source's scenario (the embedded demo when `source` names no file).
+    scenario: Option<&'a Scenario>,
+    baseline: Option<&'a std::path::Path>,
+    journal_path: PathBuf,
+    /// `--latency-dir`.
+    latency_dir: Option<&'a std::path::Path>,
+}
+
+impl ScreenPlan {
+    fn new(
+        i: ScreenInput,
+        prefix: &str,
+        config: Option<&std::path::Path>,
+        speed: Option<f64>,
+    ) -> anyhow::Result<ScreenPlan> {
+        let mut common = vec!["--prefix".to_string(), prefix.to_string()];
+        if let Some(s) = &i.screen_path {
+            common.extend(["--screen".into(), s.display().to_string()]);
+        }
+        if let Some(l) = i.label {
+            common.extend(["--screen-name".into(), l.to_string()]);
+        }
+        let producer_args = match &i.source {
+            ScreenSource::External => None,
+            source => {
+                let mut a = common.clone();
+                match source {
+                    ScreenSource::Scenario(p) if !p.as_os_str().is_empty() => {
+                        a.extend(["--scenario".into(), p.display().to_string()]);
+                    }
+                    ScreenSource::Replay(r) => a.extend(["--replay".into(), r.display().to_string()]),
+                    _ => {}
+                }
+                match speed {
+                    Some(s) => a.extend(["--speed".into(), s.to_string()]),
+                    None => a.push("--max-speed".into()),
+                }
+                a.extend(["--wait-for-subscriber-s".into(), "10".into()]);
+                Some(a)
+            }
+        };
+        let mut estimator_args = common.clone();
+        // An external publisher's stream may end and start again: the estimator stays.
+        if i.source != ScreenSource::External {
+            estimator_args.push("--exit-on-end".into());
+        }
+        let mut alarm_args = common;
+        alarm_args.extend(["--journal".into(), i.journal_path.display().to_string()]);
+        if let Some(c) = config {
+            estimator_args.extend(["--config".into(), c.display().to_string()]);
+            alarm_args.extend(["--config".into(), c.display().to_string()]);
+        }
+        if let Some(b) = i.baseline {
+            check_baseline(b, &i.screen)?;
+            estimator_args.extend(["--baseline".into(), b.display().to_string()]);
+        }
+        if let Some(d) = i.latency_dir {
+            let file = |role: &str| d.join(format!("{role}.{}.json", i.screen.name)).display().to_string();
+            estimator_args.extend(["--latency-json".into(), file("estimator")]);
+            alarm_args.extend(["--latency-json".into(), file("alarm")]);
+        }
+        let (source_name, duration_s) = match (&i.source, i.scenario) {
+            (ScreenSource::External, _) => ("external".to_string(), None),
+            (ScreenSource::Replay(r), _) => (format!("replay of {}", r.display()), None),
+            (ScreenSource::Scenario(_), Some(sc)) => (sc.name.clone(), Some(sc.duration_s())),
+            (ScreenSource::Scenario(p), None) => (p.display().to_string(), None),
+        };
+        Ok(ScreenPlan {
+            label: i.label.map(str::to_string),
+            screen: i.screen,
+            source_name,
+            duration_s,
+            journal_path: i.journal_path,
+            producer_args,
+            estimator_args,
+            alarm_args,
+        })
+    }
+
+    fn label(&self) -> Option<&str> {
+        self.label.as_deref()
+    }
+}
+
 impl RunPlan {
     fn new(args: &RunArgs) -> anyhow::Result<RunPlan> {
-        let demo = args.scenario.is_none();
-        let scenario = match &args.scenario {
-            Some(p) => Scenario::load(p).with_context(|| format!("loading scenario {}", p.display()))?,
-            None => Scenario::demo()?,
+        let plant = match &args.plant {
+            Some(p) => Some(Plant::load(p)?),
+            None => None,
         };
-        let screen_path = args.screen.clone().or(scenario.screen.clone());
-        let screen = super::load_screen(screen_path.as_deref())?;
         let pipeline = crate::pipeline::PipelineConfig::load_or_default(args.config.as_deref())?;
         let prefix = args
             .prefix
@@ -154,74 +265,122 @@ impl RunPlan {
         std::fs::create_dir_all(&run_dir).context("creating the run directory")?;
         let log_dir = args.log_dir.clone().unwrap_or_else(|| run_dir.join("logs"));
         std::fs::create_dir_all(&log_dir).context("creating the log directory")?;
-        let journal_path = args.journal.clone().unwrap_or_else(|| run_dir.join("alarms.jsonl"));
-        if args.journal.is_none() {
-            let _ = std::fs::remove_file(&journal_path);
-        }
+        let demo = args.scenario.is_none() && plant.is_none();
         let speed = checked_speed(args.speed, args.max_speed, if demo { 4.0 } else { 1.0 })?;
+        let config = args.config.as_deref();
+        let fresh_journal = |path: PathBuf, given: bool| {
+            if !given {
+                let _ = std::fs::remove_file(&path);
+            }
+            path
+        };
 
-        let mut common = vec!["--prefix".to_string(), prefix.clone()];
-        if let Some(s) = &screen_path {
-            common.extend(["--screen".into(), s.display().to_string()]);
-        }
-        let mut producer_args = common.clone();
-        if let Some(sc) = &args.scenario {
-            producer_args.extend(["--scenario".into(), sc.display().to_string()]);
-        }
-        match speed {
-            Some(s) => producer_args.extend(["--speed".into(), s.to_string()]),
-            None => producer_args.push("--max-speed".into()),
-        }
-        producer_args.extend(["--wait-for-subscriber-s".into(), "10".into()]);
-        let mut estimator_args = common.clone();
-        estimator_args.push("--exit-on-end".into());
-        let mut alarm_args = common.clone();
-        alarm_args.extend(["--journal".into(), journal_path.display().to_string()]);
-        if let Some(c) = &args.config {
-            estimator_args.extend(["--config".into(), c.display().to_string()]);
-            alarm_args.extend(["--config".into(), c.display().to_string()]);
-        }
-        if let Some(b) = &args.baseline {
-            check_baseline(b, &screen)?;
-            estimator_args.extend(["--baseline".into(), b.display().to_string()]);
+        let mut screens = Vec::new();
+        // The bridge and the HMI are told the screens as the children are: the screen file and
+        // journal of one screen, or the plant file and the journals' directory.
+        let pc_args: Vec<String>;
+        match &plant {
+            Some(plant) => {
+                let journal_dir = plant.journal_dir.clone().unwrap_or_else(|| run_dir.join("journals"));
+                std::fs::create_dir_all(&journal_dir)
+                    .with_context(|| format!("creating the journal directory {}", journal_dir.display()))?;
+                for s in &plant.screens {
+                    let journal = fresh_journal(
+                        plant.journal_of(s.name(), Some(&journal_dir), &prefix),
+                        plant.journal_dir.is_some(),
+                    );
+                    screens.push(ScreenPlan::new(
+                        ScreenInput {
+                            label: Some(s.name()),
+                            screen_path: s.screen_file.clone(),
+                            screen: s.params.clone(),
+                            source: s.source.clone(),
+                            scenario: s.scenario.as_ref(),
+                            baseline: s.baseline.as_deref(),
+                            journal_path: journal,
+                            latency_dir: args.latency_dir.as_deref(),
+                        },
+                        &prefix,
+                        config,
+                        speed,
+                    )?);
+                }
+                pc_args = vec![
+                    "--prefix".into(),
+                    prefix.clone(),
+                    "--plant".into(),
+                    plant.path.display().to_string(),
+                    "--journal-dir".into(),
+                    journal_dir.display().to_string(),
+                ];
+            }
+            None => {
+                let scenario = match &args.scenario {
+                    Some(p) => Scenario::load(p).with_context(|| format!("loading scenario {}", p.display()))?,
+                    None => Scenario::demo()?,
+                };
+                let screen_path = args.screen.clone().or(scenario.screen.clone());
+                let screen = super::load_screen(screen_path.as_deref())?;
+                let journal = fresh_journal(
+                    args.journal.clone().unwrap_or_else(|| run_dir.join("alarms.jsonl")),
+                    args.journal.is_some(),
+                );
+                let mut a = vec!["--prefix".to_string(), prefix.clone()];
+                if let Some(s) = &screen_path {
+                    a.extend(["--screen".into(), s.display().to_string()]);
+                }
+                a.extend(["--journal".into(), journal.display().to_string()]);
+                pc_args = a;
+                screens.push(ScreenPlan::new(
+                    ScreenInput {
+                        label: None,
+                        screen_path,
+                        screen,
+                        // An empty path: the embedded demo (the producer's default).
+                        source: ScreenSource::Scenario(args.scenario.clone().unwrap_or_default()),
+                        scenario: Some(&scenario),
+                        baseline: args.baseline.as_deref(),
+                        journal_path: journal,
+                        latency_dir: args.latency_dir.as_deref(),
+                    },
+                    &prefix,
+                    config,
+                    speed,
+                )?);
+            }
         }
         let mqtt_args = (args.mqtt.url.is_some() || pipeline.mqtt.url.is_some()).then(|| {
-            let mut a = common.clone();
-            a.extend(["--journal".into(), journal_path.display().to_string()]);
+            let mut a = pc_args.clone();
             a.extend(args.mqtt.to_args());
-            if let Some(c) = &args.config {
+            if let Some(c) = config {
                 a.extend(["--config".into(), c.display().to_string()]);
             }
             a
         });
+        if mqtt_args.is_some() && plant.is_some() {
+            anyhow::bail!(
+                "--plant with a broker: the MQTT bridge does not yet serve several screens (issue 18); run without --mqtt"
+            );
+        }
         let hmi_args = args.hmi.as_ref().map(|bind| {
-            let mut a = common.clone();
-            a.extend([
-                "--journal".into(),
-                journal_path.display().to_string(),
-                "--bind".into(),
-                bind.clone(),
-            ]);
+            let mut a = pc_args.clone();
+            a.extend(["--bind".into(), bind.clone()]);
             if let Some(u) = &args.hmi_users {
                 a.extend(["--users".into(), u.display().to_string()]);
             }
-            if let Some(c) = &args.config {
+            if let Some(c) = config {
                 a.extend(["--config".into(), c.display().to_string()]);
             }
             a
         });
         Ok(RunPlan {
-            scenario,
-            screen,
+            plant,
+            screens,
             prefix,
             settings,
             run_dir,
             log_dir,
-            journal_path,
             speed,
-            producer_args,
-            estimator_args,
-            alarm_args,
             mqtt_args,
             hmi_args,
             hmi_bind: args.hmi.clone(),
@@ -256,110 +415,180 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
     let shutdown = crate::proc::shutdown_flag()?;
     let watchdog = crate::args::duration_option("--watchdog-s", args.watchdog_s, 0.1)?;
     let plan = RunPlan::new(args)?;
-    let child = |role: Role, args: &[String]| {
-        Child::new(role, args.to_vec(), &plan.log_dir).with_watchdog(&plan.run_dir, watchdog)
+    let child = |role: Role, args: &[String], screen: Option<&str>| {
+        let c = Child::new(role, args.to_vec(), &plan.log_dir);
+        let c = match screen {
+            Some(s) => c.of_screen(s),
+            None => c,
+        };
+        c.with_watchdog(&plan.run_dir, watchdog)
     };
-    let mut supervisor = Supervisor::start(
-        child(Role::Alarm, &plan.alarm_args)?,
-        child(Role::Estimator, &plan.estimator_args)?,
-        child(Role::Producer, &plan.producer_args)?,
-        plan.settings.clone(),
-        args.pid_file.clone(),
-    )?;
+    let mut supervisor = Supervisor::new(plan.settings.clone(), args.pid_file.clone());
+    // The launcher listens too, for the progress display and the final estimates: subscribed
+    // before any frame flows, and drained from then on (estimates beyond a full buffer are
+    // discarded, not queued).
+    let mut taps = Vec::new();
+    let mut children = Vec::new();
+    for s in &plan.screens {
+        taps.push(PipelineTap::subscribe(&plan.settings, &s.screen.name)?);
+        let producer = match &s.producer_args {
+            Some(a) => Some(child(Role::Producer, a, s.label())?),
+            None => None,
+        };
+        children.push((
+            child(Role::Alarm, &s.alarm_args, s.label())?,
+            child(Role::Estimator, &s.estimator_args, s.label())?,
+            producer,
+        ));
+    }
+    supervisor.start_screens(children)?;
     if let Some(a) = &plan.mqtt_args {
-        supervisor.add(child(Role::Mqtt, a)?)?;
+        supervisor.add(child(Role::Mqtt, a, None)?)?;
     }
     if let Some(a) = &plan.hmi_args {
-        supervisor.add(child(Role::Hmi, a)?)?;
+        supervisor.add(child(Role::Hmi, a, None)?)?;
     }
-    // The launcher listens too, for the progress display and the final estimates.
-    let mut tap = PipelineTap::subscribe(&plan.settings, &plan.screen.name)?;
     let started = Instant::now();
-    println!(
-        "springwatch run: {} on {} (prefix {}), {}",
-        plan.scenario.name,
-        plan.screen.name,
-        plan.prefix,
-        plan.speed_text()
-    );
-    let interrupted = supervise(&plan, &mut supervisor, &mut tap, &shutdown, started)?;
-    supervisor.stop();
-    tap.drain_estimates();
-    tap.drain_alarm_events();
-    let last = tap.last_estimate;
-    let seen = std::mem::take(&mut tap.seen);
-    let seen_dropped = tap.seen_dropped;
-    drop(tap);
-    let _ = ipc::remove_run_resources(&plan.settings);
-
-    let record = AlarmRecord::of(&plan.journal_path, seen.into(), seen_dropped);
-    let summary = RunSummary::collect(&plan, &supervisor, last.as_ref(), &record, started, interrupted)?;
-    print_summary(&summary, last.as_ref());
-    if let Some(p) = &args.summary_json {
-        std::fs::write(p, serde_json::to_string_pretty(&summary)?)
-            .with_context(|| format!("writing {}", p.display()))?;
+    match &plan.plant {
+        Some(p) => println!(
+            "springwatch run: plant PC {} with {} screens (prefix {}), {}",
+            p.name,
+            plan.screens.len(),
+            plan.prefix,
+            plan.speed_text()
+        ),
+        None => println!(
+            "springwatch run: {} on {} (prefix {}), {}",
+            plan.screens[0].source_name,
+            plan.screens[0].screen.name,
+            plan.prefix,
+            plan.speed_text()
+        ),
     }
-    if args.log_dir.is_none() && args.journal.is_none() {
+    let interrupted = supervise(&plan, &mut supervisor, &mut taps, &shutdown, started)?;
+    supervisor.stop();
+    let mut summaries = Vec::new();
+    for (s, mut tap) in plan.screens.iter().zip(taps) {
+        tap.drain_estimates();
+        tap.drain_alarm_events();
+        let last = tap.last_estimate;
+        let seen = std::mem::take(&mut tap.seen);
+        let record = AlarmRecord::of(&s.journal_path, seen.into(), tap.seen_dropped);
+        drop(tap);
+        let summary = RunSummary::collect(s, &supervisor, last.as_ref(), &record, started, interrupted)?;
+        if let Some(label) = s.label() {
+            println!();
+            println!("== {label}");
+        }
+        print_summary(&summary, last.as_ref());
+        summaries.push((s, summary, record.wire_dropped));
+    }
+    let _ = ipc::remove_run_resources(&plan.settings);
+    if let Some(p) = &args.summary_json {
+        let json = match &plan.plant {
+            Some(plant) => serde_json::to_string_pretty(&PlantSummary {
+                plant: plant.name.clone(),
+                wall_s: started.elapsed().as_secs_f64(),
+                interrupted,
+                restarts: supervisor.restarts(),
+                hangs: supervisor.hangs(),
+                screens: summaries.iter().map(|(_, s, _)| s).collect(),
+            })?,
+            None => serde_json::to_string_pretty(&summaries[0].1)?,
+        };
+        std::fs::write(p, json).with_context(|| format!("writing {}", p.display()))?;
+    }
+    if args.log_dir.is_none() && args.journal.is_none() && plan.plant.as_ref().is_none_or(|p| p.journal_dir.is_none()) {
         let _ = std::fs::remove_dir_all(&plan.run_dir);
     }
-    if summary.journal_failures > 0 || summary.journal_error.is_some() {
-        anyhow::bail!(
-            "the alarm journal {} is incomplete ({} failed appends, {} events never written{}): \
-             the alarms above include {} events seen only on the wire{}",
-            plan.journal_path.display(),
-            summary.journal_failures,
-            summary.unjournalled,
-            summary
-                .journal_error
-                .as_deref()
-                .map(|e| format!("; {e}"))
-                .unwrap_or_default(),
-            summary.events_only_on_wire,
-            if record.wire_dropped > 0 {
-                format!(" (the oldest {} events on the wire were not kept)", record.wire_dropped)
-            } else {
-                String::new()
-            }
-        );
+    for (s, summary, wire_dropped) in &summaries {
+        journal_complete(s, summary, *wire_dropped)?;
     }
     Ok(())
 }
 
+/// A run whose alarm journal misses events fails, naming what is missing.
+fn journal_complete(s: &ScreenPlan, summary: &RunSummary, wire_dropped: u64) -> anyhow::Result<()> {
+    if summary.journal_failures == 0 && summary.journal_error.is_none() {
+        return Ok(());
+    }
+    anyhow::bail!(
+        "the alarm journal {} is incomplete ({} failed appends, {} events never written{}): \
+         the alarms above include {} events seen only on the wire{}",
+        s.journal_path.display(),
+        summary.journal_failures,
+        summary.unjournalled,
+        summary
+            .journal_error
+            .as_deref()
+            .map(|e| format!("; {e}"))
+            .unwrap_or_default(),
+        summary.events_only_on_wire,
+        if wire_dropped > 0 {
+            format!(" (the oldest {wire_dropped} events on the wire were not kept)")
+        } else {
+            String::new()
+        }
+    )
+}
+
 /// Supervises and shows progress until the end of the run; true if a signal ended it.
 ///
-/// The end: the producer finished and the estimator processed the last frame (or 20 s went by
-/// without it); the alarm process then gets a moment to decide on the last estimates.
+/// The end: every screen's producer finished and its estimator processed the last frame (or
+/// 20 s went by without it); the alarm processes then get a moment to decide on the last
+/// estimates. A screen fed by an external publisher has no end: such a run ends on a signal.
 fn supervise(
     plan: &RunPlan,
     supervisor: &mut Supervisor,
-    tap: &mut PipelineTap,
+    taps: &mut [PipelineTap],
     shutdown: &AtomicBool,
     started: Instant,
 ) -> anyhow::Result<bool> {
-    let mut progress = Progress::new(plan.scenario.duration_s());
-    let mut producer_done_at: Option<Instant> = None;
+    let mut progress: Vec<Progress> = plan
+        .screens
+        .iter()
+        .map(|s| {
+            let total_s = s.duration_s.unwrap_or(0.0);
+            match s.label() {
+                Some(l) => Progress::of_screen(total_s, l),
+                None => Progress::new(total_s),
+            }
+        })
+        .collect();
+    let mut producer_done_at: Vec<Option<Instant>> = vec![None; plan.screens.len()];
     let interrupted = loop {
         if shutdown.load(Ordering::Relaxed) {
             break true;
         }
         supervisor.supervise()?;
-        if supervisor.is_finished(Role::Producer) && producer_done_at.is_none() {
-            producer_done_at = Some(Instant::now());
+        let mut all_ended = true;
+        for (s, done_at) in plan.screens.iter().zip(producer_done_at.iter_mut()) {
+            if s.producer_args.is_none() {
+                all_ended = false;
+                continue;
+            }
+            if supervisor.is_finished(Role::Producer, s.label()) && done_at.is_none() {
+                *done_at = Some(Instant::now());
+            }
+            let ended = done_at.is_some_and(|t| {
+                supervisor.is_finished(Role::Estimator, s.label()) || t.elapsed() > Duration::from_secs(20)
+            });
+            all_ended &= ended;
         }
-        if let Some(t) = producer_done_at
-            && (supervisor.is_finished(Role::Estimator) || t.elapsed() > Duration::from_secs(20))
-        {
+        if all_ended {
             std::thread::sleep(Duration::from_millis(700));
             if plan.stay {
-                progress.finish();
+                progress.iter().for_each(Progress::finish);
                 return stay(plan, supervisor, shutdown);
             }
             break false;
         }
-        progress.update(tap, started.elapsed().as_secs_f64());
+        for (p, tap) in progress.iter_mut().zip(taps.iter_mut()) {
+            p.update(tap, started.elapsed().as_secs_f64());
+        }
         std::thread::sleep(Duration::from_millis(50));
     };
-    progress.finish();
+    progress.iter().for_each(Progress::finish);
     Ok(interrupted)
 }
 
@@ -412,9 +641,14 @@ impl AlarmRecord {
 /// The `--summary-json` object.
 #[derive(Debug, Serialize)]
 pub struct RunSummary {
+    /// The screen's name (on a plant PC, the plant file's name for it).
+    pub screen: String,
     pub scenario: String,
     pub simulated_s: f64,
     pub wall_s: f64,
+    /// The producer's pace against the plant's clock, last run (null: none ran, or at max
+    /// speed the plant time per second it reached).
+    pub real_time_factor: Option<f64>,
     pub restarts: BTreeMap<String, u32>,
     /// Of those restarts, the runs killed for sending no watchdog ping (hung or stopped).
     pub hangs: BTreeMap<String, u32>,
@@ -431,6 +665,19 @@ pub struct RunSummary {
     pub journal_error: Option<String>,
     /// Alarm events in `alarms`/`notices` known only from the wire (missing from the journal).
     pub events_only_on_wire: u64,
+}
+
+/// The `--summary-json` object of `run --plant`: one entry per screen, each as a single
+/// screen's run summary.
+#[derive(Debug, Serialize)]
+pub struct PlantSummary<'a> {
+    pub plant: String,
+    pub wall_s: f64,
+    pub interrupted: bool,
+    /// Every child's, by name (`estimator.screen-2`, `hmi`).
+    pub restarts: BTreeMap<String, u32>,
+    pub hangs: BTreeMap<String, u32>,
+    pub screens: Vec<&'a RunSummary>,
 }
 
 #[derive(Debug, Serialize)]
@@ -461,7 +708,7 @@ impl RunSummary {
     /// The children's summary lines (every run of each), the journal's episodes and the last
     /// estimate, after the children have stopped.
     fn collect(
-        plan: &RunPlan,
+        plan: &ScreenPlan,
         supervisor: &Supervisor,
         last: Option<&StiffnessEstimate>,
         record: &AlarmRecord,
@@ -469,9 +716,21 @@ impl RunSummary {
         interrupted: bool,
     ) -> anyhow::Result<RunSummary> {
         let (alarms, notices) = episodes(&record.transitions);
-        let producer: Vec<ProducerSummaryLine> = summaries_of(supervisor, Role::Producer)?;
-        let estimator: Vec<EstimatorSummaryLine> = summaries_of(supervisor, Role::Estimator)?;
-        let alarm: Vec<AlarmSummaryLine> = summaries_of(supervisor, Role::Alarm)?;
+        let label = plan.label();
+        let producer: Vec<ProducerSummaryLine> = summaries_of(supervisor, Role::Producer, label)?;
+        let estimator: Vec<EstimatorSummaryLine> = summaries_of(supervisor, Role::Estimator, label)?;
+        let alarm: Vec<AlarmSummaryLine> = summaries_of(supervisor, Role::Alarm, label)?;
+        // On a plant PC a screen's restarts are its own children's; the PC's own children
+        // (bridge, HMI) are in the plant summary.
+        let own = |all: BTreeMap<String, u32>| -> BTreeMap<String, u32> {
+            match label {
+                Some(l) => all
+                    .into_iter()
+                    .filter_map(|(k, v)| k.strip_suffix(&format!(".{l}")).map(|role| (role.to_string(), v)))
+                    .collect(),
+                None => all,
+            }
+        };
         let published = producer.iter().map(|s| s.frames).sum::<u64>();
         let received = estimator
             .iter()
@@ -495,11 +754,13 @@ impl RunSummary {
             }
         }
         Ok(RunSummary {
-            scenario: plan.scenario.name.clone(),
+            screen: plan.screen.name.clone(),
+            scenario: plan.source_name.clone(),
             simulated_s: last.map(|e| e.t_s).unwrap_or(0.0),
             wall_s: started.elapsed().as_secs_f64(),
-            restarts: supervisor.restarts(),
-            hangs: supervisor.hangs(),
+            real_time_factor: producer.last().map(|p| p.real_time_factor).filter(|f| f.is_finite()),
+            restarts: own(supervisor.restarts()),
+            hangs: own(supervisor.hangs()),
             frames: FrameCounts {
                 published,
                 received_by_estimator: received,
@@ -524,8 +785,12 @@ impl RunSummary {
     }
 }
 
-fn summaries_of<T: serde::de::DeserializeOwned>(supervisor: &Supervisor, role: Role) -> anyhow::Result<Vec<T>> {
-    match supervisor.child(role) {
+fn summaries_of<T: serde::de::DeserializeOwned>(
+    supervisor: &Supervisor,
+    role: Role,
+    screen: Option<&str>,
+) -> anyhow::Result<Vec<T>> {
+    match supervisor.child(role, screen) {
         Some(child) => child.summaries(),
         None => Ok(Vec::new()),
     }

@@ -326,7 +326,7 @@ pub fn pipeline(
 /// (`/proc/<pid>/task/*/schedstat`, first field; utime + stime in `stat` count only in clock
 /// ticks, 10 ms, too coarse for a process using 1 % of a core over a few seconds). None once
 /// it is gone.
-fn cpu_ns(pid: u32) -> Option<u64> {
+pub(crate) fn cpu_ns(pid: u32) -> Option<u64> {
     let mut total = 0u64;
     for task in std::fs::read_dir(format!("/proc/{pid}/task")).ok()? {
         let path = task.ok()?.path().join("schedstat");

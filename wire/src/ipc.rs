@@ -144,6 +144,18 @@ pub mod node_names {
     pub const MQTT: &str = "springwatch-mqtt";
     /// `springwatch run`, the launcher listening for its progress display.
     pub const RUN: &str = "springwatch-run";
+
+    /// The node of a screen's own process (`PRODUCER`, `ESTIMATOR`, `ALARM`): several screens
+    /// share one prefix on a plant PC, so the pipeline's nodes carry their screen, and each
+    /// alarm process watches the liveness of its own screen's producer and estimator.
+    pub fn of_screen(role: &str, screen: &str) -> String {
+        format!("{role}/{screen}")
+    }
+
+    /// The role and the screen of a pipeline node's name, if it is one.
+    pub fn screen_of(node: &str) -> Option<(&str, &str)> {
+        node.split_once('/')
+    }
 }
 
 /// Hierarchical service names, all under `springwatch/<screen>/`.
@@ -397,12 +409,14 @@ mod tests {
     #[test]
     fn the_census_gives_each_node_its_process_and_a_claimed_prefix_is_refused() {
         let settings = IpcSettings::new(&format!("census{}", std::process::id())).expect("prefix");
-        let node = settings.node(node_names::PRODUCER).expect("node");
+        let name = node_names::of_screen(node_names::PRODUCER, "s1");
+        let node = settings.node(&name).expect("node");
         let (alive, _) = node_census(&settings).expect("census");
+        assert_eq!(node_names::screen_of(&name), Some((node_names::PRODUCER, "s1")));
         assert_eq!(
             alive,
             vec![LiveNode {
-                name: node_names::PRODUCER.to_string(),
+                name: name.clone(),
                 pid: Some(std::process::id())
             }]
         );

@@ -113,9 +113,21 @@ pub struct Progress {
     bar: Option<indicatif::ProgressBar>,
     last_line: Instant,
     total_s: f64,
+    /// On a plant PC: the screen, before each plain line (no bar: one per screen would clash).
+    label: Option<String>,
 }
 
 impl Progress {
+    /// One screen's lines, labelled with its name, every 5 s.
+    pub fn of_screen(total_s: f64, screen: &str) -> Progress {
+        Progress {
+            bar: None,
+            last_line: Instant::now(),
+            total_s,
+            label: Some(screen.to_string()),
+        }
+    }
+
     pub fn new(total_s: f64) -> Progress {
         let bar = std::io::stdout().is_terminal().then(|| {
             let b = indicatif::ProgressBar::new((total_s * 10.0).round() as u64);
@@ -128,6 +140,7 @@ impl Progress {
             bar,
             last_line: Instant::now(),
             total_s,
+            label: None,
         }
     }
 
@@ -140,6 +153,11 @@ impl Progress {
         if let Some(b) = &self.bar {
             b.set_position(last.map(|e| (e.t_s * 10.0) as u64).unwrap_or(0));
             b.set_message(line);
+        } else if let Some(label) = &self.label {
+            if self.last_line.elapsed() >= Duration::from_secs(5) {
+                println!("{label}: {line}");
+                self.last_line = Instant::now();
+            }
         } else if self.last_line.elapsed() >= Duration::from_secs(2) {
             println!("{line}");
             self.last_line = Instant::now();
