@@ -510,6 +510,14 @@ pub struct MqttArgs {
     /// screen file serves several screens; default: the screen file's `name`.
     #[arg(long)]
     pub screen_name: Option<String>,
+    /// Every screen of this PC's plant file (configs/plant.toml), each a Sparkplug device of
+    /// the node (named for the PC unless `[mqtt] node` says otherwise).
+    #[arg(long, conflicts_with_all = ["screen", "screen_name", "journal"])]
+    pub plant: Option<PathBuf>,
+    /// With `--plant`: the screens' journals are `DIR/<screen>.alarms.jsonl` (default: the
+    /// plant file's `journal_dir`, else the alarm process's default).
+    #[arg(long, requires = "plant")]
+    pub journal_dir: Option<PathBuf>,
     #[command(flatten)]
     pub settings: DaemonSettings,
     #[command(flatten)]
@@ -524,9 +532,8 @@ pub struct MqttArgs {
 
 pub fn mqtt(args: &MqttArgs) -> anyhow::Result<()> {
     let shutdown = crate::proc::shutdown_flag()?;
-    let screen = crate::commands::load_screen_as(args.screen.as_deref(), args.screen_name.as_deref())?;
     let pipeline = PipelineConfig::load_or_default(args.settings.config.as_deref())?;
-    let mqtt = args.mqtt.apply(pipeline.mqtt);
+    let mut mqtt = args.mqtt.apply(pipeline.mqtt);
     // The options are checked as the file's keys are.
     let mut checker = springwatch_model::config::Checker::new();
     mqtt.check("mqtt", &mut checker);
@@ -544,23 +551,56 @@ pub fn mqtt(args: &MqttArgs) -> anyhow::Result<()> {
         ),
         None => None,
     };
-    let journal = args
-        .journal
-        .clone()
-        .unwrap_or_else(|| default_journal(&args.settings.prefix, &screen.name));
+    let prefix = &args.settings.prefix;
+    let (screens, default_spool) = match &args.plant {
+        Some(p) => {
+            let plant = crate::plant::Plant::load(p)?;
+            if mqtt.node.is_empty() {
+                mqtt.node = plant.name.clone();
+            }
+            let screens: Vec<springwatch_mqtt::process::BridgeScreen> = plant
+                .screens
+                .iter()
+                .map(|s| springwatch_mqtt::process::BridgeScreen {
+                    screen: s.params.clone(),
+                    journal: Some(plant.journal_of(s.name(), args.journal_dir.as_deref(), prefix)),
+                })
+                .collect();
+            // The node's one spool, beside the first screen's journal.
+            let first = plant.journal_of(plant.screens[0].name(), args.journal_dir.as_deref(), prefix);
+            (
+                screens,
+                first.with_file_name(format!("{}.mqtt-spool.jsonl", plant.name)),
+            )
+        }
+        None => {
+            let screen = crate::commands::load_screen_as(args.screen.as_deref(), args.screen_name.as_deref())?;
+            let journal = args
+                .journal
+                .clone()
+                .unwrap_or_else(|| default_journal(prefix, &screen.name));
+            let spool = journal.with_extension("mqtt-spool.jsonl");
+            (
+                vec![springwatch_mqtt::process::BridgeScreen {
+                    screen,
+                    journal: Some(journal),
+                }],
+                spool,
+            )
+        }
+    };
     let spool = args
         .spool
         .clone()
         .or_else(|| mqtt.spool.clone())
-        .unwrap_or_else(|| journal.with_extension("mqtt-spool.jsonl"));
+        .unwrap_or(default_spool);
     let cfg = springwatch_mqtt::process::BridgeConfig {
         node_id: mqtt.node_id(),
-        screen,
-        ipc: IpcSettings::new(&args.settings.prefix)?,
+        screens,
+        ipc: IpcSettings::new(prefix)?,
         mqtt,
         broker,
         password,
-        journal: Some(journal),
         spool,
     };
     let summary = springwatch_mqtt::process::run(cfg, &shutdown)?;

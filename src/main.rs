@@ -50,6 +50,8 @@ enum Command {
     Hmi(springwatch::daemons::HmiArgs),
     /// A users-file entry for the HMI: the password from standard input, hashed with argon2id.
     HmiUser(commands::hmi_user::HmiUserArgs),
+    /// The plant as a whole: a Sparkplug host on the broker with the HMI's plant page.
+    PlantView(commands::plant_view::PlantViewArgs),
     /// An iceoryx2 config file for a prefix, so `iox2 node list` / `iox2 service list` show it.
     Iox2Config(commands::iox2_config::Iox2ConfigArgs),
     /// The Sparkplug B bridge (as `springwatch-mqtt`).
@@ -89,6 +91,7 @@ fn main() -> anyhow::Result<()> {
         Command::Mqtt(a) => springwatch::daemons::mqtt(a),
         Command::Hmi(a) => springwatch::daemons::hmi(a),
         Command::HmiUser(a) => commands::hmi_user::run(a),
+        Command::PlantView(a) => commands::plant_view::run(a),
         Command::Iox2Config(a) => commands::iox2_config::run(a),
         Command::Bench(BenchCommand::Latency(a)) => springwatch::latency::bench::run(a),
         Command::Bench(BenchCommand::Plant(a)) => springwatch::latency::scaling::run(a),

@@ -21,7 +21,7 @@ pub const MAX_SCREENS: usize = 64;
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct PlantFile {
-    /// This PC's name (the Sparkplug edge node id unless `[mqtt] node_id` gives one).
+    /// This PC's name (the Sparkplug edge node id unless `[mqtt] node` gives one).
     name: String,
     /// Where the alarm journals are kept, one per screen (`<screen>.alarms.jsonl`); default: a
     /// fresh directory per run.

@@ -11,6 +11,7 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use common::Run;
+use common::web::{Login, get_json, http, login, post, users_file};
 use fantoccini::{ClientBuilder, Locator};
 
 fn free_port() -> u16 {
@@ -19,53 +20,6 @@ fn free_port() -> u16 {
         .local_addr()
         .expect("addr")
         .port()
-}
-
-/// One raw HTTP/1.1 request; the status code, the headers and the body.
-fn http(port: u16, request: &str) -> (u16, String, String) {
-    let mut s = TcpStream::connect(("127.0.0.1", port)).expect("connect to the HMI");
-    s.set_read_timeout(Some(Duration::from_secs(10))).expect("timeout");
-    s.write_all(request.as_bytes()).expect("send");
-    let mut out = String::new();
-    let _ = s.read_to_string(&mut out);
-    let (head, body) = out.split_once("\r\n\r\n").unwrap_or((&out, ""));
-    let code = head.split_whitespace().nth(1).and_then(|c| c.parse().ok()).unwrap_or(0);
-    (code, head.to_string(), body.to_string())
-}
-
-fn post(port: u16, path: &str, headers: &str, body: &str) -> (u16, String, String) {
-    http(
-        port,
-        &format!(
-            "POST {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n{headers}\r\n{body}",
-            body.len()
-        ),
-    )
-}
-
-/// A users file made by `springwatch hmi-user` (the password on standard input).
-fn users_file(run: &Run, name: &str, password: &str) -> std::path::PathBuf {
-    let mut child = Command::new(common::bin("springwatch"))
-        .args(["hmi-user", name])
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("springwatch hmi-user");
-    child
-        .stdin
-        .take()
-        .expect("stdin")
-        .write_all(format!("{password}\n").as_bytes())
-        .expect("password");
-    let out = child.wait_with_output().expect("hmi-user");
-    assert!(out.status.success());
-    let text = String::from_utf8(out.stdout).expect("utf-8");
-    assert!(text.contains("$argon2id$"), "{text}");
-    assert!(!text.contains(password), "the password itself is not in the file");
-    let path = run.path("users.toml");
-    std::fs::write(&path, text).expect("users file");
-    path
 }
 
 /// `springwatch run` with the live view on `bind`, its users and journal, and `extra` options.
@@ -81,42 +35,6 @@ fn run_with_hmi(run: &mut Run, bind: &str, users: &Path, journal: &Path, extra: 
     ];
     args.extend_from_slice(extra);
     run.spawn("run", "springwatch", &args)
-}
-
-/// A login through the API: the `Set-Cookie` line, the cookie itself and the CSRF token.
-struct Login {
-    cookie_line: String,
-    cookie: String,
-    csrf: String,
-}
-
-fn login(port: u16, user: &str, password: &str) -> Login {
-    let (code, head, body) = post(
-        port,
-        "/api/login",
-        "",
-        &format!(r#"{{"user":"{user}","password":"{password}"}}"#),
-    );
-    assert_eq!(code, 200, "{head}{body}");
-    let cookie_line = head
-        .lines()
-        .find(|l| l.to_ascii_lowercase().starts_with("set-cookie:"))
-        .expect("a session cookie")
-        .to_string();
-    let cookie = cookie_line
-        .split_once(':')
-        .and_then(|(_, v)| v.trim().split(';').next())
-        .expect("cookie")
-        .to_string();
-    let csrf = serde_json::from_str::<serde_json::Value>(&body).expect("json")["csrf"]
-        .as_str()
-        .expect("csrf")
-        .to_string();
-    Login {
-        cookie_line,
-        cookie,
-        csrf,
-    }
 }
 
 struct Driver(std::process::Child);
@@ -401,6 +319,36 @@ fn an_address_other_than_loopback_needs_an_explicit_setting() {
     run.finish();
 }
 
+/// A page's event stream never ends by itself: SIGTERM (what a dying launcher's children get)
+/// still stops the HMI within its grace, with a page connected.
+#[test]
+fn sigterm_stops_the_hmi_with_a_page_listening() {
+    let mut run = Run::new("hmi-term");
+    let port = free_port();
+    let bind = format!("127.0.0.1:{port}");
+    let hmi = run.spawn("hmi", "springwatch-hmi", &["--bind", &bind]);
+    wait_for_port(port, Duration::from_secs(20));
+    let mut sse = TcpStream::connect(("127.0.0.1", port)).expect("connect");
+    sse.write_all(b"GET /api/events HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n")
+        .expect("subscribe");
+    sse.set_read_timeout(Some(Duration::from_secs(5))).expect("timeout");
+    let mut first = [0u8; 64];
+    let n = sse.read(&mut first).expect("the stream answers");
+    assert!(String::from_utf8_lossy(&first[..n]).starts_with("HTTP/1.1 200"));
+    std::thread::sleep(Duration::from_millis(300));
+    let stopped = Instant::now();
+    run.signal(hmi, libc::SIGTERM);
+    let status = run.wait(hmi, Duration::from_secs(10));
+    assert!(status.success(), "{}", run.stderr("hmi"));
+    assert!(
+        stopped.elapsed() < Duration::from_secs(5),
+        "stopped after {:?}",
+        stopped.elapsed()
+    );
+    drop(sse);
+    run.finish();
+}
+
 /// `--stay`: once the stream has ended, the live view and the alarm process stay up, so the
 /// result can be looked at and acknowledged; Ctrl-C ends the run cleanly.
 #[test]
@@ -489,17 +437,6 @@ async fn chromium(driver_port: u16) -> fantoccini::Client {
         .connect(&format!("http://127.0.0.1:{driver_port}"))
         .await
         .expect("a Chromium session")
-}
-
-fn get_json(port: u16, path: &str) -> (u16, serde_json::Value) {
-    let (code, _, body) = http(
-        port,
-        &format!("GET {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n"),
-    );
-    (
-        code,
-        serde_json::from_str(&body).unwrap_or(serde_json::Value::String(body)),
-    )
 }
 
 /// Issue 18: one edge PC, three screens of one screen file under their own names (`run

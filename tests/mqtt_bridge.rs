@@ -1004,3 +1004,208 @@ fn transitions_journalled_while_the_bridge_was_down_reach_the_host_as_historical
     drop(mosquitto);
     run.finish();
 }
+
+/// Issue 18: a plant PC's screens as devices of one edge node (`run --plant --mqtt`), and the
+/// plant view on the broker. One NBIRTH for the PC, a DBIRTH per screen; each screen's break
+/// under its own device and not the other's. The plant view, started after the edge, asks for a
+/// rebirth and then shows both screens with their worst alarm; its acknowledge (a DCMD) lands in
+/// that screen's journal only. A frozen bridge (SIGSTOP) makes the node stale, with the time,
+/// once the broker gives up on it; thawed, it is born again and no longer stale.
+#[test]
+fn a_plant_pc_is_one_edge_node_with_a_device_per_screen_and_the_plant_view_sees_it() {
+    let mut run = Run::new("mqtt-plant");
+    let mosquitto = Mosquitto::start(&run.dir, "allow_anonymous true");
+    let host = Host::connect(mosquitto.port, "plant-host", false, None);
+    let journals = run.path("journals");
+    let screen_file = common::config("slk3661w.toml").display().to_string();
+    let scenario = |name: &str| common::config(&format!("scenarios/{name}.toml")).display().to_string();
+    let plant = run.path("plant.toml");
+    std::fs::write(
+        &plant,
+        format!(
+            "name = \"area-7\"\njournal_dir = \"{}\"\n\
+             [[screen]]\nname = \"deck-a\"\nscreen = \"{screen_file}\"\nscenario = \"{}\"\n\
+             [[screen]]\nname = \"deck-b\"\nscreen = \"{screen_file}\"\nscenario = \"{}\"\n",
+            journals.display(),
+            scenario("break-k1y"),
+            scenario("break-k3y"),
+        ),
+    )
+    .expect("plant file");
+    let url = mosquitto.url();
+    let pids = run.path("pids.json");
+    let pipeline = run.spawn(
+        "run",
+        "springwatch",
+        &[
+            "run",
+            "--plant",
+            plant.to_str().expect("path"),
+            "--max-speed",
+            "--mqtt",
+            &url,
+            "--mqtt-group",
+            GROUP,
+            "--stay",
+            "--pid-file",
+            pids.to_str().expect("path"),
+            // The bridge is frozen on purpose below: the launcher's watchdog waits longer.
+            "--watchdog-s",
+            "120",
+        ],
+    );
+    let of_device = |r: &[Received], device: &str| -> Vec<Received> {
+        r.iter()
+            .filter(|m| m.topic.ends_with(&format!("/area-7/{device}")))
+            .cloned()
+            .collect()
+    };
+    host.wait_for("both breaks under their devices", Duration::from_secs(90), |r| {
+        state_seen(&of_device(r, "deck-a"), "k1y", "unacknowledged")
+            && state_seen(&of_device(r, "deck-b"), "k3y", "unacknowledged")
+    });
+    let received = host.snapshot();
+    let births: Vec<&str> = received
+        .iter()
+        .filter(|m| m.kind().ends_with("BIRTH"))
+        .map(|m| m.topic.as_str())
+        .collect();
+    let (nbirth, dbirth_a, dbirth_b) = (
+        format!("spBv1.0/{GROUP}/NBIRTH/area-7"),
+        format!("spBv1.0/{GROUP}/DBIRTH/area-7/deck-a"),
+        format!("spBv1.0/{GROUP}/DBIRTH/area-7/deck-b"),
+    );
+    assert_eq!(
+        births,
+        [nbirth.as_str(), dbirth_a.as_str(), dbirth_b.as_str()],
+        "one node, two devices"
+    );
+    assert!(!state_seen(&of_device(&received, "deck-a"), "k3y", "unacknowledged"));
+    assert!(!state_seen(&of_device(&received, "deck-b"), "k1y", "unacknowledged"));
+    assert_seq_continuous(&received, "area-7", 0, received.len());
+
+    // The plant view, late: the edge's births are past, so it asks for new ones.
+    let users = common::web::users_file(&run, "olga", "plant-wide-1");
+    let view_port = sparkplug::free_port();
+    let view_bind = format!("127.0.0.1:{view_port}");
+    // Not a pipeline process (no iceoryx2 prefix): started here, stopped below.
+    let mut view = Command::new(common::bin("springwatch"))
+        .args([
+            "plant-view",
+            "--mqtt",
+            &url,
+            "--mqtt-group",
+            GROUP,
+            "--hmi",
+            &view_bind,
+            "--users",
+        ])
+        .arg(&users)
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(run.path("plant-view.err")).expect("log"))
+        .spawn()
+        .expect("springwatch plant-view");
+    let view_log = || std::fs::read_to_string(run.path("plant-view.err")).unwrap_or_default();
+    let plant = |what: &str, limit: Duration, pred: &dyn Fn(&serde_json::Value) -> bool| -> serde_json::Value {
+        let start = Instant::now();
+        loop {
+            if std::net::TcpStream::connect(("127.0.0.1", view_port)).is_ok() {
+                let (code, v) = common::web::get_json(view_port, "/api/plant");
+                if code == 200 && pred(&v) {
+                    return v;
+                }
+            }
+            assert!(
+                start.elapsed() < limit,
+                "plant view: no {what} after {limit:?}; {}",
+                view_log()
+            );
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    };
+    let worst = |v: &serde_json::Value, screen: &str| -> String {
+        v["nodes"][0]["screens"]
+            .as_array()
+            .and_then(|s| s.iter().find(|x| x["name"] == screen))
+            .and_then(|x| x["worst_priority"].as_str())
+            .unwrap_or("")
+            .to_string()
+    };
+    let v = plant("both screens with their alarms", Duration::from_secs(30), &|v| {
+        v["nodes"].as_array().is_some_and(|n| n.len() == 1)
+            && worst(v, "deck-a") == "warning"
+            && worst(v, "deck-b") == "warning"
+    });
+    assert_eq!(v["nodes"][0]["node"], "area-7", "{v}");
+    assert_eq!(v["nodes"][0]["stale"], false, "{v}");
+    assert!(
+        host.snapshot()
+            .iter()
+            .any(|m| m.topic == format!("spBv1.0/{GROUP}/NCMD/area-7")),
+        "the plant view asked for a rebirth"
+    );
+    let common::web::Login { cookie, csrf, .. } = common::web::login(view_port, "olga", "plant-wide-1");
+    let auth = format!("Cookie: {cookie}\r\nX-CSRF-Token: {csrf}\r\n");
+    let (code, _, body) = common::web::post(view_port, "/api/plant/area-7/deck-b/alarms/k3y/ack", "", "{}");
+    assert_eq!(code, 401, "no acknowledge without a login: {body}");
+    let (code, _, body) = common::web::post(view_port, "/api/plant/area-7/deck-z/alarms/k3y/ack", &auth, "{}");
+    assert_eq!(code, 409, "an unknown screen: {body}");
+    let (code, _, body) = common::web::post(view_port, "/api/plant/area-7/deck-b/alarms/k3y/ack", &auth, "{}");
+    assert_eq!(code, 200, "{body}");
+    host.wait_for("k3y acknowledged on deck-b", Duration::from_secs(20), |r| {
+        state_seen(&of_device(r, "deck-b"), "k3y", "acknowledged")
+    });
+
+    // The bridge frozen: its link dies at the broker's keep-alive (1.5 × 5 s), the NDEATH
+    // follows, and the view marks the node stale from then; thawed, it is born again.
+    let bridge_pid = serde_json::from_str::<serde_json::Value>(&std::fs::read_to_string(&pids).expect("pids"))
+        .expect("pid json")["mqtt"]
+        .as_u64()
+        .expect("the bridge's pid") as i32;
+    // SAFETY: signals to our own grandchild.
+    unsafe { libc::kill(bridge_pid, libc::SIGSTOP) };
+    let frozen = Instant::now();
+    let v = plant("the node stale", Duration::from_secs(20), &|v| {
+        v["nodes"][0]["stale"] == true
+    });
+    let stale_after = frozen.elapsed();
+    assert!(v["nodes"][0]["stale_since_unix_ms"].as_u64().is_some(), "{v}");
+    assert!(
+        v["nodes"][0]["screens"]
+            .as_array()
+            .expect("screens")
+            .iter()
+            .all(|s| s["stale"] == true),
+        "{v}"
+    );
+    // The broker declares the link dead at 1.5 × its keep-alive (7.5 s) after the last packet,
+    // checked on its own loop (7–12 s seen here); the view shows it at once.
+    println!("node stale {:.1} s after the bridge froze", stale_after.as_secs_f64());
+    assert!(stale_after <= Duration::from_secs(16), "stale after {stale_after:?}");
+    unsafe { libc::kill(bridge_pid, libc::SIGCONT) };
+    plant("the node back", Duration::from_secs(40), &|v| {
+        v["nodes"][0]["stale"] == false
+    });
+    // SAFETY: kill(2) on our own child.
+    unsafe { libc::kill(view.id() as i32, libc::SIGINT) };
+    let stopping = Instant::now();
+    let status = loop {
+        if let Some(st) = view.try_wait().expect("wait") {
+            break st;
+        }
+        assert!(
+            stopping.elapsed() < Duration::from_secs(10),
+            "the plant view did not stop"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    assert!(status.success(), "{}", view_log());
+    run.signal(pipeline, libc::SIGINT);
+    let status = run.wait(pipeline, Duration::from_secs(30));
+    assert!(status.success(), "{}{}", run.stdout("run"), run.stderr("run"));
+    let journal = |s: &str| journals.join(format!("{s}.alarms.jsonl"));
+    assert!(common::journalled(&journal("deck-b"), "k3y", "ack", "olga"));
+    assert!(!common::journalled(&journal("deck-a"), "k3y", "ack", "olga"));
+    drop(mosquitto);
+    run.finish();
+}

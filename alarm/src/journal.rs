@@ -50,6 +50,18 @@ pub struct TornTail {
     pub bytes: u64,
 }
 
+/// The newest transition of each source: the alarms' states as the journal leaves them (what a
+/// view or a bridge starting up shows before the first live event). In journal order.
+pub fn last_per_source(entries: &[Transition]) -> Vec<&Transition> {
+    let mut newest: std::collections::HashMap<&str, usize> = std::collections::HashMap::new();
+    for (i, t) in entries.iter().enumerate() {
+        newest.insert(&t.source, i);
+    }
+    let mut last: Vec<usize> = newest.into_values().collect();
+    last.sort_unstable();
+    last.into_iter().map(|i| &entries[i]).collect()
+}
+
 /// Reads a journal without changing it (for listings). A damaged tail is reported, not fatal; a
 /// bad line followed by good ones is an error naming its line and byte offset.
 pub fn read(path: &Path) -> Result<Contents, JournalError> {

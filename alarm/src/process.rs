@@ -303,6 +303,8 @@ struct Shell {
     answered: std::collections::VecDeque<(RequestKey, CommandReply)>,
     /// The processes last seen running as the producer and the estimator (logged on change).
     peer_pids: (Vec<u32>, Vec<u32>),
+    /// When the node list was last read.
+    last_census: Option<Instant>,
 }
 
 /// What identifies one operator request: its sender's id, and who sent what (a second
@@ -329,6 +331,10 @@ impl RequestKey {
 /// Requests whose replies are remembered (resends come within the CLI's timeout).
 const ANSWERED_REQUESTS: usize = 64;
 
+/// The node list is read at least this often (a peer restarted under another pid, or one whose
+/// node left before its process did); in between, the peers' processes are looked at only.
+const CENSUS_EVERY: Duration = Duration::from_secs(1);
+
 impl Shell {
     fn new(journal: Journal, core: AlarmCore, summary: AlarmSummary) -> Shell {
         Shell {
@@ -343,6 +349,7 @@ impl Shell {
             last_journal_retry: Instant::now(),
             answered: std::collections::VecDeque::with_capacity(ANSWERED_REQUESTS),
             peer_pids: (Vec::new(), Vec::new()),
+            last_census: None,
         }
     }
 
@@ -395,40 +402,55 @@ impl Shell {
         Ok(())
     }
 
-    /// Looks which peers are alive, after cleaning up dead nodes so that a killed peer shows as
-    /// gone at once.
-    fn check_liveness(&mut self, ports: &Ports, settings: &IpcSettings, screen: &str) {
-        let _ = ports.node.try_cleanup_dead_nodes();
-        if let Ok((alive, _dead)) = ipc::node_census(settings) {
-            // Only this screen's peers: other screens of the plant PC share the prefix.
-            let pids = |role: &str| -> Vec<u32> {
-                let name = ipc::node_names::of_screen(role, screen);
-                let mut p: Vec<u32> = alive
-                    .iter()
-                    .filter(|n| n.name == name)
-                    .map(|n| n.pid.unwrap_or(0))
-                    .collect();
-                p.sort_unstable();
-                p.dedup();
-                p
-            };
-            let (producer, estimator) = (pids(ipc::node_names::PRODUCER), pids(ipc::node_names::ESTIMATOR));
-            for (role, now, before) in [
-                ("producer", &producer, &mut self.peer_pids.0),
-                ("estimator", &estimator, &mut self.peer_pids.1),
-            ] {
-                if now != before {
-                    if now.len() > 1 {
-                        tracing::warn!(role, pids = ?now, "more than one process runs as the {role} on this prefix");
-                    } else {
-                        tracing::info!(role, pids = ?now, "{role} process");
-                    }
-                    *before = now.clone();
-                }
-            }
-            self.core
-                .on_liveness(!producer.is_empty(), !estimator.is_empty(), self.now());
+    /// Looks which peers are alive. While both peers known from the last census still run (a
+    /// look at `/proc`), nothing more is needed until the next census ([`CENSUS_EVERY`]): on a
+    /// plant PC every screen's alarm process listing every node ten times a second would cost
+    /// in the square of the screens. A census cleans up dead nodes first, so that a killed peer
+    /// shows as gone at once.
+    fn check_liveness(&mut self, ports: &Ports, settings: &IpcSettings, screen: &str) -> Result<(), IpcError> {
+        let running = |pids: &[u32]| !pids.is_empty() && pids.iter().all(|&p| ipc::process_exists(p));
+        let census_due = self.last_census.is_none_or(|t| t.elapsed() >= CENSUS_EVERY);
+        if !census_due && running(&self.peer_pids.0) && running(&self.peer_pids.1) {
+            self.core.on_liveness(true, true, self.now());
+            return Ok(());
         }
+        self.last_census = Some(Instant::now());
+        let _ = ports.node.try_cleanup_dead_nodes();
+        let Ok((alive, _dead)) = ipc::node_census(settings) else {
+            return Ok(());
+        };
+        // Only this screen's peers: other screens of the plant PC share the prefix.
+        let pids = |role: &str| -> Vec<u32> {
+            let name = ipc::node_names::of_screen(role, screen);
+            let mut p: Vec<u32> = alive
+                .iter()
+                .filter(|n| n.name == name)
+                .map(|n| n.pid.unwrap_or(0))
+                .collect();
+            p.sort_unstable();
+            p.dedup();
+            p
+        };
+        let (producer, estimator) = (pids(ipc::node_names::PRODUCER), pids(ipc::node_names::ESTIMATOR));
+        for (role, now, before) in [
+            ("producer", &producer, &mut self.peer_pids.0),
+            ("estimator", &estimator, &mut self.peer_pids.1),
+        ] {
+            if now != before {
+                if now.len() > 1 {
+                    tracing::warn!(role, pids = ?now, "more than one process runs as the {role} on this prefix");
+                } else {
+                    tracing::info!(role, pids = ?now, "{role} process");
+                }
+                *before = now.clone();
+            }
+        }
+        // A peer that ended its stream publishes the end before it leaves: what came since
+        // this turn's look at the status is taken first, so an orderly end is not a death.
+        self.receive_status(ports)?;
+        self.core
+            .on_liveness(!producer.is_empty(), !estimator.is_empty(), self.now());
+        Ok(())
     }
 
     /// Answers every operator command waiting; each one's event is journalled and published
@@ -641,7 +663,7 @@ pub fn run(cfg: AlarmProcessConfig, shutdown: &AtomicBool) -> Result<AlarmSummar
         shell.receive_status(&ports)?;
         if last_liveness.elapsed() >= cfg.liveness_every {
             last_liveness = Instant::now();
-            shell.check_liveness(&ports, &cfg.ipc, &cfg.screen.name);
+            shell.check_liveness(&ports, &cfg.ipc, &cfg.screen.name)?;
         }
         shell.core.tick(shell.now());
         shell.serve_commands(&ports)?;

@@ -6,11 +6,13 @@
 //! - [`auth`]: users (argon2), sessions (HttpOnly, SameSite=Strict cookie), CSRF tokens.
 //! - [`web`]: the HTTP routes (axum); the page and uPlot are embedded (`assets/`).
 //! - [`process`]: the shell: iceoryx2 in, operator actions out, the server.
+//! - [`plant`]: plant mode (`springwatch plant-view`): every edge node and screen over the broker.
 //! - [`config`]: the `hmi` table of the pipeline settings.
 
 pub mod auth;
 pub mod config;
 pub mod history;
+pub mod plant;
 pub mod process;
 pub mod view;
 pub mod web;

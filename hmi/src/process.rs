@@ -2,7 +2,6 @@
 //! the alarm process) and the HTTP server on a small tokio runtime. Off every hot path: one
 //! more subscriber of services that publish in real-time mode, taking the newest estimate.
 
-use std::collections::HashMap;
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -11,8 +10,8 @@ use std::time::{Duration, Instant};
 
 use iceoryx2::pending_response::PendingResponse;
 use iceoryx2::prelude::ipc as iox;
+use springwatch_alarm::journal;
 use springwatch_alarm::process::{from_event, unix_ms};
-use springwatch_alarm::{Transition, journal};
 use springwatch_model::ScreenParams;
 use springwatch_wire::alarm::{
     AlarmEvent, AlarmState, CommandReply, OPERATOR_COMMAND_VERSION, OperatorCommand, get_str, put_str,
@@ -71,6 +70,8 @@ pub enum HmiError {
 const PUSH_EVERY: Duration = Duration::from_millis(500);
 /// … and at most this often.
 const PUSH_AT_MOST: Duration = Duration::from_millis(200);
+/// How long open connections get to close at a stop.
+const SHUTDOWN_GRACE: Duration = Duration::from_secs(1);
 
 pub fn run(cfg: HmiConfig, shutdown: Arc<AtomicBool>) -> Result<(), HmiError> {
     let users = match &cfg.users {
@@ -86,12 +87,8 @@ pub fn run(cfg: HmiConfig, shutdown: Arc<AtomicBool>) -> Result<(), HmiError> {
         let mut hmi = HmiState::new(&s.screen, cfg.history_days);
         history_files.push(open_history(s.history_file.as_deref(), &mut hmi));
         if let Some(path) = s.journal.as_ref().filter(|p| p.exists()) {
-            let mut last: HashMap<String, Transition> = HashMap::new();
-            for t in journal::read(path)?.entries {
-                last.insert(t.source.clone(), t);
-            }
-            for (_, t) in last {
-                hmi.on_transition(t);
+            for t in journal::last_per_source(&journal::read(path)?.entries) {
+                hmi.on_transition(t.clone());
             }
         }
         let (updates, _) = broadcast::channel(16);
@@ -125,14 +122,28 @@ pub fn run(cfg: HmiConfig, shutdown: Arc<AtomicBool>) -> Result<(), HmiError> {
             .map_err(HmiError::Server)?
     };
     let stop = Arc::clone(&shutdown);
+    let stopped = move || {
+        let stop = Arc::clone(&stop);
+        async move {
+            while !stop.load(Ordering::Relaxed) {
+                tokio::time::sleep(Duration::from_millis(50)).await;
+            }
+        }
+    };
     let served = runtime.block_on(async move {
-        axum::serve(listener, router(shared))
-            .with_graceful_shutdown(async move {
-                while !stop.load(Ordering::Relaxed) {
-                    tokio::time::sleep(Duration::from_millis(50)).await;
-                }
-            })
-            .await
+        let server = axum::serve(listener, router(shared)).with_graceful_shutdown(stopped());
+        // A graceful stop waits for every connection to close, and a page's event stream never
+        // does: after the grace the server goes anyway (a stop must not hang on a browser).
+        tokio::select! {
+            r = server => r,
+            _ = async {
+                stopped().await;
+                tokio::time::sleep(SHUTDOWN_GRACE).await;
+            } => {
+                tracing::info!("open pages cut off at the stop");
+                Ok(())
+            }
+        }
     });
     shutdown.store(true, Ordering::Relaxed);
     let ingested = ingest

@@ -49,6 +49,26 @@ pub struct Shared {
     pub actions: crossbeam::channel::Sender<ActionRequest>,
 }
 
+/// What the login, logout and session routes need: the screens' HMI and the plant view both
+/// have it (one users file, one kind of session).
+pub trait Authed: Send + Sync + 'static {
+    fn sessions(&self) -> &Mutex<Sessions>;
+    fn users(&self) -> &Users;
+    fn read_requires_login(&self) -> bool;
+}
+
+impl Authed for Shared {
+    fn sessions(&self) -> &Mutex<Sessions> {
+        &self.sessions
+    }
+    fn users(&self) -> &Users {
+        &self.users
+    }
+    fn read_requires_login(&self) -> bool {
+        self.read_requires_login
+    }
+}
+
 const INDEX_HTML: &str = include_str!("../assets/index.html");
 const APP_JS: &str = include_str!("../assets/app.js");
 const STYLE_CSS: &str = include_str!("../assets/style.css");
@@ -64,9 +84,9 @@ pub fn router(shared: Arc<Shared>) -> Router {
         .route("/api/state", get(state))
         .route("/api/events", get(events))
         .route("/api/history", get(history))
-        .route("/api/session", get(session))
-        .route("/api/login", post(login))
-        .route("/api/logout", post(logout))
+        .route("/api/session", get(session::<Shared>))
+        .route("/api/login", post(login::<Shared>))
+        .route("/api/logout", post(logout::<Shared>))
         .route("/api/alarms/{source}/{action}", post(alarm_action))
         .with_state(shared)
 }
@@ -75,28 +95,28 @@ fn now_ms() -> u64 {
     springwatch_alarm::process::unix_ms()
 }
 
-fn refused(status: StatusCode, why: &str) -> Response {
+pub(crate) fn refused(status: StatusCode, why: &str) -> Response {
     (status, Json(serde_json::json!({ "error": why }))).into_response()
 }
 
 /// The session of this request, if it has a live one.
-fn session_of(shared: &Shared, headers: &HeaderMap) -> Option<(String, auth::Session)> {
+fn session_of(shared: &impl Authed, headers: &HeaderMap) -> Option<(String, auth::Session)> {
     let cookie = headers.get(header::COOKIE)?.to_str().ok()?;
     let token = auth::token_in(cookie)?;
-    let sessions = shared.sessions.lock().ok()?;
+    let sessions = shared.sessions().lock().ok()?;
     sessions.get(token).map(|s| (token.to_string(), s.clone()))
 }
 
 /// Reading is open unless the settings say otherwise.
-fn may_read(shared: &Shared, headers: &HeaderMap) -> Result<(), Response> {
-    if shared.read_requires_login && session_of(shared, headers).is_none() {
+pub(crate) fn may_read(shared: &impl Authed, headers: &HeaderMap) -> Result<(), Response> {
+    if shared.read_requires_login() && session_of(shared, headers).is_none() {
         return Err(refused(StatusCode::UNAUTHORIZED, "log in to read"));
     }
     Ok(())
 }
 
 /// A write needs a session and its CSRF token in the header.
-fn writer(shared: &Shared, headers: &HeaderMap) -> Result<(String, auth::Session), Response> {
+pub(crate) fn writer(shared: &impl Authed, headers: &HeaderMap) -> Result<(String, auth::Session), Response> {
     let Some((token, s)) = session_of(shared, headers) else {
         return Err(refused(StatusCode::UNAUTHORIZED, "not logged in"));
     };
@@ -114,7 +134,7 @@ async fn index() -> Response {
     ([(header::CONTENT_TYPE, "text/html; charset=utf-8")], INDEX_HTML).into_response()
 }
 
-async fn asset(Path(file): Path<String>) -> Response {
+pub(crate) async fn asset(Path(file): Path<String>) -> Response {
     let (body, kind) = match file.as_str() {
         "app.js" => (APP_JS, "text/javascript; charset=utf-8"),
         "style.css" => (STYLE_CSS, "text/css; charset=utf-8"),
@@ -154,7 +174,7 @@ fn screen_of<'a>(shared: &'a Shared, name: Option<&str>) -> Result<(usize, &'a S
 /// The screens, each with its worst annunciated alarm and whether its data are stale: the
 /// picker's list.
 async fn screens(State(shared): State<Arc<Shared>>, headers: HeaderMap) -> Response {
-    if let Err(r) = may_read(&shared, &headers) {
+    if let Err(r) = may_read(shared.as_ref(), &headers) {
         return r;
     }
     let now = now_ms();
@@ -174,7 +194,7 @@ async fn screens(State(shared): State<Arc<Shared>>, headers: HeaderMap) -> Respo
 }
 
 async fn state(State(shared): State<Arc<Shared>>, headers: HeaderMap, Query(q): Query<ScreenQuery>) -> Response {
-    if let Err(r) = may_read(&shared, &headers) {
+    if let Err(r) = may_read(shared.as_ref(), &headers) {
         return r;
     }
     let slot = match screen_of(&shared, q.screen.as_deref()) {
@@ -188,7 +208,7 @@ async fn state(State(shared): State<Arc<Shared>>, headers: HeaderMap, Query(q): 
 }
 
 async fn events(State(shared): State<Arc<Shared>>, headers: HeaderMap, Query(q): Query<ScreenQuery>) -> Response {
-    if let Err(r) = may_read(&shared, &headers) {
+    if let Err(r) = may_read(shared.as_ref(), &headers) {
         return r;
     }
     let slot = match screen_of(&shared, q.screen.as_deref()) {
@@ -215,7 +235,7 @@ struct HistoryQuery {
 }
 
 async fn history(State(shared): State<Arc<Shared>>, headers: HeaderMap, Query(q): Query<HistoryQuery>) -> Response {
-    if let Err(r) = may_read(&shared, &headers) {
+    if let Err(r) = may_read(shared.as_ref(), &headers) {
         return r;
     }
     let slot = match screen_of(&shared, q.screen.as_deref()) {
@@ -235,8 +255,8 @@ async fn history(State(shared): State<Arc<Shared>>, headers: HeaderMap, Query(q)
     }
 }
 
-async fn session(State(shared): State<Arc<Shared>>, headers: HeaderMap) -> Response {
-    let s = session_of(&shared, &headers);
+pub(crate) async fn session<S: Authed>(State(shared): State<Arc<S>>, headers: HeaderMap) -> Response {
+    let s = session_of(shared.as_ref(), &headers);
     Json(serde_json::json!({
         "user": s.as_ref().map(|(_, s)| s.user.clone()),
         "csrf": s.as_ref().map(|(_, s)| s.csrf.clone()),
@@ -245,13 +265,13 @@ async fn session(State(shared): State<Arc<Shared>>, headers: HeaderMap) -> Respo
 }
 
 #[derive(Debug, Deserialize)]
-struct Login {
+pub(crate) struct Login {
     user: String,
     password: String,
 }
 
-async fn login(State(shared): State<Arc<Shared>>, Json(l): Json<Login>) -> Response {
-    let users = shared.users.clone();
+pub(crate) async fn login<S: Authed>(State(shared): State<Arc<S>>, Json(l): Json<Login>) -> Response {
+    let users = shared.users().clone();
     let (user, password) = (l.user.clone(), l.password);
     // argon2 is deliberately slow: off the async workers.
     let ok = tokio::task::spawn_blocking(move || users.verify(&user, &password))
@@ -261,7 +281,7 @@ async fn login(State(shared): State<Arc<Shared>>, Json(l): Json<Login>) -> Respo
         tracing::warn!(user = %l.user, "login refused");
         return refused(StatusCode::UNAUTHORIZED, "wrong user name or password");
     }
-    let Ok(mut sessions) = shared.sessions.lock() else {
+    let Ok(mut sessions) = shared.sessions().lock() else {
         return refused(StatusCode::INTERNAL_SERVER_ERROR, "sessions unavailable");
     };
     let Some((token, s)) = sessions.open(&l.user) else {
@@ -275,12 +295,12 @@ async fn login(State(shared): State<Arc<Shared>>, Json(l): Json<Login>) -> Respo
     r
 }
 
-async fn logout(State(shared): State<Arc<Shared>>, headers: HeaderMap) -> Response {
-    let (token, _) = match writer(&shared, &headers) {
+pub(crate) async fn logout<S: Authed>(State(shared): State<Arc<S>>, headers: HeaderMap) -> Response {
+    let (token, _) = match writer(shared.as_ref(), &headers) {
         Ok(w) => w,
         Err(r) => return r,
     };
-    if let Ok(mut sessions) = shared.sessions.lock() {
+    if let Ok(mut sessions) = shared.sessions().lock() {
         sessions.close(&token);
     }
     let mut r = Json(serde_json::json!({ "user": null })).into_response();
@@ -306,7 +326,7 @@ async fn alarm_action(
     body: Option<Json<ActionBody>>,
 ) -> Response {
     use springwatch_wire::OperatorAction;
-    let (_, s) = match writer(&shared, &headers) {
+    let (_, s) = match writer(shared.as_ref(), &headers) {
         Ok(w) => w,
         Err(r) => return r,
     };

@@ -57,6 +57,7 @@ impl CommandRelay {
             source,
             operator,
             duration_s,
+            ..
         } = c
         else {
             return;

@@ -47,19 +47,22 @@ pub struct Link {
 }
 
 impl Link {
-    /// Starts connecting, with `will` as the MQTT last will.
-    pub fn open(s: &LinkSettings, will: &Message) -> Link {
+    /// Starts connecting, with `will` as the MQTT last will (an edge node's NDEATH, a primary
+    /// host's STATE offline; none for a host that is not primary).
+    pub fn open(s: &LinkSettings, will: Option<&Message>) -> Link {
         let mut opts = MqttOptions::new(s.client_id.clone(), s.broker.host.clone(), s.broker.port);
         opts.set_keep_alive(s.keep_alive);
         // Sparkplug 3.0 with MQTT 3.1.1: clean session.
         opts.set_clean_session(true);
         opts.set_max_packet_size(1 << 20, 1 << 20);
-        opts.set_last_will(LastWill::new(
-            will.topic.clone(),
-            will.payload.clone(),
-            qos(will.qos),
-            will.retain,
-        ));
+        if let Some(will) = will {
+            opts.set_last_will(LastWill::new(
+                will.topic.clone(),
+                will.payload.clone(),
+                qos(will.qos),
+                will.retain,
+            ));
+        }
         if let Some((user, password)) = &s.credentials {
             opts.set_credentials(user.clone(), password.clone());
         }

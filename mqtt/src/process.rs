@@ -1,5 +1,6 @@
-//! The bridge process: one screen's estimates, alarm events and stream status in over
-//! iceoryx2, Sparkplug B out to the broker, host commands back to the alarm process.
+//! The bridge process: each screen's estimates, alarm events and stream status in over
+//! iceoryx2, Sparkplug B out to the broker (the PC an edge node, each screen a device), host
+//! commands back to the screen's alarm process.
 //!
 //! Off every hot path: it is one more subscriber of services the estimator and the alarm
 //! process publish anyway (their publishers never wait for it in real time), it takes only the
@@ -36,16 +37,23 @@ const MAX_IN_FLIGHT: usize = 64;
 /// How often process restarts are looked for.
 const CENSUS_EVERY: Duration = Duration::from_secs(1);
 
+/// One screen the bridge publishes, as a Sparkplug device of the node.
+#[derive(Debug, Clone)]
+pub struct BridgeScreen {
+    pub screen: ScreenParams,
+    /// The alarm journal: the alarms' states at start, and what the wire missed.
+    pub journal: Option<PathBuf>,
+}
+
 #[derive(Debug, Clone)]
 pub struct BridgeConfig {
-    pub screen: ScreenParams,
+    /// The node's devices, in order (one for a single screen; a plant PC's screens).
+    pub screens: Vec<BridgeScreen>,
     pub ipc: IpcSettings,
     pub mqtt: MqttConfig,
     pub broker: Broker,
     pub node_id: String,
     pub password: Option<String>,
-    /// The alarm journal: the alarms' states at start.
-    pub journal: Option<PathBuf>,
     pub spool: PathBuf,
 }
 
@@ -124,9 +132,9 @@ struct Ports {
 }
 
 impl Ports {
-    fn open(cfg: &BridgeConfig) -> Result<Ports, IpcError> {
-        let names = ServiceNames::new(&cfg.screen.name);
-        let node = cfg.ipc.node(ipc::node_names::MQTT)?;
+    fn open(ipc_settings: &IpcSettings, screen: &str) -> Result<Ports, IpcError> {
+        let names = ServiceNames::new(screen);
+        let node = ipc_settings.node(ipc::node_names::MQTT)?;
         let estimates_service = ipc::pubsub::<StiffnessEstimate>(&node, &names.estimates()?)?;
         let alarms_service = ipc::pubsub::<AlarmEvent>(&node, &names.alarms()?)?;
         let status_service = ipc::pubsub::<StreamStatus>(&node, &names.status()?)?;
@@ -168,51 +176,79 @@ struct InFlight {
     records: std::collections::HashSet<u64>,
 }
 
-/// Process restarts seen in the node list.
+/// A screen's process restarts seen in the node list.
 #[derive(Default)]
 struct RestartWatch {
     pids: [Option<u32>; 3],
     restarts: [u64; 3],
-    last: Option<Instant>,
 }
 
 pub fn run(cfg: BridgeConfig, shutdown: &AtomicBool) -> Result<BridgeSummary, BridgeError> {
     let mut bridge = Bridge::new(&cfg)?;
-    let ports = Ports::open(&cfg)?;
-    // Declared after the ports: the client drops before its service.
-    let mut relay = CommandRelay::new(ipc::command_client(&ports.commands)?);
+    let mut ports = Vec::new();
+    for s in &cfg.screens {
+        ports.push(Ports::open(&cfg.ipc, &s.screen.name)?);
+    }
+    // Declared after the ports: the clients drop before their services.
+    let mut relays = Vec::new();
+    for p in &ports {
+        relays.push(CommandRelay::new(ipc::command_client(&p.commands)?));
+    }
     let mut watchdog = Watchdog::from_env();
     watchdog.ready();
+    let devices: Vec<&str> = cfg.screens.iter().map(|s| s.screen.name.as_str()).collect();
     tracing::info!(broker = %format!("{}:{}", cfg.broker.host, cfg.broker.port), group = %cfg.mqtt.group,
-        node = %cfg.node_id, device = %cfg.screen.name, pending = bridge.spool.pending().len(), "bridge started");
+        node = %cfg.node_id, devices = ?devices, pending = bridge.spool.pending().len(), "bridge started");
     while !shutdown.load(Ordering::Relaxed) {
-        // Woken by an estimate, or every 20 ms for the rest.
-        let _ = ports.listener.timed_wait(|_| {}, Duration::from_millis(20));
-        bridge.take_inputs(&ports);
-        bridge.watch_restarts(&cfg.ipc, &cfg.screen.name);
+        // One screen: woken by its estimates, or every 20 ms for the rest. Several: every 20 ms.
+        match ports.as_slice() {
+            [one] => {
+                let _ = one.listener.timed_wait(|_| {}, Duration::from_millis(20));
+            }
+            _ => std::thread::sleep(Duration::from_millis(20)),
+        }
+        for (d, p) in ports.iter().enumerate() {
+            // The events only wake; what counts is in the subscribers.
+            let _ = p.listener.try_wait(|_| {});
+            bridge.take_inputs(d, p);
+        }
+        bridge.watch_restarts(&cfg.ipc);
         bridge.drive_link();
         for c in bridge.take_commands() {
-            relay.send(c);
+            if let HostCommand::Alarm { device, .. } = &c
+                && let Some(r) = relays.get_mut(*device)
+            {
+                r.send(c);
+            }
         }
-        relay.poll();
+        relays.iter_mut().for_each(CommandRelay::poll);
         bridge.publish();
         watchdog.ping();
     }
     watchdog.stopping();
     bridge.stop();
     let mut s = bridge.summary;
-    s.host_commands = relay.sent();
-    s.refused_host_commands += relay.refused();
+    s.host_commands = relays.iter().map(CommandRelay::sent).sum();
+    s.refused_host_commands += relays.iter().map(CommandRelay::refused).sum::<u64>();
     s.dropped_estimates = bridge.spool.dropped_estimates();
     s.spool_pending = bridge.spool.pending().len() as u64;
     s.spool_write_failures = bridge.spool.write_failures();
     Ok(s)
 }
 
+/// What the bridge keeps per device (screen).
+struct DeviceFeed {
+    /// The screen's name (the device id).
+    name: String,
+    follower: JournalFollower,
+    clock: StreamClock,
+    restarts: RestartWatch,
+}
+
 struct Bridge {
     session: EdgeSession,
     spool: Spool,
-    follower: JournalFollower,
+    devices: Vec<DeviceFeed>,
     link_settings: LinkSettings,
     state: LinkState,
     in_flight: InFlight,
@@ -223,8 +259,8 @@ struct Bridge {
     primary_host: Option<String>,
     host_online: bool,
     node: EdgeNodeId,
-    clock: StreamClock,
-    restarts: RestartWatch,
+    /// When the node list was last looked at for restarts.
+    census_at: Option<Instant>,
     commands: Vec<HostCommand>,
     bd_seq_path: PathBuf,
     summary: BridgeSummary,
@@ -234,19 +270,21 @@ struct Bridge {
 impl Bridge {
     fn new(cfg: &BridgeConfig) -> Result<Bridge, BridgeError> {
         let node = EdgeNodeId::new(&cfg.mqtt.group, &cfg.node_id)?;
-        crate::topic::check_id("device", &cfg.screen.name)?;
-        let groups: Vec<String> = ScreenModel::new(&cfg.screen)
-            .spring_combinations()
-            .iter()
-            .map(|m| spring_set_name(m))
-            .collect();
-        let sources: Vec<String> = AlarmCore::new(&cfg.screen, AlarmConfig::default())
-            .snapshot()
-            .into_iter()
-            .map(|a| a.source)
-            .collect();
         let deadbands: Deadbands = cfg.mqtt.deadband;
-        let catalogue = metrics::device_catalogue(&groups, &sources, &deadbands);
+        let mut catalogues = Vec::new();
+        for s in &cfg.screens {
+            crate::topic::check_id("device", &s.screen.name)?;
+            let groups: Vec<String> = ScreenModel::new(&s.screen)
+                .spring_combinations()
+                .iter()
+                .map(|m| spring_set_name(m))
+                .collect();
+            let sources = alarm_sources(&s.screen);
+            catalogues.push((
+                s.screen.name.clone(),
+                metrics::device_catalogue(&groups, &sources, &deadbands),
+            ));
+        }
         let bd_seq_path = cfg.spool.with_extension("bdseq");
         let bd_seq = std::fs::read_to_string(&bd_seq_path)
             .ok()
@@ -255,44 +293,54 @@ impl Bridge {
         let mut session = EdgeSession::new(
             SessionConfig {
                 node: node.clone(),
-                device: cfg.screen.name.clone(),
                 max_interval_ms: (cfg.mqtt.max_interval_s * 1000.0) as u64,
                 version: env!("CARGO_PKG_VERSION").into(),
             },
-            catalogue,
+            catalogues,
             bd_seq,
         );
-        let start_ms = wall_ms();
-        for s in &sources {
-            session.update(&stamped(metrics::alarm_defaults(s), start_ms));
-        }
-        if let Some(path) = &cfg.journal
-            && path.exists()
-        {
-            let contents = journal::read(path)?;
-            let mut last: HashMap<&str, &Transition> = HashMap::new();
-            for t in &contents.entries {
-                last.insert(&t.source, t);
-            }
-            for t in last.values() {
-                session.update(&stamped(metrics::alarm_values(t), t.unix_ms));
-            }
-        }
         let (mut spool, restored) = Spool::open(&cfg.spool, (cfg.mqtt.spool_max_mib * 1024.0 * 1024.0) as usize)?;
         if restored.pending > 0 || restored.torn_tail {
             tracing::info!(pending = restored.pending, torn_tail = restored.torn_tail, path = %cfg.spool.display(),
                 "spool restored: sent as historical data after the next birth");
         }
-        let mut follower = JournalFollower::open(cfg.journal.clone(), cfg.spool.with_extension("journal-seq"));
-        let missed = follower.since_mark()?;
-        if !missed.is_empty() {
-            tracing::info!(
-                transitions = missed.len(),
-                "alarm transitions journalled while the bridge was down: spooled"
-            );
-        }
-        for t in &missed {
-            spool.put(true, stamped(metrics::alarm_values(t), t.unix_ms));
+        let start_ms = wall_ms();
+        let mut devices = Vec::new();
+        for (d, s) in cfg.screens.iter().enumerate() {
+            for source in alarm_sources(&s.screen) {
+                session.update(d, &stamped(metrics::alarm_defaults(&source), start_ms));
+            }
+            if let Some(path) = &s.journal
+                && path.exists()
+            {
+                for t in journal::last_per_source(&journal::read(path)?.entries) {
+                    session.update(d, &stamped(metrics::alarm_values(t), t.unix_ms));
+                }
+            }
+            // One screen keeps the mark's old name (a bridge upgraded in place resumes where it was).
+            let mark = if cfg.screens.len() == 1 {
+                cfg.spool.with_extension("journal-seq")
+            } else {
+                cfg.spool.with_extension(format!("{}.journal-seq", s.screen.name))
+            };
+            let mut follower = JournalFollower::open(s.journal.clone(), mark);
+            let missed = follower.since_mark()?;
+            if !missed.is_empty() {
+                tracing::info!(
+                    device = %s.screen.name,
+                    transitions = missed.len(),
+                    "alarm transitions journalled while the bridge was down: spooled"
+                );
+            }
+            for t in &missed {
+                spool.put(&s.screen.name, true, stamped(metrics::alarm_values(t), t.unix_ms));
+            }
+            devices.push(DeviceFeed {
+                name: s.screen.name.clone(),
+                follower,
+                clock: StreamClock::default(),
+                restarts: RestartWatch::default(),
+            });
         }
         let tls = if cfg.broker.tls {
             Some(crate::link::tls_config(cfg.mqtt.ca_file.as_deref()).map_err(BridgeError::Tls)?)
@@ -308,7 +356,7 @@ impl Bridge {
         Ok(Bridge {
             session,
             spool,
-            follower,
+            devices,
             link_settings: LinkSettings {
                 broker: cfg.broker.clone(),
                 client_id,
@@ -331,8 +379,7 @@ impl Bridge {
             primary_host: cfg.mqtt.primary_host.clone(),
             host_online: cfg.mqtt.primary_host.is_none(),
             node,
-            clock: StreamClock::default(),
-            restarts: RestartWatch::default(),
+            census_at: None,
             commands: Vec::new(),
             bd_seq_path,
             summary: BridgeSummary::default(),
@@ -340,9 +387,9 @@ impl Bridge {
         })
     }
 
-    /// The newest estimate and status, and every alarm event, into the session (and the
+    /// A device's newest estimate and status, and every alarm event, into the session (and the
     /// alarm transitions into the spool, in order).
-    fn take_inputs(&mut self, ports: &Ports) {
+    fn take_inputs(&mut self, d: usize, ports: &Ports) {
         let mut newest: Option<StiffnessEstimate> = None;
         while let Ok(Some(e)) = ports.estimates.receive() {
             if e.version == STIFFNESS_ESTIMATE_VERSION && e.t_s.is_finite() {
@@ -353,12 +400,12 @@ impl Bridge {
             }
         }
         if let Some(e) = newest {
-            let ms = self.clock.unix_ms(e.t_s);
-            self.session.update(&stamped(metrics::estimate_values(&e), ms));
+            let ms = self.devices[d].clock.unix_ms(e.t_s);
+            self.session.update(d, &stamped(metrics::estimate_values(&e), ms));
         }
         while let Ok(Some(a)) = ports.alarms.receive() {
             match from_event(&a) {
-                Ok(t) => self.take_transition(&t),
+                Ok(t) => self.take_transition(d, &t),
                 Err(e) => self.refused(format!("an alarm event: {e}")),
             }
         }
@@ -371,35 +418,39 @@ impl Bridge {
             }
         }
         if let Some(stale) = stale {
-            self.session.update(&stamped(metrics::status_values(stale), wall_ms()));
+            self.session
+                .update(d, &stamped(metrics::status_values(stale), wall_ms()));
         }
     }
 
     /// An alarm transition from the wire into the spool, after those the journal holds and the
     /// wire skipped; one already taken (from the journal) is not taken again.
-    fn take_transition(&mut self, t: &Transition) {
-        let skipped = match self.follower.take(t) {
+    fn take_transition(&mut self, d: usize, t: &Transition) {
+        let dev = &mut self.devices[d];
+        let skipped = match dev.follower.take(t) {
             Ok(Some(skipped)) => skipped,
             Ok(None) => return,
             Err(e) => {
-                tracing::error!(error = %e, seq = t.seq, "a transition was skipped on the wire and the journal cannot be read: it is not sent");
+                tracing::error!(device = %dev.name, error = %e, seq = t.seq, "a transition was skipped on the wire and the journal cannot be read: it is not sent");
                 Vec::new()
             }
         };
         if !skipped.is_empty() {
             tracing::warn!(
+                device = %dev.name,
                 transitions = skipped.len(),
                 "alarm events missed on the wire: taken from the journal"
             );
         }
         for j in &skipped {
-            self.spool.put(true, stamped(metrics::alarm_values(j), j.unix_ms));
+            self.spool
+                .put(&dev.name, true, stamped(metrics::alarm_values(j), j.unix_ms));
         }
         self.summary.alarm_events += 1;
-        let samples = stamped(metrics::alarm_values(t), self.clock.unix_ms(t.t_s));
-        self.session.update(&samples);
-        self.session.mark_sent(&samples, wall_ms());
-        self.spool.put(true, samples);
+        let samples = stamped(metrics::alarm_values(t), dev.clock.unix_ms(t.t_s));
+        self.session.update(d, &samples);
+        self.session.mark_sent(d, &samples, wall_ms());
+        self.spool.put(&dev.name, true, samples);
     }
 
     fn refused(&mut self, what: String) {
@@ -410,37 +461,40 @@ impl Bridge {
         }
     }
 
-    /// `Health/Restarts/<process>`: a pipeline node that came back with another pid.
-    fn watch_restarts(&mut self, settings: &IpcSettings, screen: &str) {
-        if self.restarts.last.is_some_and(|t| t.elapsed() < CENSUS_EVERY) {
+    /// `Health/Restarts/<process>` per device: a screen's pipeline node that came back with
+    /// another pid.
+    fn watch_restarts(&mut self, settings: &IpcSettings) {
+        if self.census_at.is_some_and(|t| t.elapsed() < CENSUS_EVERY) {
             return;
         }
-        self.restarts.last = Some(Instant::now());
+        self.census_at = Some(Instant::now());
         let Ok((alive, _)) = ipc::node_census(settings) else {
             return;
         };
-        let node_names = [
-            ipc::node_names::PRODUCER,
-            ipc::node_names::ESTIMATOR,
-            ipc::node_names::ALARM,
-        ]
-        .map(|role| ipc::node_names::of_screen(role, screen));
-        let mut samples = Vec::new();
-        for (i, name) in node_names.iter().enumerate() {
-            let Some(pid) = alive.iter().find(|n| n.name == *name).and_then(|n| n.pid) else {
-                continue;
-            };
-            if self.restarts.pids[i].is_some_and(|p| p != pid) {
-                self.restarts.restarts[i] += 1;
+        for (d, dev) in self.devices.iter_mut().enumerate() {
+            let node_names = [
+                ipc::node_names::PRODUCER,
+                ipc::node_names::ESTIMATOR,
+                ipc::node_names::ALARM,
+            ]
+            .map(|role| ipc::node_names::of_screen(role, &dev.name));
+            let mut samples = Vec::new();
+            for (i, name) in node_names.iter().enumerate() {
+                let Some(pid) = alive.iter().find(|n| n.name == *name).and_then(|n| n.pid) else {
+                    continue;
+                };
+                if dev.restarts.pids[i].is_some_and(|p| p != pid) {
+                    dev.restarts.restarts[i] += 1;
+                }
+                samples.push(Sample {
+                    name: names::restarts(PROCESSES[i]),
+                    unix_ms: wall_ms(),
+                    value: Value::UInt64(dev.restarts.restarts[i]),
+                });
+                dev.restarts.pids[i] = Some(pid);
             }
-            samples.push(Sample {
-                name: names::restarts(PROCESSES[i]),
-                unix_ms: wall_ms(),
-                value: Value::UInt64(self.restarts.restarts[i]),
-            });
-            self.restarts.pids[i] = Some(pid);
+            self.session.update(d, &samples);
         }
-        self.session.update(&samples);
     }
 
     /// Connection events; connects when it is time to.
@@ -466,7 +520,7 @@ impl Bridge {
         let will = self.session.death(wall_ms());
         self.summary.connections += 1;
         self.in_flight = InFlight::default();
-        self.state = LinkState::Connecting(Link::open(&self.link_settings, &will));
+        self.state = LinkState::Connecting(Link::open(&self.link_settings, Some(&will)));
     }
 
     fn on_link_event(&mut self, event: LinkEvent) {
@@ -634,14 +688,17 @@ impl Bridge {
         if self.session.birth_is_stale() {
             self.rebirth();
         }
-        let due = self.session.due(now);
+        let due: Vec<Vec<Sample>> = (0..self.devices.len()).map(|d| self.session.due(d, now)).collect();
         let LinkState::Online { link, live_from } = &self.state else {
-            if !due.is_empty() {
-                self.spool.put(false, due);
+            for (d, samples) in due.into_iter().enumerate() {
+                if !samples.is_empty() {
+                    self.spool.put(&self.devices[d].name, false, samples);
+                }
             }
             return;
         };
         let live_from = *live_from;
+        let mut unknown = Vec::new();
         for record in self.spool.pending() {
             if self.in_flight.records.len() >= MAX_IN_FLIGHT {
                 break;
@@ -655,8 +712,23 @@ impl Bridge {
             } else {
                 Qos::AtMostOnce
             };
-            let m = self.session.device_data(&record.samples, historical, now, qos);
+            // A record from before an upgrade carries no device: the first (then the only) one.
+            let device = match record.device.as_str() {
+                "" => Some(0),
+                name => self.session.device_index(name),
+            };
+            let Some(device) = device else {
+                // The plant file no longer has that screen: no birth declares it, so it cannot
+                // be published. Said, and let go of.
+                tracing::error!(device = %record.device, id = record.id, alarm = record.alarm,
+                    "a spooled record of a device this node no longer has: not sent");
+                unknown.push(record.id);
+                continue;
+            };
+            let m = self.session.device_data(device, &record.samples, historical, now, qos);
             if !link.publish(m) {
+                // Not handed over: its seq goes to the next message (a host sees no gap).
+                self.session.unsent();
                 break;
             }
             self.in_flight.handed.push_back(Some(record.id));
@@ -664,12 +736,23 @@ impl Bridge {
             self.summary.data_messages += 1;
             self.summary.historical_messages += u64::from(historical);
         }
-        if !due.is_empty() {
-            let m = self.session.device_data(&due, false, now, Qos::AtMostOnce);
+        for (d, samples) in due.into_iter().enumerate() {
+            if samples.is_empty() {
+                continue;
+            }
+            let m = self.session.device_data(d, &samples, false, now, Qos::AtMostOnce);
             if link.publish(m) {
                 self.in_flight.handed.push_back(None);
                 self.summary.data_messages += 1;
+            } else {
+                // The connection's queue is full: they wait in the spool, sent in order later.
+                self.session.unsent();
+                self.spool.put(&self.devices[d].name, false, samples);
             }
+        }
+        for id in unknown {
+            self.summary.refused_inputs += 1;
+            self.spool.done(id);
         }
     }
 
@@ -700,6 +783,15 @@ impl Bridge {
         link.disconnect();
         std::thread::sleep(Duration::from_millis(50));
     }
+}
+
+/// A screen's alarm sources, as its alarm process has them.
+fn alarm_sources(screen: &ScreenParams) -> Vec<String> {
+    AlarmCore::new(screen, AlarmConfig::default())
+        .snapshot()
+        .into_iter()
+        .map(|a| a.source)
+        .collect()
 }
 
 fn stamped(values: Vec<(String, Value)>, unix_ms: u64) -> Vec<Sample> {

@@ -41,6 +41,8 @@ pub enum HostCommand {
     /// `Alarms/<source>/Acknowledge` (true), `…/Shelve` (seconds) or `…/Unshelve` (true),
     /// with the operator's name from the `Operator` metric of the same DCMD.
     Alarm {
+        /// The device (screen) it is for: its index in the session.
+        device: usize,
         action: springwatch_wire::OperatorAction,
         source: String,
         operator: String,
@@ -54,8 +56,6 @@ pub enum HostCommand {
 #[derive(Debug, Clone)]
 pub struct SessionConfig {
     pub node: EdgeNodeId,
-    /// The device id: the screen's name.
-    pub device: String,
     /// Every metric is sent at least this often, ms.
     pub max_interval_ms: u64,
     /// Software version (a node property).
@@ -71,39 +71,66 @@ struct MetricState {
     sent: Option<(Value, u64)>,
 }
 
-/// One edge node with one device.
+/// One device of the node: a screen, its metrics and their state.
+#[derive(Debug, Clone)]
+struct Device {
+    /// The device id: the screen's name.
+    name: String,
+    metrics: Catalogue,
+    state: Vec<MetricState>,
+    /// The catalogue grew since the last birth: the births must be sent again.
+    stale_birth: bool,
+}
+
+/// One edge node (a plant PC) with a device per screen.
 #[derive(Debug, Clone)]
 pub struct EdgeSession {
     cfg: SessionConfig,
     node_metrics: Catalogue,
-    device_metrics: Catalogue,
-    state: Vec<MetricState>,
+    devices: Vec<Device>,
     bd_seq: u64,
-    /// The next message's seq.
+    /// The next message's seq (over the node's and every device's messages).
     seq: u8,
-    /// The device catalogue grew since the last birth: the births must be sent again.
-    stale_birth: bool,
 }
 
+const UNSET: MetricState = MetricState {
+    value: Value::Null,
+    unix_ms: 0,
+    sent: None,
+};
+
 impl EdgeSession {
-    pub fn new(cfg: SessionConfig, device_metrics: Catalogue, bd_seq: u64) -> EdgeSession {
-        let state = vec![
-            MetricState {
-                value: Value::Null,
-                unix_ms: 0,
-                sent: None,
-            };
-            device_metrics.len()
-        ];
+    /// `devices`: each screen's name and metric catalogue, in the node's order.
+    pub fn new(cfg: SessionConfig, devices: Vec<(String, Catalogue)>, bd_seq: u64) -> EdgeSession {
+        let devices = devices
+            .into_iter()
+            .map(|(name, metrics)| Device {
+                name,
+                state: vec![UNSET; metrics.len()],
+                metrics,
+                stale_birth: false,
+            })
+            .collect();
         EdgeSession {
             cfg,
             node_metrics: node_catalogue(),
-            device_metrics,
-            state,
+            devices,
             bd_seq: bd_seq % 256,
             seq: 0,
-            stale_birth: false,
         }
+    }
+
+    /// The index of the device with this id.
+    pub fn device_index(&self, name: &str) -> Option<usize> {
+        self.devices.iter().position(|d| d.name == name)
+    }
+
+    pub fn device_name(&self, device: usize) -> &str {
+        &self.devices[device].name
+    }
+
+    pub fn device_count(&self) -> usize {
+        self.devices.len()
     }
 
     pub fn bd_seq(&self) -> u64 {
@@ -115,13 +142,13 @@ impl EdgeSession {
         self.bd_seq = (self.bd_seq + 1) % 256;
     }
 
-    pub fn device_catalogue(&self) -> &Catalogue {
-        &self.device_metrics
+    pub fn device_catalogue(&self, device: usize) -> &Catalogue {
+        &self.devices[device].metrics
     }
 
     /// Whether a new metric was declared since the births (they must be sent again).
     pub fn birth_is_stale(&self) -> bool {
-        self.stale_birth
+        self.devices.iter().any(|d| d.stale_birth)
     }
 
     /// The NDEATH payload registered as the will: `bdSeq` only (no seq, Sparkplug 3.0 6.4.18).
@@ -147,40 +174,25 @@ impl EdgeSession {
 
     /// The current values (as of their own time); a name not declared yet is declared (an
     /// alarm source seen after the birth: its whole block), which makes the births stale.
-    pub fn update(&mut self, samples: &[Sample]) {
+    pub fn update(&mut self, device: usize, samples: &[Sample]) {
+        let d = &mut self.devices[device];
         for s in samples {
-            let i = match self.device_metrics.index(&s.name) {
+            let i = match d.metrics.index(&s.name) {
                 Some(i) => i,
-                None => match self.declare(&s.name) {
+                None => match d.declare(&s.name) {
                     Some(i) => i,
                     None => continue,
                 },
             };
-            self.state[i].value = s.value.clone();
-            self.state[i].unix_ms = s.unix_ms;
+            d.state[i].value = s.value.clone();
+            d.state[i].unix_ms = s.unix_ms;
         }
     }
 
-    fn declare(&mut self, name: &str) -> Option<usize> {
-        let source = name.strip_prefix("Alarms/")?.rsplit_once('/')?.0;
-        push_alarm(&mut self.device_metrics, source);
-        self.state.resize(
-            self.device_metrics.len(),
-            MetricState {
-                value: Value::Null,
-                unix_ms: 0,
-                sent: None,
-            },
-        );
-        self.stale_birth = true;
-        self.device_metrics.index(name)
-    }
-
-    /// NBIRTH (seq 0) and DBIRTH (every device metric with its name, alias, type and current
-    /// value): after a connection, and on a host's rebirth request.
-    pub fn births(&mut self, now_ms: u64) -> [Outgoing; 2] {
+    /// NBIRTH (seq 0) and a DBIRTH per device (every device metric with its name, alias, type
+    /// and current value): after a connection, and on a host's rebirth request.
+    pub fn births(&mut self, now_ms: u64) -> Vec<Outgoing> {
         self.seq = 0;
-        self.stale_birth = false;
         let node_values = [
             Value::Int64(self.bd_seq as i64),
             Value::Bool(false),
@@ -196,29 +208,31 @@ impl EdgeSession {
             .map(|(i, (def, v))| birth_metric(def, Catalogue::alias(i), now_ms, &v))
             .collect();
         let nbirth = self.payload(now_ms, node_metrics);
-        let mut device_metrics = Vec::with_capacity(self.state.len());
-        for (i, (def, st)) in self.device_metrics.defs().iter().zip(&mut self.state).enumerate() {
-            let ts = if st.unix_ms > 0 { st.unix_ms } else { now_ms };
-            device_metrics.push(birth_metric(def, Catalogue::alias(i), ts, &st.value));
-            st.sent = Some((st.value.clone(), now_ms));
+        let mut out = vec![self.outgoing(self.cfg.node.node_topic(NodeMessage::Birth), nbirth, Qos::AtMostOnce)];
+        for d in 0..self.devices.len() {
+            let dev = &mut self.devices[d];
+            dev.stale_birth = false;
+            let mut device_metrics = Vec::with_capacity(dev.state.len());
+            for (i, (def, st)) in dev.metrics.defs().iter().zip(&mut dev.state).enumerate() {
+                let ts = if st.unix_ms > 0 { st.unix_ms } else { now_ms };
+                device_metrics.push(birth_metric(def, Catalogue::alias(i), ts, &st.value));
+                st.sent = Some((st.value.clone(), now_ms));
+            }
+            let topic = self.cfg.node.device_topic(DeviceMessage::Birth, &self.devices[d].name);
+            let dbirth = self.payload(now_ms, device_metrics);
+            out.push(self.outgoing(topic, dbirth, Qos::AtMostOnce));
         }
-        let dbirth = self.payload(now_ms, device_metrics);
-        [
-            self.outgoing(self.cfg.node.node_topic(NodeMessage::Birth), nbirth, Qos::AtMostOnce),
-            self.outgoing(
-                self.cfg.node.device_topic(DeviceMessage::Birth, &self.cfg.device),
-                dbirth,
-                Qos::AtMostOnce,
-            ),
-        ]
+        out
     }
 
     /// The device metrics due by exception (moved beyond their deadband since last sent, or not
     /// sent for `max_interval_ms`), marked sent: what the next DDATA carries, or, while the
     /// broker is away, what the spool keeps.
-    pub fn due(&mut self, now_ms: u64) -> Vec<Sample> {
+    pub fn due(&mut self, device: usize, now_ms: u64) -> Vec<Sample> {
         let mut out = Vec::new();
-        for (def, st) in self.device_metrics.defs().iter().zip(&mut self.state) {
+        let max_interval_ms = self.cfg.max_interval_ms;
+        let d = &mut self.devices[device];
+        for (def, st) in d.metrics.defs().iter().zip(&mut d.state) {
             // A command metric is the host's to write; an alarm's go with its transitions; a
             // value never set is not news (the birth declared it null).
             if def.writable || def.deadband == Deadband::Event || st.unix_ms == 0 {
@@ -226,9 +240,7 @@ impl EdgeSession {
             }
             let due = match &st.sent {
                 None => true,
-                Some((v, at)) => {
-                    def.deadband.exceeded(v, &st.value) || now_ms.saturating_sub(*at) >= self.cfg.max_interval_ms
-                }
+                Some((v, at)) => def.deadband.exceeded(v, &st.value) || now_ms.saturating_sub(*at) >= max_interval_ms,
             };
             if due {
                 out.push(Sample {
@@ -243,28 +255,34 @@ impl EdgeSession {
     }
 
     /// Marks these samples as sent now (an alarm transition, sent whole and at once).
-    pub fn mark_sent(&mut self, samples: &[Sample], now_ms: u64) {
+    pub fn mark_sent(&mut self, device: usize, samples: &[Sample], now_ms: u64) {
+        let d = &mut self.devices[device];
         for s in samples {
-            if let Some(i) = self.device_metrics.index(&s.name) {
-                self.state[i].sent = Some((s.value.clone(), now_ms));
+            if let Some(i) = d.metrics.index(&s.name) {
+                d.state[i].sent = Some((s.value.clone(), now_ms));
             }
         }
     }
 
     /// A DDATA of these samples by alias (a name the births did not declare is sent with its
     /// name), flagged historical if they are late (store and forward).
-    pub fn device_data(&mut self, samples: &[Sample], historical: bool, now_ms: u64, qos: Qos) -> Outgoing {
+    pub fn device_data(
+        &mut self,
+        device: usize,
+        samples: &[Sample],
+        historical: bool,
+        now_ms: u64,
+        qos: Qos,
+    ) -> Outgoing {
+        let d = &self.devices[device];
         let metrics = samples
             .iter()
             .map(|s| {
-                let (alias, name) = match self.device_metrics.index(&s.name) {
-                    Some(i) if !self.stale_birth => (Some(Catalogue::alias(i)), None),
+                let (alias, name) = match d.metrics.index(&s.name) {
+                    Some(i) if !d.stale_birth => (Some(Catalogue::alias(i)), None),
                     _ => (None, Some(s.name.clone())),
                 };
-                let datatype = self
-                    .device_metrics
-                    .index(&s.name)
-                    .map(|i| self.device_metrics.defs()[i].datatype);
+                let datatype = d.metrics.index(&s.name).map(|i| d.metrics.defs()[i].datatype);
                 let mut m = value_metric(datatype, s.unix_ms, &s.value);
                 m.alias = alias;
                 m.name = name;
@@ -274,12 +292,15 @@ impl EdgeSession {
                 m
             })
             .collect();
+        let topic = self.cfg.node.device_topic(DeviceMessage::Data, &d.name);
         let payload = self.payload(now_ms, metrics);
-        self.outgoing(
-            self.cfg.node.device_topic(DeviceMessage::Data, &self.cfg.device),
-            payload,
-            qos,
-        )
+        self.outgoing(topic, payload, qos)
+    }
+
+    /// The last message made was not handed to the connection: its seq is used again, so that
+    /// a host sees no gap (it would take one for a lost message and ask for a rebirth).
+    pub fn unsent(&mut self) {
+        self.seq = self.seq.wrapping_sub(1);
     }
 
     fn payload(&mut self, now_ms: u64, metrics: Vec<Metric>) -> Vec<u8> {
@@ -308,10 +329,12 @@ impl EdgeSession {
             Ok(p) => p,
             Err(e) => return vec![HostCommand::Refused(format!("not a Sparkplug B payload: {e}"))],
         };
-        let catalogue = match device {
-            None => &self.node_metrics,
-            Some(d) if d == self.cfg.device => &self.device_metrics,
-            Some(d) => return vec![HostCommand::Refused(format!("no device `{d}` on this node"))],
+        let (index, catalogue) = match device {
+            None => (0, &self.node_metrics),
+            Some(d) => match self.device_index(d) {
+                Some(i) => (i, &self.devices[i].metrics),
+                None => return vec![HostCommand::Refused(format!("no device `{d}` on this node"))],
+            },
         };
         // The operator's name rides in the same command (`Operator`); actions without it are
         // refused, since the journal must say who acted.
@@ -326,7 +349,7 @@ impl EdgeSession {
         p.metrics
             .iter()
             .filter(|m| resolve(catalogue, m).is_none_or(|d| d.name != names::OPERATOR))
-            .map(|m| read_command(catalogue, m, operator.as_deref()))
+            .map(|m| read_command(catalogue, m, operator.as_deref(), index))
             .collect()
     }
 }
@@ -342,7 +365,7 @@ fn resolve<'a>(catalogue: &'a Catalogue, m: &Metric) -> Option<&'a MetricDef> {
 }
 
 /// One written metric of a command.
-fn read_command(catalogue: &Catalogue, m: &Metric, operator: Option<&str>) -> HostCommand {
+fn read_command(catalogue: &Catalogue, m: &Metric, operator: Option<&str>, device: usize) -> HostCommand {
     use springwatch_wire::OperatorAction;
     let Some(def) = resolve(catalogue, m) else {
         return HostCommand::Refused(format!("unknown metric {:?} (alias {:?})", m.name, m.alias));
@@ -376,6 +399,7 @@ fn read_command(catalogue: &Catalogue, m: &Metric, operator: Option<&str>) -> Ho
     };
     match operator {
         Some(op) if !op.is_empty() && op.len() <= 32 && !op.chars().any(char::is_control) => HostCommand::Alarm {
+            device,
             action,
             source: source.to_string(),
             operator: op.to_string(),
@@ -384,6 +408,17 @@ fn read_command(catalogue: &Catalogue, m: &Metric, operator: Option<&str>) -> Ho
         _ => HostCommand::Refused(format!(
             "`{name}`: the command needs the operator's name (1–32 bytes) in `Operator`"
         )),
+    }
+}
+
+impl Device {
+    /// A metric first seen after the birth: an alarm source's whole block is declared.
+    fn declare(&mut self, name: &str) -> Option<usize> {
+        let source = name.strip_prefix("Alarms/")?.rsplit_once('/')?.0;
+        push_alarm(&mut self.metrics, source);
+        self.state.resize(self.metrics.len(), UNSET);
+        self.stale_birth = true;
+        self.metrics.index(name)
     }
 }
 
@@ -420,15 +455,11 @@ mod tests {
     fn session() -> EdgeSession {
         let cfg = SessionConfig {
             node: EdgeNodeId::new("g", "n").expect("ids"),
-            device: "s".into(),
             max_interval_ms: 10_000,
             version: "0".into(),
         };
-        EdgeSession::new(
-            cfg,
-            device_catalogue(&["k1y".into()], &["k1y".into()], &Deadbands::default()),
-            255,
-        )
+        let catalogue = || device_catalogue(&["k1y".into()], &["k1y".into()], &Deadbands::default());
+        EdgeSession::new(cfg, vec![("s".into(), catalogue()), ("t".into(), catalogue())], 255)
     }
 
     fn sample(name: &str, ms: u64, v: Value) -> Sample {
@@ -444,20 +475,29 @@ mod tests {
         let mut s = session();
         s.next_connection();
         assert_eq!(s.bd_seq(), 0, "bdSeq wraps at 256");
-        let [nb, db] = s.births(1000);
-        let nb = Payload::decode(nb.payload.as_slice()).expect("NBIRTH");
+        let births = s.births(1000);
+        let topics: Vec<&str> = births.iter().map(|b| b.topic.as_str()).collect();
+        assert_eq!(
+            topics,
+            ["spBv1.0/g/NBIRTH/n", "spBv1.0/g/DBIRTH/n/s", "spBv1.0/g/DBIRTH/n/t"],
+            "a DBIRTH per device after the NBIRTH"
+        );
+        let nb = Payload::decode(births[0].payload.as_slice()).expect("NBIRTH");
         assert_eq!(nb.seq, Some(0));
         assert_eq!(nb.metrics[0].name.as_deref(), Some("bdSeq"));
         assert_eq!(nb.metrics[0].value, Some(metric::Value::LongValue(0)));
-        let db = Payload::decode(db.payload.as_slice()).expect("DBIRTH");
-        assert_eq!(db.seq, Some(1));
-        assert!(db.metrics.iter().all(|m| m.name.is_some() && m.alias.is_some()));
+        for (i, b) in births[1..].iter().enumerate() {
+            let db = Payload::decode(b.payload.as_slice()).expect("DBIRTH");
+            assert_eq!(db.seq, Some(1 + i as u64));
+            assert!(db.metrics.iter().all(|m| m.name.is_some() && m.alias.is_some()));
+        }
         let death = Payload::decode(s.death(2000).payload.as_slice()).expect("NDEATH");
         assert_eq!(death.seq, None, "NDEATH has no seq");
         assert_eq!(death.metrics[0].value, Some(metric::Value::LongValue(0)));
         // seq runs on over data messages and wraps at 255.
-        for expect in 2..=300u64 {
-            let d = s.device_data(&[], false, 3000, Qos::AtMostOnce);
+        for expect in 3..=300u64 {
+            let d = s.device_data(1, &[], false, 3000, Qos::AtMostOnce);
+            assert_eq!(d.topic, "spBv1.0/g/DDATA/n/t");
             assert_eq!(
                 Payload::decode(d.payload.as_slice()).expect("DDATA").seq,
                 Some(expect % 256)
@@ -468,18 +508,19 @@ mod tests {
     #[test]
     fn data_go_by_exception_and_at_least_every_interval() {
         let mut s = session();
-        s.update(&[sample("Springs/k1y/Stiffness", 100, Value::Double(1.0e6))]);
+        s.update(0, &[sample("Springs/k1y/Stiffness", 100, Value::Double(1.0e6))]);
         let _ = s.births(100);
-        assert!(s.due(200).is_empty(), "sent in the birth");
-        s.update(&[sample("Springs/k1y/Stiffness", 300, Value::Double(1.0005e6))]);
-        assert!(s.due(300).is_empty(), "inside the 0.1 % deadband");
-        s.update(&[sample("Springs/k1y/Stiffness", 400, Value::Double(0.99e6))]);
-        let due = s.due(400);
+        assert!(s.due(0, 200).is_empty(), "sent in the birth");
+        s.update(0, &[sample("Springs/k1y/Stiffness", 300, Value::Double(1.0005e6))]);
+        assert!(s.due(0, 300).is_empty(), "inside the 0.1 % deadband");
+        s.update(0, &[sample("Springs/k1y/Stiffness", 400, Value::Double(0.99e6))]);
+        let due = s.due(0, 400);
+        assert!(s.due(1, 400).is_empty(), "the other device has nothing of it");
         assert_eq!(due.len(), 1);
         assert_eq!(due[0].unix_ms, 400, "the value's own time");
-        assert!(s.due(5000).is_empty());
-        assert_eq!(s.due(10_400).len(), 1, "refreshed after 10 s");
-        let d = s.device_data(&due, true, 500, Qos::AtLeastOnce);
+        assert!(s.due(0, 5000).is_empty());
+        assert_eq!(s.due(0, 10_400).len(), 1, "refreshed after 10 s");
+        let d = s.device_data(0, &due, true, 500, Qos::AtLeastOnce);
         let p = Payload::decode(d.payload.as_slice()).expect("DDATA");
         assert_eq!(p.metrics[0].name, None, "alias only after the birth");
         assert_eq!(p.metrics[0].is_historical, Some(true));
@@ -489,13 +530,17 @@ mod tests {
     fn a_new_alarm_source_is_declared_and_stales_the_birth() {
         let mut s = session();
         let _ = s.births(0);
-        s.update(&[sample(
-            "Alarms/sensor:2y/State",
-            10,
-            Value::Text("unacknowledged".into()),
-        )]);
+        s.update(
+            0,
+            &[sample(
+                "Alarms/sensor:2y/State",
+                10,
+                Value::Text("unacknowledged".into()),
+            )],
+        );
         assert!(s.birth_is_stale());
         let d = s.device_data(
+            0,
             &[sample("Alarms/sensor:2y/State", 10, Value::Text("x".into()))],
             false,
             10,
@@ -503,8 +548,8 @@ mod tests {
         );
         let p = Payload::decode(d.payload.as_slice()).expect("DDATA");
         assert_eq!(p.metrics[0].name.as_deref(), Some("Alarms/sensor:2y/State"));
-        let [_, db] = s.births(20);
-        let db = Payload::decode(db.payload.as_slice()).expect("DBIRTH");
+        let births = s.births(20);
+        let db = Payload::decode(births[1].payload.as_slice()).expect("DBIRTH");
         assert!(
             db.metrics
                 .iter()
@@ -516,7 +561,7 @@ mod tests {
     fn commands_by_name_or_alias_with_the_operator_and_refusals_that_say_why() {
         use springwatch_wire::OperatorAction;
         let s = session();
-        let ack_alias = Catalogue::alias(s.device_catalogue().index("Alarms/k1y/Acknowledge").expect("declared"));
+        let ack_alias = Catalogue::alias(s.device_catalogue(0).index("Alarms/k1y/Acknowledge").expect("declared"));
         let cmd = |ms: Vec<Metric>| {
             Payload {
                 metrics: ms,
@@ -537,6 +582,7 @@ mod tests {
         assert_eq!(
             s.command(Some("s"), &cmd(vec![ack_by_alias.clone(), operator("maria")])),
             vec![HostCommand::Alarm {
+                device: 0,
                 action: OperatorAction::Ack,
                 source: "k1y".into(),
                 operator: "maria".into(),
@@ -549,8 +595,8 @@ mod tests {
             ..Default::default()
         };
         assert!(matches!(
-            &s.command(Some("s"), &cmd(vec![operator("olga"), shelve]))[0],
-            HostCommand::Alarm { action: OperatorAction::Shelve, duration_s, .. } if *duration_s == 3600.0
+            &s.command(Some("t"), &cmd(vec![operator("olga"), shelve]))[0],
+            HostCommand::Alarm { device: 1, action: OperatorAction::Shelve, duration_s, .. } if *duration_s == 3600.0
         ));
         // Without the operator's name, or with a value no command has: refused, saying why.
         assert!(

@@ -15,6 +15,10 @@ use crate::session::Sample;
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Record {
     pub id: u64,
+    /// The device (screen) it is of; empty in records spooled before a node had several: its
+    /// one device.
+    #[serde(default)]
+    pub device: String,
     /// An alarm transition (never dropped).
     pub alarm: bool,
     pub samples: Vec<Sample>,
@@ -116,10 +120,15 @@ impl Spool {
     }
 
     /// Keeps a record; an alarm's is synced to disk before this returns.
-    pub fn put(&mut self, alarm: bool, samples: Vec<Sample>) -> u64 {
+    pub fn put(&mut self, device: &str, alarm: bool, samples: Vec<Sample>) -> u64 {
         let id = self.next_id;
         self.next_id += 1;
-        let record = Record { id, alarm, samples };
+        let record = Record {
+            id,
+            device: device.to_string(),
+            alarm,
+            samples,
+        };
         self.write(&Line::Put(record.clone()), alarm);
         self.bytes += record_bytes(&record);
         self.pending.push_back(record);
@@ -266,9 +275,9 @@ mod tests {
         {
             let (mut s, r) = Spool::open(&path, 1 << 20).expect("open");
             assert_eq!(r.pending, 0);
-            let a = s.put(true, samples(1));
-            let b = s.put(false, samples(2));
-            let _c = s.put(true, samples(3));
+            let a = s.put("s", true, samples(1));
+            let b = s.put("s", false, samples(2));
+            let _c = s.put("s", true, samples(3));
             s.done(b);
             assert_eq!(s.pending().len(), 2);
             let _ = a;
@@ -287,7 +296,7 @@ mod tests {
         );
         let ids: Vec<u64> = s.pending().iter().map(|r| r.id).collect();
         assert_eq!(ids, vec![1, 3]);
-        assert_eq!(s.put(false, samples(1)), 4, "ids go on after the restored ones");
+        assert_eq!(s.put("s", false, samples(1)), 4, "ids go on after the restored ones");
         drop(s);
         assert_eq!(Spool::open(&path, 1 << 20).expect("again").1.pending, 3);
         let _ = std::fs::remove_dir_all(&d);
@@ -297,11 +306,11 @@ mod tests {
     fn the_bound_drops_the_oldest_estimates_and_never_an_alarm() {
         let d = dir("bound");
         let (mut s, _) = Spool::open(&d.join("spool.jsonl"), 2_000).expect("open");
-        let first_alarm = s.put(true, samples(4));
+        let first_alarm = s.put("s", true, samples(4));
         for _ in 0..50 {
-            s.put(false, samples(4));
+            s.put("s", false, samples(4));
         }
-        let last_alarm = s.put(true, samples(4));
+        let last_alarm = s.put("s", true, samples(4));
         assert!(s.dropped_estimates() > 0);
         let kept: Vec<&Record> = s.pending().iter().collect();
         assert!(kept.iter().any(|r| r.id == first_alarm) && kept.iter().any(|r| r.id == last_alarm));

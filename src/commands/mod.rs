@@ -6,6 +6,7 @@ pub mod evaluate;
 pub mod hmi_user;
 pub mod iox2_config;
 pub mod operator;
+pub mod plant_view;
 pub mod record;
 pub mod reproduce;
 pub mod run;

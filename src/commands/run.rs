@@ -357,11 +357,6 @@ impl RunPlan {
             }
             a
         });
-        if mqtt_args.is_some() && plant.is_some() {
-            anyhow::bail!(
-                "--plant with a broker: the MQTT bridge does not yet serve several screens (issue 18); run without --mqtt"
-            );
-        }
         let hmi_args = args.hmi.as_ref().map(|bind| {
             let mut a = pc_args.clone();
             a.extend(["--bind".into(), bind.clone()]);

@@ -47,6 +47,8 @@ pub struct ScalingRow {
     pub frames_dropped: u64,
     /// Every screen's break alarmed on that screen, and nothing else alarmed anywhere.
     pub alarms_right: bool,
+    /// Where it was not: per screen, the spring broken and the sources alarmed.
+    pub alarms_wrong: Vec<String>,
     /// Real time held: every producer at ≥ 0.99 of real time and no frame dropped.
     pub real_time: bool,
 }
@@ -270,14 +272,16 @@ fn measure(n: usize, seconds: f64, cpus: usize) -> anyhow::Result<ScalingRow> {
     if screens.len() != n {
         bail!("the summary lists {} screens, not {n}", screens.len());
     }
-    let mut alarms_right = true;
+    let mut alarms_wrong = Vec::new();
     let (mut min_rtf, mut dropped) = (f64::INFINITY, 0u64);
     for (i, s) in screens.iter().enumerate() {
         let alarmed: Vec<&str> = s["alarms"]
             .as_array()
             .map(|a| a.iter().filter_map(|x| x["source"].as_str()).collect())
             .unwrap_or_default();
-        alarms_right &= alarmed == [broken_spring(i).as_str()];
+        if alarmed != [broken_spring(i).as_str()] {
+            alarms_wrong.push(format!("screen-{i}: {} broken, alarmed {alarmed:?}", broken_spring(i)));
+        }
         min_rtf = min_rtf.min(s["real_time_factor"].as_f64().unwrap_or(0.0));
         dropped +=
             s["frames"]["dropped"].as_u64().unwrap_or(u64::MAX / 2) + s["frames"]["not_received"].as_u64().unwrap_or(0);
@@ -292,7 +296,12 @@ fn measure(n: usize, seconds: f64, cpus: usize) -> anyhow::Result<ScalingRow> {
         p99_ns = p99_ns.max(a.pipeline_processing.p99_ns);
         decisions += a.pipeline_processing.count;
     }
-    let _ = std::fs::remove_dir_all(&dir);
+    let min_real_time = min_rtf >= 0.99 && dropped == 0;
+    if alarms_wrong.is_empty() && min_real_time {
+        let _ = std::fs::remove_dir_all(&dir);
+    } else {
+        eprintln!("  kept for a look: {} ({alarms_wrong:?})", dir.display());
+    }
     Ok(ScalingRow {
         screens: n,
         total_cpu_percent: total_cpu,
@@ -304,8 +313,9 @@ fn measure(n: usize, seconds: f64, cpus: usize) -> anyhow::Result<ScalingRow> {
         decisions,
         min_real_time_factor: min_rtf,
         frames_dropped: dropped,
-        alarms_right,
-        real_time: min_rtf >= 0.99 && dropped == 0,
+        alarms_right: alarms_wrong.is_empty(),
+        alarms_wrong,
+        real_time: min_real_time,
     })
 }
 

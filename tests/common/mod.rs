@@ -2,6 +2,8 @@
 //! drop, bounded waits, and a check that nothing of the prefix is left behind.
 #![allow(dead_code)]
 
+pub mod web;
+
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Output, Stdio};
 use std::time::{Duration, Instant};
