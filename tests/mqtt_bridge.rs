@@ -1089,22 +1089,24 @@ fn a_plant_pc_is_one_edge_node_with_a_device_per_screen_and_the_plant_view_sees_
     let view_port = sparkplug::free_port();
     let view_bind = format!("127.0.0.1:{view_port}");
     // Not a pipeline process (no iceoryx2 prefix): started here, stopped below.
-    let mut view = Command::new(common::bin("springwatch"))
-        .args([
-            "plant-view",
-            "--mqtt",
-            &url,
-            "--mqtt-group",
-            GROUP,
-            "--hmi",
-            &view_bind,
-            "--users",
-        ])
-        .arg(&users)
-        .stdout(Stdio::null())
-        .stderr(std::fs::File::create(run.path("plant-view.err")).expect("log"))
-        .spawn()
-        .expect("springwatch plant-view");
+    let mut view = KillOnDrop(
+        Command::new(common::bin("springwatch"))
+            .args([
+                "plant-view",
+                "--mqtt",
+                &url,
+                "--mqtt-group",
+                GROUP,
+                "--hmi",
+                &view_bind,
+                "--users",
+            ])
+            .arg(&users)
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(run.path("plant-view.err")).expect("log"))
+            .spawn()
+            .expect("springwatch plant-view"),
+    );
     let view_log = || std::fs::read_to_string(run.path("plant-view.err")).unwrap_or_default();
     let plant = |what: &str, limit: Duration, pred: &dyn Fn(&serde_json::Value) -> bool| -> serde_json::Value {
         let start = Instant::now();
@@ -1187,10 +1189,10 @@ fn a_plant_pc_is_one_edge_node_with_a_device_per_screen_and_the_plant_view_sees_
         v["nodes"][0]["stale"] == false
     });
     // SAFETY: kill(2) on our own child.
-    unsafe { libc::kill(view.id() as i32, libc::SIGINT) };
+    unsafe { libc::kill(view.0.id() as i32, libc::SIGINT) };
     let stopping = Instant::now();
     let status = loop {
-        if let Some(st) = view.try_wait().expect("wait") {
+        if let Some(st) = view.0.try_wait().expect("wait") {
             break st;
         }
         assert!(
@@ -1208,4 +1210,14 @@ fn a_plant_pc_is_one_edge_node_with_a_device_per_screen_and_the_plant_view_sees_
     assert!(!common::journalled(&journal("deck-a"), "k3y", "ack", "olga"));
     drop(mosquitto);
     run.finish();
+}
+
+/// A child killed when the test ends, however it ends (a failed assertion included).
+struct KillOnDrop(std::process::Child);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
 }

@@ -121,6 +121,21 @@ impl PlantHost {
         format!("spBv1.0/{}/#", self.group)
     }
 
+    /// A (new) connection to the broker: every node known from before may have moved on while
+    /// the view was away, so each is asked for its births again (nodes not known yet are
+    /// asked when their first data come).
+    pub fn on_connected(&mut self, now_ms: u64) -> Vec<HostAction> {
+        let group = self.group.clone();
+        self.nodes
+            .iter_mut()
+            .map(|(name, n)| {
+                n.born = false;
+                n.rebirth_asked_ms = Some(now_ms);
+                HostAction::Publish(rebirth(&group, name, now_ms))
+            })
+            .collect()
+    }
+
     /// One message from the broker; what to send in answer (a rebirth request).
     pub fn on_message(&mut self, topic: &str, payload: &[u8], now_ms: u64) -> Vec<HostAction> {
         let parts: Vec<&str> = topic.split('/').collect();
@@ -473,6 +488,13 @@ mod tests {
             vec![edge.device_data(0, &raised(400), false, 400, Qos::AtLeastOnce)],
             400,
         );
+        // The view reconnects: the node it knows is asked for its births again.
+        let again = host.on_connected(450);
+        assert!(
+            matches!(&again[..], [HostAction::Publish(m)] if m.topic == "spBv1.0/g/NCMD/pc-2"),
+            "{again:?}"
+        );
+        feed(&mut host, edge.births(460), 460);
         let cmd = host.acknowledge("pc-2", "deck-a", "k1y", "olga", 500).expect("dcmd");
         assert_eq!(cmd.topic, "spBv1.0/g/DCMD/pc-2/deck-a");
         let parsed = edge.command(Some("deck-a"), &cmd.payload);

@@ -77,6 +77,9 @@ pub fn run(cfg: &PlantViewConfig, view: &Mutex<Option<PlantView>>, acks: &Receiv
                         tracing::info!(group = %cfg.group, "plant view connected to the broker");
                         backoff = BACKOFF_MIN;
                         l.subscribe(&host.filter());
+                        for HostAction::Publish(m) in host.on_connected(wall_ms()) {
+                            l.publish(m);
+                        }
                         if let Some(h) = &cfg.host_id {
                             l.publish(state_message(h, true, state_ms));
                         }
