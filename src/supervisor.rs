@@ -330,13 +330,19 @@ impl Child {
         );
     }
 
-    /// SIGTERM, then SIGKILL once `deadline` has passed.
-    pub fn stop(&mut self, deadline: Instant) {
+    /// Asks a running child to stop (SIGTERM, once: a second one makes it exit at once).
+    pub fn terminate(&mut self) {
         let Some(process) = self.process.as_mut() else { return };
         // SAFETY: kill(2) on our own, not yet reaped child.
         unsafe {
             libc::kill(process.id() as libc::pid_t, libc::SIGTERM);
         }
+    }
+
+    /// Waits for a child told to stop ([`Child::terminate`]), then SIGKILL once `deadline` has
+    /// passed.
+    pub fn reap_by(&mut self, deadline: Instant) {
+        let Some(process) = self.process.as_mut() else { return };
         while Instant::now() < deadline {
             if let Ok(Some(_)) = process.try_wait() {
                 break;
@@ -486,13 +492,17 @@ impl Supervisor {
         self.children.iter().map(|c| (c.name(), c.restarts())).collect()
     }
 
-    /// Stops what is still running (SIGTERM, then SIGKILL 5 s after the first), one after the
-    /// other in start order: the alarm goes first, so an orderly stop of the estimator and the
-    /// producer is not journalled as dead processes.
+    /// Stops what is still running (SIGTERM, then SIGKILL after 5 s): the alarm processes
+    /// first, so that an orderly stop of the estimators and the producers is not journalled as
+    /// dead processes; then the others together.
     pub fn stop(&mut self) {
-        let deadline = Instant::now() + Duration::from_secs(5);
-        for child in &mut self.children {
-            child.stop(deadline);
+        // Every alarm process first (all at once: a plant PC has one per screen), then the
+        // rest together, each group with its own 5 s.
+        for alarms_first in [true, false] {
+            let group = |c: &&mut Child| (c.role() == Role::Alarm) == alarms_first;
+            self.children.iter_mut().filter(group).for_each(Child::terminate);
+            let deadline = Instant::now() + Duration::from_secs(5);
+            self.children.iter_mut().filter(group).for_each(|c| c.reap_by(deadline));
         }
     }
 

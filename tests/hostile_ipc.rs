@@ -151,7 +151,10 @@ fn forged_estimates_raise_no_spring_alarm_and_are_counted() {
     );
     // The forger poses as the estimator: its node has the estimator's name, and it sends a
     // healthy heartbeat, so that only the estimates themselves can give it away.
-    let node = run.settings.node(ipc::node_names::ESTIMATOR).expect("node");
+    let node = run
+        .settings
+        .node(&ipc::node_names::of_screen(ipc::node_names::ESTIMATOR, "slk3661w"))
+        .expect("node");
     let names = ServiceNames::new("slk3661w");
     let status_svc = ipc::pubsub::<StreamStatus>(&node, &names.status().expect("name")).expect("service");
     let status_pub = ipc::publisher(&status_svc, Delivery::RealTime).expect("publisher");

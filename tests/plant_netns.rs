@@ -438,9 +438,7 @@ fn three_edge_pcs_a_broker_and_the_plant_view_in_network_namespaces() {
     // Host 2's break: at the view within 5 s of its annunciation at the edge.
     let h2_journal = dir.join("h2/journals/h2-a.alarms.jsonl");
     let (_, seen_ms, _) = until(&plant, "h2-a's k2y alarm", Duration::from_secs(60), &|v| {
-        screen(v, "h2", "h2-a")["worst_priority"]
-            .as_str()
-            .is_some_and(|p| p != "none")
+        alarm_raised(&screen(v, "h2", "h2-a"), "k2y")
     });
     let annunciated = raised_at(&h2_journal, "k2y").expect("k2y raised at the edge");
     let delay_ms = seen_ms.saturating_sub(annunciated);
@@ -477,10 +475,7 @@ fn three_edge_pcs_a_broker_and_the_plant_view_in_network_namespaces() {
     // Back: resynchronised, the outage's transitions historical, none missing.
     plant.set_link(3, true);
     until(&plant, "h3 live with its alarm", Duration::from_secs(60), &|v| {
-        node(v, "h3")["stale"] == false
-            && screen(v, "h3", "h3-a")["worst_priority"]
-                .as_str()
-                .is_some_and(|p| p != "none")
+        node(v, "h3")["stale"] == false && alarm_raised(&screen(v, "h3", "h3-a"), "k3y")
     });
     std::thread::sleep(Duration::from_secs(2));
     // Every transition since the bridges' first births (earlier ones the births carry as
@@ -524,15 +519,21 @@ fn three_edge_pcs_a_broker_and_the_plant_view_in_network_namespaces() {
         );
         std::thread::sleep(Duration::from_millis(200));
     }
-    assert!(!common::journalled(
-        &dir.join("h3/journals/h3-a.alarms.jsonl"),
-        "k2y",
-        "ack",
-        "inga"
-    ));
+    // Not on the other screen of the same PC, nor on another PC's screen.
+    for other in ["h2/journals/h2-b.alarms.jsonl", "h3/journals/h3-a.alarms.jsonl"] {
+        assert!(!common::journalled(&dir.join(other), "k2y", "ack", "inga"), "{other}");
+    }
     drop(plant);
     let _ = std::fs::remove_dir_all(&dir);
     run.finish();
+}
+
+/// The screen (as the plant view shows it) has `source` raised: active, not acknowledged.
+fn alarm_raised(screen: &serde_json::Value, source: &str) -> bool {
+    screen["alarms"].as_array().is_some_and(|a| {
+        a.iter()
+            .any(|x| x["source"] == source && x["active"] == true && x["state"] == "unacknowledged")
+    })
 }
 
 fn which(cmd: &str) -> bool {

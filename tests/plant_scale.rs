@@ -84,17 +84,24 @@ fn eight_screens_at_real_time_are_each_alarmed_right_and_all_shown_in_the_plant_
     // Near the end of the stream (48 s of plant time): every screen in the view, each with its
     // break's alarm.
     let start = Instant::now();
-    let worst = |v: &serde_json::Value| -> Vec<(String, String)> {
+    // Each screen by name, and whether its broken spring's alarm is raised there.
+    let worst = |v: &serde_json::Value| -> Vec<(String, bool)> {
         v["nodes"]
             .as_array()
             .into_iter()
             .flatten()
             .flat_map(|n| n["screens"].as_array().cloned().unwrap_or_default())
             .map(|s| {
-                (
-                    s["name"].as_str().unwrap_or("").to_string(),
-                    s["worst_priority"].as_str().unwrap_or("").to_string(),
-                )
+                let name = s["name"].as_str().unwrap_or("").to_string();
+                let i: usize = name
+                    .strip_prefix("screen-")
+                    .and_then(|n| n.parse().ok())
+                    .unwrap_or(usize::MAX);
+                let raised = s["alarms"].as_array().is_some_and(|a| {
+                    a.iter()
+                        .any(|x| x["source"] == broken(i).as_str() && x["active"] == true && x["priority"] != "none")
+                });
+                (name, raised)
             })
             .collect()
     };
@@ -105,7 +112,7 @@ fn eight_screens_at_real_time_are_each_alarmed_right_and_all_shown_in_the_plant_
             (0, serde_json::Value::Null)
         };
         let w = worst(&v);
-        if code == 200 && w.len() == SCREENS && w.iter().all(|(_, p)| p != "none") {
+        if code == 200 && w.len() == SCREENS && w.iter().all(|(_, raised)| *raised) {
             assert_eq!(v["nodes"].as_array().map(Vec::len), Some(1), "{v}");
             assert_eq!(v["nodes"][0]["node"], "scale-pc");
             break;

@@ -402,16 +402,19 @@ impl Shell {
         Ok(())
     }
 
-    /// Looks which peers are alive. While both peers known from the last census still run (a
-    /// look at `/proc`), nothing more is needed until the next census ([`CENSUS_EVERY`]): on a
-    /// plant PC every screen's alarm process listing every node ten times a second would cost
-    /// in the square of the screens. A census cleans up dead nodes first, so that a killed peer
-    /// shows as gone at once.
+    /// Looks which peers are alive. Between censuses ([`CENSUS_EVERY`]) only the pids the last
+    /// one found are looked at in `/proc`: on a plant PC every screen's alarm process listing
+    /// every node ten times a second would cost in the square of the screens. A census cleans
+    /// up dead nodes first, so that a killed peer shows as gone at once.
     fn check_liveness(&mut self, ports: &Ports, settings: &IpcSettings, screen: &str) -> Result<(), IpcError> {
-        let running = |pids: &[u32]| !pids.is_empty() && pids.iter().all(|&p| ipc::process_exists(p));
+        // Between censuses the last one stands, unless a peer it found has gone since (a death
+        // is news at once). A peer it did not find (an external publisher, a producer that
+        // finished) is looked for again at the next census.
+        let still = |pids: &[u32]| pids.iter().all(|&p| ipc::process_exists(p));
         let census_due = self.last_census.is_none_or(|t| t.elapsed() >= CENSUS_EVERY);
-        if !census_due && running(&self.peer_pids.0) && running(&self.peer_pids.1) {
-            self.core.on_liveness(true, true, self.now());
+        if !census_due && still(&self.peer_pids.0) && still(&self.peer_pids.1) {
+            let (producer, estimator) = (!self.peer_pids.0.is_empty(), !self.peer_pids.1.is_empty());
+            self.core.on_liveness(producer, estimator, self.now());
             return Ok(());
         }
         self.last_census = Some(Instant::now());

@@ -90,8 +90,12 @@ async fn acknowledge(
         operator: s.user.clone(),
         reply,
     };
-    if shared.acks.send(request).is_err() {
-        return refused(StatusCode::SERVICE_UNAVAILABLE, "the plant view's broker link is down");
+    // Never blocks the page's runtime: a full queue is refused as busy.
+    if shared.acks.try_send(request).is_err() {
+        return refused(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "the plant view's broker link is down or busy",
+        );
     }
     let answered = tokio::task::spawn_blocking(move || answer.recv_timeout(Duration::from_secs(5))).await;
     match answered {

@@ -221,20 +221,20 @@ impl HmiState {
             .is_none_or(|t| now_ms.saturating_sub(t) as f64 / 1000.0 > STALE_AFTER_S)
     }
 
-    /// The view now; `with_point` adds the history point taken since the last call.
-    /// The worst priority among the annunciated, active alarms (notices aside): what the
-    /// plant's screen picker shows beside the screen's name, as the page's tiles do.
+    /// The worst priority among the alarms that call for the operator (notices aside): active
+    /// and annunciated, or returned to normal but not yet acknowledged. What the plant's screen
+    /// picker shows beside the screen's name.
     pub fn worst_priority(&self) -> &'static str {
         use springwatch_wire::alarm::{AlarmKind, AlarmState};
         self.alarms
             .values()
             .filter(|t| {
                 t.kind != AlarmKind::Notice
-                    && t.active
-                    && matches!(
-                        t.state,
-                        AlarmState::Unacknowledged | AlarmState::Acknowledged | AlarmState::ReturnedUnacknowledged
-                    )
+                    && match t.state {
+                        AlarmState::Unacknowledged | AlarmState::Acknowledged => t.active,
+                        AlarmState::ReturnedUnacknowledged => true,
+                        _ => false,
+                    }
             })
             .map(|t| t.priority)
             .max()
@@ -242,6 +242,7 @@ impl HmiState {
             .as_str()
     }
 
+    /// The view now; `with_point` adds the history point taken since the last call.
     pub fn view(&mut self, now_ms: u64, with_point: bool) -> StateView {
         let data_age_s = self
             .last_estimate_ms

@@ -359,10 +359,11 @@ async fn alarm_action(
         reason: body.reason,
         reply,
     };
-    if shared.actions.send(request).is_err() {
+    // Never blocks the page's runtime: a full queue is refused as busy.
+    if shared.actions.try_send(request).is_err() {
         return refused(
             StatusCode::SERVICE_UNAVAILABLE,
-            "the HMI's link to the alarm process is down",
+            "the HMI's link to the alarm process is down or busy",
         );
     }
     match tokio::time::timeout(Duration::from_secs(5), answer).await {

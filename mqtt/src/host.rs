@@ -224,7 +224,7 @@ impl PlantHost {
                         worst_priority: dev
                             .alarms
                             .values()
-                            .filter(|a| a.active && annunciated(&a.state))
+                            .filter(|a| calls_for_operator(a))
                             .map(|a| a.priority.as_str())
                             .max_by_key(|p| rank(p))
                             .unwrap_or("none")
@@ -300,11 +300,13 @@ impl PlantHost {
     }
 }
 
-fn annunciated(state: &str) -> bool {
-    matches!(
-        state,
-        "unacknowledged" | "acknowledged" | "returned-to-normal-unacknowledged"
-    )
+/// Active and annunciated, or returned to normal but not yet acknowledged.
+fn calls_for_operator(a: &AlarmSeen) -> bool {
+    match a.state.as_str() {
+        "unacknowledged" | "acknowledged" => a.active,
+        "returned-to-normal-unacknowledged" => true,
+        _ => false,
+    }
 }
 
 fn bd_seq(p: &Payload) -> Option<u64> {

@@ -261,6 +261,8 @@ struct Bridge {
     node: EdgeNodeId,
     /// When the node list was last looked at for restarts.
     census_at: Option<Instant>,
+    /// A birth the connection did not take: sent again.
+    births_pending: bool,
     commands: Vec<HostCommand>,
     bd_seq_path: PathBuf,
     summary: BridgeSummary,
@@ -380,6 +382,7 @@ impl Bridge {
             host_online: cfg.mqtt.primary_host.is_none(),
             node,
             census_at: None,
+            births_pending: false,
             commands: Vec::new(),
             bd_seq_path,
             summary: BridgeSummary::default(),
@@ -610,9 +613,16 @@ impl Bridge {
 
     fn birth(&mut self, link: &Link) {
         for m in self.session.births(wall_ms()) {
-            self.in_flight.handed.push_back(None);
-            link.publish(m);
+            if link.publish(m) {
+                self.in_flight.handed.push_back(None);
+            } else {
+                // The connection's queue is full: the births are sent again, whole, next turn
+                // (a partial birth would leave a device undeclared; the NBIRTH starts seq over).
+                self.births_pending = true;
+                return;
+            }
         }
+        self.births_pending = false;
         self.summary.births += 1;
     }
 
@@ -685,7 +695,7 @@ impl Bridge {
     /// ones flagged historical), and the metrics due by exception.
     fn publish(&mut self) {
         let now = wall_ms();
-        if self.session.birth_is_stale() {
+        if self.session.birth_is_stale() || self.births_pending {
             self.rebirth();
         }
         let due: Vec<Vec<Sample>> = (0..self.devices.len()).map(|d| self.session.due(d, now)).collect();
@@ -714,7 +724,9 @@ impl Bridge {
             };
             // A record from before an upgrade carries no device: the first (then the only) one.
             let device = match record.device.as_str() {
-                "" => Some(0),
+                // A single-screen bridge's spool: its one device (a plant's first screen need
+                // not be that screen, so then it is not guessed).
+                "" if self.devices.len() == 1 => Some(0),
                 name => self.session.device_index(name),
             };
             let Some(device) = device else {

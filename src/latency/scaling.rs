@@ -265,26 +265,24 @@ fn measure(n: usize, seconds: f64, cpus: usize) -> anyhow::Result<ScalingRow> {
             .map(|(k, v)| (k, v.iter().sum::<f64>() / v.len().max(1) as f64))
             .collect()
     };
-    let summary: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(&summary).with_context(|| format!("reading {}", summary.display()))?,
-    )?;
-    let screens = summary["screens"].as_array().cloned().unwrap_or_default();
-    if screens.len() != n {
-        bail!("the summary lists {} screens, not {n}", screens.len());
+    let text = std::fs::read_to_string(&summary).with_context(|| format!("reading {}", summary.display()))?;
+    let summary: SummaryRead =
+        serde_json::from_str(&text).with_context(|| format!("{}: not a plant run's summary", summary.display()))?;
+    if summary.screens.len() != n {
+        bail!("the summary lists {} screens, not {n}", summary.screens.len());
     }
     let mut alarms_wrong = Vec::new();
     let (mut min_rtf, mut dropped) = (f64::INFINITY, 0u64);
-    for (i, s) in screens.iter().enumerate() {
-        let alarmed: Vec<&str> = s["alarms"]
-            .as_array()
-            .map(|a| a.iter().filter_map(|x| x["source"].as_str()).collect())
-            .unwrap_or_default();
+    for (i, s) in summary.screens.iter().enumerate() {
+        // One source, the broken spring: a chattering alarm raised twice counts once.
+        let mut alarmed: Vec<&str> = s.alarms.iter().map(|a| a.source.as_str()).collect();
+        alarmed.dedup();
         if alarmed != [broken_spring(i).as_str()] {
             alarms_wrong.push(format!("screen-{i}: {} broken, alarmed {alarmed:?}", broken_spring(i)));
         }
-        min_rtf = min_rtf.min(s["real_time_factor"].as_f64().unwrap_or(0.0));
-        dropped +=
-            s["frames"]["dropped"].as_u64().unwrap_or(u64::MAX / 2) + s["frames"]["not_received"].as_u64().unwrap_or(0);
+        // A producer that reported no pace did not keep it.
+        min_rtf = min_rtf.min(s.real_time_factor.unwrap_or(0.0));
+        dropped += s.frames.dropped + s.frames.not_received;
     }
     let (mut p99_ns, mut decisions) = (0u64, 0u64);
     for i in 0..n {
@@ -317,6 +315,30 @@ fn measure(n: usize, seconds: f64, cpus: usize) -> anyhow::Result<ScalingRow> {
         alarms_wrong,
         real_time: min_real_time,
     })
+}
+
+/// What the bench reads of `springwatch run --plant`'s summary (`commands::run::PlantSummary`).
+#[derive(Debug, serde::Deserialize)]
+struct SummaryRead {
+    screens: Vec<ScreenRead>,
+}
+
+#[derive(Debug, serde::Deserialize)]
+struct ScreenRead {
+    real_time_factor: Option<f64>,
+    frames: FramesRead,
+    alarms: Vec<AlarmRead>,
+}
+
+#[derive(Debug, serde::Deserialize)]
+struct FramesRead {
+    dropped: u64,
+    not_received: u64,
+}
+
+#[derive(Debug, serde::Deserialize)]
+struct AlarmRead {
+    source: String,
 }
 
 /// The run's pid file (`{"estimator.screen-0": pid, …}`; a child that is down is null).

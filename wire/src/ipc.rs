@@ -341,12 +341,31 @@ pub fn node_census(settings: &IpcSettings) -> Result<(Vec<LiveNode>, usize), Ipc
 
 /// Whether a process with this pid exists (a zombie counts as gone).
 pub fn process_exists(pid: u32) -> bool {
-    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
-        // The state follows the command name in parentheses: "pid (comm) S ...".
-        Ok(stat) => stat
-            .rsplit_once(')')
-            .is_some_and(|(_, rest)| !rest.trim_start().starts_with(['Z', 'X'])),
-        Err(_) => false,
+    use std::io::Write;
+    // Through fixed buffers, allocating nothing: the alarm process asks ten times a second.
+    let mut path = [0u8; 32];
+    let mut w = &mut path[..];
+    if write!(w, "/proc/{pid}/stat\0").is_err() {
+        return false;
+    }
+    // SAFETY: open(2) on a NUL-terminated path in our buffer.
+    let fd = unsafe { libc::open(path.as_ptr().cast(), libc::O_RDONLY | libc::O_CLOEXEC) };
+    if fd < 0 {
+        return false;
+    }
+    let mut buf = [0u8; 512];
+    // SAFETY: read(2) into our buffer of its length, then close(2) of the fd we opened.
+    let n = unsafe { libc::read(fd, buf.as_mut_ptr().cast(), buf.len()) };
+    unsafe { libc::close(fd) };
+    let Ok(n) = usize::try_from(n) else { return false };
+    let stat = &buf[..n];
+    // The state follows the command name in parentheses: "pid (comm) S ...".
+    match stat.iter().rposition(|&b| b == b')') {
+        Some(i) => stat[i + 1..]
+            .iter()
+            .find(|b| !b.is_ascii_whitespace())
+            .is_some_and(|&state| state != b'Z' && state != b'X'),
+        None => false,
     }
 }
 
@@ -424,7 +443,7 @@ mod tests {
         assert!(
             refused
                 .to_string()
-                .contains(&format!("producer (pid {})", std::process::id())),
+                .contains(&format!("springwatch-producer/s1 (pid {})", std::process::id())),
             "{refused}"
         );
         drop(node);
