@@ -538,19 +538,7 @@ pub fn mqtt(args: &MqttArgs) -> anyhow::Result<()> {
     let mut checker = springwatch_model::config::Checker::new();
     mqtt.check("mqtt", &mut checker);
     checker.finish("the --mqtt options and [mqtt] settings")?;
-    let Some(url) = mqtt.url.clone() else {
-        anyhow::bail!("no broker: give --mqtt mqtt://HOST:PORT or set url in [mqtt]");
-    };
-    let broker = springwatch_mqtt::config::Broker::parse(&url).map_err(anyhow::Error::msg)?;
-    let password = match &mqtt.password_file {
-        Some(p) => Some(
-            std::fs::read_to_string(p)
-                .with_context(|| format!("reading the MQTT password file {}", p.display()))?
-                .trim_end_matches(['\r', '\n'])
-                .to_string(),
-        ),
-        None => None,
-    };
+    let (broker, password) = broker_login(&mqtt)?;
     let prefix = &args.settings.prefix;
     let (screens, default_spool) = match &args.plant {
         Some(p) => {
@@ -606,6 +594,27 @@ pub fn mqtt(args: &MqttArgs) -> anyhow::Result<()> {
     let summary = springwatch_mqtt::process::run(cfg, &shutdown)?;
     println!("{}", serde_json::to_string(&summary)?);
     Ok(())
+}
+
+/// The broker of checked `[mqtt]` settings, and the password from its file: what the bridge and
+/// the plant view connect with.
+pub fn broker_login(
+    mqtt: &springwatch_mqtt::config::MqttConfig,
+) -> anyhow::Result<(springwatch_mqtt::config::Broker, Option<String>)> {
+    let Some(url) = mqtt.url.as_deref() else {
+        anyhow::bail!("no broker: give --mqtt mqtt://HOST:PORT or set url in [mqtt]");
+    };
+    let broker = springwatch_mqtt::config::Broker::parse(url).map_err(anyhow::Error::msg)?;
+    let password = match &mqtt.password_file {
+        Some(p) => Some(
+            std::fs::read_to_string(p)
+                .with_context(|| format!("reading the MQTT password file {}", p.display()))?
+                .trim_end_matches(['\r', '\n'])
+                .to_string(),
+        ),
+        None => None,
+    };
+    Ok((broker, password))
 }
 
 /// Serves the live view (a web page, its JSON API and server-sent events) of one screen, or

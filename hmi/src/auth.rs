@@ -234,3 +234,29 @@ mod tests {
         assert!(same("abc", "abc") && !same("abc", "abd") && !same("abc", "ab"));
     }
 }
+
+/// Who may read and act on a page: the users, their sessions, and whether reading needs a
+/// login. The screens' HMI and the plant page each hold one.
+pub struct Auth {
+    pub sessions: std::sync::Mutex<Sessions>,
+    pub users: Users,
+    pub read_requires_login: bool,
+}
+
+impl Auth {
+    /// The users file (none: nobody can log in, said in the log), sessions of `session_ttl`.
+    pub fn new(users: Option<&Path>, read_requires_login: bool, session_ttl: Duration) -> Result<Auth, UsersError> {
+        let users = match users {
+            Some(p) => Users::load(p)?,
+            None => Users::default(),
+        };
+        if users.is_empty() {
+            tracing::warn!("no users file (or no user in it): nobody can log in, the page is read-only");
+        }
+        Ok(Auth {
+            sessions: std::sync::Mutex::new(Sessions::new(session_ttl)),
+            users,
+            read_requires_login,
+        })
+    }
+}

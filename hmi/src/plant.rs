@@ -6,7 +6,7 @@
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
@@ -19,7 +19,7 @@ use crossbeam::channel::Sender;
 use springwatch_mqtt::host::PlantView;
 use springwatch_mqtt::plant_view::AckRequest;
 
-use crate::auth::{Sessions, Users};
+use crate::auth::Auth;
 use crate::process::HmiError;
 use crate::web::{Authed, asset, login, logout, may_read, refused, session, writer};
 
@@ -27,20 +27,12 @@ use crate::web::{Authed, asset, login, logout, may_read, refused, session, write
 pub struct PlantShared {
     pub view: Arc<Mutex<Option<PlantView>>>,
     pub acks: Sender<AckRequest>,
-    pub sessions: Mutex<Sessions>,
-    pub users: Users,
-    pub read_requires_login: bool,
+    pub auth: Auth,
 }
 
 impl Authed for PlantShared {
-    fn sessions(&self) -> &Mutex<Sessions> {
-        &self.sessions
-    }
-    fn users(&self) -> &Users {
-        &self.users
-    }
-    fn read_requires_login(&self) -> bool {
-        self.read_requires_login
+    fn auth(&self) -> &Auth {
+        &self.auth
     }
 }
 
@@ -126,36 +118,12 @@ pub fn serve(
     acks: Sender<AckRequest>,
     shutdown: Arc<AtomicBool>,
 ) -> Result<(), HmiError> {
-    let users = match &cfg.users {
-        Some(p) => Users::load(p)?,
-        None => Users::default(),
-    };
-    if users.is_empty() {
-        tracing::warn!("no users file (or no user in it): nobody can log in, the plant page is read-only");
-    }
     let shared = Arc::new(PlantShared {
         view,
         acks,
-        sessions: Mutex::new(Sessions::new(cfg.session_ttl)),
-        users,
-        read_requires_login: cfg.read_requires_login,
+        auth: Auth::new(cfg.users.as_deref(), cfg.read_requires_login, cfg.session_ttl)?,
     });
-    let runtime = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .map_err(HmiError::Server)?;
-    let listener = runtime
-        .block_on(tokio::net::TcpListener::bind(cfg.bind))
-        .map_err(|source| HmiError::Bind { addr: cfg.bind, source })?;
+    let server = crate::web::Server::bind(cfg.bind)?;
     tracing::info!(addr = %cfg.bind, "plant view serving");
-    let served = runtime.block_on(async move {
-        axum::serve(listener, router(shared))
-            .with_graceful_shutdown(async move {
-                while !shutdown.load(Ordering::Relaxed) {
-                    tokio::time::sleep(Duration::from_millis(50)).await;
-                }
-            })
-            .await
-    });
-    served.map_err(HmiError::Server)
+    server.serve_until(router(shared), &shutdown)
 }

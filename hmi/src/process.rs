@@ -24,7 +24,7 @@ use springwatch_wire::ipc::{
 use springwatch_wire::watchdog::Watchdog;
 use tokio::sync::broadcast;
 
-use crate::auth::{Sessions, Users, UsersError};
+use crate::auth::{Auth, UsersError};
 use crate::history::{self, HistoryFile};
 use crate::view::HmiState;
 use crate::web::{ActionRequest, ScreenSlot, Shared, router};
@@ -70,17 +70,9 @@ pub enum HmiError {
 const PUSH_EVERY: Duration = Duration::from_millis(500);
 /// … and at most this often.
 const PUSH_AT_MOST: Duration = Duration::from_millis(200);
-/// How long open connections get to close at a stop.
-const SHUTDOWN_GRACE: Duration = Duration::from_secs(1);
 
 pub fn run(cfg: HmiConfig, shutdown: Arc<AtomicBool>) -> Result<(), HmiError> {
-    let users = match &cfg.users {
-        Some(p) => Users::load(p)?,
-        None => Users::default(),
-    };
-    if users.is_empty() {
-        tracing::warn!("no users file (or no user in it): nobody can log in, the page is read-only");
-    }
+    let auth = Auth::new(cfg.users.as_deref(), cfg.read_requires_login, cfg.session_ttl)?;
     let mut slots = Vec::new();
     let mut history_files = Vec::new();
     for s in &cfg.screens {
@@ -101,18 +93,10 @@ pub fn run(cfg: HmiConfig, shutdown: Arc<AtomicBool>) -> Result<(), HmiError> {
     let (actions, requests) = crossbeam::channel::bounded(64);
     let shared = Arc::new(Shared {
         screens: slots,
-        sessions: Mutex::new(Sessions::new(cfg.session_ttl)),
-        users,
-        read_requires_login: cfg.read_requires_login,
+        auth,
         actions,
     });
-    let runtime = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .map_err(HmiError::Server)?;
-    let listener = runtime
-        .block_on(tokio::net::TcpListener::bind(cfg.bind))
-        .map_err(|source| HmiError::Bind { addr: cfg.bind, source })?;
+    let server = crate::web::Server::bind(cfg.bind)?;
     tracing::info!(addr = %cfg.bind, "HMI serving");
     let ingest = {
         let (shared, shutdown, cfg) = (Arc::clone(&shared), Arc::clone(&shutdown), cfg.clone());
@@ -121,35 +105,12 @@ pub fn run(cfg: HmiConfig, shutdown: Arc<AtomicBool>) -> Result<(), HmiError> {
             .spawn(move || ingest(&cfg, &shared, &requests, history_files, &shutdown))
             .map_err(HmiError::Server)?
     };
-    let stop = Arc::clone(&shutdown);
-    let stopped = move || {
-        let stop = Arc::clone(&stop);
-        async move {
-            while !stop.load(Ordering::Relaxed) {
-                tokio::time::sleep(Duration::from_millis(50)).await;
-            }
-        }
-    };
-    let served = runtime.block_on(async move {
-        let server = axum::serve(listener, router(shared)).with_graceful_shutdown(stopped());
-        // A graceful stop waits for every connection to close, and a page's event stream never
-        // does: after the grace the server goes anyway (a stop must not hang on a browser).
-        tokio::select! {
-            r = server => r,
-            _ = async {
-                stopped().await;
-                tokio::time::sleep(SHUTDOWN_GRACE).await;
-            } => {
-                tracing::info!("open pages cut off at the stop");
-                Ok(())
-            }
-        }
-    });
+    let served = server.serve_until(router(shared), &shutdown);
     shutdown.store(true, Ordering::Relaxed);
     let ingested = ingest
         .join()
         .map_err(|_| HmiError::Server(std::io::Error::other("the ingest thread panicked")))?;
-    served.map_err(HmiError::Server)?;
+    served?;
     ingested
 }
 

@@ -1,6 +1,7 @@
 //! The HTTP side (axum): the page and its assets, embedded; the JSON API; server-sent events;
 //! login, logout and the operator actions, each write checked for a session and its CSRF token.
 
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
@@ -15,7 +16,7 @@ use tokio::sync::{broadcast, oneshot};
 use tokio_stream::StreamExt;
 use tokio_stream::wrappers::BroadcastStream;
 
-use crate::auth::{self, Sessions, Users};
+use crate::auth::{self, Sessions};
 use crate::view::HmiState;
 
 /// What a page's write asks of the alarm process.
@@ -43,29 +44,73 @@ pub struct ScreenSlot {
 pub struct Shared {
     /// The screens, in the picker's order.
     pub screens: Vec<ScreenSlot>,
-    pub sessions: Mutex<Sessions>,
-    pub users: Users,
-    pub read_requires_login: bool,
+    pub auth: auth::Auth,
     pub actions: crossbeam::channel::Sender<ActionRequest>,
 }
 
 /// What the login, logout and session routes need: the screens' HMI and the plant view both
 /// have it (one users file, one kind of session).
 pub trait Authed: Send + Sync + 'static {
-    fn sessions(&self) -> &Mutex<Sessions>;
-    fn users(&self) -> &Users;
-    fn read_requires_login(&self) -> bool;
+    fn auth(&self) -> &auth::Auth;
 }
 
 impl Authed for Shared {
-    fn sessions(&self) -> &Mutex<Sessions> {
-        &self.sessions
+    fn auth(&self) -> &auth::Auth {
+        &self.auth
     }
-    fn users(&self) -> &Users {
-        &self.users
+}
+
+/// How long open connections get to close at a stop.
+const SHUTDOWN_GRACE: Duration = Duration::from_secs(1);
+
+/// The listening socket and the small runtime that serves it (the screens' HMI and the plant
+/// page alike): bound first, so that a taken address is refused before anything else starts.
+pub struct Server {
+    runtime: tokio::runtime::Runtime,
+    listener: tokio::net::TcpListener,
+}
+
+impl Server {
+    pub fn bind(addr: std::net::SocketAddr) -> Result<Server, crate::process::HmiError> {
+        use crate::process::HmiError;
+        let runtime = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .map_err(HmiError::Server)?;
+        let listener = runtime
+            .block_on(tokio::net::TcpListener::bind(addr))
+            .map_err(|source| HmiError::Bind { addr, source })?;
+        Ok(Server { runtime, listener })
     }
-    fn read_requires_login(&self) -> bool {
-        self.read_requires_login
+
+    /// Serves until `shutdown` is set. A graceful stop waits for every connection to close,
+    /// and a page's event stream never does: after the grace the server goes anyway (a stop
+    /// must not hang on a browser).
+    pub fn serve_until(self, app: Router, shutdown: &Arc<AtomicBool>) -> Result<(), crate::process::HmiError> {
+        let stopped = || {
+            let shutdown = Arc::clone(shutdown);
+            async move {
+                while !shutdown.load(Ordering::Relaxed) {
+                    tokio::time::sleep(Duration::from_millis(50)).await;
+                }
+            }
+        };
+        let Server { runtime, listener } = self;
+        runtime
+            .block_on(async {
+                let server = axum::serve(listener, app).with_graceful_shutdown(stopped());
+                tokio::select! {
+                    r = server => r,
+                    _ = async {
+                        stopped().await;
+                        tokio::time::sleep(SHUTDOWN_GRACE).await;
+                    } => {
+                        tracing::info!("open pages cut off at the stop");
+                        Ok(())
+                    }
+                }
+            })
+            .map_err(crate::process::HmiError::Server)
     }
 }
 
@@ -103,13 +148,13 @@ pub(crate) fn refused(status: StatusCode, why: &str) -> Response {
 fn session_of(shared: &impl Authed, headers: &HeaderMap) -> Option<(String, auth::Session)> {
     let cookie = headers.get(header::COOKIE)?.to_str().ok()?;
     let token = auth::token_in(cookie)?;
-    let sessions = shared.sessions().lock().ok()?;
+    let sessions = shared.auth().sessions.lock().ok()?;
     sessions.get(token).map(|s| (token.to_string(), s.clone()))
 }
 
 /// Reading is open unless the settings say otherwise.
 pub(crate) fn may_read(shared: &impl Authed, headers: &HeaderMap) -> Result<(), Response> {
-    if shared.read_requires_login() && session_of(shared, headers).is_none() {
+    if shared.auth().read_requires_login && session_of(shared, headers).is_none() {
         return Err(refused(StatusCode::UNAUTHORIZED, "log in to read"));
     }
     Ok(())
@@ -271,7 +316,7 @@ pub(crate) struct Login {
 }
 
 pub(crate) async fn login<S: Authed>(State(shared): State<Arc<S>>, Json(l): Json<Login>) -> Response {
-    let users = shared.users().clone();
+    let users = shared.auth().users.clone();
     let (user, password) = (l.user.clone(), l.password);
     // argon2 is deliberately slow: off the async workers.
     let ok = tokio::task::spawn_blocking(move || users.verify(&user, &password))
@@ -281,7 +326,7 @@ pub(crate) async fn login<S: Authed>(State(shared): State<Arc<S>>, Json(l): Json
         tracing::warn!(user = %l.user, "login refused");
         return refused(StatusCode::UNAUTHORIZED, "wrong user name or password");
     }
-    let Ok(mut sessions) = shared.sessions().lock() else {
+    let Ok(mut sessions) = shared.auth().sessions.lock() else {
         return refused(StatusCode::INTERNAL_SERVER_ERROR, "sessions unavailable");
     };
     let Some((token, s)) = sessions.open(&l.user) else {
@@ -300,7 +345,7 @@ pub(crate) async fn logout<S: Authed>(State(shared): State<Arc<S>>, headers: Hea
         Ok(w) => w,
         Err(r) => return r,
     };
-    if let Ok(mut sessions) = shared.sessions().lock() {
+    if let Ok(mut sessions) = shared.auth().sessions.lock() {
         sessions.close(&token);
     }
     let mut r = Json(serde_json::json!({ "user": null })).into_response();

@@ -55,19 +55,8 @@ pub fn run(args: &PlantViewArgs) -> anyhow::Result<()> {
     if let Some(h) = &args.primary_host_id {
         springwatch_mqtt::topic::check_id("primary host id", h)?;
     }
-    let Some(url) = mqtt.url.clone() else {
-        anyhow::bail!("no broker: give --mqtt mqtt://HOST:PORT or set url in [mqtt]");
-    };
-    let broker = springwatch_mqtt::config::Broker::parse(&url).map_err(anyhow::Error::msg)?;
-    let password = match &mqtt.password_file {
-        Some(p) => Some(
-            std::fs::read_to_string(p)
-                .with_context(|| format!("reading the MQTT password file {}", p.display()))?
-                .trim_end_matches(['\r', '\n'])
-                .to_string(),
-        ),
-        None => None,
-    };
+    let (broker, password) = crate::daemons::broker_login(&mqtt)?;
+    let broker_text = format!("{}:{}", broker.host, broker.port);
     let tls = if broker.tls {
         Some(springwatch_mqtt::link::tls_config(mqtt.ca_file.as_deref()).map_err(anyhow::Error::msg)?)
     } else {
@@ -100,7 +89,7 @@ pub fn run(args: &PlantViewArgs) -> anyhow::Result<()> {
             .context("starting the host thread")?
     };
     println!(
-        "springwatch plant-view: group {} on {url}, page at http://{}/",
+        "springwatch plant-view: group {} on {broker_text}, page at http://{}/",
         mqtt.group, hmi.bind
     );
     let served = springwatch_hmi::plant::serve(&page, view, acks_in, Arc::clone(&shutdown));
