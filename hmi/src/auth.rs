@@ -189,6 +189,32 @@ pub fn same(a: &str, b: &str) -> bool {
     a.len() == b.len() && a.bytes().zip(b.bytes()).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
 }
 
+/// Who may read and act on a page: the users, their sessions, and whether reading needs a
+/// login. The screens' HMI and the plant page each hold one.
+pub struct Auth {
+    pub sessions: std::sync::Mutex<Sessions>,
+    pub users: Users,
+    pub read_requires_login: bool,
+}
+
+impl Auth {
+    /// The users file (none: nobody can log in, said in the log), sessions of `session_ttl`.
+    pub fn new(users: Option<&Path>, read_requires_login: bool, session_ttl: Duration) -> Result<Auth, UsersError> {
+        let users = match users {
+            Some(p) => Users::load(p)?,
+            None => Users::default(),
+        };
+        if users.is_empty() {
+            tracing::warn!("no users file (or no user in it): nobody can log in, the page is read-only");
+        }
+        Ok(Auth {
+            sessions: std::sync::Mutex::new(Sessions::new(session_ttl)),
+            users,
+            read_requires_login,
+        })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -232,31 +258,5 @@ mod tests {
         s.close(&t1);
         assert!(s.get(&t1).is_none());
         assert!(same("abc", "abc") && !same("abc", "abd") && !same("abc", "ab"));
-    }
-}
-
-/// Who may read and act on a page: the users, their sessions, and whether reading needs a
-/// login. The screens' HMI and the plant page each hold one.
-pub struct Auth {
-    pub sessions: std::sync::Mutex<Sessions>,
-    pub users: Users,
-    pub read_requires_login: bool,
-}
-
-impl Auth {
-    /// The users file (none: nobody can log in, said in the log), sessions of `session_ttl`.
-    pub fn new(users: Option<&Path>, read_requires_login: bool, session_ttl: Duration) -> Result<Auth, UsersError> {
-        let users = match users {
-            Some(p) => Users::load(p)?,
-            None => Users::default(),
-        };
-        if users.is_empty() {
-            tracing::warn!("no users file (or no user in it): nobody can log in, the page is read-only");
-        }
-        Ok(Auth {
-            sessions: std::sync::Mutex::new(Sessions::new(session_ttl)),
-            users,
-            read_requires_login,
-        })
     }
 }
