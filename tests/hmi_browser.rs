@@ -449,23 +449,12 @@ fn a_plant_pc_runs_three_screens_each_alarmed_and_acknowledged_on_its_own() {
     let users = users_file(&run, "lena", "deck-three-3");
     let (hmi_port, driver_port) = (free_port(), free_port());
     let journals = run.path("journals");
-    let scenario = |name: &str| common::config(&format!("scenarios/{name}.toml")).display().to_string();
-    let screen_file = common::config("slk3661w.toml").display().to_string();
-    let plant = run.path("plant.toml");
-    std::fs::write(
-        &plant,
-        format!(
-            "name = \"test-pc\"\njournal_dir = \"{}\"\n\
-             [[screen]]\nname = \"deck-a\"\nscreen = \"{screen_file}\"\nscenario = \"{}\"\n\
-             [[screen]]\nname = \"deck-b\"\nscreen = \"{screen_file}\"\nscenario = \"{}\"\n\
-             [[screen]]\nname = \"deck-c\"\nscreen = \"{screen_file}\"\nscenario = \"{}\"\n",
-            journals.display(),
-            scenario("break-k1y"),
-            scenario("break-k3y"),
-            scenario("healthy"),
-        ),
-    )
-    .expect("plant file");
+    let plant = common::plant_file(
+        &run,
+        "test-pc",
+        &journals,
+        &[("deck-a", "break-k1y"), ("deck-b", "break-k3y"), ("deck-c", "healthy")],
+    );
     let summary = run.path("summary.json");
     let bind = format!("127.0.0.1:{hmi_port}");
     let pipeline = run.spawn(

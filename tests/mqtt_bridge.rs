@@ -1017,21 +1017,12 @@ fn a_plant_pc_is_one_edge_node_with_a_device_per_screen_and_the_plant_view_sees_
     let mosquitto = Mosquitto::start(&run.dir, "allow_anonymous true");
     let host = Host::connect(mosquitto.port, "plant-host", false, None);
     let journals = run.path("journals");
-    let screen_file = common::config("slk3661w.toml").display().to_string();
-    let scenario = |name: &str| common::config(&format!("scenarios/{name}.toml")).display().to_string();
-    let plant = run.path("plant.toml");
-    std::fs::write(
-        &plant,
-        format!(
-            "name = \"area-7\"\njournal_dir = \"{}\"\n\
-             [[screen]]\nname = \"deck-a\"\nscreen = \"{screen_file}\"\nscenario = \"{}\"\n\
-             [[screen]]\nname = \"deck-b\"\nscreen = \"{screen_file}\"\nscenario = \"{}\"\n",
-            journals.display(),
-            scenario("break-k1y"),
-            scenario("break-k3y"),
-        ),
-    )
-    .expect("plant file");
+    let plant = common::plant_file(
+        &run,
+        "area-7",
+        &journals,
+        &[("deck-a", "break-k1y"), ("deck-b", "break-k3y")],
+    );
     let url = mosquitto.url();
     let pids = run.path("pids.json");
     let pipeline = run.spawn(

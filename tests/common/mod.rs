@@ -208,3 +208,21 @@ pub fn journalled(journal: &Path, source: &str, action: &str, operator: &str) ->
 pub fn exists(p: &Path) -> bool {
     p.exists()
 }
+
+/// A plant file for `run --plant` in the run's directory: PC `pc`, journals in `journals`, and
+/// each screen the paper's screen file under its own name, running a shipped scenario
+/// (`configs/scenarios/<scenario>.toml`).
+pub fn plant_file(run: &Run, pc: &str, journals: &Path, screens: &[(&str, &str)]) -> PathBuf {
+    let screen_file = config("slk3661w.toml");
+    let mut text = format!("name = \"{pc}\"\njournal_dir = \"{}\"\n", journals.display());
+    for (name, scenario) in screens {
+        text.push_str(&format!(
+            "[[screen]]\nname = \"{name}\"\nscreen = \"{}\"\nscenario = \"{}\"\n",
+            screen_file.display(),
+            config(&format!("scenarios/{scenario}.toml")).display()
+        ));
+    }
+    let path = run.path("plant.toml");
+    std::fs::write(&path, text).expect("plant file");
+    path
+}
