@@ -3,7 +3,8 @@
 //!
 //!     SPRINGWATCH_ALL_DRAWS=1 cargo test --release --test random_screens -- --nocapture
 //!
-//! prints one line per draw and case (README "Any screen" carries the results).
+//! prints one line per draw and case (README "Any screen" carries the results);
+//! `SPRINGWATCH_DRAWS=116,130` runs those draws only.
 //!
 //! What is checked here, uncommissioned:
 //! - nominal plant: `notice:model-unverified` clears within 60 s of steady operation;
@@ -31,8 +32,14 @@ const SUITE_DRAWS: [u64; 4] = [101, 102, 103, 104];
 /// Draws of the full run.
 const ALL_DRAWS: std::ops::Range<u64> = 101..141;
 
+/// The suite's draws; all of them with `SPRINGWATCH_ALL_DRAWS`, or those listed in
+/// `SPRINGWATCH_DRAWS` (comma-separated seeds) to look at a few again.
 fn draws() -> Vec<u64> {
-    if std::env::var_os("SPRINGWATCH_ALL_DRAWS").is_some() {
+    if let Ok(list) = std::env::var("SPRINGWATCH_DRAWS") {
+        list.split(',')
+            .map(|s| s.trim().parse().expect("SPRINGWATCH_DRAWS: seeds"))
+            .collect()
+    } else if std::env::var_os("SPRINGWATCH_ALL_DRAWS").is_some() {
         ALL_DRAWS.collect()
     } else {
         SUITE_DRAWS.to_vec()

@@ -450,6 +450,34 @@ impl Baseline {
         })
     }
 
+    /// How well commissioning determined each quantity of the calibration (1σ). A sensor's
+    /// axes are taken as known as well as its gains (the baseline keeps the corrections' σ
+    /// on the diagonal only).
+    pub fn calibration_sigma(&self, layout: &ParamLayout) -> crate::drift::CalibrationSigma {
+        let gain = |c: usize| self.sensor.get(c / 3).map(|s| s.gain_sigma[c % 3]).unwrap_or(0.0);
+        let mut group_beta_s = [0.0; crate::layout::PMAX];
+        for (b, g) in group_beta_s.iter_mut().zip(&layout.groups) {
+            *b = self
+                .damping
+                .group
+                .iter()
+                .find(|d| d.group == g.name)
+                .map(|d| d.beta_sigma_s)
+                .unwrap_or(0.0);
+        }
+        crate::drift::CalibrationSigma {
+            force_rel: self.exciter.force_factor_sigma / self.exciter.force_factor.abs().max(1e-9),
+            tach_phase_rad: self.exciter.tach_phase_offset_sigma_deg.to_radians(),
+            alpha_per_s: self.damping.alpha_sigma_per_s,
+            group_beta_s,
+            inertia_kg_m2: self.inertia.sigma_kg_m2,
+            gain_rel: std::array::from_fn(gain),
+            misalignment_rad: std::array::from_fn(|s| {
+                ((gain(3 * s).powi(2) + gain(3 * s + 1).powi(2) + gain(3 * s + 2).powi(2)) / 3.0).sqrt()
+            }),
+        }
+    }
+
     /// The reference stiffness (N/m) and σ of a group.
     pub fn reference_of(&self, group: &str) -> Option<(f64, f64)> {
         self.reference

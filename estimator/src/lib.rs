@@ -10,6 +10,7 @@ pub mod combination;
 pub mod commission;
 pub mod config;
 pub mod core;
+pub mod drift;
 pub mod faults;
 pub mod front_end;
 pub mod instrument;

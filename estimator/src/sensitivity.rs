@@ -9,24 +9,33 @@
 //! as the estimator's regression does (the same rows, at one frequency), gives the estimate's
 //! shift. Their root sum square is the model σ of each parameter.
 
-use nalgebra::{Complex, DMatrix, DVector, Matrix3, SMatrix, Vector6};
+use nalgebra::{Complex, Matrix3, SMatrix, Vector6};
 use springwatch_model::{CHANNELS, DOF, OperatingPoint, SUPPORTS, ScreenModel, UncertaintyParams, steady_state};
 
 use crate::layout::{PMAX, ParamLayout};
+use crate::linalg::{Mat, Vecp, inverse, mul_vec};
 
-type CVec6 = Vector6<Complex<f64>>;
+pub(crate) type CVec6 = Vector6<Complex<f64>>;
 
 /// The estimator's steady-state regression at one frequency: θ (relative to nominal) from the
-/// measured DOF phasor `q` (force phasor: the model's, real), instruments from `z`.
-fn invert(model: &ScreenModel, layout: &ParamLayout, q: &CVec6, z: &CVec6, w: f64) -> Option<(DVector<f64>, Vec<f64>)> {
+/// measured DOF phasor `q` (force phasor: the model's, real), instruments from `z`; and each
+/// parameter's visibility (its information against the best-seen one's). Fixed-size: it also
+/// runs on the estimator's frame path (crate::drift).
+pub(crate) fn invert(
+    model: &ScreenModel,
+    layout: &ParamLayout,
+    q: &CVec6,
+    z: &CVec6,
+    w: f64,
+) -> Option<(Vecp, [f64; PMAX])> {
     let n = layout.n;
     let iw = Complex::new(0.0, w);
     let f = model.force_shape * model.force_amplitude_n(w);
     // Rotations weighed against translations by a support distance (N·m against N).
     let arm2 = model.support_positions_m.iter().map(|p| p.norm_squared()).sum::<f64>() / SUPPORTS as f64;
-    let rows = |q: &CVec6| -> (Vec<Vec<Complex<f64>>>, Vec<Complex<f64>>) {
-        let mut phi = vec![vec![Complex::new(0.0, 0.0); n]; DOF];
-        let mut y = vec![Complex::new(0.0, 0.0); DOF];
+    let rows = |q: &CVec6| -> ([[Complex<f64>; PMAX]; DOF], [Complex<f64>; DOF]) {
+        let mut phi = [[Complex::new(0.0, 0.0); PMAX]; DOF];
+        let mut y = [Complex::new(0.0, 0.0); DOF];
         for (j, g) in layout.groups.iter().enumerate() {
             let lq: Complex<f64> = (0..DOF).map(|r| q[r] * g.line[r]).sum();
             let s = lq * (Complex::new(1.0, 0.0) + iw * layout.group_beta[j]) * g.nominal_n_per_m;
@@ -47,8 +56,8 @@ fn invert(model: &ScreenModel, layout: &ParamLayout, q: &CVec6, z: &CVec6, w: f6
     };
     let (phi, y) = rows(q);
     let (zphi, _) = rows(z);
-    let mut a = DMatrix::<f64>::zeros(n, n);
-    let mut b = DVector::<f64>::zeros(n);
+    let mut a = Mat::zeros();
+    let mut b = Vecp::zeros();
     for r in 0..DOF {
         let wr = if r < 3 { 1.0 } else { 1.0 / arm2 };
         for i in 0..n {
@@ -60,11 +69,13 @@ fn invert(model: &ScreenModel, layout: &ParamLayout, q: &CVec6, z: &CVec6, w: f6
     }
     // Directions no single-frequency data see (z springs at βz = 90°) stay put.
     let scale = (0..n).map(|i| a[(i, i)].abs()).fold(0.0, f64::max).max(1e-300);
-    let visibility: Vec<f64> = (0..n).map(|i| a[(i, i)].abs() / scale).collect();
+    let mut visibility = [0.0; PMAX];
     for i in 0..n {
+        visibility[i] = a[(i, i)].abs() / scale;
         a[(i, i)] += 1e-10 * scale;
     }
-    a.lu().solve(&b).map(|t| (t, visibility))
+    let inv = inverse(&a, n)?;
+    Some((mul_vec(&inv, &b, n), visibility))
 }
 
 /// Below this share of the best-seen parameter's information, a parameter is invisible in
@@ -76,7 +87,7 @@ pub const INVISIBLE_SIGMA: f64 = 10.0;
 
 /// Measures a DOF phasor through sensors `d` (per support: measured = d · true) and fits the
 /// rigid body with the nominal map, as the estimator does.
-fn through_sensors(model: &ScreenModel, q: &CVec6, d: &[Matrix3<f64>; SUPPORTS]) -> CVec6 {
+pub(crate) fn through_sensors(model: &ScreenModel, q: &CVec6, d: &[Matrix3<f64>; SUPPORTS]) -> CVec6 {
     let g = model.channel_map();
     let p: SMatrix<f64, DOF, CHANNELS> =
         (g.transpose() * g).try_inverse().unwrap_or_else(SMatrix::zeros) * g.transpose();

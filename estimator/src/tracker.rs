@@ -393,6 +393,15 @@ impl Tracker {
         }
     }
 
+    /// How much of the current estimate the segment's own data carry: G = (ΣA + P)⁻¹ΣA. A
+    /// systematic error that would shift a free fit of these data by δ shifts the estimate by
+    /// G·δ (the prior, from before the segment, holds the rest).
+    pub fn data_gain(&self) -> Option<Mat> {
+        let s = &self.seg;
+        let inv = inverse(&(s.a + s.prior_prec), self.n)?;
+        Some(crate::linalg::mul(&inv, &s.a, self.n))
+    }
+
     /// Drops the blocks that have not joined the segment yet (their data are suspect: a sensor
     /// fault was found that may have begun before it was detected).
     pub fn discard_pending(&mut self) {

@@ -96,6 +96,11 @@ pub struct EstimatorCore {
     /// what the stated uncertainty is about, and its reference run must not carry the widening
     /// into the baseline (issue 13).
     model_sigma: Option<[f64; PMAX]>,
+    /// Commissioned: what the calibration's uncertainty does away from the reference state.
+    drift: Option<crate::drift::CalibrationDrift>,
+    /// Commissioned: the covariance (relative θ) the calibration's uncertainty adds away from
+    /// the reference state, as of the last publication.
+    drift_cov: crate::linalg::Mat,
     /// Uncommissioned: whether the data show the nominal model fits (then `model_sigma` is not
     /// applied).
     check: ModelCheck,
@@ -202,6 +207,7 @@ impl EstimatorCore {
             return Err(EstimatorError::TooManyParameters(layout.groups.len()));
         }
         let uncommissioned = matches!(plant, Plant::Nominal);
+        let mut drift_sigma = None;
         let (cal, reference) = match plant {
             Plant::Baseline { baseline, origin } => {
                 if baseline.screen != screen.name {
@@ -212,12 +218,23 @@ impl EstimatorCore {
                     .into());
                 }
                 let reference = reference_of(baseline, &layout);
+                drift_sigma = Some(baseline.calibration_sigma(&layout));
                 (baseline.calibration(&layout, origin)?, Some(reference))
             }
             Plant::Calibrated(c) => (*c, None),
             Plant::Nominal => (Calibration::nominal(&model, &layout, &screen.uncertainty), None),
         };
         layout.apply(&cal);
+        let drift = match (drift_sigma, &reference) {
+            (Some(sigma), Some(r)) => {
+                let mut at = crate::linalg::Vecp::zeros();
+                for i in 0..layout.n {
+                    at[i] = r[i].value_rel;
+                }
+                crate::drift::CalibrationDrift::new(&model, &layout, sigma, &at)
+            }
+            _ => None,
+        };
         let model_sigma = uncommissioned.then(|| crate::sensitivity::model_sigma(&model, &layout, &screen.uncertainty));
         let check = ModelCheck::new(layout.n, cfg.regression_rate_hz);
         let channel_map = cal.channel_map(&model).ok_or(EstimatorError::Geometry)?;
@@ -258,6 +275,8 @@ impl EstimatorCore {
             cal,
             channel_map,
             reference,
+            drift,
+            drift_cov: crate::linalg::Mat::zeros(),
             model_sigma,
             check,
             fit,
@@ -536,6 +555,9 @@ impl EstimatorCore {
                     "parameter change detected"
                 );
             }
+        }
+        if let Some(d) = self.drift.as_mut() {
+            d.segment_restarted();
         }
         self.last_change = Some(ch);
     }

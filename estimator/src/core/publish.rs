@@ -25,6 +25,7 @@ impl EstimatorCore {
         out.window_end_s = post.end_s;
         out.phase = self.phase.phase().into();
         out.speed_rad_s = crate::front_end::mean_tach_speed_rad_s(frame);
+        self.update_drift(&post);
         self.fill_parameters(&post, out);
         out.channels = self.monitor.status();
         self.fill_support_amplitudes(out);
@@ -60,6 +61,14 @@ impl EstimatorCore {
             if out.modes_check.state == modes_check::DISAGREES {
                 out.health |= health::MODES_DISAGREE;
             }
+        }
+    }
+
+    /// Commissioned: the covariance the calibration's uncertainty adds at the current state
+    /// (crate::drift).
+    fn update_drift(&mut self, post: &Posterior) {
+        if let (Some(drift), Some(gain)) = (self.drift.as_mut(), self.tracker.data_gain()) {
+            self.drift_cov = drift.update(&self.model, &self.layout, &post.theta, &gain);
         }
     }
 
@@ -170,6 +179,11 @@ impl EstimatorCore {
             }
             _ => 0.0,
         };
+        for &(i, wi) in params {
+            for &(j, wj) in params {
+                var += wi * wj * self.drift_cov[(i, j)];
+            }
+        }
         let rel_sigma = (var.max(0.0) + floor * floor + model * model).sqrt();
         let mut flags = 0;
         if rel_sigma <= ident {

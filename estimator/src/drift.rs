@@ -1,0 +1,308 @@
+//! Commissioned: what the calibration's own uncertainty does to a change away from the
+//! reference state (estimator/README.md "Away from the reference state"; issue 13).
+//!
+//! Commissioning knows each quantity of the calibrated model to its σ (the baseline's
+//! `*_sigma`). Whatever a calibration error ε does to a steady-state estimate at the reference
+//! state is in the reference too, so the change there is clean. At another state (another load
+//! on the deck) the same ε shifts the estimate differently: by D·ε, with D the
+//! difference of the estimator's steady-state sensitivity (crate::sensitivity::invert, MODEL.md
+//! "Model errors dominate noise") between the current state and the reference. The sensitivity
+//! to a sensor gain is hundreds of points per per cent, so even a 5 % load step leaves x and z
+//! groups a few points off with a statistical σ of tenths: a confident wrong number.
+//!
+//! The tracker's estimate takes that shift in as far as its own data carry it:
+//! δθ = G·D·ε + (I − G)·δθ_prior, G = (ΣA + P)⁻¹ΣA (crate::tracker::Tracker::data_gain), the
+//! prior's part being what the segment before had. This keeps δθ = T·ε, linear in ε, with T
+//! carried from segment to segment; the published σ adds Tᵀ's column norms per value
+//! (wᵀ·T·Tᵀ·w for a combination: the terms' correlations are kept).
+
+use nalgebra::{Complex, Matrix3};
+use springwatch_model::{CHANNELS, DOF, SUPPORTS, ScreenModel};
+
+use crate::layout::{PMAX, ParamLayout};
+use crate::linalg::{Mat, Vecp};
+use crate::sensitivity::{CVec6, invert, through_sensors};
+
+/// Calibration errors followed: force, tach phase, Rayleigh α, each group's β, Jx..Jz, each
+/// channel's gain, each support's three axes.
+pub const TERMS: usize = 3 + PMAX + 3 + CHANNELS + 3 * SUPPORTS;
+
+/// The mass moved by more than this (relative to nominal) since D was worked out: work it out
+/// again (D changes smoothly with the load).
+const RESTATE_REL: f64 = 2e-3;
+
+/// How well commissioning knows each quantity of the calibrated model (1σ).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CalibrationSigma {
+    pub force_rel: f64,
+    pub tach_phase_rad: f64,
+    pub alpha_per_s: f64,
+    /// Per group (layout order), s.
+    pub group_beta_s: [f64; PMAX],
+    pub inertia_kg_m2: [f64; 3],
+    /// Per channel, relative.
+    pub gain_rel: [f64; CHANNELS],
+    /// Per support, rad (each axis).
+    pub misalignment_rad: [f64; SUPPORTS],
+}
+
+/// One calibration error moved by its σ in the plant the estimator does not know about.
+#[derive(Debug, Clone, Copy)]
+enum Error {
+    Force,
+    Tach,
+    Alpha,
+    Beta(usize),
+    Inertia(usize),
+    Gain(usize),
+    Axis(usize, usize),
+}
+
+impl Error {
+    fn of_term(k: usize) -> Error {
+        const BETA: usize = 3;
+        const INERTIA: usize = BETA + PMAX;
+        const GAIN: usize = INERTIA + 3;
+        const AXIS: usize = GAIN + CHANNELS;
+        match k {
+            0 => Error::Force,
+            1 => Error::Tach,
+            2 => Error::Alpha,
+            k if k < INERTIA => Error::Beta(k - BETA),
+            k if k < GAIN => Error::Inertia(k - INERTIA),
+            k if k < AXIS => Error::Gain(k - GAIN),
+            k => Error::Axis((k - AXIS) / 3, (k - AXIS) % 3),
+        }
+    }
+}
+
+/// The drift of a commissioned estimate: T (per calibration error, the estimate's shift) as the
+/// tracker carries it, and the covariance it adds.
+#[derive(Debug, Clone)]
+pub struct CalibrationDrift {
+    sigma: CalibrationSigma,
+    /// Steady-state shifts at the reference state.
+    at_reference: [Vecp; TERMS],
+    reference: Vecp,
+    /// D: shifts at `state` less those at the reference.
+    d: [Vecp; TERMS],
+    state: Vecp,
+    /// T of the current segment, and of the segment before (the prior's).
+    t: [Vecp; TERMS],
+    t_prior: [Vecp; TERMS],
+}
+
+impl CalibrationDrift {
+    /// None if the model has no steady response at rated speed.
+    pub fn new(
+        model: &ScreenModel,
+        layout: &ParamLayout,
+        sigma: CalibrationSigma,
+        reference: &Vecp,
+    ) -> Option<CalibrationDrift> {
+        let mut at_reference = [Vecp::zeros(); TERMS];
+        shifts(model, layout, &sigma, reference, &mut at_reference)?;
+        Some(CalibrationDrift {
+            sigma,
+            at_reference,
+            reference: *reference,
+            d: [Vecp::zeros(); TERMS],
+            state: *reference,
+            t: [Vecp::zeros(); TERMS],
+            t_prior: [Vecp::zeros(); TERMS],
+        })
+    }
+
+    /// Follows the estimate `theta` with the tracker's data gain G; returns the covariance
+    /// (relative θ) the calibration's uncertainty adds to it. Allocates nothing.
+    ///
+    /// The state followed is the load (the mass), which moves by several per cent in normal
+    /// operation; the springs are taken at their reference. A spring's own change is not
+    /// followed: the single-frequency inversion leaves one direction to its regulariser, which
+    /// at the reference was set by the run-up, and its drift then comes out far above what is
+    /// seen (random screen 111, k4y −10 %: 3.3 points for an error of 0.00).
+    pub fn update(&mut self, model: &ScreenModel, layout: &ParamLayout, theta: &Vecp, gain: &Mat) -> Mat {
+        let n = layout.n;
+        let m = layout.mass_index;
+        if (theta[m] - self.state[m]).abs() > RESTATE_REL {
+            let mut state = self.reference;
+            state[m] = theta[m];
+            let mut now = [Vecp::zeros(); TERMS];
+            if shifts(model, layout, &self.sigma, &state, &mut now).is_some() {
+                for k in 0..TERMS {
+                    self.d[k] = now[k] - self.at_reference[k];
+                }
+                self.state = state;
+            }
+        }
+        let mut cov = Mat::zeros();
+        for k in 0..TERMS {
+            // T = G·D + (I − G)·T_prior.
+            let mut t = self.t_prior[k];
+            for i in 0..n {
+                t[i] += (0..n)
+                    .map(|j| gain[(i, j)] * (self.d[k][j] - self.t_prior[k][j]))
+                    .sum::<f64>();
+            }
+            self.t[k] = t;
+            for i in 0..n {
+                for j in 0..n {
+                    cov[(i, j)] += t[i] * t[j];
+                }
+            }
+        }
+        cov
+    }
+
+    /// A change started a new segment: what the old one carried becomes its prior's drift.
+    pub fn segment_restarted(&mut self) {
+        self.t_prior = self.t;
+    }
+}
+
+/// Steady response of the estimator's own model at θ with one calibration error in the plant
+/// (none: `None`), measured through the sensors: H(θ)·q = f in the rows `invert` inverts, so
+/// that `invert` gives θ back wherever the harmonic determines it.
+fn response(
+    model: &ScreenModel,
+    layout: &ParamLayout,
+    s: &CalibrationSigma,
+    theta: &Vecp,
+    error: Option<Error>,
+    w: f64,
+) -> Option<CVec6> {
+    let iw = Complex::new(0.0, w);
+    let (mut alpha, mut inertia_kg_m2) = (layout.rayleigh_alpha, layout.inertia_kg_m2);
+    match error {
+        Some(Error::Alpha) => alpha += s.alpha_per_s,
+        Some(Error::Inertia(a)) => inertia_kg_m2[a] += s.inertia_kg_m2[a],
+        _ => {}
+    }
+    let mut h = nalgebra::Matrix6::<Complex<f64>>::zeros();
+    for (j, g) in layout.groups.iter().enumerate() {
+        let beta = layout.group_beta[j]
+            + if matches!(error, Some(Error::Beta(b)) if b == j) {
+                s.group_beta_s[j]
+            } else {
+                0.0
+            };
+        let k = (Complex::new(1.0, 0.0) + iw * beta) * (theta[j] * g.nominal_n_per_m);
+        h += (g.line * g.line.transpose()).map(|x| k * x);
+    }
+    let inertia = Complex::new(-w * w, 0.0) + iw * alpha;
+    for r in 0..3 {
+        h[(r, r)] += inertia * (layout.nominal_mass_kg * theta[layout.mass_index]);
+    }
+    for r in 3..DOF {
+        h[(r, r)] += inertia * inertia_kg_m2[r - 3];
+    }
+    let f = (model.force_shape * model.force_amplitude_n(w)).map(|x| Complex::new(x, 0.0));
+    let q = h.lu().solve(&f)?;
+    let ident = [Matrix3::identity(); SUPPORTS];
+    Some(match error {
+        Some(Error::Force) => q * Complex::new(1.0 + s.force_rel, 0.0),
+        // The tach reads the phase plus δ: the response is seen δ late.
+        Some(Error::Tach) => q * Complex::from_polar(1.0, -s.tach_phase_rad),
+        Some(Error::Gain(c)) => {
+            let mut d = ident;
+            d[c / 3][(c % 3, c % 3)] += s.gain_rel[c];
+            through_sensors(model, &q, &d)
+        }
+        Some(Error::Axis(sup, axis)) => {
+            let mut v = nalgebra::Vector3::zeros();
+            v[axis] = s.misalignment_rad[sup];
+            let mut d = ident;
+            // A small rotation: I + [v]×.
+            d[sup] = Matrix3::identity() + v.cross_matrix();
+            through_sensors(model, &q, &d)
+        }
+        _ => q,
+    })
+}
+
+/// Each calibration error's shift of a steady-state estimate at θ (rated speed) into `out`.
+fn shifts(
+    model: &ScreenModel,
+    layout: &ParamLayout,
+    s: &CalibrationSigma,
+    theta: &Vecp,
+    out: &mut [Vecp; TERMS],
+) -> Option<()> {
+    let w = model.rated_speed_rad_s;
+    let q0 = response(model, layout, s, theta, None, w)?;
+    let (theta0, _) = invert(model, layout, &q0, &q0, w)?;
+    for (k, o) in out.iter_mut().enumerate() {
+        let e = Error::of_term(k);
+        if let Error::Beta(j) = e
+            && j >= layout.groups.len()
+        {
+            *o = Vecp::zeros();
+            continue;
+        }
+        let q = response(model, layout, s, theta, Some(e), w)?;
+        let (th, _) = invert(model, layout, &q, &q0, w)?;
+        *o = th - theta0;
+        for i in layout.n..PMAX {
+            o[i] = 0.0;
+        }
+    }
+    Some(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use springwatch_model::ScreenParams;
+
+    fn sigma() -> CalibrationSigma {
+        CalibrationSigma {
+            force_rel: 1e-3,
+            tach_phase_rad: 1e-4,
+            alpha_per_s: 1e-3,
+            group_beta_s: [1e-4; PMAX],
+            inertia_kg_m2: [10.0; 3],
+            gain_rel: [1e-3; CHANNELS],
+            misalignment_rad: [1e-3; SUPPORTS],
+        }
+    }
+
+    /// At the reference state the calibration's errors are in the reference: no drift. A load
+    /// step moves the state, and the drift grows with it; a fully data-borne estimate (G = I)
+    /// takes all of it, one resting on its prior (G = 0) keeps the prior's.
+    #[test]
+    fn the_drift_is_zero_at_the_reference_and_grows_with_the_load() {
+        let screen = ScreenParams::slk3661w();
+        let model = ScreenModel::new(&screen);
+        let layout = ParamLayout::new(&model);
+        let n = layout.n;
+        let mut reference = Vecp::zeros();
+        for i in 0..n {
+            reference[i] = 1.0;
+        }
+        let mut drift = CalibrationDrift::new(&model, &layout, sigma(), &reference).expect("drift");
+        let mut all_data = Mat::identity();
+        crate::linalg::pad_identity(&mut all_data, n);
+        let at_ref = drift.update(&model, &layout, &reference, &all_data);
+        assert!(
+            (0..n).all(|i| at_ref[(i, i)] == 0.0),
+            "drift at the reference: {at_ref:?}"
+        );
+        let spread = |load: f64, drift: &mut CalibrationDrift, gain: &Mat| {
+            let mut theta = reference;
+            theta[layout.mass_index] *= 1.0 + load;
+            let cov = drift.update(&model, &layout, &theta, gain);
+            (0..layout.groups.len()).map(|i| cov[(i, i)].sqrt()).fold(0.0, f64::max)
+        };
+        let small = spread(0.01, &mut drift, &all_data);
+        let large = spread(0.05, &mut drift, &all_data);
+        assert!(small > 0.0 && large > 3.0 * small, "1 % load: {small}, 5 %: {large}");
+        // All from the prior (G = 0): the prior's drift, zero here.
+        let none = spread(0.05, &mut drift, &Mat::zeros());
+        assert_eq!(none, 0.0);
+        // The segment before had it all; a new segment resting on that prior keeps it.
+        spread(0.05, &mut drift, &all_data);
+        drift.segment_restarted();
+        let kept = spread(0.05, &mut drift, &Mat::zeros());
+        assert!((kept - large).abs() <= 1e-12 * large, "{kept} against {large}");
+    }
+}
