@@ -2,30 +2,43 @@
 //! reference state (estimator/README.md "Away from the reference state"; issue 13).
 //!
 //! Commissioning knows each quantity of the calibrated model to its σ (the baseline's
-//! `*_sigma`). Whatever a calibration error ε does to a steady-state estimate at the reference
-//! state is in the reference too, so the change there is clean. At another state (another load
-//! on the deck) the same ε shifts the estimate differently: by D·ε, with D the
-//! difference of the estimator's steady-state sensitivity (crate::sensitivity::invert, MODEL.md
-//! "Model errors dominate noise") between the current state and the reference. The sensitivity
-//! to a sensor gain is hundreds of points per per cent, so even a 5 % load step leaves x and z
-//! groups a few points off with a statistical σ of tenths: a confident wrong number.
+//! `*_sigma`). Whatever a calibration error ε does to the estimate at the reference state is in
+//! the reference too, so the change there is clean. At another load the same ε leaves another
+//! error in the estimator's equations. A steady-state estimate's sensitivity to a sensor gain is
+//! hundreds of points per per cent (MODEL.md "Model errors dominate noise"), so even a 5 % load
+//! step leaves x and z groups a few points off with a statistical σ of tenths: a confident wrong
+//! number.
 //!
-//! The tracker's estimate takes that shift in as far as its own data carry it:
+//! Per calibration error (its 1σ) the harmonic regression's equation error e is worked out at
+//! the current load and at the reference load, with the springs at their reference. Their
+//! difference, regressed as the estimator does (crate::sensitivity::shift_of_equation_error), is
+//! D: what a fit of the new data alone would take in. The reference's own share of each error
+//! is left out of D: at the reference the run-up, not the harmonic, set the directions the
+//! harmonic barely sees, so the single-frequency inversion's share there would be an artefact
+//! (it made σ of a well-sized k1y 1.3 % on a light-damping screen).
+//!
+//! The tracker's estimate takes D in as far as its own data carry it:
 //! δθ = G·D·ε + (I − G)·δθ_prior, G = (ΣA + P)⁻¹ΣA (crate::tracker::Tracker::data_gain), the
 //! prior's part being what the segment before had. This keeps δθ = T·ε, linear in ε, with T
-//! carried from segment to segment; the published σ adds Tᵀ's column norms per value
-//! (wᵀ·T·Tᵀ·w for a combination: the terms' correlations are kept).
+//! carried from segment to segment; the published σ adds wᵀ·T·Tᵀ·w (the terms' correlations
+//! across parameters are kept).
 
 use nalgebra::{Complex, Matrix3};
 use springwatch_model::{CHANNELS, DOF, SUPPORTS, ScreenModel};
 
 use crate::layout::{PMAX, ParamLayout};
 use crate::linalg::{Mat, Vecp};
-use crate::sensitivity::{CVec6, invert, through_sensors};
+use crate::sensitivity::{CVec6, harmonic_rows, shift_of_equation_error, through_sensors};
+
+/// The six complex equation errors of the estimator's harmonic regression.
+type EquationError = [Complex<f64>; DOF];
 
 /// Calibration errors followed: force, tach phase, Rayleigh α, each group's β, Jx..Jz, each
 /// channel's gain, each support's three axes.
 pub const TERMS: usize = 3 + PMAX + 3 + CHANNELS + 3 * SUPPORTS;
+
+/// The ridge of the regression: only what no single frequency sees at all stays put.
+const UNSEEN_RIDGE: f64 = 1e-10;
 
 /// The mass moved by more than this (relative to nominal) since D was worked out: work it out
 /// again (D changes smoothly with the load).
@@ -81,8 +94,8 @@ impl Error {
 #[derive(Debug, Clone)]
 pub struct CalibrationDrift {
     sigma: CalibrationSigma,
-    /// Steady-state shifts at the reference state.
-    at_reference: [Vecp; TERMS],
+    /// Each calibration error's equation error at the reference state.
+    at_reference: [EquationError; TERMS],
     reference: Vecp,
     /// D: shifts at `state` less those at the reference.
     d: [Vecp; TERMS],
@@ -100,8 +113,8 @@ impl CalibrationDrift {
         sigma: CalibrationSigma,
         reference: &Vecp,
     ) -> Option<CalibrationDrift> {
-        let mut at_reference = [Vecp::zeros(); TERMS];
-        shifts(model, layout, &sigma, reference, &mut at_reference)?;
+        let mut at_reference = [[Complex::new(0.0, 0.0); DOF]; TERMS];
+        equation_errors(model, layout, &sigma, reference, &mut at_reference)?;
         Some(CalibrationDrift {
             sigma,
             at_reference,
@@ -117,20 +130,23 @@ impl CalibrationDrift {
     /// (relative θ) the calibration's uncertainty adds to it. Allocates nothing.
     ///
     /// The state followed is the load (the mass), which moves by several per cent in normal
-    /// operation; the springs are taken at their reference. A spring's own change is not
-    /// followed: the single-frequency inversion leaves one direction to its regulariser, which
-    /// at the reference was set by the run-up, and its drift then comes out far above what is
-    /// seen (random screen 111, k4y −10 %: 3.3 points for an error of 0.00).
+    /// operation; the springs are taken at their reference (estimator/README.md says what
+    /// following them too did).
     pub fn update(&mut self, model: &ScreenModel, layout: &ParamLayout, theta: &Vecp, gain: &Mat) -> Mat {
         let n = layout.n;
         let m = layout.mass_index;
         if (theta[m] - self.state[m]).abs() > RESTATE_REL {
             let mut state = self.reference;
             state[m] = theta[m];
-            let mut now = [Vecp::zeros(); TERMS];
-            if shifts(model, layout, &self.sigma, &state, &mut now).is_some() {
+            let mut now = [[Complex::new(0.0, 0.0); DOF]; TERMS];
+            if let Some(q0) = equation_errors(model, layout, &self.sigma, &state, &mut now) {
+                let w = model.rated_speed_rad_s;
                 for k in 0..TERMS {
-                    self.d[k] = now[k] - self.at_reference[k];
+                    let mut e = now[k];
+                    for (x, r) in e.iter_mut().zip(&self.at_reference[k]) {
+                        *x -= r;
+                    }
+                    self.d[k] = shift_of_equation_error(model, layout, &q0, w, UNSEEN_RIDGE, &e).unwrap_or_default();
                 }
                 self.state = state;
             }
@@ -220,33 +236,33 @@ fn response(
     })
 }
 
-/// Each calibration error's shift of a steady-state estimate at θ (rated speed) into `out`.
-fn shifts(
+/// Each calibration error's equation error in the harmonic regression at θ (rated speed): the
+/// plant with that error, measured and regressed as the estimator does, at the true θ. Returns
+/// the response without error (the instruments' phasor).
+fn equation_errors(
     model: &ScreenModel,
     layout: &ParamLayout,
     s: &CalibrationSigma,
     theta: &Vecp,
-    out: &mut [Vecp; TERMS],
-) -> Option<()> {
+    out: &mut [EquationError; TERMS],
+) -> Option<CVec6> {
     let w = model.rated_speed_rad_s;
     let q0 = response(model, layout, s, theta, None, w)?;
-    let (theta0, _) = invert(model, layout, &q0, &q0, w)?;
     for (k, o) in out.iter_mut().enumerate() {
         let e = Error::of_term(k);
         if let Error::Beta(j) = e
             && j >= layout.groups.len()
         {
-            *o = Vecp::zeros();
+            *o = [Complex::new(0.0, 0.0); DOF];
             continue;
         }
         let q = response(model, layout, s, theta, Some(e), w)?;
-        let (th, _) = invert(model, layout, &q, &q0, w)?;
-        *o = th - theta0;
-        for i in layout.n..PMAX {
-            o[i] = 0.0;
+        let (phi, y) = harmonic_rows(model, layout, &q, w);
+        for r in 0..DOF {
+            o[r] = y[r] - (0..layout.n).map(|i| phi[r][i] * theta[i]).sum::<Complex<f64>>();
         }
     }
-    Some(())
+    Some(q0)
 }
 
 #[cfg(test)]

@@ -17,45 +17,49 @@ use crate::linalg::{Mat, Vecp, inverse, mul_vec};
 
 pub(crate) type CVec6 = Vector6<Complex<f64>>;
 
-/// The estimator's steady-state regression at one frequency: θ (relative to nominal) from the
-/// measured DOF phasor `q` (force phasor: the model's, real), instruments from `z`; and each
-/// parameter's visibility (its information against the best-seen one's). Fixed-size: it also
-/// runs on the estimator's frame path (crate::drift).
-pub(crate) fn invert(
-    model: &ScreenModel,
-    layout: &ParamLayout,
-    q: &CVec6,
-    z: &CVec6,
-    w: f64,
-) -> Option<(Vecp, [f64; PMAX])> {
-    let n = layout.n;
+/// One frequency's six complex equations of the estimator's regression for the DOF phasor `q`
+/// (force phasor: the model's, real): Φ (θ relative to nominal) and the known side y.
+pub(crate) type HarmonicRows = ([[Complex<f64>; PMAX]; DOF], [Complex<f64>; DOF]);
+
+pub(crate) fn harmonic_rows(model: &ScreenModel, layout: &ParamLayout, q: &CVec6, w: f64) -> HarmonicRows {
     let iw = Complex::new(0.0, w);
     let f = model.force_shape * model.force_amplitude_n(w);
-    // Rotations weighed against translations by a support distance (N·m against N).
-    let arm2 = model.support_positions_m.iter().map(|p| p.norm_squared()).sum::<f64>() / SUPPORTS as f64;
-    let rows = |q: &CVec6| -> ([[Complex<f64>; PMAX]; DOF], [Complex<f64>; DOF]) {
-        let mut phi = [[Complex::new(0.0, 0.0); PMAX]; DOF];
-        let mut y = [Complex::new(0.0, 0.0); DOF];
-        for (j, g) in layout.groups.iter().enumerate() {
-            let lq: Complex<f64> = (0..DOF).map(|r| q[r] * g.line[r]).sum();
-            let s = lq * (Complex::new(1.0, 0.0) + iw * layout.group_beta[j]) * g.nominal_n_per_m;
-            for r in 0..DOF {
-                phi[r][j] = s * g.line[r];
-            }
-        }
-        let inertia = Complex::new(-w * w, 0.0) + iw * layout.rayleigh_alpha;
+    let mut phi = [[Complex::new(0.0, 0.0); PMAX]; DOF];
+    let mut y = [Complex::new(0.0, 0.0); DOF];
+    for (j, g) in layout.groups.iter().enumerate() {
+        let lq: Complex<f64> = (0..DOF).map(|r| q[r] * g.line[r]).sum();
+        let s = lq * (Complex::new(1.0, 0.0) + iw * layout.group_beta[j]) * g.nominal_n_per_m;
         for r in 0..DOF {
-            if r < 3 {
-                phi[r][layout.mass_index] = q[r] * inertia * layout.nominal_mass_kg;
-                y[r] = Complex::new(f[r], 0.0);
-            } else {
-                y[r] = Complex::new(f[r], 0.0) - q[r] * inertia * layout.inertia_kg_m2[r - 3];
-            }
+            phi[r][j] = s * g.line[r];
         }
-        (phi, y)
-    };
-    let (phi, y) = rows(q);
-    let (zphi, _) = rows(z);
+    }
+    let inertia = Complex::new(-w * w, 0.0) + iw * layout.rayleigh_alpha;
+    for r in 0..DOF {
+        if r < 3 {
+            phi[r][layout.mass_index] = q[r] * inertia * layout.nominal_mass_kg;
+            y[r] = Complex::new(f[r], 0.0);
+        } else {
+            y[r] = Complex::new(f[r], 0.0) - q[r] * inertia * layout.inertia_kg_m2[r - 3];
+        }
+    }
+    (phi, y)
+}
+
+/// The instrumental-variable normal equations of `rows` with instruments `zrows`, rotations
+/// weighed against translations by a support distance (N·m against N): A (with a ridge of
+/// `regularisation` times the best-seen parameter's information, so that directions no single
+/// frequency sees stay put) and b; each parameter's visibility (its information against the
+/// best-seen one's).
+fn normal_equations(
+    model: &ScreenModel,
+    layout: &ParamLayout,
+    (phi, y): &HarmonicRows,
+    zrows: &HarmonicRows,
+    regularisation: f64,
+) -> (Mat, Vecp, [f64; PMAX]) {
+    let n = layout.n;
+    let zphi = &zrows.0;
+    let arm2 = model.support_positions_m.iter().map(|p| p.norm_squared()).sum::<f64>() / SUPPORTS as f64;
     let mut a = Mat::zeros();
     let mut b = Vecp::zeros();
     for r in 0..DOF {
@@ -67,16 +71,52 @@ pub(crate) fn invert(
             }
         }
     }
-    // Directions no single-frequency data see (z springs at βz = 90°) stay put.
     let scale = (0..n).map(|i| a[(i, i)].abs()).fold(0.0, f64::max).max(1e-300);
     let mut visibility = [0.0; PMAX];
     for i in 0..n {
         visibility[i] = a[(i, i)].abs() / scale;
-        a[(i, i)] += 1e-10 * scale;
+        a[(i, i)] += regularisation * scale;
     }
-    let inv = inverse(&a, n)?;
-    Some((mul_vec(&inv, &b, n), visibility))
+    (a, b, visibility)
 }
+
+/// The estimator's steady-state regression at one frequency: θ (relative to nominal) from the
+/// measured DOF phasor `q`, instruments from `z`; and each parameter's visibility.
+fn invert(
+    model: &ScreenModel,
+    layout: &ParamLayout,
+    q: &CVec6,
+    z: &CVec6,
+    w: f64,
+    regularisation: f64,
+) -> Option<(Vecp, [f64; PMAX])> {
+    let rows = harmonic_rows(model, layout, q, w);
+    let zrows = harmonic_rows(model, layout, z, w);
+    let (a, b, visibility) = normal_equations(model, layout, &rows, &zrows, regularisation);
+    let inv = inverse(&a, layout.n)?;
+    Some((mul_vec(&inv, &b, layout.n), visibility))
+}
+
+/// The regression's shift of θ that an equation error `e` (the six complex equations) causes,
+/// linearised at the instruments' phasor `z`: A⁻¹·Σ Zᴴe. Fixed-size: it runs on the
+/// estimator's frame path (crate::drift).
+pub(crate) fn shift_of_equation_error(
+    model: &ScreenModel,
+    layout: &ParamLayout,
+    z: &CVec6,
+    w: f64,
+    regularisation: f64,
+    e: &[Complex<f64>; DOF],
+) -> Option<Vecp> {
+    let zrows = harmonic_rows(model, layout, z, w);
+    let (a, _, _) = normal_equations(model, layout, &zrows, &zrows, regularisation);
+    let (_, b, _) = normal_equations(model, layout, &(zrows.0, *e), &zrows, regularisation);
+    let inv = inverse(&a, layout.n)?;
+    Some(mul_vec(&inv, &b, layout.n))
+}
+
+/// The ridge of the uncommissioned propagation: only what no single frequency sees at all.
+const UNSEEN_RIDGE: f64 = 1e-10;
 
 /// Below this share of the best-seen parameter's information, a parameter is invisible in
 /// steady operation (z springs at βz = 90°): whatever the estimator says of it uncommissioned
@@ -109,7 +149,7 @@ pub fn model_sigma(model: &ScreenModel, layout: &ParamLayout, u: &UncertaintyPar
     let Ok(q0) = steady_state(model, &op).map(|s| s.dof) else {
         return out;
     };
-    let Some((theta0, visibility)) = invert(model, layout, &q0, &q0, w) else {
+    let Some((theta0, visibility)) = invert(model, layout, &q0, &q0, w, UNSEEN_RIDGE) else {
         return out;
     };
     let mut shifted: Vec<CVec6> = Vec::new();
@@ -152,7 +192,7 @@ pub fn model_sigma(model: &ScreenModel, layout: &ParamLayout, u: &UncertaintyPar
     }
     let mut sum2 = [0.0; PMAX];
     for q in &shifted {
-        if let Some((th, _)) = invert(model, layout, q, &q0, w) {
+        if let Some((th, _)) = invert(model, layout, q, &q0, w, UNSEEN_RIDGE) {
             for i in 0..layout.n {
                 let dth = th[i] - theta0[i];
                 if dth.is_finite() {
