@@ -2,6 +2,9 @@
 //! real-time factor, on frames simulated beforehand (the simulation is not timed).
 //!
 //! `cargo bench --bench estimator_core [-- --seconds N] [--json FILE] [--no-modal]`
+//!
+//! Also timed: the commissioned core's calibration drift (estimator::drift) at a publication,
+//! with and without working D out again for a new load.
 
 use std::time::Instant;
 
@@ -80,6 +83,12 @@ fn main() -> anyhow::Result<()> {
         "modal tracker: {windows} windows, {:.1} ms of worker time per window; core + worker {total_rtf:.0}× real time",
         worker_ns as f64 / windows.max(1) as f64 / 1e6
     );
+    let (restate_ns, follow_ns) = drift_cost(&screen)?;
+    println!(
+        "calibration drift per publication (commissioned): {:.1} µs at a new load, {:.1} µs at the same load",
+        restate_ns / 1e3,
+        follow_ns / 1e3
+    );
     if let Some(path) = arg("--json") {
         let j = serde_json::json!({
             "frames": measured_frames,
@@ -93,8 +102,49 @@ fn main() -> anyhow::Result<()> {
             "modal_windows": windows,
             "modal_worker_ns": worker_ns,
             "total_real_time_factor": total_rtf,
+            "drift_restate_ns": restate_ns,
+            "drift_follow_ns": follow_ns,
         });
         std::fs::write(path, serde_json::to_string_pretty(&j)?)?;
     }
     Ok(())
+}
+
+/// Mean time of `CalibrationDrift::update`, ns: with the load moved each time (D worked out
+/// again), and at the same load (T and the covariance only).
+fn drift_cost(screen: &ScreenParams) -> anyhow::Result<(f64, f64)> {
+    use springwatch_estimator::drift::{CalibrationDrift, CalibrationSigma};
+    use springwatch_estimator::layout::{PMAX, ParamLayout};
+    use springwatch_estimator::linalg::{Mat, Vecp};
+    let model = springwatch_model::ScreenModel::new(screen);
+    let layout = ParamLayout::new(&model);
+    let sigma = CalibrationSigma {
+        force_rel: 1e-3,
+        tach_phase_rad: 1e-4,
+        alpha_per_s: 1e-3,
+        group_beta_s: [1e-4; PMAX],
+        inertia_kg_m2: [10.0; 3],
+        gain_rel: [1e-3; springwatch_model::CHANNELS],
+        misalignment_rad: [1e-3; springwatch_model::SUPPORTS],
+    };
+    let mut theta = Vecp::zeros();
+    for i in 0..layout.n {
+        theta[i] = 1.0;
+    }
+    let mut drift = CalibrationDrift::new(&model, &layout, sigma, &theta)
+        .ok_or_else(|| anyhow::anyhow!("no steady response at rated speed"))?;
+    let gain = Mat::identity();
+    let rounds = 2000;
+    let t = Instant::now();
+    for r in 0..rounds {
+        theta[layout.mass_index] = 1.0 + 0.01 * (r % 2) as f64 + 0.005;
+        std::hint::black_box(drift.update(&model, &layout, &theta, &gain));
+    }
+    let restate = t.elapsed().as_nanos() as f64 / rounds as f64;
+    let t = Instant::now();
+    for _ in 0..rounds {
+        std::hint::black_box(drift.update(&model, &layout, &theta, &gain));
+    }
+    let follow = t.elapsed().as_nanos() as f64 / rounds as f64;
+    Ok((restate, follow))
 }

@@ -28,7 +28,7 @@ use springwatch_model::{CHANNELS, DOF, SUPPORTS, ScreenModel};
 
 use crate::layout::{PMAX, ParamLayout};
 use crate::linalg::{Mat, Vecp};
-use crate::sensitivity::{CVec6, harmonic_rows, shift_of_equation_error, through_sensors};
+use crate::sensitivity::{CVec6, HarmonicRegression, harmonic_rows, through_sensors};
 
 /// The six complex equation errors of the estimator's harmonic regression.
 type EquationError = [Complex<f64>; DOF];
@@ -139,14 +139,16 @@ impl CalibrationDrift {
             let mut state = self.reference;
             state[m] = theta[m];
             let mut now = [[Complex::new(0.0, 0.0); DOF]; TERMS];
-            if let Some(q0) = equation_errors(model, layout, &self.sigma, &state, &mut now) {
-                let w = model.rated_speed_rad_s;
+            if let Some(q0) = equation_errors(model, layout, &self.sigma, &state, &mut now)
+                && let Some(regression) =
+                    HarmonicRegression::at(model, layout, &q0, model.rated_speed_rad_s, UNSEEN_RIDGE)
+            {
                 for k in 0..TERMS {
                     let mut e = now[k];
                     for (x, r) in e.iter_mut().zip(&self.at_reference[k]) {
                         *x -= r;
                     }
-                    self.d[k] = shift_of_equation_error(model, layout, &q0, w, UNSEEN_RIDGE, &e).unwrap_or_default();
+                    self.d[k] = regression.shift(model, layout, &e);
                 }
                 self.state = state;
             }

@@ -97,22 +97,34 @@ fn invert(
     Some((mul_vec(&inv, &b, layout.n), visibility))
 }
 
-/// The regression's shift of θ that an equation error `e` (the six complex equations) causes,
-/// linearised at the instruments' phasor `z`: A⁻¹·Σ Zᴴe. Fixed-size: it runs on the
+/// The harmonic regression linearised at the instruments' phasor `z`: the shift of θ that an
+/// equation error e (the six complex equations) causes, A⁻¹·Σ Zᴴe. Fixed-size: it runs on the
 /// estimator's frame path (crate::drift).
-pub(crate) fn shift_of_equation_error(
-    model: &ScreenModel,
-    layout: &ParamLayout,
-    z: &CVec6,
-    w: f64,
-    regularisation: f64,
-    e: &[Complex<f64>; DOF],
-) -> Option<Vecp> {
-    let zrows = harmonic_rows(model, layout, z, w);
-    let (a, _, _) = normal_equations(model, layout, &zrows, &zrows, regularisation);
-    let (_, b, _) = normal_equations(model, layout, &(zrows.0, *e), &zrows, regularisation);
-    let inv = inverse(&a, layout.n)?;
-    Some(mul_vec(&inv, &b, layout.n))
+pub(crate) struct HarmonicRegression {
+    zrows: HarmonicRows,
+    inverse: Mat,
+}
+
+impl HarmonicRegression {
+    pub(crate) fn at(
+        model: &ScreenModel,
+        layout: &ParamLayout,
+        z: &CVec6,
+        w: f64,
+        regularisation: f64,
+    ) -> Option<HarmonicRegression> {
+        let zrows = harmonic_rows(model, layout, z, w);
+        let (a, _, _) = normal_equations(model, layout, &zrows, &zrows, regularisation);
+        Some(HarmonicRegression {
+            inverse: inverse(&a, layout.n)?,
+            zrows,
+        })
+    }
+
+    pub(crate) fn shift(&self, model: &ScreenModel, layout: &ParamLayout, e: &[Complex<f64>; DOF]) -> Vecp {
+        let (_, b, _) = normal_equations(model, layout, &(self.zrows.0, *e), &self.zrows, 0.0);
+        mul_vec(&self.inverse, &b, layout.n)
+    }
 }
 
 /// The ridge of the uncommissioned propagation: only what no single frequency sees at all.
