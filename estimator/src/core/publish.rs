@@ -149,9 +149,9 @@ impl EstimatorCore {
     }
 
     /// A sum of parameters as published (`params`: index and weight, relative θ = Σ w·θ_i;
-    /// `nominal` in N/m or kg): value, σ from the joint covariance (with the floor and,
-    /// uncommissioned, the model's stated uncertainty), flags, and the change against the
-    /// commissioned reference.
+    /// `nominal` in N/m or kg): value, σ from the joint covariance (with the floor;
+    /// uncommissioned, the model's stated uncertainty; commissioned, the calibration's drift
+    /// away from the reference load), flags, and the change against the commissioned reference.
     fn combined_estimate(
         &self,
         params: &[(usize, f64)],
