@@ -23,12 +23,12 @@
 //! carried from segment to segment; the published σ adds wᵀ·T·Tᵀ·w (the terms' correlations
 //! across parameters are kept).
 
-use nalgebra::{Complex, Matrix3};
+use nalgebra::Complex;
 use springwatch_model::{CHANNELS, DOF, SUPPORTS, ScreenModel};
 
 use crate::layout::{PMAX, ParamLayout};
 use crate::linalg::{Mat, Vecp};
-use crate::sensitivity::{CVec6, HarmonicRegression, harmonic_rows, through_sensors};
+use crate::sensitivity::{CVec6, HarmonicRegression, axis_error, gain_error, harmonic_rows, through_sensors};
 
 /// The six complex equation errors of the estimator's harmonic regression.
 type EquationError = [Complex<f64>; DOF];
@@ -216,24 +216,12 @@ fn response(
     }
     let f = (model.force_shape * model.force_amplitude_n(w)).map(|x| Complex::new(x, 0.0));
     let q = h.lu().solve(&f)?;
-    let ident = [Matrix3::identity(); SUPPORTS];
     Some(match error {
         Some(Error::Force) => q * Complex::new(1.0 + s.force_rel, 0.0),
         // The tach reads the phase plus δ: the response is seen δ late.
         Some(Error::Tach) => q * Complex::from_polar(1.0, -s.tach_phase_rad),
-        Some(Error::Gain(c)) => {
-            let mut d = ident;
-            d[c / 3][(c % 3, c % 3)] += s.gain_rel[c];
-            through_sensors(model, &q, &d)
-        }
-        Some(Error::Axis(sup, axis)) => {
-            let mut v = nalgebra::Vector3::zeros();
-            v[axis] = s.misalignment_rad[sup];
-            let mut d = ident;
-            // A small rotation: I + [v]×.
-            d[sup] = Matrix3::identity() + v.cross_matrix();
-            through_sensors(model, &q, &d)
-        }
+        Some(Error::Gain(c)) => through_sensors(model, &q, &gain_error(c, s.gain_rel[c])),
+        Some(Error::Axis(sup, axis)) => through_sensors(model, &q, &axis_error(sup, axis, s.misalignment_rad[sup])),
         _ => q,
     })
 }

@@ -59,18 +59,16 @@ fn normal_equations(
 ) -> (Mat, Vecp, [f64; PMAX]) {
     let n = layout.n;
     let zphi = &zrows.0;
-    let arm2 = model.support_positions_m.iter().map(|p| p.norm_squared()).sum::<f64>() / SUPPORTS as f64;
+    let wr = row_weights(model);
     let mut a = Mat::zeros();
-    let mut b = Vecp::zeros();
     for r in 0..DOF {
-        let wr = if r < 3 { 1.0 } else { 1.0 / arm2 };
         for i in 0..n {
-            b[i] += wr * (zphi[r][i].conj() * y[r]).re;
             for j in 0..n {
-                a[(i, j)] += wr * (zphi[r][i].conj() * phi[r][j]).re;
+                a[(i, j)] += wr[r] * (zphi[r][i].conj() * phi[r][j]).re;
             }
         }
     }
+    let b = instrumented(model, layout, zrows, y);
     let scale = (0..n).map(|i| a[(i, i)].abs()).fold(0.0, f64::max).max(1e-300);
     let mut visibility = [0.0; PMAX];
     for i in 0..n {
@@ -78,6 +76,24 @@ fn normal_equations(
         a[(i, i)] += regularisation * scale;
     }
     (a, b, visibility)
+}
+
+/// Rotations weighed against translations by a support distance (N·m against N).
+fn row_weights(model: &ScreenModel) -> [f64; DOF] {
+    let arm2 = model.support_positions_m.iter().map(|p| p.norm_squared()).sum::<f64>() / SUPPORTS as f64;
+    std::array::from_fn(|r| if r < 3 { 1.0 } else { 1.0 / arm2 })
+}
+
+/// b = Σ Re(Zᴴ·y) of the known side (or an equation error) `y`, instruments `zrows`.
+fn instrumented(model: &ScreenModel, layout: &ParamLayout, zrows: &HarmonicRows, y: &[Complex<f64>; DOF]) -> Vecp {
+    let wr = row_weights(model);
+    let mut b = Vecp::zeros();
+    for r in 0..DOF {
+        for i in 0..layout.n {
+            b[i] += wr[r] * (zrows.0[r][i].conj() * y[r]).re;
+        }
+    }
+    b
 }
 
 /// The estimator's steady-state regression at one frequency: θ (relative to nominal) from the
@@ -122,8 +138,7 @@ impl HarmonicRegression {
     }
 
     pub(crate) fn shift(&self, model: &ScreenModel, layout: &ParamLayout, e: &[Complex<f64>; DOF]) -> Vecp {
-        let (_, b, _) = normal_equations(model, layout, &(self.zrows.0, *e), &self.zrows, 0.0);
-        mul_vec(&self.inverse, &b, layout.n)
+        mul_vec(&self.inverse, &instrumented(model, layout, &self.zrows, e), layout.n)
     }
 }
 
@@ -136,6 +151,22 @@ const UNSEEN_RIDGE: f64 = 1e-10;
 const MIN_VISIBILITY: f64 = 1e-7;
 /// Model σ of a parameter steady operation does not see (relative): no verdict.
 pub const INVISIBLE_SIGMA: f64 = 10.0;
+
+/// Sensors with channel `c`'s gain off by `rel` (per support: measured = d · true).
+pub(crate) fn gain_error(c: usize, rel: f64) -> [Matrix3<f64>; SUPPORTS] {
+    let mut d = [Matrix3::identity(); SUPPORTS];
+    d[c / 3][(c % 3, c % 3)] += rel;
+    d
+}
+
+/// Sensors with support `s`'s triad turned by `rad` about `axis`: a small rotation, I + [v]×.
+pub(crate) fn axis_error(s: usize, axis: usize, rad: f64) -> [Matrix3<f64>; SUPPORTS] {
+    let mut v = nalgebra::Vector3::zeros();
+    v[axis] = rad;
+    let mut d = [Matrix3::identity(); SUPPORTS];
+    d[s] = Matrix3::identity() + v.cross_matrix();
+    d
+}
 
 /// Measures a DOF phasor through sensors `d` (per support: measured = d · true) and fits the
 /// rigid body with the nominal map, as the estimator does.
@@ -185,21 +216,13 @@ pub fn model_sigma(model: &ScreenModel, layout: &ParamLayout, u: &UncertaintyPar
             shifted.push(q);
         }
     }
-    let ident = [Matrix3::identity(); SUPPORTS];
     for c in 0..CHANNELS {
-        let mut d = ident;
-        d[c / 3][(c % 3, c % 3)] += u.sensor_gain_rel;
-        shifted.push(through_sensors(model, &q0, &d));
+        shifted.push(through_sensors(model, &q0, &gain_error(c, u.sensor_gain_rel)));
     }
     let mis = u.sensor_misalignment_deg.to_radians();
     for s in 0..SUPPORTS {
         for axis in 0..3 {
-            let mut v = nalgebra::Vector3::zeros();
-            v[axis] = mis;
-            let mut d = ident;
-            // A small rotation: I + [v]×.
-            d[s] = Matrix3::identity() + v.cross_matrix();
-            shifted.push(through_sensors(model, &q0, &d));
+            shifted.push(through_sensors(model, &q0, &axis_error(s, axis, mis)));
         }
     }
     let mut sum2 = [0.0; PMAX];
