@@ -113,20 +113,12 @@ fn main() -> anyhow::Result<()> {
 /// Mean time of `CalibrationDrift::update`, ns: with the load moved each time (D worked out
 /// again), and at the same load (T and the covariance only).
 fn drift_cost(screen: &ScreenParams) -> anyhow::Result<(f64, f64)> {
-    use springwatch_estimator::drift::{CalibrationDrift, CalibrationSigma};
-    use springwatch_estimator::layout::{PMAX, ParamLayout};
+    use springwatch_estimator::drift::{CalibrationDrift, TERMS};
+    use springwatch_estimator::layout::ParamLayout;
     use springwatch_estimator::linalg::{Mat, Vecp};
     let model = springwatch_model::ScreenModel::new(screen);
     let layout = ParamLayout::new(&model);
-    let sigma = CalibrationSigma {
-        force_rel: 1e-3,
-        tach_phase_rad: 1e-4,
-        alpha_per_s: 1e-3,
-        group_beta_s: [1e-4; PMAX],
-        inertia_kg_m2: [10.0; 3],
-        gain_rel: [1e-3; springwatch_model::CHANNELS],
-        misalignment_rad: [1e-3; springwatch_model::SUPPORTS],
-    };
+    let sigma = [1e-3; TERMS];
     let mut theta = Vecp::zeros();
     for i in 0..layout.n {
         theta[i] = 1.0;

@@ -19,6 +19,7 @@ use serde::{Deserialize, Serialize};
 use springwatch_model::config::{Checker, ConfigError};
 use springwatch_model::{CHANNELS, DOF, SUPPORTS, ScreenModel, UncertaintyParams};
 
+use crate::drift::{TERMS, Term};
 use crate::layout::ParamLayout;
 
 /// Version of the baseline file format.
@@ -450,32 +451,28 @@ impl Baseline {
         })
     }
 
-    /// How well commissioning determined each quantity of the calibration (1σ). A sensor's
-    /// axes are taken as known as well as its gains (the baseline keeps the corrections' σ
-    /// on the diagonal only).
-    pub fn calibration_sigma(&self, layout: &ParamLayout) -> crate::drift::CalibrationSigma {
+    /// How well commissioning determined each calibrated quantity (1σ), in the drift's terms
+    /// and the fit's units (crate::drift::Term). A sensor's cross-axis entries are taken as
+    /// known as well as its gains: the baseline keeps σ of the gains only.
+    pub fn calibration_sigma(&self, layout: &ParamLayout, model: &ScreenModel) -> [f64; TERMS] {
         let gain = |c: usize| self.sensor.get(c / 3).map(|s| s.gain_sigma[c % 3]).unwrap_or(0.0);
-        let mut group_beta_s = [0.0; crate::layout::PMAX];
-        for (b, g) in group_beta_s.iter_mut().zip(&layout.groups) {
-            *b = self
-                .damping
-                .group
-                .iter()
-                .find(|d| d.group == g.name)
-                .map(|d| d.beta_sigma_s)
-                .unwrap_or(0.0);
-        }
-        crate::drift::CalibrationSigma {
-            force_rel: self.exciter.force_factor_sigma / self.exciter.force_factor.abs().max(1e-9),
-            tach_phase_rad: self.exciter.tach_phase_offset_sigma_deg.to_radians(),
-            alpha_per_s: self.damping.alpha_sigma_per_s,
-            group_beta_s,
-            inertia_kg_m2: self.inertia.sigma_kg_m2,
-            gain_rel: std::array::from_fn(gain),
-            misalignment_rad: std::array::from_fn(|s| {
-                ((gain(3 * s).powi(2) + gain(3 * s + 1).powi(2) + gain(3 * s + 2).powi(2)) / 3.0).sqrt()
-            }),
-        }
+        let per = |sigma: f64, nominal: f64| if nominal != 0.0 { sigma / nominal.abs() } else { 0.0 };
+        std::array::from_fn(|k| match Term::of(k) {
+            Term::Correction { support, row, col } if row == col => gain(3 * support + row),
+            Term::Correction { support, .. } => {
+                ((0..3).map(|a| gain(3 * support + a).powi(2)).sum::<f64>() / 3.0).sqrt()
+            }
+            Term::Damping(g) => layout
+                .groups
+                .get(g)
+                .and_then(|g| self.damping.group.iter().find(|d| d.group == g.name))
+                .map(|d| per(d.beta_sigma_s, model.rayleigh_beta))
+                .unwrap_or(0.0),
+            Term::Inertia(a) => per(self.inertia.sigma_kg_m2[a], model.inertia_kg_m2[a]),
+            Term::Alpha => per(self.damping.alpha_sigma_per_s, model.rayleigh_alpha),
+            Term::ForceSin => self.exciter.force_factor_sigma,
+            Term::ForceCos => self.exciter.force_factor.abs() * self.exciter.tach_phase_offset_sigma_deg.to_radians(),
+        })
     }
 
     /// The reference stiffness (N/m) and σ of a group.

@@ -3,19 +3,19 @@
 //!
 //! Commissioning knows each quantity of the calibrated model to its σ (the baseline's
 //! `*_sigma`). Whatever a calibration error ε does to the estimate at the reference state is in
-//! the reference too, so the change there is clean. At another load the same ε leaves another
-//! error in the estimator's equations. A steady-state estimate's sensitivity to a sensor gain is
-//! hundreds of points per per cent (MODEL.md "Model errors dominate noise"), so even a 5 % load
-//! step leaves x and z groups a few points off with a statistical σ of tenths: a confident wrong
-//! number.
+//! the reference too, so the change there is clean. At another state (a load step, a spring's
+//! own change) the same ε leaves another error in the estimator's equations. A steady-state
+//! estimate's sensitivity to a sensor gain is hundreds of points per per cent (MODEL.md "Model
+//! errors dominate noise"), so even a 5 % load step leaves x and z groups a few points off with
+//! a statistical σ of tenths: a confident wrong number.
 //!
-//! Per calibration error (its 1σ) the harmonic regression's equation error e is worked out at
-//! the current load and at the reference load, with the springs at their reference. Their
-//! difference, regressed as the estimator does (crate::sensitivity::shift_of_equation_error), is
-//! D: what a fit of the new data alone would take in. The reference's own share of each error
-//! is left out of D: at the reference the run-up, not the harmonic, set the directions the
-//! harmonic barely sees, so the single-frequency inversion's share there would be an artefact
-//! (it made σ of a well-sized k1y 1.3 % on a light-damping screen).
+//! Per calibrated quantity (at its 1σ; the errors taken as independent) the harmonic
+//! regression's equation error e is worked out at the current state and at the reference. Their
+//! difference, regressed as the estimator does (crate::sensitivity::HarmonicRegression), is D:
+//! what a fit of the new data alone would take in. The reference's own share of each error is
+//! left out of D: at the reference the run-up, not the harmonic, set the directions the harmonic
+//! barely sees, so the single-frequency inversion's share there would be an artefact (it made σ
+//! of a well-sized k1y 1.3 % on a light-damping screen).
 //!
 //! The tracker's estimate takes D in as far as its own data carry it:
 //! δθ = G·D·ε + (I − G)·δθ_prior, G = (ΣA + P)⁻¹ΣA (crate::tracker::Tracker::data_gain), the
@@ -24,80 +24,101 @@
 //! across parameters are kept).
 
 use nalgebra::Complex;
-use springwatch_model::{CHANNELS, DOF, SUPPORTS, ScreenModel};
+use springwatch_model::{DOF, SUPPORTS, ScreenModel};
 
 use crate::layout::{PMAX, ParamLayout};
 use crate::linalg::{Mat, Vecp};
-use crate::sensitivity::{CVec6, HarmonicRegression, axis_error, gain_error, harmonic_rows, through_sensors};
+use crate::sensitivity::{CVec6, HarmonicRegression, entry_error, harmonic_rows, through_sensors};
 
 /// The six complex equation errors of the estimator's harmonic regression.
 type EquationError = [Complex<f64>; DOF];
 
-/// Calibration errors followed: force, tach phase, Rayleigh α, each group's β, Jx..Jz, each
-/// channel's gain, each support's three axes.
-pub const TERMS: usize = 3 + PMAX + 3 + CHANNELS + 3 * SUPPORTS;
+/// Calibration quantities followed, in the commissioning fit's order without the stiffnesses
+/// (crate::commission::parameters): the 36 entries of the four sensor corrections, each group's
+/// damping, Jx..Jz, Rayleigh α, the exciter force's sin and cos factors.
+pub const TERMS: usize = 9 * SUPPORTS + PMAX + 3 + 3;
 
 /// The ridge of the regression: only what no single frequency sees at all stays put.
 const UNSEEN_RIDGE: f64 = 1e-10;
 
-/// The mass moved by more than this (relative to nominal) since D was worked out: work it out
-/// again (D changes smoothly with the load).
+/// A parameter moved by more than this (relative to nominal) since D was worked out: work it
+/// out again (D changes smoothly with the state).
 const RESTATE_REL: f64 = 2e-3;
 
-/// How well commissioning knows each quantity of the calibrated model (1σ).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct CalibrationSigma {
-    pub force_rel: f64,
-    pub tach_phase_rad: f64,
-    pub alpha_per_s: f64,
-    /// Per group (layout order), s.
-    pub group_beta_s: [f64; PMAX],
-    pub inertia_kg_m2: [f64; 3],
-    /// Per channel, relative.
-    pub gain_rel: [f64; CHANNELS],
-    /// Per support, rad (each axis).
-    pub misalignment_rad: [f64; SUPPORTS],
-}
-
-/// One calibration error moved by its σ in the plant the estimator does not know about.
-#[derive(Debug, Clone, Copy)]
-enum Error {
-    Force,
-    Tach,
-    Alpha,
-    Beta(usize),
+/// One calibrated quantity, in the commissioning fit's units: each relative to the screen
+/// file's value (a correction entry is E − I; the force's factors of sin ψ and cos ψ).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Term {
+    /// Entry (row, col) of support `support`'s sensor correction (body = E · measured).
+    Correction {
+        support: usize,
+        row: usize,
+        col: usize,
+    },
+    /// Damping of spring group `g`, relative to the screen file's β·k.
+    Damping(usize),
     Inertia(usize),
-    Gain(usize),
-    Axis(usize, usize),
+    Alpha,
+    ForceSin,
+    ForceCos,
 }
 
-impl Error {
-    fn of_term(k: usize) -> Error {
-        const BETA: usize = 3;
-        const INERTIA: usize = BETA + PMAX;
-        const GAIN: usize = INERTIA + 3;
-        const AXIS: usize = GAIN + CHANNELS;
+const DAMPING: usize = 9 * SUPPORTS;
+const INERTIA: usize = DAMPING + PMAX;
+const AXES: [char; 3] = ['x', 'y', 'z'];
+
+impl Term {
+    pub fn of(k: usize) -> Term {
         match k {
-            0 => Error::Force,
-            1 => Error::Tach,
-            2 => Error::Alpha,
-            k if k < INERTIA => Error::Beta(k - BETA),
-            k if k < GAIN => Error::Inertia(k - INERTIA),
-            k if k < AXIS => Error::Gain(k - GAIN),
-            k => Error::Axis((k - AXIS) / 3, (k - AXIS) % 3),
+            k if k < DAMPING => Term::Correction {
+                support: k / 9,
+                row: (k % 9) / 3,
+                col: k % 3,
+            },
+            k if k < INERTIA => Term::Damping(k - DAMPING),
+            k if k < INERTIA + 3 => Term::Inertia(k - INERTIA),
+            k if k == INERTIA + 3 => Term::Alpha,
+            k if k == INERTIA + 4 => Term::ForceSin,
+            _ => Term::ForceCos,
         }
+    }
+
+    /// Whether the term exists on this layout (a damping term per group only).
+    pub fn exists(self, layout: &ParamLayout) -> bool {
+        !matches!(self, Term::Damping(g) if g >= layout.groups.len())
+    }
+
+    /// The name in the baseline file: `correction 2 xz`, `damping k1x+k2x`, `inertia y`,
+    /// `alpha`, `force sin`, `force cos`.
+    pub fn name(self, layout: &ParamLayout) -> String {
+        match self {
+            Term::Correction { support, row, col } => format!("correction {} {}{}", support + 1, AXES[row], AXES[col]),
+            Term::Damping(g) => format!(
+                "damping {}",
+                layout.groups.get(g).map(|g| g.name.as_str()).unwrap_or("?")
+            ),
+            Term::Inertia(a) => format!("inertia {}", AXES[a]),
+            Term::Alpha => "alpha".into(),
+            Term::ForceSin => "force sin".into(),
+            Term::ForceCos => "force cos".into(),
+        }
+    }
+
+    /// The term of this layout called `name`.
+    pub fn named(name: &str, layout: &ParamLayout) -> Option<usize> {
+        (0..TERMS).find(|&k| Term::of(k).exists(layout) && Term::of(k).name(layout) == name)
     }
 }
 
-/// The drift of a commissioned estimate: T (per calibration error, the estimate's shift) as the
-/// tracker carries it, and the covariance it adds.
+/// The drift of a commissioned estimate: T (per independent calibration error, the
+/// estimate's shift) as the tracker carries it, and the covariance it adds.
 #[derive(Debug, Clone)]
 pub struct CalibrationDrift {
-    sigma: CalibrationSigma,
-    /// Each calibration error's equation error at the reference state.
+    /// 1σ of each term (fit units).
+    sigma: [f64; TERMS],
+    /// Each term's equation error (at its 1σ) at the reference state.
     at_reference: [EquationError; TERMS],
-    reference: Vecp,
-    /// D: shifts at `state` less those at the reference.
+    /// D: each term's shift at `state` less that at the reference, at its 1σ.
     d: [Vecp; TERMS],
     state: Vecp,
     /// T of the current segment, and of the segment before (the prior's).
@@ -110,7 +131,7 @@ impl CalibrationDrift {
     pub fn new(
         model: &ScreenModel,
         layout: &ParamLayout,
-        sigma: CalibrationSigma,
+        sigma: [f64; TERMS],
         reference: &Vecp,
     ) -> Option<CalibrationDrift> {
         let mut at_reference = [[Complex::new(0.0, 0.0); DOF]; TERMS];
@@ -118,7 +139,6 @@ impl CalibrationDrift {
         Some(CalibrationDrift {
             sigma,
             at_reference,
-            reference: *reference,
             d: [Vecp::zeros(); TERMS],
             state: *reference,
             t: [Vecp::zeros(); TERMS],
@@ -129,29 +149,13 @@ impl CalibrationDrift {
     /// Follows the estimate `theta` with the tracker's data gain G; returns the covariance
     /// (relative θ) the calibration's uncertainty adds to it. Allocates nothing.
     ///
-    /// The state followed is the load (the mass), which moves by several per cent in normal
-    /// operation; the springs are taken at their reference (estimator/README.md says what
-    /// following them too did).
+    /// The state followed is the whole estimate: the load, which moves by several per cent in
+    /// normal operation, and the springs, whose change takes the plant away from the reference
+    /// as much (estimator/README.md "Away from the reference state").
     pub fn update(&mut self, model: &ScreenModel, layout: &ParamLayout, theta: &Vecp, gain: &Mat) -> Mat {
         let n = layout.n;
-        let m = layout.mass_index;
-        if (theta[m] - self.state[m]).abs() > RESTATE_REL {
-            let mut state = self.reference;
-            state[m] = theta[m];
-            let mut now = [[Complex::new(0.0, 0.0); DOF]; TERMS];
-            if let Some(q0) = equation_errors(model, layout, &self.sigma, &state, &mut now)
-                && let Some(regression) =
-                    HarmonicRegression::at(model, layout, &q0, model.rated_speed_rad_s, UNSEEN_RIDGE)
-            {
-                for k in 0..TERMS {
-                    let mut e = now[k];
-                    for (x, r) in e.iter_mut().zip(&self.at_reference[k]) {
-                        *x -= r;
-                    }
-                    self.d[k] = regression.shift(model, layout, &e);
-                }
-                self.state = state;
-            }
+        if (0..n).any(|i| (theta[i] - self.state[i]).abs() > RESTATE_REL) {
+            self.restate(model, layout, theta);
         }
         let mut cov = Mat::zeros();
         for k in 0..TERMS {
@@ -172,39 +176,57 @@ impl CalibrationDrift {
         cov
     }
 
+    /// D at the state `theta`.
+    fn restate(&mut self, model: &ScreenModel, layout: &ParamLayout, theta: &Vecp) {
+        let mut now = [[Complex::new(0.0, 0.0); DOF]; TERMS];
+        let Some(q0) = equation_errors(model, layout, &self.sigma, theta, &mut now) else {
+            return;
+        };
+        let Some(regression) = HarmonicRegression::at(model, layout, &q0, model.rated_speed_rad_s, UNSEEN_RIDGE) else {
+            return;
+        };
+        for (k, d) in self.d.iter_mut().enumerate() {
+            let mut e = now[k];
+            for (x, r) in e.iter_mut().zip(&self.at_reference[k]) {
+                *x -= r;
+            }
+            *d = regression.shift(model, layout, &e);
+        }
+        self.state = *theta;
+    }
+
     /// A change started a new segment: what the old one carried becomes its prior's drift.
     pub fn segment_restarted(&mut self) {
         self.t_prior = self.t;
     }
 }
 
-/// Steady response of the estimator's own model at θ with one calibration error in the plant
-/// (none: `None`), measured through the sensors: H(θ)·q = f in the rows `invert` inverts, so
-/// that `invert` gives θ back wherever the harmonic determines it.
+/// Steady response of the estimator's own model at θ with the calibrated quantity `term` off
+/// by `delta` (fit units) in the plant the estimator does not know about (none: `None`),
+/// measured through the sensors: H(θ)·q = f in the rows the regression inverts.
 fn response(
     model: &ScreenModel,
     layout: &ParamLayout,
-    s: &CalibrationSigma,
     theta: &Vecp,
-    error: Option<Error>,
+    error: Option<(Term, f64)>,
     w: f64,
 ) -> Option<CVec6> {
     let iw = Complex::new(0.0, w);
     let (mut alpha, mut inertia_kg_m2) = (layout.rayleigh_alpha, layout.inertia_kg_m2);
     match error {
-        Some(Error::Alpha) => alpha += s.alpha_per_s,
-        Some(Error::Inertia(a)) => inertia_kg_m2[a] += s.inertia_kg_m2[a],
+        Some((Term::Alpha, delta)) => alpha += delta * model.rayleigh_alpha,
+        Some((Term::Inertia(a), delta)) => inertia_kg_m2[a] += delta * model.inertia_kg_m2[a],
         _ => {}
     }
     let mut h = nalgebra::Matrix6::<Complex<f64>>::zeros();
     for (j, g) in layout.groups.iter().enumerate() {
-        let beta = layout.group_beta[j]
-            + if matches!(error, Some(Error::Beta(b)) if b == j) {
-                s.group_beta_s[j]
-            } else {
-                0.0
-            };
-        let k = (Complex::new(1.0, 0.0) + iw * beta) * (theta[j] * g.nominal_n_per_m);
+        let stiffness = theta[j] * g.nominal_n_per_m;
+        // The fit's damping is c relative to the screen file's β·k (nominal k).
+        let extra_damping = match error {
+            Some((Term::Damping(d), delta)) if d == j => delta * model.rayleigh_beta * g.nominal_n_per_m,
+            _ => 0.0,
+        };
+        let k = (Complex::new(1.0, 0.0) + iw * layout.group_beta[j]) * stiffness + iw * extra_damping;
         h += (g.line * g.line.transpose()).map(|x| k * x);
     }
     let inertia = Complex::new(-w * w, 0.0) + iw * alpha;
@@ -217,36 +239,36 @@ fn response(
     let f = (model.force_shape * model.force_amplitude_n(w)).map(|x| Complex::new(x, 0.0));
     let q = h.lu().solve(&f)?;
     Some(match error {
-        Some(Error::Force) => q * Complex::new(1.0 + s.force_rel, 0.0),
-        // The tach reads the phase plus δ: the response is seen δ late.
-        Some(Error::Tach) => q * Complex::from_polar(1.0, -s.tach_phase_rad),
-        Some(Error::Gain(c)) => through_sensors(model, &q, &gain_error(c, s.gain_rel[c])),
-        Some(Error::Axis(sup, axis)) => through_sensors(model, &q, &axis_error(sup, axis, s.misalignment_rad[sup])),
+        // The force's sin ψ part is the phasor's real part, its cos ψ part the imaginary.
+        Some((Term::ForceSin, delta)) => q * Complex::new(1.0 + delta, 0.0),
+        Some((Term::ForceCos, delta)) => q * Complex::new(1.0, delta),
+        // body = E·measured: the plant's E larger by δ in (row, col) reads (I − δ·e_r·e_cᵀ)·true.
+        Some((Term::Correction { support, row, col }, delta)) => {
+            through_sensors(model, &q, &entry_error(support, row, col, -delta))
+        }
         _ => q,
     })
 }
 
-/// Each calibration error's equation error in the harmonic regression at θ (rated speed): the
-/// plant with that error, measured and regressed as the estimator does, at the true θ. Returns
-/// the response without error (the instruments' phasor).
+/// Each calibrated quantity's equation error in the harmonic regression at θ (rated speed),
+/// that quantity off by its σ: the plant with that error, measured and regressed as the
+/// estimator does, at the true θ. Returns the response without error (the instruments' phasor).
 fn equation_errors(
     model: &ScreenModel,
     layout: &ParamLayout,
-    s: &CalibrationSigma,
+    sigma: &[f64; TERMS],
     theta: &Vecp,
     out: &mut [EquationError; TERMS],
 ) -> Option<CVec6> {
     let w = model.rated_speed_rad_s;
-    let q0 = response(model, layout, s, theta, None, w)?;
+    let q0 = response(model, layout, theta, None, w)?;
     for (k, o) in out.iter_mut().enumerate() {
-        let e = Error::of_term(k);
-        if let Error::Beta(j) = e
-            && j >= layout.groups.len()
-        {
+        let term = Term::of(k);
+        if !term.exists(layout) || sigma[k] == 0.0 {
             *o = [Complex::new(0.0, 0.0); DOF];
             continue;
         }
-        let q = response(model, layout, s, theta, Some(e), w)?;
+        let q = response(model, layout, theta, Some((term, sigma[k])), w)?;
         let (phi, y) = harmonic_rows(model, layout, &q, w);
         for r in 0..DOF {
             o[r] = y[r] - (0..layout.n).map(|i| phi[r][i] * theta[i]).sum::<Complex<f64>>();
@@ -260,23 +282,22 @@ mod tests {
     use super::*;
     use springwatch_model::ScreenParams;
 
-    fn sigma() -> CalibrationSigma {
-        CalibrationSigma {
-            force_rel: 1e-3,
-            tach_phase_rad: 1e-4,
-            alpha_per_s: 1e-3,
-            group_beta_s: [1e-4; PMAX],
-            inertia_kg_m2: [10.0; 3],
-            gain_rel: [1e-3; CHANNELS],
-            misalignment_rad: [1e-3; SUPPORTS],
-        }
+    fn sigma() -> [f64; TERMS] {
+        std::array::from_fn(|k| match Term::of(k) {
+            Term::Correction { .. } => 1e-3,
+            Term::Damping(_) => 1e-2,
+            Term::Inertia(_) => 3e-4,
+            Term::Alpha => 5e-2,
+            Term::ForceSin => 1e-3,
+            Term::ForceCos => 1e-4,
+        })
     }
 
     /// At the reference state the calibration's errors are in the reference: no drift. A load
-    /// step moves the state, and the drift grows with it; a fully data-borne estimate (G = I)
-    /// takes all of it, one resting on its prior (G = 0) keeps the prior's.
+    /// step or a break moves the state, and the drift grows with it; a fully data-borne
+    /// estimate (G = I) takes all of it, one resting on its prior (G = 0) keeps the prior's.
     #[test]
-    fn the_drift_is_zero_at_the_reference_and_grows_with_the_load() {
+    fn the_drift_is_zero_at_the_reference_and_grows_away_from_it() {
         let screen = ScreenParams::slk3661w();
         let model = ScreenModel::new(&screen);
         let layout = ParamLayout::new(&model);
@@ -310,5 +331,10 @@ mod tests {
         drift.segment_restarted();
         let kept = spread(0.05, &mut drift, &Mat::zeros());
         assert!((kept - large).abs() <= 1e-12 * large, "{kept} against {large}");
+        // A spring's own change moves the state as a load step does.
+        let mut broken = reference;
+        broken[0] *= 0.8;
+        let cov = drift.update(&model, &layout, &broken, &all_data);
+        assert!(cov[(0, 0)] > 0.0, "no drift after a 20 % break: {cov:?}");
     }
 }

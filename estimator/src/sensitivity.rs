@@ -159,6 +159,13 @@ pub(crate) fn gain_error(c: usize, rel: f64) -> [Matrix3<f64>; SUPPORTS] {
     d
 }
 
+/// Sensors with entry (row, col) of support `s`'s triad off by `rel` (measured = d · true).
+pub(crate) fn entry_error(s: usize, row: usize, col: usize, rel: f64) -> [Matrix3<f64>; SUPPORTS] {
+    let mut d = [Matrix3::identity(); SUPPORTS];
+    d[s][(row, col)] += rel;
+    d
+}
+
 /// Sensors with support `s`'s triad turned by `rad` about `axis`: a small rotation, I + [v]×.
 pub(crate) fn axis_error(s: usize, axis: usize, rad: f64) -> [Matrix3<f64>; SUPPORTS] {
     let mut v = nalgebra::Vector3::zeros();

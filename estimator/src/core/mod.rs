@@ -218,7 +218,7 @@ impl EstimatorCore {
                     .into());
                 }
                 let reference = reference_of(baseline, &layout);
-                drift_sigma = Some(baseline.calibration_sigma(&layout));
+                drift_sigma = Some(baseline.calibration_sigma(&layout, &model));
                 (baseline.calibration(&layout, origin)?, Some(reference))
             }
             Plant::Calibrated(c) => (*c, None),
