@@ -130,12 +130,12 @@ fn drift_cost(screen: &ScreenParams) -> anyhow::Result<(f64, f64)> {
     let t = Instant::now();
     for r in 0..rounds {
         theta[layout.mass_index] = 1.0 + 0.01 * (r % 2) as f64 + 0.005;
-        std::hint::black_box(drift.update(&model, &layout, &theta, &gain));
+        std::hint::black_box(drift.update(&model, &layout, &theta, (&gain, &gain)));
     }
     let restate = t.elapsed().as_nanos() as f64 / rounds as f64;
     let t = Instant::now();
     for _ in 0..rounds {
-        std::hint::black_box(drift.update(&model, &layout, &theta, &gain));
+        std::hint::black_box(drift.update(&model, &layout, &theta, (&gain, &gain)));
     }
     let follow = t.elapsed().as_nanos() as f64 / rounds as f64;
     Ok((restate, follow))

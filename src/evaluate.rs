@@ -44,6 +44,9 @@ pub struct FinalSpring {
     /// The tracked suspension modes contradict the estimates (the modes check disagrees): not
     /// identifiable, whatever its σ.
     pub modes_disagree: bool,
+    /// A detected change freed it and the data since do not size it: size pending the next
+    /// run-up or coast-down.
+    pub size_pending: bool,
     /// Commissioned: the change against the baseline and its σ (relative), and the true change
     /// against the plant as it was when the baseline was taken.
     pub change: Option<f64>,
@@ -562,7 +565,7 @@ fn final_springs(
     let mut final_ = std::collections::BTreeMap::new();
     for s in SpringId::all() {
         let j = s.index();
-        let (estimate, sigma, identifiable, grouped, change_unseen, modes_disagree) = match last {
+        let (estimate, sigma, identifiable, grouped, change_unseen, modes_disagree, size_pending) = match last {
             Some(e) => {
                 let p = &e.springs[j];
                 let flag = |f: u32| p.flags & f != 0;
@@ -573,9 +576,10 @@ fn final_springs(
                     flag(param_flags::GROUPED),
                     flag(param_flags::CHANGE_UNSEEN),
                     flag(param_flags::MODES_DISAGREE),
+                    flag(param_flags::SIZE_PENDING),
                 )
             }
-            None => (f64::NAN, f64::NAN, false, false, false, false),
+            None => (f64::NAN, f64::NAN, false, false, false, false, false),
         };
         let truth_end = end_truth.map(|p| p.stiffness[j]).unwrap_or(nominal[j]);
         let commissioned_last = last.filter(|e| commissioned.is_some() && e.springs[j].has_baseline());
@@ -589,6 +593,7 @@ fn final_springs(
                 grouped,
                 change_unseen,
                 modes_disagree,
+                size_pending,
                 change: commissioned_last.map(|e| e.springs[j].change_vs_baseline),
                 change_sigma: commissioned_last.map(|e| e.springs[j].change_sigma),
                 true_change: commissioned_last.map(|_| truth_end / nominal[j] - 1.0),

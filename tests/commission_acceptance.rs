@@ -369,3 +369,49 @@ fn light_damping_real_plant_a_break_stays_sized_through_a_stop_and_a_run_up() {
         }
     }
 }
+
+/// Issue 13 item 4, on the paper's screen at b = 0.014 with its model exact: a 20 % break takes
+/// the plant far from the commissioned state, where commissioning's own small errors bias the
+/// steady data along the k_iy's twist. That bias is no change of another spring: the break stays
+/// sized and alarmed alone, and every published σ covers. (With the drift following the load
+/// only, a second change 130 s after the break freed all four k_iy, which steady data then left
+/// 1.6–2.2 points off at σ 0.2 %: `y` coverage 0.916.)
+#[test]
+fn a_20_percent_break_far_from_the_reference_stays_sized_and_the_others_are_not_reattributed() {
+    let mut screen = ScreenParams::slk3661w();
+    screen.damping.beta = 0.014;
+    let text = "name = \"far-from-reference\"\nseed = 11\n[[phase]]\nkind = \"run-up\"\nduration_s = 8.0\n\
+                [[phase]]\nkind = \"steady\"\nduration_s = 900.0\n\
+                [[spring_change]]\nspring = \"k1y\"\nat_s = 640.0\nfactor = 0.8\n";
+    let sc = Scenario::from_toml_str(text, "far from the reference").expect("scenario");
+    let b = commission_first(&screen, &sc, 608.0).expect("commissioning");
+    let opt = EvalOptions {
+        baseline: Some((
+            b,
+            Commissioned {
+                source: "test".into(),
+                reference_s: 608.0,
+            },
+        )),
+        ..EvalOptions::default()
+    };
+    let ev = evaluate(&screen, &sc, &opt).expect("evaluate");
+    let r = &ev.report;
+    let alarms: Vec<(&str, f64)> = spring_alarms(&ev)
+        .iter()
+        .map(|a| (a.source.as_str(), a.raised_at_s))
+        .collect();
+    assert!(
+        alarms.len() == 1 && alarms[0].0 == "k1y" && alarms[0].1 <= 650.0,
+        "{alarms:?}"
+    );
+    let k1y = &r.final_["k1y"];
+    let change = k1y.change.expect("k1y judged against the baseline");
+    assert!(
+        k1y.identifiable && (change + 0.20).abs() <= 0.01,
+        "k1y at the end: {change:+.4}"
+    );
+    for (class, c) in &r.coverage_3sigma_by_class {
+        assert!(c.fraction >= 0.99, "{class} coverage {c:?}");
+    }
+}

@@ -112,6 +112,13 @@ impl AlarmCore {
         // exciter harmonic has not sized, or estimates the data do not determine. The springs'
         // verdicts are in doubt until a run-up or coast-down sizes them (or an inspection).
         alarms.push(Alarm::new("modes".into(), Watch::ModesDisagree, AlarmKind::Health));
+        // A change was detected that steady operation does not size: its spring's verdict
+        // waits for the next run-up or coast-down (the estimator's SIZE_PENDING).
+        alarms.push(Alarm::new(
+            "notice:size-pending".into(),
+            Watch::SizePending,
+            AlarmKind::Notice,
+        ));
         alarms.push(Alarm::new("notice:alarm-flood".into(), Watch::Flood, AlarmKind::Notice));
         // One alarm per published spring combination of this screen (a spring, or springs the
         // data determine only as a sum), named by its springs; the first estimate maps them to
@@ -327,6 +334,10 @@ impl AlarmCore {
                 Watch::ModesDisagree => {
                     let on = e.health & health::MODES_DISAGREE != 0;
                     self.health_condition(i, on, Priority::Warning, now, None, now.stream_s);
+                }
+                Watch::SizePending => {
+                    let on = e.health & health::SIZE_PENDING != 0;
+                    self.health_condition(i, on, Priority::None, now, None, now.stream_s);
                 }
                 _ => {}
             }

@@ -17,9 +17,11 @@
 //! barely sees, so the single-frequency inversion's share there would be an artefact (it made σ
 //! of a well-sized k1y 1.3 % on a light-damping screen).
 //!
-//! The tracker's estimate takes D in as far as its own data carry it:
-//! δθ = G·D·ε + (I − G)·δθ_prior, G = (ΣA + P)⁻¹ΣA (crate::tracker::Tracker::data_gain), the
-//! prior's part being what the segment before had. This keeps δθ = T·ε, linear in ε, with T
+//! The tracker's estimate takes D in as far as its own steady data carry it:
+//! δθ = G_s·D·ε + (I − G)·δθ_prior, G = (ΣA + P)⁻¹ΣA and G_s the same of the steady blocks
+//! alone (crate::tracker::Tracker::data_gain; a run-up or coast-down does not carry the
+//! harmonic's error, MODEL.md "Transients are robust"), the prior's part being what the
+//! segment before had. This keeps δθ = T·ε, linear in ε, with T
 //! carried from segment to segment; the published σ adds wᵀ·T·Tᵀ·w (the terms' correlations
 //! across parameters are kept).
 
@@ -110,6 +112,15 @@ impl Term {
     }
 }
 
+/// What the calibration's uncertainty adds (relative θ): to the estimate's covariance (T·Tᵀ),
+/// and to that of the difference between a free fit of new data at this state and the estimate
+/// ((D − T)·(D − T)ᵀ: the change test's, crate::tracker::Tracker::set_systematic).
+#[derive(Debug, Clone, Copy)]
+pub struct DriftCovariance {
+    pub estimate: Mat,
+    pub against_new_data: Mat,
+}
+
 /// The drift of a commissioned estimate: T (per independent calibration error, the
 /// estimate's shift) as the tracker carries it, and the covariance it adds.
 #[derive(Debug, Clone)]
@@ -146,34 +157,45 @@ impl CalibrationDrift {
         })
     }
 
-    /// Follows the estimate `theta` with the tracker's data gain G; returns the covariance
-    /// (relative θ) the calibration's uncertainty adds to it. Allocates nothing.
+    /// Follows the estimate `theta` with the tracker's data gain G; returns the covariances
+    /// the calibration's uncertainty adds. Allocates nothing.
     ///
     /// The state followed is the whole estimate: the load, which moves by several per cent in
     /// normal operation, and the springs, whose change takes the plant away from the reference
     /// as much (estimator/README.md "Away from the reference state").
-    pub fn update(&mut self, model: &ScreenModel, layout: &ParamLayout, theta: &Vecp, gain: &Mat) -> Mat {
+    pub fn update(
+        &mut self,
+        model: &ScreenModel,
+        layout: &ParamLayout,
+        theta: &Vecp,
+        (steady_gain, gain): (&Mat, &Mat),
+    ) -> DriftCovariance {
         let n = layout.n;
         if (0..n).any(|i| (theta[i] - self.state[i]).abs() > RESTATE_REL) {
             self.restate(model, layout, theta);
         }
-        let mut cov = Mat::zeros();
+        let mut out = DriftCovariance {
+            estimate: Mat::zeros(),
+            against_new_data: Mat::zeros(),
+        };
         for k in 0..TERMS {
-            // T = G·D + (I − G)·T_prior.
+            // T = G_steady·D + (I − G)·T_prior.
             let mut t = self.t_prior[k];
             for i in 0..n {
                 t[i] += (0..n)
-                    .map(|j| gain[(i, j)] * (self.d[k][j] - self.t_prior[k][j]))
+                    .map(|j| steady_gain[(i, j)] * self.d[k][j] - gain[(i, j)] * self.t_prior[k][j])
                     .sum::<f64>();
             }
             self.t[k] = t;
+            let fresh = self.d[k] - t;
             for i in 0..n {
                 for j in 0..n {
-                    cov[(i, j)] += t[i] * t[j];
+                    out.estimate[(i, j)] += t[i] * t[j];
+                    out.against_new_data[(i, j)] += fresh[i] * fresh[j];
                 }
             }
         }
-        cov
+        out
     }
 
     /// D at the state `theta`.
@@ -195,7 +217,8 @@ impl CalibrationDrift {
         self.state = *theta;
     }
 
-    /// A change started a new segment: what the old one carried becomes its prior's drift.
+    /// A new segment began (a change, or the window folded into the prior): what the old one
+    /// carried becomes its prior's drift.
     pub fn segment_restarted(&mut self) {
         self.t_prior = self.t;
     }
@@ -309,7 +332,9 @@ mod tests {
         let mut drift = CalibrationDrift::new(&model, &layout, sigma(), &reference).expect("drift");
         let mut all_data = Mat::identity();
         crate::linalg::pad_identity(&mut all_data, n);
-        let at_ref = drift.update(&model, &layout, &reference, &all_data);
+        let at_ref = drift
+            .update(&model, &layout, &reference, (&all_data, &all_data))
+            .estimate;
         assert!(
             (0..n).all(|i| at_ref[(i, i)] == 0.0),
             "drift at the reference: {at_ref:?}"
@@ -317,7 +342,7 @@ mod tests {
         let spread = |load: f64, drift: &mut CalibrationDrift, gain: &Mat| {
             let mut theta = reference;
             theta[layout.mass_index] *= 1.0 + load;
-            let cov = drift.update(&model, &layout, &theta, gain);
+            let cov = drift.update(&model, &layout, &theta, (gain, gain)).estimate;
             (0..layout.groups.len()).map(|i| cov[(i, i)].sqrt()).fold(0.0, f64::max)
         };
         let small = spread(0.01, &mut drift, &all_data);
@@ -334,7 +359,7 @@ mod tests {
         // A spring's own change moves the state as a load step does.
         let mut broken = reference;
         broken[0] *= 0.8;
-        let cov = drift.update(&model, &layout, &broken, &all_data);
+        let cov = drift.update(&model, &layout, &broken, (&all_data, &all_data)).estimate;
         assert!(cov[(0, 0)] > 0.0, "no drift after a 20 % break: {cov:?}");
     }
 }

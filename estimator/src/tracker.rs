@@ -22,6 +22,8 @@ pub struct BlockStats {
     pub t1_s: f64,
     /// False for blocks without usable data (gap settling, no excitation, too few channels).
     pub valid: bool,
+    /// In steady operation (the harmonic alone), not a run-up or coast-down.
+    pub steady: bool,
     pub a: Mat,
     pub c: Vecp,
     pub m: Mat,
@@ -33,6 +35,7 @@ impl BlockStats {
             t0_s,
             t1_s: t0_s,
             valid: false,
+            steady: false,
             a: Mat::zeros(),
             c: Vecp::zeros(),
             m: Mat::zeros(),
@@ -52,6 +55,8 @@ struct Segment {
     /// Blocks [start_block, merged_end) are in the sums.
     merged_end: u64,
     a: Mat,
+    /// The part of `a` from steady operation.
+    a_steady: Mat,
     c: Vecp,
     m: Mat,
     prior_theta: Vecp,
@@ -136,6 +141,11 @@ pub struct Tracker {
     /// Detections that did not persist (an impulsive disturbance, such as a large lump landing
     /// on the deck), whose blocks were set aside.
     transients: u64,
+    /// Covariance of what model error alone makes new data differ from the segment's estimate
+    /// (`Tracker::set_systematic`); zero by default.
+    systematic: Mat,
+    /// Segments begun after the first (a change, or a fold of the window into the prior).
+    segments: u64,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -179,6 +189,7 @@ impl Tracker {
                 start_block: 0,
                 merged_end: 0,
                 a: Mat::zeros(),
+                a_steady: Mat::zeros(),
                 c: Vecp::zeros(),
                 m: Mat::zeros(),
                 prior_theta,
@@ -200,7 +211,24 @@ impl Tracker {
             stiffness_param: [false; PMAX],
             longest_test_vinv: None,
             transients: 0,
+            systematic: Mat::zeros(),
+            segments: 0,
         }
+    }
+
+    /// What model error alone makes a fit of new data differ from the segment's estimate, as a
+    /// covariance (relative θ): commissioned, the calibration's drift away from the reference
+    /// state (crate::drift). The change test, the persistence check and the attribution count
+    /// it with the data's noise, so that a difference model error explains is no change: a
+    /// better estimate is not replaced by a steady-state attribution the data determine less
+    /// well (issue 13).
+    pub fn set_systematic(&mut self, s: Mat) {
+        self.systematic = s;
+    }
+
+    /// Covariance of the difference of two independent estimates, with the systematic part.
+    fn difference_cov(&self, cov_a: &Mat, cov_b: &Mat) -> Mat {
+        cov_a + cov_b + self.systematic
     }
 
     /// The smallest change of Σ wᵢθᵢ (relative) that the detector's longest window would find,
@@ -302,6 +330,9 @@ impl Tracker {
         let b = *self.block(i);
         if b.valid {
             self.seg.a += b.a;
+            if b.steady {
+                self.seg.a_steady += b.a;
+            }
             self.seg.c += b.c;
             self.seg.m += b.m;
             self.seg.blocks += 1;
@@ -321,10 +352,18 @@ impl Tracker {
             self.seg.prior_theta = p.theta;
         }
         self.seg.a = Mat::zeros();
+        self.seg.a_steady = Mat::zeros();
         self.seg.c = Vecp::zeros();
         self.seg.m = Mat::zeros();
         self.seg.start_block = self.seg.merged_end;
         self.seg.blocks = 0;
+        self.segments += 1;
+    }
+
+    /// Segments begun since the first: a change, or the window folded into the prior. What a
+    /// segment's data carry then becomes its successor's prior (crate::drift follows it).
+    pub fn segments(&self) -> u64 {
+        self.segments
     }
 
     /// Sums of blocks [from, to) that are in the ring and valid.
@@ -393,13 +432,18 @@ impl Tracker {
         }
     }
 
-    /// How much of the current estimate the segment's own data carry: G = (ΣA + P)⁻¹ΣA. A
-    /// systematic error that would shift a free fit of these data by δ shifts the estimate by
-    /// G·δ (the prior, from before the segment, holds the rest).
-    pub fn data_gain(&self) -> Option<Mat> {
+    /// How much of the current estimate the segment's own data carry: (G_steady, G) with
+    /// G = (ΣA + P)⁻¹ΣA, and G_steady the same of the steady blocks' A alone. A systematic error
+    /// that would shift a free fit of steady data by δ (and a transient's little: MODEL.md
+    /// "Transients are robust") shifts the estimate by G_steady·δ; the prior, from before the
+    /// segment, holds (I − G) of its own.
+    pub fn data_gain(&self) -> Option<(Mat, Mat)> {
         let s = &self.seg;
         let inv = inverse(&(s.a + s.prior_prec), self.n)?;
-        Some(crate::linalg::mul(&inv, &s.a, self.n))
+        Some((
+            crate::linalg::mul(&inv, &s.a_steady, self.n),
+            crate::linalg::mul(&inv, &s.a, self.n),
+        ))
     }
 
     /// Drops the blocks that have not joined the segment yet (their data are suspect: a sensor
@@ -439,7 +483,7 @@ impl Tracker {
         let s = &self.seg;
         let (theta_o, cov_o) = self.solve(&ao, &co, &mo, &s.prior_prec, &s.prior_theta)?;
         let delta = theta_r - theta_o;
-        let vinv = spd_inverse(&(cov_r + cov_o), self.n)?;
+        let vinv = spd_inverse(&self.difference_cov(&cov_r, &cov_o), self.n)?;
         if len == MAX_TEST_BLOCKS {
             self.longest_test_vinv = Some(vinv);
         }
@@ -490,7 +534,7 @@ impl Tracker {
         let Some((theta_o, cov_o, theta_r, cov_r)) = self.before_and_after(pc) else {
             return false;
         };
-        let Some(vinv) = spd_inverse(&(cov_r + cov_o), n) else {
+        let Some(vinv) = spd_inverse(&self.difference_cov(&cov_r, &cov_o), n) else {
             return false;
         };
         let after = theta_r - theta_o;
@@ -530,7 +574,7 @@ impl Tracker {
         // A young segment interrupted: start again from the state it began from.
         let young = self.seg.origin.filter(|_| self.seg.blocks < MATURE_BLOCKS);
         let delta = theta_r - theta_o;
-        let mut changed = match spd_inverse(&(cov_r + cov_o), n) {
+        let mut changed = match spd_inverse(&self.difference_cov(&cov_r, &cov_o), n) {
             Some(vinv) => self.attribute(&delta, &vinv),
             None => [true; PMAX],
         };
@@ -674,6 +718,7 @@ impl Tracker {
             start_block: new_start,
             merged_end: new_start,
             a: Mat::zeros(),
+            a_steady: Mat::zeros(),
             c: Vecp::zeros(),
             m: Mat::zeros(),
             prior_theta: theta,
@@ -683,6 +728,7 @@ impl Tracker {
             blocks: 0,
             origin: Some(origin),
         };
+        self.segments += 1;
         // Tests queued for the old segment are void. The blocks after the change are the ones
         // that revealed it: they join the new segment at once (no value jumps back to the prior).
         self.queue = [None; 16];
@@ -756,7 +802,12 @@ mod tests {
     }
 
     fn run(kick_at: usize, kick: f64, step_at: usize) -> Tracker {
+        run_with(kick_at, kick, step_at, Mat::zeros())
+    }
+
+    fn run_with(kick_at: usize, kick: f64, step_at: usize, systematic: Mat) -> Tracker {
         let mut tr = Tracker::new(3, 0.5, 2, 3600, 1e-7);
+        tr.set_systematic(systematic);
         let mut rng = 0x9e37_79b9_7f4a_7c15;
         for k in 0..400 {
             let theta = if k >= step_at { [0.9, 1.0, 1.0] } else { [1.0; 3] };
@@ -790,5 +841,25 @@ mod tests {
         let p = tr.posterior();
         assert!((p.theta[0] - 0.9).abs() < 3.0 * p.cov[(0, 0)].sqrt(), "{:?}", p.theta);
         assert!((p.theta[1] - 1.0).abs() < 0.01 && (p.theta[2] - 1.0).abs() < 0.01);
+    }
+
+    /// The same step, where model error alone could make new data differ by 5 % in θ₀ (1σ): a
+    /// difference model error explains is no change, and the estimate keeps what it knew.
+    #[test]
+    fn a_step_model_error_explains_is_not_a_change() {
+        let mut systematic = Mat::zeros();
+        systematic[(0, 0)] = 0.05 * 0.05;
+        let tr = run_with(usize::MAX, 0.0, 200, systematic);
+        assert_eq!(tr.changes(), 0);
+        // A step of ten times that is a change again.
+        let mut tr = Tracker::new(3, 0.5, 2, 3600, 1e-7);
+        tr.set_systematic(systematic);
+        let mut rng = 0x9e37_79b9_7f4a_7c15;
+        for k in 0..400 {
+            let theta = if k >= 200 { [0.5, 1.0, 1.0] } else { [1.0; 3] };
+            tr.push_block(block(k as f64 * 0.5, theta, &mut rng, 0.0));
+            while tr.work().is_some() {}
+        }
+        assert_eq!(tr.changes(), 1);
     }
 }

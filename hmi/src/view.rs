@@ -300,7 +300,7 @@ fn normal(source: &str, kind: springwatch_wire::AlarmKind) -> Transition {
 }
 
 /// Health bits by name.
-const HEALTH_NAMES: [(u32, &str); 8] = [
+const HEALTH_NAMES: [(u32, &str); 9] = [
     (health::FRAME_GAP, "frame-gap"),
     (health::CHANNEL_FLAGGED, "channel-flagged"),
     (health::INSUFFICIENT_CHANNELS, "insufficient-channels"),
@@ -309,6 +309,7 @@ const HEALTH_NAMES: [(u32, &str); 8] = [
     (health::STREAM_STALE, "stream-stale"),
     (health::BAD_FRAME, "bad-frame"),
     (health::MODES_DISAGREE, "modes-disagree"),
+    (health::SIZE_PENDING, "size-pending"),
 ];
 
 fn estimate_view(e: &StiffnessEstimate) -> EstimateView {

@@ -360,7 +360,9 @@ mod tests {
             let r = measure(TransportKind::Crossbeam, payload, &o).expect("crossbeam");
             assert_eq!(r.count + r.lost, measured_count(&o));
             assert_eq!(r.hist.len(), r.count);
-            assert!(r.count > 0 && r.hist.value_at_quantile(0.5) < 1_000_000);
+            // A sanity bound (units, a receiver that never woke), not a speed target: speed
+            // lives in the benchmark, and a loaded machine deschedules a thread for ms.
+            assert!(r.count > 0 && r.hist.value_at_quantile(0.5) < 50_000_000);
         }
     }
 

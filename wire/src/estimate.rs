@@ -66,6 +66,10 @@ pub mod param_flags {
     /// The tracked suspension modes contradict the estimates (health::MODES_DISAGREE): not
     /// IDENTIFIABLE, whatever its σ, until the estimates follow the modes again.
     pub const MODES_DISAGREE: u32 = 1 << 5;
+    /// A detected change freed this value and the data since do not size it (its σ without
+    /// the uncommissioned model term exceeds `estimator.identifiable_sigma_rel`): change
+    /// detected, size pending the next run-up or coast-down. Not IDENTIFIABLE.
+    pub const SIZE_PENDING: u32 = 1 << 6;
 }
 
 /// Stream-health bits.
@@ -93,6 +97,9 @@ pub mod health {
     /// ([`ModesCheck`]): a change the harmonic has not sized, or an estimate the data do not
     /// determine.
     pub const MODES_DISAGREE: u32 = 1 << 9;
+    /// At least one published value is SIZE_PENDING (param_flags): a change was detected that
+    /// steady operation does not size; the next run-up or coast-down will.
+    pub const SIZE_PENDING: u32 = 1 << 10;
 }
 
 /// Fault kinds of a channel.

@@ -71,6 +71,8 @@ pub(super) enum Watch {
     ModelUnverified,
     /// The tracked modes disagree with the spring estimates (health::MODES_DISAGREE).
     ModesDisagree,
+    /// A detected change waits for a transient to be sized (health::SIZE_PENDING).
+    SizePending,
     Flood,
 }
 

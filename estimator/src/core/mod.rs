@@ -101,6 +101,11 @@ pub struct EstimatorCore {
     /// Commissioned: the covariance (relative θ) the calibration's uncertainty adds away from
     /// the reference state, as of the last publication.
     drift_cov: crate::linalg::Mat,
+    /// The tracker's segment count the drift last followed (a new segment: its prior's drift).
+    drift_segments: u64,
+    /// Per published group: sized (identifiable) at some publication (crate::core::publish,
+    /// SIZE_PENDING).
+    sized_before: [bool; MAX_GROUPS],
     /// Uncommissioned: whether the data show the nominal model fits (then `model_sigma` is not
     /// applied).
     check: ModelCheck,
@@ -277,6 +282,8 @@ impl EstimatorCore {
             reference,
             drift,
             drift_cov: crate::linalg::Mat::zeros(),
+            drift_segments: 0,
+            sized_before: [false; MAX_GROUPS],
             model_sigma,
             check,
             fit,
@@ -556,9 +563,6 @@ impl EstimatorCore {
                 );
             }
         }
-        if let Some(d) = self.drift.as_mut() {
-            d.segment_restarted();
-        }
         self.last_change = Some(ch);
     }
 
@@ -767,6 +771,7 @@ impl EstimatorCore {
         let mut b = BlockStats::empty(acc.t0_s);
         b.t1_s = acc.t1_s;
         b.valid = valid;
+        b.steady = self.phase.phase() == OperatingPhase::Steady;
         if valid {
             for i in 0..n {
                 b.c[i] = acc.c[i];

@@ -5,13 +5,18 @@ use nalgebra::Complex;
 use springwatch_model::CHANNELS;
 use springwatch_wire::SensorFrame;
 use springwatch_wire::estimate::{
-    MAX_GROUPS, ModeEstimate, ModesCheck, ParamEstimate, STIFFNESS_ESTIMATE_VERSION, StiffnessEstimate, health,
-    mode_flags, modes_check, param_flags,
+    MAX_GROUPS, ModeEstimate, ModesCheck, OperatingPhase, ParamEstimate, STIFFNESS_ESTIMATE_VERSION, StiffnessEstimate,
+    health, mode_flags, modes_check, param_flags,
 };
 
 use super::{EstimatorCore, ReferenceValue};
 use crate::layout::PMAX;
 use crate::tracker::Posterior;
+
+/// The published groups of an estimate (its `n_groups`, bounded).
+fn published_groups(e: &StiffnessEstimate) -> usize {
+    (e.n_groups as usize).min(MAX_GROUPS)
+}
 
 impl EstimatorCore {
     pub(super) fn publish(&mut self, why: u32, frame: &SensorFrame, out: &mut StiffnessEstimate) {
@@ -27,9 +32,16 @@ impl EstimatorCore {
         out.speed_rad_s = crate::front_end::mean_tach_speed_rad_s(frame);
         self.update_drift(&post);
         self.fill_parameters(&post, out);
+        self.mark_size_pending(out);
         out.channels = self.monitor.status();
         self.fill_support_amplitudes(out);
         out.health = self.health_bits(frame);
+        if out.groups[..published_groups(out)]
+            .iter()
+            .any(|g| g.flags & param_flags::SIZE_PENDING != 0)
+        {
+            out.health |= health::SIZE_PENDING;
+        }
         self.fill_modes(out);
         self.gap_since_publish = false;
         self.bad_frame_since_publish = false;
@@ -64,11 +76,39 @@ impl EstimatorCore {
         }
     }
 
+    /// A value is size-pending only if it was sized before the change that freed it: a value
+    /// the data never determined (a z group at βz = 90°) waits for no transient. Its springs
+    /// carry the flag with it.
+    fn mark_size_pending(&mut self, out: &mut StiffnessEstimate) {
+        for g in 0..published_groups(out) {
+            let p = &mut out.groups[g];
+            if p.flags & param_flags::IDENTIFIABLE != 0 {
+                self.sized_before[g] = true;
+            } else if !self.sized_before[g] {
+                p.flags &= !param_flags::SIZE_PENDING;
+            }
+            let pending = p.flags & param_flags::SIZE_PENDING;
+            for (j, s) in out.springs.iter_mut().enumerate() {
+                if out.group_members[g] & (1 << j) != 0 {
+                    s.flags = (s.flags & !param_flags::SIZE_PENDING) | pending;
+                }
+            }
+        }
+        out.mass_kg.flags &= !param_flags::SIZE_PENDING;
+        out.load_mass_kg.flags &= !param_flags::SIZE_PENDING;
+    }
+
     /// Commissioned: the covariance the calibration's uncertainty adds at the current state
     /// (crate::drift).
     fn update_drift(&mut self, post: &Posterior) {
-        if let (Some(drift), Some(gain)) = (self.drift.as_mut(), self.tracker.data_gain()) {
-            self.drift_cov = drift.update(&self.model, &self.layout, &post.theta, &gain);
+        if let (Some(drift), Some((steady_gain, gain))) = (self.drift.as_mut(), self.tracker.data_gain()) {
+            if self.tracker.segments() != self.drift_segments {
+                self.drift_segments = self.tracker.segments();
+                drift.segment_restarted();
+            }
+            let d = drift.update(&self.model, &self.layout, &post.theta, (&steady_gain, &gain));
+            self.drift_cov = d.estimate;
+            self.tracker.set_systematic(d.against_new_data);
         }
     }
 
@@ -184,10 +224,21 @@ impl EstimatorCore {
                 var += wi * wj * self.drift_cov[(i, j)];
             }
         }
-        let rel_sigma = (var.max(0.0) + floor * floor + model * model).sqrt();
+        let data_sigma = (var.max(0.0) + floor * floor).sqrt();
+        let rel_sigma = data_sigma.hypot(model);
+        // The newest data any of its parameters rests on (0: none was freed by a change).
+        let window_start_s = params
+            .iter()
+            .map(|&(i, _)| post.param_start_s[i])
+            .fold(f64::NEG_INFINITY, f64::max);
         let mut flags = 0;
         if rel_sigma <= ident {
             flags |= param_flags::IDENTIFIABLE;
+        } else if window_start_s > 0.0 && data_sigma > ident && self.phase.phase() == OperatingPhase::Steady {
+            // Freed by a detected change, and what steady data since carry does not size it
+            // (the stated model uncertainty, uncommissioned, is no matter of more data). Kept
+            // only where the value was sized before (`mark_size_pending`).
+            flags |= param_flags::SIZE_PENDING;
         }
         if self
             .tracker
@@ -230,11 +281,6 @@ impl EstimatorCore {
             }
             None => (0.0, 0.0),
         };
-        // The newest data any of its parameters rests on.
-        let window_start_s = params
-            .iter()
-            .map(|&(i, _)| post.param_start_s[i])
-            .fold(f64::NEG_INFINITY, f64::max);
         ParamEstimate {
             value: theta * nominal,
             sigma: rel_sigma * nominal,
