@@ -415,3 +415,62 @@ fn a_20_percent_break_far_from_the_reference_stays_sized_and_the_others_are_not_
         assert!(c.fraction >= 0.99, "{class} coverage {c:?}");
     }
 }
+
+/// Issue 13 item 4: two k_iy break at once on the paper's light-damping screen under a 400 t/h
+/// feed, commissioned. The first attribution frees one; a later detection frees the other, and
+/// until steady data size them the values are published as "change detected, size pending"
+/// (SIZE_PENDING, `notice:size-pending`), not judged. Then both are sized and no other spring
+/// is alarmed.
+#[test]
+fn two_breaks_at_once_wait_as_size_pending_until_the_data_size_them() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let screen = ScreenParams::load(&root.join("configs/slk3661w-light.toml")).expect("screen");
+    let text = "name = \"two-at-once\"\nseed = 201\n[[phase]]\nkind = \"run-up\"\nduration_s = 8.0\n\
+                [[phase]]\nkind = \"steady\"\nduration_s = 992.0\n\
+                [[spring_change]]\nspring = \"k2y\"\nat_s = 700.0\nfactor = 0.9\n\
+                [[spring_change]]\nspring = \"k3y\"\nat_s = 700.0\nfactor = 0.9\n\
+                [ambient]\nforce_rms_n = 0.0\nmoment_rms_n_m = 0.0\n[impacts]\nfeed_t_per_h = 400.0\n\
+                [[exciter_order]]\norder = 2\nfraction = 0.02\nphase_deg = 40.0\n\
+                [[exciter_order]]\norder = 3\nfraction = 0.01\nphase_deg = -75.0\n";
+    let sc = Scenario::from_toml_str(text, "two at once").expect("scenario");
+    let b = commission_first(&screen, &sc, 608.0).expect("commissioning");
+    let opt = EvalOptions {
+        baseline: Some((
+            b,
+            Commissioned {
+                source: "test".into(),
+                reference_s: 608.0,
+            },
+        )),
+        ..EvalOptions::default()
+    };
+    let ev = evaluate(&screen, &sc, &opt).expect("evaluate");
+    let r = &ev.report;
+    let pending: Vec<(f64, Option<f64>)> = r
+        .notices
+        .iter()
+        .filter(|n| n.source == "notice:size-pending")
+        .map(|n| (n.raised_at_s, n.cleared_at_s))
+        .collect();
+    assert!(
+        !pending.is_empty()
+            && pending
+                .iter()
+                .all(|&(on, off)| on > 700.0 && off.is_some_and(|t| t < 1000.0)),
+        "size-pending episodes {pending:?}"
+    );
+    for spring in ["k2y", "k3y"] {
+        let f = &r.final_[spring];
+        let change = f.change.expect("judged against the baseline");
+        assert!(
+            f.identifiable && (change + 0.10).abs() <= 0.02,
+            "{spring} at the end: {change:+.4}"
+        );
+    }
+    let others: Vec<&str> = spring_alarms(&ev)
+        .iter()
+        .map(|a| a.source.as_str())
+        .filter(|s| *s != "k2y" && *s != "k3y")
+        .collect();
+    assert!(others.is_empty(), "other springs alarmed: {others:?}");
+}
