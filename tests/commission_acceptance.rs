@@ -48,19 +48,23 @@ fn commission_first(screen: &ScreenParams, sc: &Scenario, first_s: f64) -> Resul
 
 /// Commissioned on the first COMMISSION_S, then the whole scenario against that baseline.
 fn commissioned(sc: &Scenario) -> Evaluation {
-    let screen = ScreenParams::slk3661w();
-    let b = commission_first(&screen, sc, COMMISSION_S).unwrap_or_else(|e| panic!("{}: {e}", sc.name));
+    commissioned_on(&ScreenParams::slk3661w(), sc, COMMISSION_S)
+}
+
+/// Commissioned on the first `first_s` of `sc`, then the whole scenario against that baseline.
+fn commissioned_on(screen: &ScreenParams, sc: &Scenario, first_s: f64) -> Evaluation {
+    let b = commission_first(screen, sc, first_s).unwrap_or_else(|e| panic!("{}: {e}", sc.name));
     let opt = EvalOptions {
         baseline: Some((
             b,
             Commissioned {
                 source: "test".into(),
-                reference_s: COMMISSION_S,
+                reference_s: first_s,
             },
         )),
         ..EvalOptions::default()
     };
-    evaluate(&screen, sc, &opt).expect("evaluate")
+    evaluate(screen, sc, &opt).expect("evaluate")
 }
 
 fn spring_alarms(ev: &Evaluation) -> Vec<&AlarmEpisode> {
@@ -337,18 +341,7 @@ fn light_damping_real_plant_a_break_stays_sized_through_a_stop_and_a_run_up() {
     for seed in [77u64, 78] {
         let sc =
             Scenario::from_toml_str(&text.replace("seed = 77", &format!("seed = {seed}")), "light").expect("scenario");
-        let b = commission_first(&screen, &sc, 608.0).unwrap_or_else(|e| panic!("seed {seed}: {e}"));
-        let opt = EvalOptions {
-            baseline: Some((
-                b,
-                Commissioned {
-                    source: "test".into(),
-                    reference_s: 608.0,
-                },
-            )),
-            ..EvalOptions::default()
-        };
-        let ev = evaluate(&screen, &sc, &opt).expect("evaluate");
+        let ev = commissioned_on(&screen, &sc, 608.0);
         let r = &ev.report;
         let alarms: Vec<(&str, f64)> = spring_alarms(&ev)
             .iter()
@@ -384,18 +377,7 @@ fn a_20_percent_break_far_from_the_reference_stays_sized_and_the_others_are_not_
                 [[phase]]\nkind = \"steady\"\nduration_s = 900.0\n\
                 [[spring_change]]\nspring = \"k1y\"\nat_s = 640.0\nfactor = 0.8\n";
     let sc = Scenario::from_toml_str(text, "far from the reference").expect("scenario");
-    let b = commission_first(&screen, &sc, 608.0).expect("commissioning");
-    let opt = EvalOptions {
-        baseline: Some((
-            b,
-            Commissioned {
-                source: "test".into(),
-                reference_s: 608.0,
-            },
-        )),
-        ..EvalOptions::default()
-    };
-    let ev = evaluate(&screen, &sc, &opt).expect("evaluate");
+    let ev = commissioned_on(&screen, &sc, 608.0);
     let r = &ev.report;
     let alarms: Vec<(&str, f64)> = spring_alarms(&ev)
         .iter()
@@ -433,18 +415,7 @@ fn two_breaks_at_once_wait_as_size_pending_until_the_data_size_them() {
                 [[exciter_order]]\norder = 2\nfraction = 0.02\nphase_deg = 40.0\n\
                 [[exciter_order]]\norder = 3\nfraction = 0.01\nphase_deg = -75.0\n";
     let sc = Scenario::from_toml_str(text, "two at once").expect("scenario");
-    let b = commission_first(&screen, &sc, 608.0).expect("commissioning");
-    let opt = EvalOptions {
-        baseline: Some((
-            b,
-            Commissioned {
-                source: "test".into(),
-                reference_s: 608.0,
-            },
-        )),
-        ..EvalOptions::default()
-    };
-    let ev = evaluate(&screen, &sc, &opt).expect("evaluate");
+    let ev = commissioned_on(&screen, &sc, 608.0);
     let r = &ev.report;
     let pending: Vec<(f64, Option<f64>)> = r
         .notices
