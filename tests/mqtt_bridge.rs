@@ -492,7 +492,6 @@ fn a_broker_outage_during_the_breaks_loses_no_alarm_transition() {
         r.iter().filter(|m| m.kind() == "NBIRTH").count() >= 2 && r.last().is_some_and(|m| m.kind() == "NDEATH")
     });
     let received = host.snapshot();
-
     // Two births, the second with a later bdSeq (it goes up with every CONNECT, and the bridge
     // tried several during the outage).
     let births: Vec<usize> = (0..received.len())

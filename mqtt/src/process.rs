@@ -325,7 +325,7 @@ impl Bridge {
             } else {
                 cfg.spool.with_extension(format!("{}.journal-seq", s.screen.name))
             };
-            let mut follower = JournalFollower::open(s.journal.clone(), mark);
+            let mut follower = JournalFollower::open(s.journal.clone(), mark, spool.journal_seq(&s.screen.name));
             let missed = follower.since_mark()?;
             if !missed.is_empty() {
                 tracing::info!(
@@ -335,7 +335,8 @@ impl Bridge {
                 );
             }
             for t in &missed {
-                spool.put(&s.screen.name, true, stamped(metrics::alarm_values(t), t.unix_ms));
+                spool.put_transition(&s.screen.name, t.seq, stamped(metrics::alarm_values(t), t.unix_ms));
+                follower.taken(t.seq);
             }
             devices.push(DeviceFeed {
                 name: s.screen.name.clone(),
@@ -447,13 +448,15 @@ impl Bridge {
         }
         for j in &skipped {
             self.spool
-                .put(&dev.name, true, stamped(metrics::alarm_values(j), j.unix_ms));
+                .put_transition(&dev.name, j.seq, stamped(metrics::alarm_values(j), j.unix_ms));
         }
         self.summary.alarm_events += 1;
         let samples = stamped(metrics::alarm_values(t), dev.clock.unix_ms(t.t_s));
         self.session.update(d, &samples);
         self.session.mark_sent(d, &samples, wall_ms());
-        self.spool.put(&dev.name, true, samples);
+        self.spool.put_transition(&dev.name, t.seq, samples);
+        // Marked only now that the spool has it on disk (a kill before this finds it there).
+        dev.follower.taken(t.seq);
     }
 
     fn refused(&mut self, what: String) {

@@ -4,7 +4,7 @@
 //! restart loses a transition that reached the disk. Bounded: past `max_bytes` the oldest
 //! estimates go first, alarm transitions never.
 
-use std::collections::VecDeque;
+use std::collections::{HashMap, VecDeque};
 use std::fs::{File, OpenOptions};
 use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
@@ -22,6 +22,10 @@ pub struct Record {
     /// An alarm transition (never dropped).
     pub alarm: bool,
     pub samples: Vec<Sample>,
+    /// The alarm journal's sequence number of the transition it carries: on a restart the
+    /// bridge takes from the journal only what is newer than the spool already holds.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub journal_seq: Option<u64>,
 }
 
 #[derive(serde::Serialize, serde::Deserialize)]
@@ -58,6 +62,8 @@ pub struct Spool {
     bytes: usize,
     max_bytes: usize,
     next_id: u64,
+    /// Per device, the newest journal seq a record put in this file carried.
+    journal_seqs: HashMap<String, u64>,
     lines: usize,
     dropped_estimates: u64,
     /// Writes that failed (the records stay in memory and are still sent).
@@ -77,12 +83,17 @@ impl Spool {
         let mut restored = Restored::default();
         let mut lines = 0;
         let mut next_id = 1;
+        let mut journal_seqs: HashMap<String, u64> = HashMap::new();
         if let Ok(f) = File::open(path) {
             let all: Vec<String> = BufReader::new(f).lines().collect::<Result<_, _>>().map_err(io)?;
             for (n, text) in all.iter().enumerate() {
                 match serde_json::from_str::<Line>(text) {
                     Ok(Line::Put(r)) => {
                         next_id = next_id.max(r.id + 1);
+                        if let Some(seq) = r.journal_seq {
+                            let newest = journal_seqs.entry(r.device.clone()).or_insert(seq);
+                            *newest = (*newest).max(seq);
+                        }
                         pending.push_back(r);
                     }
                     Ok(Line::Done(id)) => pending.retain(|r| r.id != id),
@@ -108,6 +119,7 @@ impl Spool {
             bytes,
             max_bytes,
             next_id,
+            journal_seqs,
             lines,
             dropped_estimates: 0,
             write_failures: 0,
@@ -121,6 +133,23 @@ impl Spool {
 
     /// Keeps a record; an alarm's is synced to disk before this returns.
     pub fn put(&mut self, device: &str, alarm: bool, samples: Vec<Sample>) -> u64 {
+        self.put_record(device, alarm, None, samples)
+    }
+
+    /// Keeps an alarm transition, with its journal seq, synced to disk before this returns.
+    pub fn put_transition(&mut self, device: &str, journal_seq: u64, samples: Vec<Sample>) -> u64 {
+        let newest = self.journal_seqs.entry(device.to_string()).or_insert(journal_seq);
+        *newest = (*newest).max(journal_seq);
+        self.put_record(device, true, Some(journal_seq), samples)
+    }
+
+    /// The newest journal seq of `device` that a record read from the file at opening, or put
+    /// since, carried.
+    pub fn journal_seq(&self, device: &str) -> Option<u64> {
+        self.journal_seqs.get(device).copied()
+    }
+
+    fn put_record(&mut self, device: &str, alarm: bool, journal_seq: Option<u64>, samples: Vec<Sample>) -> u64 {
         let id = self.next_id;
         self.next_id += 1;
         let record = Record {
@@ -128,6 +157,7 @@ impl Spool {
             device: device.to_string(),
             alarm,
             samples,
+            journal_seq,
         };
         self.write(&Line::Put(record.clone()), alarm);
         self.bytes += record_bytes(&record);

@@ -109,6 +109,8 @@ pub struct Received {
     pub payload: Payload,
     pub raw: Vec<u8>,
     pub at: Instant,
+    /// Which of the host's own connections (1, 2, …) it came on.
+    pub host_connection: u32,
 }
 
 impl Received {
@@ -123,6 +125,9 @@ pub struct Host {
     pub received: Arc<Mutex<Vec<Received>>>,
     /// Connections made (1 + reconnections).
     pub connections: Arc<Mutex<u32>>,
+    /// When the host's own connection came up or went down, and why: a gap in what it received
+    /// may be its own.
+    pub link_log: Arc<Mutex<Vec<(Instant, String)>>>,
 }
 
 impl Host {
@@ -138,12 +143,19 @@ impl Host {
         let (client, mut connection) = Client::new(opts, 1024);
         let received = Arc::new(Mutex::new(Vec::new()));
         let connections = Arc::new(Mutex::new(0));
+        let link_log = Arc::new(Mutex::new(Vec::new()));
         let (r, c, sub) = (Arc::clone(&received), Arc::clone(&connections), client.clone());
+        let log = Arc::clone(&link_log);
         std::thread::spawn(move || {
+            let mut connection_number = 0;
             loop {
                 match connection.recv() {
-                    Ok(Ok(Event::Incoming(Packet::ConnAck(_)))) => {
+                    Ok(Ok(Event::Incoming(Packet::ConnAck(ack)))) => {
                         *c.lock().expect("lock") += 1;
+                        connection_number += 1;
+                        log.lock()
+                            .expect("lock")
+                            .push((Instant::now(), format!("connected ({:?})", ack.session_present)));
                         let _ = sub.try_subscribe("spBv1.0/#", QoS::AtLeastOnce);
                     }
                     Ok(Ok(Event::Incoming(Packet::Publish(p)))) => {
@@ -158,11 +170,15 @@ impl Host {
                             payload,
                             raw,
                             at: Instant::now(),
+                            host_connection: connection_number,
                         });
                     }
                     Ok(Ok(_)) => {}
                     // The broker is away: rumqttc reconnects on the next poll.
-                    Ok(Err(_)) => std::thread::sleep(Duration::from_millis(50)),
+                    Ok(Err(e)) => {
+                        log.lock().expect("lock").push((Instant::now(), format!("down: {e}")));
+                        std::thread::sleep(Duration::from_millis(50));
+                    }
                     Err(_) => return,
                 }
             }
@@ -171,6 +187,7 @@ impl Host {
             client,
             received,
             connections,
+            link_log,
         };
         let start = Instant::now();
         while *host.connections.lock().expect("lock") == 0 {
@@ -331,10 +348,13 @@ pub fn write_metrics(metrics: Vec<(&str, metric::Value)>) -> Vec<u8> {
 }
 
 /// The node's messages from each NBIRTH on carry seq 0, 1, 2, … (mod 256) without a gap,
-/// up to the message index `until` (exclusive) or the next birth.
+/// up to the message index `until` (exclusive) or the next birth. Across a reconnection of the
+/// host itself the count starts afresh: what was in its socket then is the host's loss (QoS 0),
+/// not a gap the node made.
 pub fn assert_seq_continuous(received: &[Received], node: &str, from: usize, until: usize) {
     let mut expect: Option<u64> = None;
-    for r in &received[from..until] {
+    let mut host_connection = received.get(from).map(|r| r.host_connection);
+    for (i, r) in received[from..until].iter().enumerate() {
         let ours = r.topic.split('/').nth(3) == Some(node);
         // Deaths carry no seq; commands are the host's.
         if !ours || matches!(r.kind(), "NDEATH" | "NCMD" | "DCMD" | "STATE") {
@@ -343,10 +363,24 @@ pub fn assert_seq_continuous(received: &[Received], node: &str, from: usize, unt
         if r.kind() == "NBIRTH" {
             assert_eq!(r.payload.seq, Some(0), "NBIRTH seq");
             expect = Some(1);
+            host_connection = Some(r.host_connection);
             continue;
         }
+        if host_connection != Some(r.host_connection) {
+            host_connection = Some(r.host_connection);
+            expect = expect.and(r.payload.seq);
+        }
         if let Some(e) = expect {
-            assert_eq!(r.payload.seq, Some(e), "seq after {} in {}", e.wrapping_sub(1), r.topic);
+            assert_eq!(
+                r.payload.seq,
+                Some(e),
+                "seq after {} in {} (message {} of {}, on the host's connection {})",
+                e.wrapping_sub(1),
+                r.topic,
+                from + i,
+                received.len(),
+                r.host_connection
+            );
             expect = Some((e + 1) % 256);
         }
     }
