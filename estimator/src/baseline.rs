@@ -453,15 +453,14 @@ impl Baseline {
 
     /// How well commissioning determined each calibrated quantity (1σ), in the drift's terms
     /// and the fit's units (crate::drift::Term). A sensor's cross-axis entries are taken as
-    /// known as well as its gains: the baseline keeps σ of the gains only.
+    /// known as well as the gain of their row's channel: the baseline keeps σ of the gains only.
     pub fn calibration_sigma(&self, layout: &ParamLayout, model: &ScreenModel) -> [f64; TERMS] {
         let gain = |c: usize| self.sensor.get(c / 3).map(|s| s.gain_sigma[c % 3]).unwrap_or(0.0);
         let per = |sigma: f64, nominal: f64| if nominal != 0.0 { sigma / nominal.abs() } else { 0.0 };
         std::array::from_fn(|k| match Term::of(k) {
-            Term::Correction { support, row, col } if row == col => gain(3 * support + row),
-            Term::Correction { support, .. } => {
-                ((0..3).map(|a| gain(3 * support + a).powi(2)).sum::<f64>() / 3.0).sqrt()
-            }
+            // Entry (r, c) takes measured c into body r: it is channel r's own mixing, fitted
+            // from the same residual of channel r as its gain.
+            Term::Correction { support, row, .. } => gain(3 * support + row),
             Term::Damping(g) => layout
                 .groups
                 .get(g)
