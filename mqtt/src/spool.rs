@@ -91,8 +91,7 @@ impl Spool {
                     Ok(Line::Put(r)) => {
                         next_id = next_id.max(r.id + 1);
                         if let Some(seq) = r.journal_seq {
-                            let newest = journal_seqs.entry(r.device.clone()).or_insert(seq);
-                            *newest = (*newest).max(seq);
+                            note_journal_seq(&mut journal_seqs, &r.device, seq);
                         }
                         pending.push_back(r);
                     }
@@ -138,8 +137,7 @@ impl Spool {
 
     /// Keeps an alarm transition, with its journal seq, synced to disk before this returns.
     pub fn put_transition(&mut self, device: &str, journal_seq: u64, samples: Vec<Sample>) -> u64 {
-        let newest = self.journal_seqs.entry(device.to_string()).or_insert(journal_seq);
-        *newest = (*newest).max(journal_seq);
+        note_journal_seq(&mut self.journal_seqs, device, journal_seq);
         self.put_record(device, true, Some(journal_seq), samples)
     }
 
@@ -259,6 +257,12 @@ impl Spool {
         self.lines = self.pending.len();
         Ok(())
     }
+}
+
+/// Keeps the newest journal seq per device.
+fn note_journal_seq(newest: &mut HashMap<String, u64>, device: &str, seq: u64) {
+    let n = newest.entry(device.to_string()).or_insert(seq);
+    *n = (*n).max(seq);
 }
 
 fn record_bytes(r: &Record) -> usize {

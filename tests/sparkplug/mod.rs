@@ -125,9 +125,6 @@ pub struct Host {
     pub received: Arc<Mutex<Vec<Received>>>,
     /// Connections made (1 + reconnections).
     pub connections: Arc<Mutex<u32>>,
-    /// When the host's own connection came up or went down, and why: a gap in what it received
-    /// may be its own.
-    pub link_log: Arc<Mutex<Vec<(Instant, String)>>>,
 }
 
 impl Host {
@@ -143,19 +140,14 @@ impl Host {
         let (client, mut connection) = Client::new(opts, 1024);
         let received = Arc::new(Mutex::new(Vec::new()));
         let connections = Arc::new(Mutex::new(0));
-        let link_log = Arc::new(Mutex::new(Vec::new()));
         let (r, c, sub) = (Arc::clone(&received), Arc::clone(&connections), client.clone());
-        let log = Arc::clone(&link_log);
         std::thread::spawn(move || {
             let mut connection_number = 0;
             loop {
                 match connection.recv() {
-                    Ok(Ok(Event::Incoming(Packet::ConnAck(ack)))) => {
+                    Ok(Ok(Event::Incoming(Packet::ConnAck(_)))) => {
                         *c.lock().expect("lock") += 1;
                         connection_number += 1;
-                        log.lock()
-                            .expect("lock")
-                            .push((Instant::now(), format!("connected ({:?})", ack.session_present)));
                         let _ = sub.try_subscribe("spBv1.0/#", QoS::AtLeastOnce);
                     }
                     Ok(Ok(Event::Incoming(Packet::Publish(p)))) => {
@@ -175,10 +167,7 @@ impl Host {
                     }
                     Ok(Ok(_)) => {}
                     // The broker is away: rumqttc reconnects on the next poll.
-                    Ok(Err(e)) => {
-                        log.lock().expect("lock").push((Instant::now(), format!("down: {e}")));
-                        std::thread::sleep(Duration::from_millis(50));
-                    }
+                    Ok(Err(_)) => std::thread::sleep(Duration::from_millis(50)),
                     Err(_) => return,
                 }
             }
@@ -187,7 +176,6 @@ impl Host {
             client,
             received,
             connections,
-            link_log,
         };
         let start = Instant::now();
         while *host.connections.lock().expect("lock") == 0 {
