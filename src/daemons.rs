@@ -13,7 +13,7 @@ use springwatch_estimator::process::{EstimatorProcessConfig, EstimatorSummary};
 use springwatch_producer::Scenario;
 use springwatch_producer::process::{Pacing, ProducerConfig, ProducerSummary, Source};
 use springwatch_wire::frame::RefusedFrames;
-use springwatch_wire::ipc::{DEFAULT_PREFIX, IpcSettings};
+use springwatch_wire::ipc::{DEFAULT_PREFIX, IpcSettings, QueueBound};
 use springwatch_wire::wake::{WakeMode, WakeSettings};
 
 use crate::args::{DaemonSettings, checked_speed, duration_option};
@@ -154,6 +154,11 @@ pub struct EstimatorArgs {
     /// runs uncommissioned.
     #[arg(long)]
     pub baseline: Option<PathBuf>,
+    /// Lockstep with a producer at `--max-speed`: at most N frames (1–64) wait for the estimator
+    /// and estimates wait for room at their subscribers instead of being dropped. Default: real
+    /// time, 64-deep buffers, a full one drops (counted).
+    #[arg(long, value_parser = parse_queue_bound)]
+    pub queue_bound: Option<QueueBound>,
 }
 
 pub fn estimator(args: &EstimatorArgs) -> anyhow::Result<()> {
@@ -178,6 +183,7 @@ pub fn estimator(args: &EstimatorArgs) -> anyhow::Result<()> {
         startup_grace: Duration::from_secs(5),
         exit_on_end: args.exit_on_end,
         latency_json: args.latency_json.clone(),
+        queue_bound: args.queue_bound,
         baseline: match &args.baseline {
             Some(p) => Some((
                 springwatch_estimator::baseline::Baseline::load(p)?,
@@ -246,6 +252,17 @@ pub struct AlarmArgs {
     /// How to wait for estimates: event, predictive or busy-poll (overrides `[wake] mode`).
     #[arg(long, value_parser = parse_wake_mode)]
     pub wake: Option<WakeMode>,
+    /// Lockstep with a producer at `--max-speed`: at most N estimates (1–64) wait for the alarm
+    /// process (the estimator's `--queue-bound` makes them wait for room). Default: real time.
+    #[arg(long, value_parser = parse_queue_bound)]
+    pub queue_bound: Option<QueueBound>,
+}
+
+fn parse_queue_bound(s: &str) -> Result<QueueBound, String> {
+    let n: usize = s
+        .parse()
+        .map_err(|_| format!("queue bound `{s}` is not a whole number of inputs"))?;
+    QueueBound::new(n)
 }
 
 fn parse_wake_mode(s: &str) -> Result<WakeMode, String> {
@@ -276,6 +293,7 @@ pub fn alarm(args: &AlarmArgs) -> anyhow::Result<()> {
         liveness_every: Duration::from_millis(100),
         latency_json: args.latency_json.clone(),
         wake: wake_settings(pipeline.wake, args.wake),
+        queue_bound: args.queue_bound,
     };
     let summary = springwatch_alarm::process::run(cfg, &shutdown)?;
     println!("{}", serde_json::to_string(&AlarmSummaryLine::from(&summary))?);

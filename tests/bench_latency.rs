@@ -93,6 +93,18 @@ fn bench_latency_reports_every_transport_and_hop_and_cleans_up() {
         assert_eq!(report[part]["frames_lost"].as_u64(), Some(0), "{part}");
         assert!(report[part]["estimates_lost"].is_u64(), "{part}: estimates_lost");
     }
+    // At max speed the pipeline runs in lockstep: each hop's queue bounded, no estimate lost,
+    // and how fast it went is reported.
+    let max = &report["pipeline_max_speed"];
+    assert_eq!(max["queue_bound"].as_u64(), Some(2), "{max}");
+    assert_eq!(max["estimates_lost"].as_u64(), Some(0), "{max}");
+    assert_eq!(
+        report["pipeline"]["queue_bound"].as_u64(),
+        Some(0),
+        "real time is not bounded"
+    );
+    let x = max["plant_x_real_time"].as_f64().unwrap_or(0.0);
+    assert!(x > 2.0, "max speed ran at {x}× real time");
     // Each pipeline says how it waited and what it cost; the real-time pipeline is measured in
     // every wake mode, and set against the transport's floor.
     for part in ["pipeline", "pipeline_max_speed"] {

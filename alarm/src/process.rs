@@ -19,7 +19,7 @@ use springwatch_wire::clock::monotonic_ns;
 use springwatch_wire::estimate::StiffnessEstimate;
 use springwatch_wire::ipc::{
     self, CommandServer, CommandService, Delivery, EventService, IoxResultExt, IpcError, IpcNode, IpcSettings,
-    Listener, Notifier, PubSubService, Publisher, ServiceNames, Subscriber,
+    Listener, Notifier, PubSubService, Publisher, QueueBound, ServiceNames, Subscriber,
 };
 use springwatch_wire::latency::LatencyHistogram;
 use springwatch_wire::status::StreamStatus;
@@ -42,6 +42,9 @@ pub struct AlarmProcessConfig {
     pub latency_json: Option<PathBuf>,
     /// How the process waits for estimates (`[wake]`).
     pub wake: WakeSettings,
+    /// Lockstep with a producer at max speed: estimates through a buffer this deep
+    /// (springwatch_wire::ipc::QueueBound; none: real time).
+    pub queue_bound: Option<QueueBound>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -180,7 +183,10 @@ impl Ports {
             .ipc
             .node(&ipc::node_names::of_screen(ipc::node_names::ALARM, &cfg.screen.name))?;
         let estimates_service = ipc::pubsub::<StiffnessEstimate>(&node, &names.estimates()?)?;
-        let estimates = ipc::subscriber(&estimates_service, "create estimate subscriber")?;
+        let estimates = match cfg.queue_bound {
+            Some(b) => ipc::subscriber_with_buffer(&estimates_service, "create estimate subscriber", b.inputs())?,
+            None => ipc::subscriber(&estimates_service, "create estimate subscriber")?,
+        };
         let estimates_ready = ipc::event(&node, &names.estimates_ready()?)?;
         let listener = ipc::listener(&estimates_ready, "create listener")?;
         let status_service = ipc::pubsub::<StreamStatus>(&node, &names.status()?)?;

@@ -12,7 +12,7 @@ use springwatch_wire::estimate::{StiffnessEstimate, health};
 use springwatch_wire::frame::frame_flags;
 use springwatch_wire::ipc::{
     self, Delivery, EventService, IoxResultExt, IpcError, IpcNode, IpcSettings, Listener, Notifier, PubSubService,
-    Publisher, ServiceNames, Subscriber, WaitSet,
+    Publisher, QueueBound, ServiceNames, Subscriber, WaitSet,
 };
 use springwatch_wire::latency::LatencyHistogram;
 use springwatch_wire::status::{STREAM_STATUS_VERSION, StreamStatus};
@@ -29,6 +29,9 @@ pub struct EstimatorProcessConfig {
     pub ipc: IpcSettings,
     /// How the process waits for frames (`[wake]`).
     pub wake: WakeSettings,
+    /// Lockstep with a producer at max speed: frames through a buffer this deep, estimates
+    /// published with backpressure (none: real time, springwatch_wire::ipc::QueueBound).
+    pub queue_bound: Option<QueueBound>,
     /// Heartbeat period, wall time.
     pub status_every: Duration,
     /// After frames stop for this long, the stream is stale.
@@ -90,11 +93,18 @@ impl Ports {
             &cfg.screen.name,
         ))?;
         let frames_service = ipc::pubsub::<SensorFrame>(&node, &names.frames()?)?;
-        let frames = ipc::subscriber(&frames_service, "create frame subscriber")?;
+        let frames = match cfg.queue_bound {
+            Some(b) => ipc::subscriber_with_buffer(&frames_service, "create frame subscriber", b.inputs())?,
+            None => ipc::subscriber(&frames_service, "create frame subscriber")?,
+        };
         let frames_ready = ipc::event(&node, &names.frames_ready()?)?;
         let listener = ipc::listener(&frames_ready, "create listener")?;
         let estimates = ipc::pubsub::<StiffnessEstimate>(&node, &names.estimates()?)?;
-        let estimate_pub = ipc::publisher(&estimates, Delivery::RealTime)?;
+        let delivery = match cfg.queue_bound {
+            Some(_) => Delivery::Backpressure(ipc::BOUNDED_WAIT),
+            None => Delivery::RealTime,
+        };
+        let estimate_pub = ipc::publisher(&estimates, delivery)?;
         let estimates_ready = ipc::event(&node, &names.estimates_ready()?)?;
         let estimate_notifier = ipc::notifier(&estimates_ready, "create notifier")?;
         let status = ipc::pubsub::<StreamStatus>(&node, &names.status()?)?;

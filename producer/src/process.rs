@@ -80,7 +80,7 @@ pub enum ProducerError {
 
 /// Longest a publisher waits for a full subscriber in backpressure mode before dropping the
 /// frame for it (a dead subscriber must not stall the producer).
-pub const BACKPRESSURE_TIMEOUT: Duration = Duration::from_millis(200);
+pub const BACKPRESSURE_TIMEOUT: Duration = ipc::BOUNDED_WAIT;
 
 /// Runs until the scenario or recording ends, or `shutdown` is set.
 pub fn run(cfg: ProducerConfig, shutdown: &AtomicBool) -> Result<ProducerSummary, ProducerError> {

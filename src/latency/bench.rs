@@ -12,6 +12,7 @@ use anyhow::{Context, bail};
 use serde::Serialize;
 use springwatch_alarm::process::AlarmLatencyFile;
 use springwatch_estimator::process::EstimatorLatencyFile;
+use springwatch_wire::ipc::QueueBound;
 use springwatch_wire::latency::{InputsPerLook, LatencySummary};
 use springwatch_wire::wake::{WakeCounts, WakeMode, WakeSettings};
 
@@ -48,6 +49,10 @@ pub struct LatencyArgs {
     /// last. On a plant PC: `CPUAffinity=` in the systemd units.
     #[arg(long)]
     pub pin: bool,
+    /// At max speed, leave the queues as at real time (64-deep buffers, estimates dropped when
+    /// the alarm's is full) instead of the lockstep bound, to compare.
+    #[arg(long)]
+    pub unbounded: bool,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -94,6 +99,11 @@ pub struct PipelineLatency {
     /// (1: it kept up; see `InputsPerLook`).
     pub frames_per_look: InputsPerLook,
     pub estimates_per_look: InputsPerLook,
+    /// At max speed, each hop's queue bound (`--queue-bound`; 0: the real-time buffers).
+    pub queue_bound: usize,
+    /// Plant time simulated over the producer's wall time, from its start to its exit (its
+    /// set-up included).
+    pub plant_x_real_time: f64,
 }
 
 #[derive(Debug, Clone, Copy, Default, Serialize)]
@@ -233,6 +243,7 @@ pub struct Pinning {
 pub fn pipeline(
     plant_s: f64,
     speed: Option<f64>,
+    queue_bound: Option<QueueBound>,
     wake: WakeMode,
     pin: Option<Pinning>,
     dir: &Path,
@@ -265,9 +276,16 @@ pub fn pipeline(
         s("--wake"),
         s(wake.as_str()),
     ];
-    let mut est = spawn(&eargs, &dir.join(format!("{tag}-estimator.log")), pin_rest)?;
+    // At max speed the pipeline runs in lockstep: bounded queues, no estimate dropped.
+    let bounded = |mut a: Vec<String>| {
+        if let Some(b) = queue_bound {
+            a.extend([s("--queue-bound"), b.inputs().to_string()]);
+        }
+        a
+    };
+    let mut est = spawn(&bounded(eargs), &dir.join(format!("{tag}-estimator.log")), pin_rest)?;
     let mut alarm = spawn(
-        &[
+        &bounded(vec![
             s("alarm"),
             s("--prefix"),
             prefix.clone(),
@@ -277,7 +295,7 @@ pub fn pipeline(
             alarm_json.display().to_string(),
             s("--wake"),
             s(wake.as_str()),
-        ],
+        ]),
         &dir.join(format!("{tag}-alarm.log")),
         pin_rest,
     )?;
@@ -295,9 +313,11 @@ pub fn pipeline(
         Some(v) => pargs.extend([s("--speed"), v.to_string()]),
         None => pargs.push(s("--max-speed")),
     }
+    let started = Instant::now();
     let mut prod = spawn(&pargs, &dir.join(format!("{tag}-producer.log")), pin_producer)?;
     let deadline = Instant::now() + Duration::from_secs_f64(plant_s / speed.unwrap_or(50.0) + 60.0);
-    let (finished, cpu_percent) = wait_then_stop(&mut prod, &mut est, &mut alarm, deadline);
+    let (finished, cpu_percent, producer_s) = wait_then_stop(&mut prod, &mut est, &mut alarm, deadline);
+    let producer_s = producer_s.map(|t| t.duration_since(started).as_secs_f64());
     let _ = springwatch_wire::ipc::remove_run_resources(&settings);
     if !finished {
         return Err(pipeline_failed(dir, tag));
@@ -319,6 +339,8 @@ pub fn pipeline(
         alarm_wake: a.wake,
         frames_per_look: e.frames_per_look,
         estimates_per_look: a.estimates_per_look,
+        queue_bound: queue_bound.map_or(0, QueueBound::inputs),
+        plant_x_real_time: producer_s.map_or(0.0, |t| plant_s / t.max(1e-9)),
     })
 }
 
@@ -401,7 +423,7 @@ fn wait_then_stop(
     est: &mut std::process::Child,
     alarm: &mut std::process::Child,
     deadline: Instant,
-) -> (bool, CpuPercent) {
+) -> (bool, CpuPercent, Option<Instant>) {
     let mut cpu = CpuWatch::new([prod.id(), est.id(), alarm.id()]);
     let mut last_look = Instant::now();
     let mut wait = |c: &mut std::process::Child, until: Instant| -> bool {
@@ -417,7 +439,9 @@ fn wait_then_stop(
         }
         false
     };
-    let ok = wait(prod, deadline) && wait(est, Instant::now() + Duration::from_secs(20));
+    let produced = wait(prod, deadline);
+    let producer_exit = produced.then(Instant::now);
+    let ok = produced && wait(est, Instant::now() + Duration::from_secs(20));
     let est_failed = matches!(est.try_wait(), Ok(Some(st)) if !st.success());
     // Let the alarm process decide on the last estimate, then stop it (it writes its figures).
     std::thread::sleep(Duration::from_millis(300));
@@ -430,7 +454,7 @@ fn wait_then_stop(
         let _ = c.kill();
         let _ = c.wait();
     }
-    (ok && !est_failed, cpu.percent())
+    (ok && !est_failed, cpu.percent(), producer_exit)
 }
 
 /// The error of a pipeline that did not finish, with the start of the estimator's log.
@@ -479,9 +503,10 @@ pub fn run(args: &LatencyArgs) -> anyhow::Result<()> {
         eprintln!("pipeline at real time for {} s …", args.seconds);
         // Plus the processes' first second (40 frames, 5 estimates), which they leave out of
         // their histograms: start-up is not what the figures are about.
-        let rt = pipeline(args.seconds + 1.0, Some(1.0), wake, pin, &dir, "rt")?;
+        let rt = pipeline(args.seconds + 1.0, Some(1.0), None, wake, pin, &dir, "rt")?;
         eprintln!("pipeline at max speed …");
-        let max = pipeline((args.seconds * 60.0).min(3600.0), None, wake, pin, &dir, "max")?;
+        let bound = (!args.unbounded).then_some(QueueBound::LOCKSTEP);
+        let max = pipeline((args.seconds * 60.0).min(3600.0), None, bound, wake, pin, &dir, "max")?;
         (rt, max)
     };
     let mut modes = Vec::new();
@@ -495,6 +520,7 @@ pub fn run(args: &LatencyArgs) -> anyhow::Result<()> {
             modes.push(pipeline(
                 args.seconds + 1.0,
                 Some(1.0),
+                None,
                 other,
                 pin,
                 &dir,
@@ -567,8 +593,10 @@ fn print_report(r: &LatencyReport) {
         ("pipeline at max speed", &r.pipeline_max_speed),
     ] {
         println!(
-            "\n{title}, wake {}, µs ({} frames lost, {} estimates lost; CPU % of a core: producer {:.1}, estimator {:.1}, alarm {:.1})",
+            "\n{title}, wake {}, µs ({:.0}× real time, queue bound {}; {} frames lost, {} estimates lost; CPU % of a core: producer {:.1}, estimator {:.1}, alarm {:.1})",
             p.wake_mode,
+            p.plant_x_real_time,
+            p.queue_bound,
             p.frames_lost,
             p.estimates_lost,
             p.cpu_percent.producer,

@@ -21,7 +21,7 @@ pub use crate::ports::truth_pubsub;
 pub use crate::ports::{
     CommandClient, CommandServer, CommandService, EventService, IoxResultExt, IpcNode, Listener, Notifier,
     PubSubService, Publisher, Subscriber, WaitSet, command_client, command_server, command_service, listener, notifier,
-    publisher, subscriber, waitset,
+    publisher, subscriber, subscriber_with_buffer, waitset,
 };
 
 /// Why the IPC layer could not be set up.
@@ -240,6 +240,39 @@ pub enum Delivery {
     /// Wait for room, up to this long, then drop (as fast as the consumers take it).
     Backpressure(Duration),
 }
+
+/// Lockstep with a producer at max speed (`--queue-bound`): each hop's subscriber buffer holds
+/// this many inputs and its publisher waits for room instead of dropping, so no more than that
+/// many inputs wait at any hop and none is lost (docs/latency.md "Queueing at max speed"). At
+/// real time (none) the buffers are [`SUBSCRIBER_BUFFER`] deep, so a consumer's stall of a second
+/// loses nothing, and a full one drops (counted) rather than holding the sender up.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct QueueBound(usize);
+
+impl QueueBound {
+    /// The bound `springwatch run --max-speed` and the max-speed benchmark use: one input being
+    /// taken while the next is made.
+    pub const LOCKSTEP: QueueBound = QueueBound(2);
+
+    /// A bound of `inputs` (1..=[`SUBSCRIBER_BUFFER`]).
+    pub fn new(inputs: usize) -> Result<QueueBound, String> {
+        if (1..=SUBSCRIBER_BUFFER).contains(&inputs) {
+            Ok(QueueBound(inputs))
+        } else {
+            Err(format!(
+                "queue bound {inputs} is out of range: 1..={SUBSCRIBER_BUFFER} inputs"
+            ))
+        }
+    }
+
+    pub fn inputs(self) -> usize {
+        self.0
+    }
+}
+
+/// How long a publisher bounded by a [`QueueBound`] waits for a consumer before it drops for
+/// it (and counts the drop): the producer's at max speed.
+pub const BOUNDED_WAIT: Duration = Duration::from_millis(200);
 
 /// How long a subscriber that timed out is not waited for again.
 pub const SLOW_HOLD: Duration = Duration::from_secs(5);

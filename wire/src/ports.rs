@@ -65,9 +65,20 @@ pub fn subscriber<T: std::fmt::Debug + ZeroCopySend + 'static>(
     service: &PubSubService<T>,
     what: &'static str,
 ) -> Result<Subscriber<T>, IpcError> {
+    subscriber_with_buffer(service, what, SUBSCRIBER_BUFFER)
+}
+
+/// A subscriber whose buffer holds `buffer` samples (1..=[`SUBSCRIBER_BUFFER`]): against a
+/// publisher with [`Delivery::Backpressure`], at most that many wait for it
+/// ([`crate::ipc::QueueBound`]).
+pub fn subscriber_with_buffer<T: std::fmt::Debug + ZeroCopySend + 'static>(
+    service: &PubSubService<T>,
+    what: &'static str,
+    buffer: usize,
+) -> Result<Subscriber<T>, IpcError> {
     service
         .subscriber_builder()
-        .buffer_size(SUBSCRIBER_BUFFER)
+        .buffer_size(buffer.clamp(1, SUBSCRIBER_BUFFER))
         .create()
         .iox(what)
 }
@@ -174,11 +185,62 @@ pub fn publisher<T: std::fmt::Debug + ZeroCopySend + 'static>(
                     return BackpressureAction::DiscardData;
                 }
                 drop(slow);
-                // Yield the core to the consumer we wait for (2-core machines).
-                std::thread::sleep(Duration::from_micros(20));
+                // Yield the core to the consumer we wait for (2-core machines): first by a
+                // yield, then by a short sleep once the wait is long.
+                if info.elapsed_time < Duration::from_micros(200) {
+                    std::thread::yield_now();
+                } else {
+                    std::thread::sleep(Duration::from_micros(20));
+                }
                 BackpressureAction::Retry
             })
         }
     };
     builder.create().iox("create publisher")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ipc::{IpcSettings, QueueBound, pubsub, remove_run_resources};
+
+    /// A queue bound is what waits at a hop: against a subscriber whose buffer is the bound, a
+    /// backpressure publisher sends that many at once and then waits for room; given up on, the
+    /// sample is dropped for that subscriber, and what it holds is the bound, oldest first.
+    #[test]
+    fn a_bounded_subscriber_holds_the_bound_and_the_publisher_waits_for_room() {
+        let settings = IpcSettings::new(&format!("qbound{}", std::process::id())).expect("prefix");
+        let node = settings.node("springwatch-test/queue").expect("node");
+        let name = ServiceName::new("springwatch/test/queue").expect("service name");
+        let service = pubsub::<u64>(&node, &name).expect("service");
+        let bound = QueueBound::LOCKSTEP;
+        let sub = subscriber_with_buffer(&service, "create subscriber", bound.inputs()).expect("subscriber");
+        let wait = Duration::from_millis(100);
+        let publisher = publisher(&service, Delivery::Backpressure(wait)).expect("publisher");
+        let send = |x: u64| {
+            let started = std::time::Instant::now();
+            publisher
+                .loan_uninit()
+                .expect("loan")
+                .write_payload(x)
+                .send()
+                .expect("send");
+            started.elapsed()
+        };
+        // The first send connects the publisher, the first receive the subscriber (a subscriber
+        // that never looked is not waited for: iceoryx2 sees no receiver).
+        let first = send(0);
+        assert!(sub.receive().expect("receive").is_some_and(|s| *s.payload() == 0));
+        assert!(first < wait / 2, "the first sample waited");
+        for x in 0..bound.inputs() as u64 {
+            assert!(send(x) < wait / 2, "sample {x} waited with room in the buffer");
+        }
+        let waited = send(99);
+        assert!(waited >= wait, "a full bounded buffer made no one wait ({waited:?})");
+        let held: Vec<u64> = std::iter::from_fn(|| sub.receive().expect("receive").map(|s| *s.payload())).collect();
+        assert_eq!(held, (0..bound.inputs() as u64).collect::<Vec<_>>());
+        assert!(QueueBound::new(0).is_err() && QueueBound::new(SUBSCRIBER_BUFFER + 1).is_err());
+        drop((sub, publisher, service, node));
+        remove_run_resources(&settings).expect("clean up");
+    }
 }
