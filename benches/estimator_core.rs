@@ -1,7 +1,12 @@
 //! Release-mode harness: the estimator core's cost per 256-sample frame (HdrHistogram) and its
 //! real-time factor, on frames simulated beforehand (the simulation is not timed).
 //!
-//! `cargo bench --bench estimator_core [-- --seconds N] [--json FILE] [--no-modal]`
+//! `cargo bench --bench estimator_core [-- --seconds N] [--json FILE] [--no-modal] [--pause-us N [--spin-pause]] [--evict-kib N]`
+//!
+//! `--pause-us` sleeps that long before each frame (at real time the estimator waits 25 ms for
+//! the next); `--evict-kib` reads that much other memory before each frame (what a neighbour
+//! does to the caches meanwhile). Both are outside the timed step: they show what the step
+//! costs when it runs cold (docs/latency.md "Processing at real time").
 //!
 //! Also timed: the commissioned core's calibration drift (estimator::drift) at a publication,
 //! with and without working D out again for a new load.
@@ -48,7 +53,32 @@ fn main() -> anyhow::Result<()> {
     let mut frames = 0u64;
     let mut published = 0u64;
     let warmup_frames = 400;
+    let pause = arg("--pause-us")
+        .map(|s| s.parse::<u64>())
+        .transpose()?
+        .map(std::time::Duration::from_micros);
+    // `--spin-pause`: wait the pause spinning, awake, instead of sleeping.
+    let spin_pause = args.iter().any(|a| a == "--spin-pause");
+    let evict_kib: usize = arg("--evict-kib").map(|s| s.parse()).transpose()?.unwrap_or(0);
+    let mut other_memory = vec![1u64; evict_kib * 128];
     while sim.fill_frame(&mut frame)?.is_some() {
+        if let Some(p) = pause {
+            if spin_pause {
+                let until = Instant::now() + p;
+                while Instant::now() < until {
+                    std::hint::spin_loop();
+                }
+            } else {
+                std::thread::sleep(p);
+            }
+        }
+        if evict_kib > 0 {
+            // Written, so that the lines are owned elsewhere, as a neighbour's would be.
+            for (i, x) in other_memory.iter_mut().enumerate().step_by(8) {
+                *x = x.wrapping_add(i as u64);
+            }
+            std::hint::black_box(&other_memory);
+        }
         let t = Instant::now();
         let p = core.step(&frame, &mut out);
         let ns = t.elapsed().as_nanos();
