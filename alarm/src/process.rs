@@ -665,6 +665,8 @@ pub fn run(cfg: AlarmProcessConfig, shutdown: &AtomicBool) -> Result<AlarmSummar
                 let _ = waitset.wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, timeout);
             },
             || ports.estimates.has_samples().unwrap_or(true),
+            // No warm-up: its processing is ~15 µs at real time (docs/latency.md).
+            || {},
             &mut shell.latencies.wake,
         );
         let _ = ports.listener.try_wait(|_| {});

@@ -167,6 +167,59 @@ struct Latencies {
     queue: LatencyHistogram,
 }
 
+/// Inputs further apart than this leave the caches cold: the shadow keeps a copy of each frame
+/// to warm up on (at max speed it would copy every frame for nothing).
+const WARM_UP_MIN_PERIOD: Duration = Duration::from_millis(2);
+
+/// A second core, stepped on a copy of the last frame just before the next is due, so that the
+/// real step finds the code and its caches warm (`[wake] warm_up`; docs/latency.md "Processing
+/// at real time"). Its estimates go nowhere and its logs are silenced; it runs without the modal
+/// tracker (no second worker thread).
+struct Shadow {
+    core: EstimatorCore,
+    frame: Box<SensorFrame>,
+    out: Box<StiffnessEstimate>,
+    /// A frame is kept that the shadow has not stepped on yet.
+    fresh: bool,
+    quiet: tracing::Dispatch,
+}
+
+impl Shadow {
+    fn new(cfg: &EstimatorProcessConfig) -> Result<Shadow, EstimatorError> {
+        let mut estimator = cfg.estimator;
+        estimator.modal.enabled = false;
+        let quiet = tracing::Dispatch::none();
+        let core = tracing::dispatcher::with_default(&quiet, || match &cfg.baseline {
+            Some((b, origin)) => EstimatorCore::with_baseline(&cfg.screen, estimator, b, origin),
+            None => EstimatorCore::new(&cfg.screen, estimator),
+        })?;
+        Ok(Shadow {
+            core,
+            frame: SensorFrame::boxed_zeroed(),
+            out: Box::new(StiffnessEstimate::zeroed()),
+            fresh: false,
+            quiet,
+        })
+    }
+
+    /// Keeps a copy of `frame` to warm up on.
+    fn keep(&mut self, frame: &SensorFrame) {
+        *self.frame = *frame;
+        self.fresh = true;
+    }
+
+    /// Steps the shadow on the kept frame, once per frame.
+    fn warm_up(&mut self) {
+        if !std::mem::take(&mut self.fresh) {
+            return;
+        }
+        let (core, frame, out) = (&mut self.core, &self.frame, &mut self.out);
+        tracing::dispatcher::with_default(&self.quiet, || {
+            std::hint::black_box(core.step(frame, out));
+        });
+    }
+}
+
 /// What the process loop works on besides its ports.
 struct Shell {
     core: EstimatorCore,
@@ -187,6 +240,8 @@ struct Shell {
     stream_time_s: f64,
     last_seq: u64,
     producer: ProducerDeath,
+    /// Predictive waking with `warm_up`: the warm-up core.
+    shadow: Option<Shadow>,
 }
 
 impl Shell {
@@ -216,6 +271,10 @@ impl Shell {
             stream_time_s: 0.0,
             last_seq: 0,
             producer: ProducerDeath::NotSeen,
+            shadow: match cfg.wake.mode == WakeMode::Predictive && cfg.wake.warm_up {
+                true => Some(Shadow::new(cfg)?),
+                false => None,
+            },
         })
     }
 
@@ -248,11 +307,17 @@ impl Shell {
             }
             let t = Instant::now();
             let published = self.step(&sample, t, receive_ns);
-            drop(sample);
             self.producer.on_frame();
             if published {
                 self.publish_estimate(ports, t, receive_ns)?;
             }
+            // After the estimate is out: the copy is not on the decision's path.
+            if let Some(shadow) = self.shadow.as_mut()
+                && pacer.period().is_some_and(|p| p >= WARM_UP_MIN_PERIOD)
+            {
+                shadow.keep(&sample);
+            }
+            drop(sample);
         }
         // The queue: frames taken in this look, those that came while it worked included
         // (after the first second, as the latencies).
@@ -404,7 +469,14 @@ impl Shell {
 
 /// Waits for the next wake-up: in the WaitSet (a frame's event, a signal, or the timeout), or
 /// spinning on the subscriber; true if it spun.
-fn wait(waitset: &WaitSet, ports: &Ports, cfg: &EstimatorProcessConfig, pacer: &Pacer, wake: &mut WakeCounts) -> bool {
+fn wait(
+    waitset: &WaitSet,
+    ports: &Ports,
+    cfg: &EstimatorProcessConfig,
+    pacer: &Pacer,
+    wake: &mut WakeCounts,
+    shadow: &mut Option<Shadow>,
+) -> bool {
     wait_for_input(
         cfg.wake.mode,
         pacer,
@@ -414,6 +486,11 @@ fn wait(waitset: &WaitSet, ports: &Ports, cfg: &EstimatorProcessConfig, pacer: &
             let _ = waitset.wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, timeout);
         },
         || ports.frames.has_samples().unwrap_or(true),
+        || {
+            if let Some(s) = shadow.as_mut() {
+                s.warm_up();
+            }
+        },
         wake,
     )
 }
@@ -436,7 +513,14 @@ pub fn run(cfg: EstimatorProcessConfig, shutdown: &AtomicBool) -> Result<Estimat
 
     while !shutdown.load(Ordering::Relaxed) {
         watchdog.ping();
-        let spun = wait(&waitset, &ports, &cfg, &pacer, &mut shell.latencies.wake);
+        let spun = wait(
+            &waitset,
+            &ports,
+            &cfg,
+            &pacer,
+            &mut shell.latencies.wake,
+            &mut shell.shadow,
+        );
         shell.listen(&ports, cfg.wake.mode);
         shell.receive_frames(&ports, &mut pacer, spun)?;
         let now = Instant::now();

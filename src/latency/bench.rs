@@ -53,6 +53,10 @@ pub struct LatencyArgs {
     /// the alarm's is full) instead of the lockstep bound, to compare.
     #[arg(long)]
     pub unbounded: bool,
+    /// Run the estimator without its warm-up before each frame (`[wake] warm_up = false`), to
+    /// compare.
+    #[arg(long)]
+    pub no_warm_up: bool,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -244,7 +248,7 @@ pub fn pipeline(
     plant_s: f64,
     speed: Option<f64>,
     queue_bound: Option<QueueBound>,
-    wake: WakeMode,
+    (wake, warm_up): (WakeMode, bool),
     pin: Option<Pinning>,
     dir: &Path,
     tag: &str,
@@ -260,7 +264,10 @@ pub fn pipeline(
     // The fastest estimate rate the estimator allows (every other 25 ms frame), so that the
     // estimator → alarm hop and the alarm's processing have many samples.
     let config = dir.join(format!("{tag}-pipeline.toml"));
-    std::fs::write(&config, "[estimator]\npublish_interval_s = 0.05\n")?;
+    std::fs::write(
+        &config,
+        format!("[estimator]\npublish_interval_s = 0.05\n[wake]\nwarm_up = {warm_up}\n"),
+    )?;
     let est_json = dir.join(format!("{tag}-estimator.json"));
     let alarm_json = dir.join(format!("{tag}-alarm.json"));
     let s = |x: &str| x.to_string();
@@ -503,10 +510,26 @@ pub fn run(args: &LatencyArgs) -> anyhow::Result<()> {
         eprintln!("pipeline at real time for {} s …", args.seconds);
         // Plus the processes' first second (40 frames, 5 estimates), which they leave out of
         // their histograms: start-up is not what the figures are about.
-        let rt = pipeline(args.seconds + 1.0, Some(1.0), None, wake, pin, &dir, "rt")?;
+        let rt = pipeline(
+            args.seconds + 1.0,
+            Some(1.0),
+            None,
+            (wake, !args.no_warm_up),
+            pin,
+            &dir,
+            "rt",
+        )?;
         eprintln!("pipeline at max speed …");
         let bound = (!args.unbounded).then_some(QueueBound::LOCKSTEP);
-        let max = pipeline((args.seconds * 60.0).min(3600.0), None, bound, wake, pin, &dir, "max")?;
+        let max = pipeline(
+            (args.seconds * 60.0).min(3600.0),
+            None,
+            bound,
+            (wake, !args.no_warm_up),
+            pin,
+            &dir,
+            "max",
+        )?;
         (rt, max)
     };
     let mut modes = Vec::new();
@@ -521,7 +544,7 @@ pub fn run(args: &LatencyArgs) -> anyhow::Result<()> {
                 args.seconds + 1.0,
                 Some(1.0),
                 None,
-                other,
+                (other, !args.no_warm_up),
                 pin,
                 &dir,
                 &format!("rt-{}", other.as_str()),

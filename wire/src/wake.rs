@@ -47,6 +47,10 @@ pub struct WakeSettings {
     /// Predictive: busy-poll at most this long after the input was due, µs; later, the event
     /// wait takes over.
     pub spin_max_us: f64,
+    /// Predictive: as the busy-poll begins, let the process warm its code up on its last input
+    /// (the estimator: a shadow step, docs/latency.md "Processing at real time"). A 25 ms wait
+    /// leaves the caches cold and the next input's processing about twice as long.
+    pub warm_up: bool,
 }
 
 impl Default for WakeSettings {
@@ -55,6 +59,7 @@ impl Default for WakeSettings {
             mode: WakeMode::Predictive,
             lead_us: 300.0,
             spin_max_us: 500.0,
+            warm_up: true,
         }
     }
 }
@@ -167,13 +172,15 @@ const EVENT_WAIT_GRAIN: Duration = Duration::from_millis(2);
 
 /// Waits as `mode` says, for at most `event_timeout` in an event wait; true if it busy-polled
 /// (an input there now was caught spinning). `event_wait(d)`: the caller's WaitSet wait (an
-/// input's event ends it early); `has_input()`: whether the subscriber holds an input.
+/// input's event ends it early); `has_input()`: whether the subscriber holds an input;
+/// `warm_up()`: called as a predictive busy-poll begins (the caller does its work once per input).
 pub fn wait_for_input(
     mode: WakeMode,
     pacer: &Pacer,
     event_timeout: Duration,
     mut event_wait: impl FnMut(Duration),
     mut has_input: impl FnMut() -> bool,
+    mut warm_up: impl FnMut(),
     counts: &mut WakeCounts,
 ) -> bool {
     match mode {
@@ -202,6 +209,7 @@ pub fn wait_for_input(
                 false
             }
             WakePlan::Spin { until_ns } => {
+                warm_up();
                 while !has_input() {
                     if crate::clock::monotonic_ns() >= until_ns {
                         counts.spins_missed += 1;
