@@ -183,10 +183,8 @@ impl Ports {
             .ipc
             .node(&ipc::node_names::of_screen(ipc::node_names::ALARM, &cfg.screen.name))?;
         let estimates_service = ipc::pubsub::<StiffnessEstimate>(&node, &names.estimates()?)?;
-        let estimates = match cfg.queue_bound {
-            Some(b) => ipc::subscriber_with_buffer(&estimates_service, "create estimate subscriber", b.inputs())?,
-            None => ipc::subscriber(&estimates_service, "create estimate subscriber")?,
-        };
+        let buffer = cfg.queue_bound.map_or(ipc::SUBSCRIBER_BUFFER, QueueBound::inputs);
+        let estimates = ipc::subscriber_with_buffer(&estimates_service, "create estimate subscriber", buffer)?;
         let estimates_ready = ipc::event(&node, &names.estimates_ready()?)?;
         let listener = ipc::listener(&estimates_ready, "create listener")?;
         let status_service = ipc::pubsub::<StreamStatus>(&node, &names.status()?)?;

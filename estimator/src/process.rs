@@ -93,10 +93,8 @@ impl Ports {
             &cfg.screen.name,
         ))?;
         let frames_service = ipc::pubsub::<SensorFrame>(&node, &names.frames()?)?;
-        let frames = match cfg.queue_bound {
-            Some(b) => ipc::subscriber_with_buffer(&frames_service, "create frame subscriber", b.inputs())?,
-            None => ipc::subscriber(&frames_service, "create frame subscriber")?,
-        };
+        let buffer = cfg.queue_bound.map_or(ipc::SUBSCRIBER_BUFFER, QueueBound::inputs);
+        let frames = ipc::subscriber_with_buffer(&frames_service, "create frame subscriber", buffer)?;
         let frames_ready = ipc::event(&node, &names.frames_ready()?)?;
         let listener = ipc::listener(&frames_ready, "create listener")?;
         let estimates = ipc::pubsub::<StiffnessEstimate>(&node, &names.estimates()?)?;

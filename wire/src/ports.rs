@@ -164,12 +164,13 @@ pub fn publisher<T: std::fmt::Debug + ZeroCopySend + 'static>(
         Delivery::Backpressure(timeout) => {
             // A subscriber that made us wait the whole timeout is slow or stalled: for the
             // next SLOW_HOLD it gets no more waiting (its samples are dropped and counted), so
-            // one stuck consumer cannot throttle the stream for the others. Only reached when
-            // a buffer is full, never on the normal send path.
-            let slow: std::sync::Mutex<Vec<(u128, std::time::Instant)>> = std::sync::Mutex::new(Vec::new());
+            // one stuck consumer cannot throttle the stream for the others. Reached when a
+            // buffer is full: at max speed in lockstep, often, so no lock (the handler is
+            // called only from this publisher's own send, never re-entered).
+            let slow: std::cell::RefCell<Vec<(u128, std::time::Instant)>> = std::cell::RefCell::new(Vec::new());
             builder.set_backpressure_handler(move |info: &BackpressureInfo| {
                 let now = std::time::Instant::now();
-                let Ok(mut slow) = slow.lock() else {
+                let Ok(mut slow) = slow.try_borrow_mut() else {
                     return BackpressureAction::DiscardData;
                 };
                 slow.retain(|(_, until)| *until > now);
