@@ -210,12 +210,6 @@ impl ScreenPlan {
         }
         let mut alarm_args = common;
         alarm_args.extend(["--journal".into(), i.journal_path.display().to_string()]);
-        // A simulation or replay at max speed runs in lockstep: bounded queues, nothing dropped.
-        if speed.is_none() && producer_args.is_some() {
-            let bound = springwatch_wire::ipc::QueueBound::LOCKSTEP.inputs().to_string();
-            estimator_args.extend(["--queue-bound".into(), bound.clone()]);
-            alarm_args.extend(["--queue-bound".into(), bound]);
-        }
         if let Some(c) = config {
             estimator_args.extend(["--config".into(), c.display().to_string()]);
             alarm_args.extend(["--config".into(), c.display().to_string()]);
