@@ -76,46 +76,64 @@ impl SvfCoefficients {
     }
 }
 
-/// The filter bank plus the block-average decimator. Allocation-free.
+/// The filter bank plus the block-average decimator, over `L` lanes (the estimator's
+/// [`LANES`]; commissioning filters the exciter's orders through a second bank of the same
+/// filter, crate::commission). Allocation-free.
 #[derive(Debug, Clone)]
-pub struct SvfBank {
+pub struct SvfBank<const L: usize = LANES> {
     coef: SvfCoefficients,
-    x1: [f64; LANES],
-    x2: [f64; LANES],
-    u_prev: [f64; LANES],
+    x1: [f64; L],
+    x2: [f64; L],
+    u_prev: [f64; L],
     /// Sums over the current decimation block of u, x1, x2.
-    sum_u: [f64; LANES],
-    sum_x1: [f64; LANES],
-    sum_x2: [f64; LANES],
+    sum_u: [f64; L],
+    sum_x1: [f64; L],
+    sum_x2: [f64; L],
     count: usize,
     factor: usize,
 }
 
 /// One decimated sample: block averages of the filtered signals of every lane.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct Decimated {
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Decimated<const L: usize = LANES> {
     /// Raw input (the plain block average), per lane.
-    pub raw: [f64; LANES],
+    pub raw: [f64; L],
     /// Λ applied to the displacement, velocity and acceleration whose acceleration is the lane's
     /// input. For the force lane, `a` is Λ applied to the force itself.
-    pub d: [f64; LANES],
-    pub v: [f64; LANES],
-    pub a: [f64; LANES],
+    pub d: [f64; L],
+    pub v: [f64; L],
+    pub a: [f64; L],
 }
 
-impl SvfBank {
-    pub fn new(coef: SvfCoefficients, factor: usize) -> SvfBank {
+impl<const L: usize> Default for Decimated<L> {
+    fn default() -> Self {
+        Decimated {
+            raw: [0.0; L],
+            d: [0.0; L],
+            v: [0.0; L],
+            a: [0.0; L],
+        }
+    }
+}
+
+impl<const L: usize> SvfBank<L> {
+    pub fn new(coef: SvfCoefficients, factor: usize) -> SvfBank<L> {
         SvfBank {
             coef,
-            x1: [0.0; LANES],
-            x2: [0.0; LANES],
-            u_prev: [0.0; LANES],
-            sum_u: [0.0; LANES],
-            sum_x1: [0.0; LANES],
-            sum_x2: [0.0; LANES],
+            x1: [0.0; L],
+            x2: [0.0; L],
+            u_prev: [0.0; L],
+            sum_u: [0.0; L],
+            sum_x1: [0.0; L],
+            sum_x2: [0.0; L],
             count: 0,
             factor: factor.max(1),
         }
+    }
+
+    /// A bank of the same filter and decimation over another number of lanes, from the start.
+    pub fn alike<const M: usize>(&self) -> SvfBank<M> {
+        SvfBank::new(self.coef, self.factor)
     }
 
     /// Forgets all state (after a gap in the stream).
@@ -139,9 +157,9 @@ impl SvfBank {
 
     /// Feeds one sample of every lane; returns a decimated sample every `factor` inputs.
     #[inline]
-    pub fn push(&mut self, u: &[f64; LANES], out: &mut Decimated) -> bool {
+    pub fn push(&mut self, u: &[f64; L], out: &mut Decimated<L>) -> bool {
         let SvfCoefficients { phi, gamma, .. } = self.coef;
-        for l in 0..LANES {
+        for l in 0..L {
             let s = self.u_prev[l] + u[l];
             let x1 = phi[0][0] * self.x1[l] + phi[0][1] * self.x2[l] + gamma[0] * s;
             let x2 = phi[1][0] * self.x1[l] + phi[1][1] * self.x2[l] + gamma[1] * s;
@@ -158,7 +176,7 @@ impl SvfBank {
         }
         let inv = 1.0 / self.count as f64;
         let w = self.coef.omega_h;
-        for l in 0..LANES {
+        for l in 0..L {
             let u = self.sum_u[l] * inv;
             let d = self.sum_x1[l] * inv;
             let v = self.sum_x2[l] * inv;
@@ -167,9 +185,9 @@ impl SvfBank {
             out.v[l] = v;
             out.a[l] = u - 2.0 * w * v - w * w * d;
         }
-        self.sum_u = [0.0; LANES];
-        self.sum_x1 = [0.0; LANES];
-        self.sum_x2 = [0.0; LANES];
+        self.sum_u = [0.0; L];
+        self.sum_x1 = [0.0; L];
+        self.sum_x2 = [0.0; L];
         self.count = 0;
         true
     }

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, bail};
 use springwatch_estimator::baseline::Baseline;
-use springwatch_estimator::commission::{CommissionConfig, Commissioning, FrameSource, commission};
+use springwatch_estimator::commission::{CommissionConfig, Commissioning, FrameSource, Quantity, commission};
 use springwatch_model::{ScreenModel, ScreenParams};
 use springwatch_wire::ipc::DEFAULT_PREFIX;
 
@@ -141,10 +141,10 @@ pub fn print_report(screen: &ScreenParams, b: &Baseline, com: &Commissioning) {
             q.value,
             q.sigma,
             q.prior_sigma,
-            if q.determined() {
-                "yes"
-            } else {
-                "no: kept at the screen file's value"
+            match (q.determined(), q.quantity) {
+                (true, _) => "yes",
+                (false, Quantity::ExciterOrder { .. }) => "no: near its prior of none",
+                (false, _) => "no: kept at the screen file's value",
             }
         );
     }

@@ -13,7 +13,7 @@ use crate::front_end::{self, Centring, FrameSample, RawFrameCheck};
 use crate::instrument::InstrumentModel;
 use crate::layout::ParamLayout;
 use crate::phase::PhaseDetector;
-use crate::svf::{FORCE_COS_LANE, FORCE_LANE, SvfBank};
+use crate::svf::{Decimated, FORCE_COS_LANE, FORCE_LANE, SvfBank};
 
 /// One regression sample: measured band-limited channel signals, the filtered force, and the
 /// nominal model's response (the instruments).
@@ -25,6 +25,9 @@ pub(crate) struct Sample {
     /// Filtered exciter force lanes (sin ψ and cos ψ parts).
     pub fs: f64,
     pub fc: f64,
+    /// The same of the exciter's higher orders: sin kψ and cos kψ for each k of
+    /// [`HIGHER_ORDERS`], at the 1× force's amplitude m_e·e·Ω².
+    pub orders: [f64; ORDER_LANES],
     pub zd: Vector6<f64>,
     pub zv: Vector6<f64>,
     pub za: Vector6<f64>,
@@ -33,6 +36,17 @@ pub(crate) struct Sample {
     /// Exciter phase at the sample (the block's centre), rad.
     pub psi: f64,
 }
+
+/// The exciter's orders the fit knows besides the running speed's (issue 13). A real drive
+/// shakes at 2× and 3× by a few per cent (configs/README.md "Ambient forcing"); in a run-up
+/// these lines sweep through the suspension modes at a half and a third of the speed, and a fit
+/// that knows the 1× force only takes their resonances for damping (it came out about 4 % high
+/// in every y group at once on the paper's screen at b = 0.005, against 0.2–0.6 % without the
+/// orders). Each order is a force along the exciter's own line (a speed ripple of the
+/// unbalances), of unknown size and phase: two parameters each.
+pub const HIGHER_ORDERS: [u32; 2] = [2, 3];
+/// Filter lanes of the higher orders (sin and cos of each).
+pub const ORDER_LANES: usize = 2 * HIGHER_ORDERS.len();
 
 /// A run-up or coast-down seen in the data.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -61,6 +75,10 @@ pub struct Collector {
     layout: ParamLayout,
     uncertainty: UncertaintyParams,
     svf: Option<SvfBank>,
+    /// The higher orders' force lanes, through the same filter and decimation as `svf`.
+    order_svf: Option<SvfBank<ORDER_LANES>>,
+    /// This frame's decimated order lanes, one per decimated sample of `svf`.
+    order_samples: Vec<[f64; ORDER_LANES]>,
     inst: Option<InstrumentModel>,
     sample_rate_hz: f64,
     settle_until_s: f64,
@@ -93,6 +111,8 @@ impl Collector {
             cfg,
             ccfg,
             svf: None,
+            order_svf: None,
+            order_samples: Vec::new(),
             inst: None,
             sample_rate_hz: 0.0,
             settle_until_s: 0.0,
@@ -122,6 +142,7 @@ impl Collector {
         self.sample_rate_hz = sample_rate_hz;
         let svf = front_end::filter_bank(&self.cfg, sample_rate_hz);
         let decimation = svf.factor();
+        self.order_svf = Some(svf.alike());
         self.svf = Some(svf);
         self.inst = Some(
             front_end::instrument_model(&self.model, sample_rate_hz, decimation)
@@ -153,11 +174,18 @@ impl Collector {
             return Ok(());
         };
         let me = self.model.exciter_static_moment_kg_m;
+        let mut orders = std::mem::take(&mut self.order_samples);
+        if let Some(bank) = self.order_svf.as_mut() {
+            filter_orders(bank, frame, me, &mut orders);
+        }
         let mut raw = RawFrameCheck::default();
         let centring = Centring::new(svf.factor());
+        let mut next_order = orders.iter();
         front_end::filter_frame(&mut svf, frame, me, &mut raw, f64::sin_cos, |s| {
-            self.take_sample(frame, s, &centring, &mut inst, operating);
+            let o = next_order.next().copied().unwrap_or([0.0; ORDER_LANES]);
+            self.take_sample(frame, s, o, &centring, &mut inst, operating);
         });
+        self.order_samples = orders;
         self.record_raw_checks(&raw, t0);
         self.svf = Some(svf);
         self.inst = Some(inst);
@@ -224,6 +252,7 @@ impl Collector {
         &mut self,
         frame: &SensorFrame,
         s: &FrameSample,
+        orders: [f64; ORDER_LANES],
         centring: &Centring,
         inst: &mut InstrumentModel,
         operating: Operating,
@@ -243,6 +272,7 @@ impl Collector {
             d: std::array::from_fn(|c| dec.d[c]),
             fs: dec.a[FORCE_LANE],
             fc: dec.a[FORCE_COS_LANE],
+            orders,
             zd,
             zv,
             za,
@@ -383,6 +413,35 @@ impl Collector {
             });
         }
         Ok(swept as u32)
+    }
+}
+
+/// The higher orders' force lanes of `frame` through `bank`: m_e·e·Ω²·(sin kψ, cos kψ) per
+/// order k of [`HIGHER_ORDERS`] (an unreadable tachometer as no force, as
+/// crate::svf::fill_input does), one decimated sample into `out` each time the bank gives one.
+fn filter_orders(
+    bank: &mut SvfBank<ORDER_LANES>,
+    frame: &SensorFrame,
+    static_moment_kg_m: f64,
+    out: &mut Vec<[f64; ORDER_LANES]>,
+) {
+    out.clear();
+    let mut dec = Decimated::<ORDER_LANES>::default();
+    for i in 0..frame.len() {
+        let w = frame.tach_speed_rad_s[i] as f64;
+        let psi = frame.tach_angle_rad[i];
+        let mut u = [0.0; ORDER_LANES];
+        if w.is_finite() && psi.is_finite() {
+            let amplitude = static_moment_kg_m * w * w;
+            for (j, k) in HIGHER_ORDERS.iter().enumerate() {
+                let (sin, cos) = (f64::from(*k) * psi).sin_cos();
+                u[2 * j] = amplitude * sin;
+                u[2 * j + 1] = amplitude * cos;
+            }
+        }
+        if bank.push(&u, &mut dec) {
+            out.push(dec.a);
+        }
     }
 }
 

@@ -6,7 +6,7 @@
 use nalgebra::{Complex, Matrix6, SMatrix, Vector6};
 use springwatch_model::{CHANNELS, DOF, SUPPORTS, ScreenModel};
 
-use super::collect::Sample;
+use super::collect::{ORDER_LANES, Sample};
 use super::parameters::ParameterIndex;
 use crate::layout::ParamLayout;
 
@@ -28,6 +28,8 @@ pub(crate) struct State {
     pub mp: SMatrix<f64, DOF, CHANNELS>,
     pub force_sin: f64,
     pub force_cos: f64,
+    /// The higher orders' factors (crate::commission::collect::HIGHER_ORDERS).
+    pub orders: [f64; ORDER_LANES],
 }
 
 /// What the equations of every sample share: the screen, its groups and the channel geometry.
@@ -185,6 +187,7 @@ impl Equations<'_> {
             alpha,
             force_sin: p[index.force_sin()],
             force_cos: p[index.force_cos()],
+            orders: std::array::from_fn(|lane| p[index.order(lane)]),
         }
     }
 
@@ -210,7 +213,8 @@ impl Equations<'_> {
         let qa = self.pinv * ua;
         let qv = self.pinv * (state.e * v);
         let qd = self.pinv * (state.e * d);
-        let force = fshape * (state.force_sin * s.fs + state.force_cos * s.fc);
+        let orders: f64 = state.orders.iter().zip(&s.orders).map(|(p, f)| p * f).sum();
+        let force = fshape * (state.force_sin * s.fs + state.force_cos * s.fc + orders);
         let dynamic = state.k * qd + state.c * qv + state.mv.component_mul(&qa) - force;
         // Simulated (instrument) channel signals: perfect sensors on the nominal model.
         let as_ = self.g * s.za;
@@ -257,6 +261,10 @@ impl Equations<'_> {
             instruments[index.force_sin()][row] = -fshape[row] * s.fs;
             jacobian[index.force_cos()][row] = -fshape[row] * s.fc;
             instruments[index.force_cos()][row] = -fshape[row] * s.fc;
+            for (lane, f) in s.orders.iter().enumerate() {
+                jacobian[index.order(lane)][row] = -fshape[row] * f;
+                instruments[index.order(lane)][row] = -fshape[row] * f;
+            }
         }
         SampleEquations { a, kinematic, dynamic }
     }
@@ -378,6 +386,7 @@ mod tests {
             d: std::array::from_fn(|c| 0.001 * (c as f64 * 0.3).sin()),
             fs: 1.2e6,
             fc: -0.4e6,
+            orders: [2.0e4, -1.0e4, 0.5e4, 0.3e4],
             zd: Vector6::repeat(0.001),
             zv: Vector6::repeat(0.01),
             za: Vector6::repeat(1.0),
@@ -394,7 +403,10 @@ mod tests {
             let qv = equations.pinv * (state.e * v);
             let qd = equations.pinv * (state.e * d);
             state.k * qd + state.c * qv + state.mv.component_mul(&qa)
-                - model.force_shape * (state.force_sin * s.fs + state.force_cos * s.fc)
+                - model.force_shape
+                    * (state.force_sin * s.fs
+                        + state.force_cos * s.fc
+                        + state.orders.iter().zip(&s.orders).map(|(p, f)| p * f).sum::<f64>())
         };
         let mut jacobian = vec![[0.0f64; DOF]; n_params];
         let mut instruments = vec![[0.0f64; DOF]; n_params];

@@ -1,12 +1,16 @@
 //! The joint fit's parameter vector: where each parameter sits, and its prior.
 //!
 //! Layout: [E entries (36) | k_g / nominal | c_g / nominal | J / nominal (3) | alpha / nominal |
-//! force sin | force cos].
+//! force sin | force cos | higher orders' sin and cos (crate::commission::collect::HIGHER_ORDERS)].
 
 use nalgebra::DVector;
 use springwatch_model::{SUPPORTS, UncertaintyParams};
 
+use super::collect::ORDER_LANES;
 use crate::layout::ParamLayout;
+
+/// Prior σ of each higher order's sin and cos factor, relative to the 1× force.
+const ORDER_PRIOR_SIGMA: f64 = 0.1;
 
 /// Entries of the four 3×3 sensor corrections.
 pub(crate) const CORRECTION_ENTRIES: usize = 9 * SUPPORTS;
@@ -31,6 +35,9 @@ pub enum Parameter {
     /// The exciter force's sin ψ and cos ψ factors (force factor and tach phase offset).
     ForceSin,
     ForceCos,
+    /// Lane `lane` of the exciter's higher orders (sin kψ, cos kψ of each order k in turn),
+    /// relative to the 1× force's amplitude: nuisance parameters the calibration does not keep.
+    Order(usize),
 }
 
 /// Where each parameter sits in the vector, for a screen with `groups` spring groups.
@@ -56,6 +63,7 @@ impl ParameterIndex {
             Parameter::Alpha => self.alpha(),
             Parameter::ForceSin => self.force_sin(),
             Parameter::ForceCos => self.force_cos(),
+            Parameter::Order(lane) => self.order(lane),
         }
     }
 
@@ -84,9 +92,12 @@ impl ParameterIndex {
     pub fn force_cos(&self) -> usize {
         CORRECTION_ENTRIES + 2 * self.groups + 5
     }
+    pub fn order(&self, lane: usize) -> usize {
+        CORRECTION_ENTRIES + 2 * self.groups + 6 + lane
+    }
     /// Length of the parameter vector.
     pub fn count(&self) -> usize {
-        CORRECTION_ENTRIES + 2 * self.groups + 6
+        CORRECTION_ENTRIES + 2 * self.groups + 6 + ORDER_LANES
     }
 }
 
@@ -127,5 +138,10 @@ pub(crate) fn priors(u: &UncertaintyParams, index: &ParameterIndex) -> Priors {
     sigma[index.force_sin()] = u.force_rel.max(1e-4);
     centre[index.force_cos()] = 0.0;
     sigma[index.force_cos()] = u.tach_phase_deg.to_radians().max(1e-5);
+    // The orders are a few per cent of the 1× force; the prior only keeps a fit without a
+    // transient from wandering.
+    for lane in 0..ORDER_LANES {
+        sigma[index.order(lane)] = ORDER_PRIOR_SIGMA;
+    }
     Priors { centre, sigma }
 }

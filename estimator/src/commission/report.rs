@@ -4,6 +4,7 @@
 use nalgebra::{DVector, Matrix3};
 use springwatch_model::{Axis, CHANNELS, ScreenModel, UncertaintyParams};
 
+use super::collect::HIGHER_ORDERS;
 use super::parameters::{Parameter, ParameterIndex};
 use super::refusal::{ChannelMisfit, NoCalibration, Refusal, Undetermined, channel_name};
 use crate::layout::ParamLayout;
@@ -64,6 +65,11 @@ pub enum Quantity {
         axis: usize,
     },
     DampingAlpha,
+    /// The amplitude of one of the exciter's higher orders (crate::commission::collect::HIGHER_ORDERS,
+    /// by its position there), relative to the 1× force.
+    ExciterOrder {
+        index: usize,
+    },
 }
 
 impl Quantity {
@@ -77,6 +83,9 @@ impl Quantity {
             Quantity::DampingBeta { group } => format!("damping beta {}", layout.groups[group].name),
             Quantity::Inertia { axis } => ["Jx", "Jy", "Jz"][axis].into(),
             Quantity::DampingAlpha => "damping alpha".into(),
+            Quantity::ExciterOrder { index } => {
+                format!("exciter order {}x", HIGHER_ORDERS.get(index).copied().unwrap_or(0))
+            }
         }
     }
 }
@@ -222,7 +231,30 @@ impl Fit {
         let a0 = model.rayleigh_alpha;
         let prior = self.prior_sigma[index.alpha()] * a0;
         push(Quantity::DampingAlpha, al.value * a0, al.sigma * a0, prior, "1/s");
+        for index in 0..HIGHER_ORDERS.len() {
+            let o = self.exciter_order(index);
+            let prior = self.prior_sigma[self.index.order(2 * index)];
+            push(Quantity::ExciterOrder { index }, o.value, o.sigma, prior, "");
+        }
         out
+    }
+
+    /// The amplitude of higher order `index` (its position in HIGHER_ORDERS) relative to the 1×
+    /// force, with σ to first order.
+    pub fn exciter_order(&self, index: usize) -> ValueSigma {
+        let (i, j) = (self.index.order(2 * index), self.index.order(2 * index + 1));
+        let (a, b) = (self.p[i], self.p[j]);
+        let amplitude = a.hypot(b);
+        let (sa, sb) = (self.sigma[i], self.sigma[j]);
+        ValueSigma {
+            value: amplitude,
+            // Along the phasor; at zero amplitude the larger of the two.
+            sigma: if amplitude > 0.0 {
+                (a * sa).hypot(b * sb) / amplitude
+            } else {
+                sa.max(sb)
+            },
+        }
     }
 
     /// Refuses when the data did not determine what the estimator needs, or a channel does not
