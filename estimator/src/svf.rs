@@ -18,6 +18,18 @@ pub const FORCE_LANE: usize = 12;
 /// Lane of m_e·e·Ω²·cos ψ: a tach phase offset δ turns the force into sin ψ·cos δ − cos ψ·sin δ.
 pub const FORCE_COS_LANE: usize = 13;
 
+/// Sample `i`'s tachometer: speed (rad/s) and angle (rad); an unreadable one (NaN or ∞ in
+/// either) as a standing exciter, (0, 0), so that it puts no force into the filters.
+pub fn tach_reading(frame: &springwatch_wire::SensorFrame, i: usize) -> (f64, f64) {
+    let w = frame.tach_speed_rad_s[i] as f64;
+    let psi = frame.tach_angle_rad[i];
+    if w.is_finite() && psi.is_finite() {
+        (w, psi)
+    } else {
+        (0.0, 0.0)
+    }
+}
+
 /// The bank's input for sample `i` of `frame`: the twelve accelerations (a dropout as 0; the
 /// fault monitor deals with the channel) and the exciter force lanes m_e·e·Ω²·(sin ψ, cos ψ),
 /// an unreadable tachometer as no force. `sin_cos` turns ψ into (sin ψ, cos ψ). Returns (Ω, ψ)
@@ -33,13 +45,7 @@ pub fn fill_input(
     for (lane, &x) in u.iter_mut().zip(&frame.accel_m_s2[i]) {
         *lane = if x.is_finite() { x as f64 } else { 0.0 };
     }
-    let w = frame.tach_speed_rad_s[i] as f64;
-    let psi = frame.tach_angle_rad[i];
-    let (w, psi) = if w.is_finite() && psi.is_finite() {
-        (w, psi)
-    } else {
-        (0.0, 0.0)
-    };
+    let (w, psi) = tach_reading(frame, i);
     let (sin, cos) = sin_cos(psi);
     u[FORCE_LANE] = static_moment_kg_m * w * w * sin;
     u[FORCE_COS_LANE] = static_moment_kg_m * w * w * cos;

@@ -40,7 +40,7 @@ pub(crate) struct Sample {
 /// The exciter's orders the fit knows besides the running speed's (issue 13). A real drive
 /// shakes at 2× and 3× by a few per cent (configs/README.md "Ambient forcing"); in a run-up
 /// these lines sweep through the suspension modes at a half and a third of the speed, and a fit
-/// that knows the 1× force only takes their resonances for damping (it came out about 4 % high
+/// that knows the 1× force only takes their resonances for damping (it came out 4–6 % high
 /// in every y group at once on the paper's screen at b = 0.005, against 0.2–0.6 % without the
 /// orders). Each order is a force along the exciter's own line (a speed ripple of the
 /// unbalances), of unknown size and phase: two parameters each.
@@ -417,8 +417,8 @@ impl Collector {
 }
 
 /// The higher orders' force lanes of `frame` through `bank`: m_e·e·Ω²·(sin kψ, cos kψ) per
-/// order k of [`HIGHER_ORDERS`] (an unreadable tachometer as no force, as
-/// crate::svf::fill_input does), one decimated sample into `out` each time the bank gives one.
+/// order k of [`HIGHER_ORDERS`] (an unreadable tachometer as no force:
+/// crate::svf::tach_reading), one decimated sample into `out` each time the bank gives one.
 fn filter_orders(
     bank: &mut SvfBank<ORDER_LANES>,
     frame: &SensorFrame,
@@ -428,16 +428,13 @@ fn filter_orders(
     out.clear();
     let mut dec = Decimated::<ORDER_LANES>::default();
     for i in 0..frame.len() {
-        let w = frame.tach_speed_rad_s[i] as f64;
-        let psi = frame.tach_angle_rad[i];
+        let (w, psi) = crate::svf::tach_reading(frame, i);
+        let amplitude = static_moment_kg_m * w * w;
         let mut u = [0.0; ORDER_LANES];
-        if w.is_finite() && psi.is_finite() {
-            let amplitude = static_moment_kg_m * w * w;
-            for (j, k) in HIGHER_ORDERS.iter().enumerate() {
-                let (sin, cos) = (f64::from(*k) * psi).sin_cos();
-                u[2 * j] = amplitude * sin;
-                u[2 * j + 1] = amplitude * cos;
-            }
+        for (j, k) in HIGHER_ORDERS.iter().enumerate() {
+            let (sin, cos) = (f64::from(*k) * psi).sin_cos();
+            u[2 * j] = amplitude * sin;
+            u[2 * j + 1] = amplitude * cos;
         }
         if bank.push(&u, &mut dec) {
             out.push(dec.a);
