@@ -176,6 +176,39 @@ pub struct ModesCheckReport {
     pub first_disagreed_s: Option<f64>,
     /// Estimates that said so.
     pub disagreeing_estimates: usize,
+    /// The spring the departure pointed to at the first and the last estimate that named one.
+    pub first_suspect: Option<ModesSuspect>,
+    pub last_suspect: Option<ModesSuspect>,
+}
+
+/// The one spring group whose change alone explains a departure of the modes
+/// (estimator::modal_check: the modes' own word, not the spring estimate's).
+#[derive(Debug, Clone, Serialize)]
+pub struct ModesSuspect {
+    pub at_s: f64,
+    /// "k2y", or "k1x+k2x" for a group the estimator sums.
+    pub springs: String,
+    /// Springs of the groups that explain it about as well.
+    pub alternatives: Vec<String>,
+    /// Relative change of the suspect that explains the departure, and its σ.
+    pub change: f64,
+    pub sigma: f64,
+}
+
+impl ModesSuspect {
+    fn of(e: &StiffnessEstimate) -> Option<ModesSuspect> {
+        let c = &e.modes_check;
+        (c.suspect_springs != 0).then(|| ModesSuspect {
+            at_s: e.t_s,
+            springs: springwatch_model::spring_set_name(&springwatch_model::springs_in_mask(c.suspect_springs)),
+            alternatives: springwatch_model::springs_in_mask(c.alternative_springs)
+                .iter()
+                .map(|s| s.to_string())
+                .collect(),
+            change: c.suspect_change,
+            sigma: c.suspect_sigma,
+        })
+    }
 }
 
 /// Options of one evaluation.
@@ -468,6 +501,8 @@ fn modes_check_report(published: &[StiffnessEstimate]) -> ModesCheckReport {
         threshold: last.threshold,
         first_disagreed_s: disagreeing.first().map(|e| e.t_s),
         disagreeing_estimates: disagreeing.len(),
+        first_suspect: disagreeing.iter().find_map(|e| ModesSuspect::of(e)),
+        last_suspect: disagreeing.iter().rev().find_map(|e| ModesSuspect::of(e)),
     }
 }
 

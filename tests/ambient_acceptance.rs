@@ -112,7 +112,7 @@ fn spring_alarms(r: &Report) -> Vec<(String, f64)> {
 fn line(r: &Report, spring: &str) -> String {
     let f = &r.final_[spring];
     format!(
-        "alarms {:?}, sized from {:?} s, change {:+.2} ± {:.2} % (true {:+.2} %){}, modes identified {}/6",
+        "alarms {:?}, sized from {:?} s, change {:+.2} ± {:.2} % (true {:+.2} %){}, modes identified {}/6{}",
         spring_alarms(r),
         r.detections.first().and_then(|d| d.detected_at_s),
         100.0 * f.change.unwrap_or(f64::NAN),
@@ -123,7 +123,17 @@ fn line(r: &Report, spring: &str) -> String {
             (false, true) => " not vouched for (change unseen)",
             (false, false) => " not identifiable",
         },
-        r.modes.iter().filter(|m| m.identified).count()
+        r.modes.iter().filter(|m| m.identified).count(),
+        match &r.modes_check.last_suspect {
+            Some(s) => format!(
+                ", modes disagree and point to {} {:+.2} ± {:.2} % (alike: {:?})",
+                s.springs,
+                100.0 * s.change,
+                100.0 * s.sigma,
+                s.alternatives
+            ),
+            None => format!(", modes check {}", r.modes_check.state),
+        }
     )
 }
 
@@ -257,6 +267,30 @@ fn a_change_the_harmonic_cannot_see_moves_the_modes_and_raises_the_modes_alarm()
     );
     assert!(raised.is_some_and(|t| t >= first), "alarm `modes` raised at {raised:?}");
     assert!(spring_alarms(&r).is_empty(), "{:?}", spring_alarms(&r));
+    // The modes' own word: the departure points to k2y, or to a spring they cannot tell from
+    // it, and sizes what the estimate missed (the true change less the estimate's) within 3σ.
+    let s = r
+        .modes_check
+        .last_suspect
+        .as_ref()
+        .expect("the departure named no spring");
+    assert!(
+        s.springs == "k2y" || s.alternatives.iter().any(|a| a == "k2y"),
+        "pointed to {s:?}"
+    );
+    let f = &r.final_["k2y"];
+    let missed = f.true_change.expect("true change") - f.change.expect("change");
+    println!(
+        "the departure points to {s:?}; the estimate missed {:+.2} %",
+        100.0 * missed
+    );
+    assert!(
+        (s.change - missed).abs() <= 3.0 * s.sigma,
+        "the modes say {:+.2} ± {:.2} %, the estimate missed {:+.2} %",
+        100.0 * s.change,
+        100.0 * s.sigma,
+        100.0 * missed
+    );
 }
 
 /// Healthy screens in steady operation after commissioning, the load stepping by 5 % of the box

@@ -333,6 +333,13 @@ impl AlarmCore {
                 }
                 Watch::ModesDisagree => {
                     let on = e.health & health::MODES_DISAGREE != 0;
+                    // Worked out at the raise only (a message per transition, nothing per estimate).
+                    if on && !self.alarms[i].active {
+                        self.alarms[i].detail = match crate::modes::suspect_text(&e.modes_check) {
+                            Some(s) => format!("the modes point to {s}"),
+                            None => String::new(),
+                        };
+                    }
                     self.health_condition(i, on, Priority::Warning, now, None, now.stream_s);
                 }
                 Watch::SizePending => {

@@ -11,6 +11,7 @@
 pub mod config;
 pub mod core;
 pub mod journal;
+pub mod modes;
 pub mod opinion;
 pub mod process;
 

@@ -617,3 +617,29 @@ fn a_producer_leaving_at_the_end_of_the_stream_is_not_alarmed() {
     let tr: Vec<Transition> = c.take_transitions().collect();
     assert!(!tr.iter().any(|t| t.source.starts_with("process:")), "{tr:?}");
 }
+
+/// The `modes` health alarm says which spring the modes' departure points to when it is raised,
+/// and nothing more where no one spring explains it.
+#[test]
+fn the_modes_alarm_names_the_spring_the_departure_points_to() {
+    use springwatch_wire::estimate::modes_check;
+    let raise = |suspect: u32| {
+        let mut c = core();
+        let mut e = estimate(10.0, [0.0; 4], 0.001);
+        e.health = health::MODES_DISAGREE;
+        e.modes_check.state = modes_check::DISAGREES;
+        e.modes_check.suspect_springs = suspect;
+        e.modes_check.alternative_springs = 1 << 10;
+        e.modes_check.suspect_change = -0.12;
+        e.modes_check.suspect_sigma = 0.017;
+        c.on_estimate(&e, now(10.0));
+        let tr: Vec<Transition> = c.take_transitions().filter(|t| t.source == "modes").collect();
+        assert_eq!(tr.len(), 1, "{tr:?}");
+        tr[0].message.clone()
+    };
+    assert_eq!(
+        raise(1 << 4),
+        "modes raised: the modes point to k2y -12.0 ± 1.7 % (the modes cannot tell it from k4y)"
+    );
+    assert_eq!(raise(0), "modes raised");
+}

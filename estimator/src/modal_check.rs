@@ -59,6 +59,9 @@ impl ModesCheckConfig {
 
 /// A window's departure counts for at most this many of its σ.
 const CLIP: f64 = 4.0;
+/// Two explanations of a departure that differ by less than this in χ² are not told apart
+/// (the 95 % point of χ² with one degree of freedom).
+const ALIKE_CHI2: f64 = 3.84;
 /// Relative step of a parameter for the frequencies' sensitivity.
 const STEP_REL: f64 = 1e-3;
 
@@ -73,6 +76,11 @@ struct Sums {
     wr: f64,
     w1: f64,
     w2: f64,
+    /// The same over the last window's length of data only (memory: the windows' overlap) and
+    /// unclipped, for sizing a departure: the long mean still holds windows from before it.
+    recent_wr: f64,
+    recent_w1: f64,
+    recent_w2: f64,
 }
 
 /// The check, fed one window at a time. Allocation-free.
@@ -88,8 +96,14 @@ pub struct ModalCheck {
     /// The offset per mode once learnt (ratio, and its variance).
     offset: [Option<(f64, f64)>; DOF],
     predicted_hz: [f64; DOF],
+    /// The springs of each layout group (bit = spring index), for the suspect.
+    group_springs: [u32; PMAX],
     out: ModesCheck,
 }
+
+/// Per mode, the recent mean departure from the prediction (relative frequency) and its
+/// variance; None for a mode not in the test.
+type Departures = [Option<(f64, f64)>; DOF];
 
 impl ModalCheck {
     /// `window_s`, `hop_s`: the tracker's windows.
@@ -103,7 +117,12 @@ impl ModalCheck {
         let mut model = model.clone();
         model.inertia_kg_m2 = layout.inertia_kg_m2;
         let reference = suspension_modes(&model, model.mass_kg, &model.nominal_stiffness_n_per_m);
+        let mut group_springs = [0; PMAX];
+        for (g, group) in layout.groups.iter().enumerate() {
+            group_springs[g] = group.members.iter().map(|s| 1u32 << s.index()).fold(0, |a, b| a | b);
+        }
         ModalCheck {
+            group_springs,
             cfg,
             reference,
             overlap_factor: (window_s / hop_s).max(1.0),
@@ -133,15 +152,20 @@ impl ModalCheck {
     /// The estimate changed (a detected change): the windows so far describe the old state.
     pub fn state_changed(&mut self) {
         for s in self.sums.iter_mut() {
-            s.wr = 0.0;
-            s.w1 = 0.0;
-            s.w2 = 0.0;
+            *s = Sums {
+                learn_wr: s.learn_wr,
+                learn_w: s.learn_w,
+                learn_n: s.learn_n,
+                ..Sums::default()
+            };
         }
         self.out.statistic = 0.0;
         self.out.windows = 0.0;
         if self.out.state == modes_check::DISAGREES {
             self.out.state = modes_check::AGREES;
         }
+        (self.out.suspect_springs, self.out.alternative_springs) = (0, 0);
+        (self.out.suspect_change, self.out.suspect_sigma) = (0.0, 0.0);
     }
 
     /// One applied window of tracked modes, with the estimate (θ and its covariance) it is to be
@@ -174,6 +198,7 @@ impl ModalCheck {
         let decay = 1.0 - 1.0 / self.cfg.memory_windows;
         let mut chi2 = 0.0;
         let mut dof = 0;
+        let mut departures: Departures = [None; DOF];
         let mut learning = false;
         for m in 0..DOF {
             let e = &modes[m];
@@ -219,6 +244,16 @@ impl ModalCheck {
             let var = self.overlap_factor * s.w2 / (s.w1 * s.w1) + var_pred.max(0.0) + var_offset;
             chi2 += mean * mean / var;
             dof += 1;
+            let recent_decay = 1.0 - 1.0 / self.overlap_factor;
+            // Not clipped: the clip that keeps one stray pole from raising the check would
+            // take a real departure of more than 4σ for less than it is.
+            s.recent_wr = recent_decay * s.recent_wr + w * (ratio - offset);
+            s.recent_w1 = recent_decay * s.recent_w1 + w;
+            s.recent_w2 = recent_decay * recent_decay * s.recent_w2 + w;
+            let recent = s.recent_wr / s.recent_w1;
+            let recent_var =
+                self.overlap_factor * s.recent_w2 / (s.recent_w1 * s.recent_w1) + var_pred.max(0.0) + var_offset;
+            departures[m] = Some((recent, recent_var));
         }
         if dof == 0 {
             if learning || self.offset.iter().all(|o| o.is_none()) {
@@ -235,6 +270,62 @@ impl ModalCheck {
         } else {
             modes_check::AGREES
         };
+        self.explain(layout, theta, &sens, &departures);
+    }
+
+    /// While the check disagrees, which one parameter's change explains the departure
+    /// (issue 15 item 4, in part: the modes' own word on which spring moved). Per parameter p
+    /// (each spring group, and the mass), the weighted least-squares size of a change of p
+    /// alone, δ_p = Σ s_mp·r_m/v_m / Σ s_mp²/v_m with σ_p = (Σ s_mp²/v_m)^−½ (s: the relative
+    /// frequencies' sensitivity, r: the modes' departures over the last window's length, v:
+    /// their variances), and the χ²
+    /// it leaves. The best is the suspect if what it leaves is within the noise of the modes
+    /// besides; a spring is named only if the best is a spring group and not the mass. Groups
+    /// within [`ALIKE_CHI2`] of it are its alternatives: the modes cannot tell them apart.
+    fn explain(&mut self, layout: &ParamLayout, theta: &[f64; PMAX], sens: &[[f64; PMAX]; DOF], r: &Departures) {
+        let out = &mut self.out;
+        (out.suspect_springs, out.alternative_springs) = (0, 0);
+        (out.suspect_change, out.suspect_sigma) = (0.0, 0.0);
+        let dof = r.iter().flatten().count();
+        if out.state != modes_check::DISAGREES || dof < 2 {
+            return;
+        }
+        // χ² of the recent departure: the long mean's test found that the modes moved; what
+        // moved them is read from the data since.
+
+        let chi2: f64 = r.iter().flatten().map(|(mean, var)| mean * mean / var).sum();
+        // χ² left after each parameter's best change, and that change with its σ.
+        let mut left = [f64::INFINITY; PMAX];
+        let mut size = [(0.0, 0.0); PMAX];
+        for p in 0..layout.n {
+            let (mut info, mut score) = (0.0, 0.0);
+            for (m, d) in r.iter().enumerate() {
+                if let Some((mean, var)) = d {
+                    info += sens[m][p] * sens[m][p] / var;
+                    score += sens[m][p] * mean / var;
+                }
+            }
+            if info > 0.0 && info.is_finite() && score.is_finite() {
+                left[p] = chi2 - score * score / info;
+                size[p] = (score / info, info.sqrt().recip());
+            }
+        }
+        let Some(best) = (0..layout.n).min_by(|&a, &b| left[a].total_cmp(&left[b])) else {
+            return;
+        };
+        if best == layout.mass_index || !left[best].is_finite() || left[best] > chi2_quantile(dof - 1, self.cfg.p_value)
+        {
+            return;
+        }
+        out.suspect_springs = self.group_springs[best];
+        // Relative to the group's current stiffness.
+        let now = theta[best].abs().max(1e-9);
+        (out.suspect_change, out.suspect_sigma) = (size[best].0 / now, size[best].1 / now);
+        for g in 0..layout.groups.len() {
+            if g != best && left[g] - left[best] <= ALIKE_CHI2 {
+                out.alternative_springs |= self.group_springs[g];
+            }
+        }
     }
 
     pub fn published(&self) -> ModesCheck {
@@ -250,8 +341,21 @@ impl ModalCheck {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use springwatch_model::ScreenParams;
+    use springwatch_model::{ScreenParams, SpringId};
     use springwatch_wire::estimate::mode_flags;
+
+    /// The paper's screen, its estimate at nominal with a tight covariance.
+    fn papers_screen_at_nominal() -> (ScreenModel, ParamLayout, [f64; PMAX], Mat) {
+        let model = ScreenModel::new(&ScreenParams::slk3661w());
+        let layout = ParamLayout::new(&model);
+        let mut theta = [0.0; PMAX];
+        theta[..layout.n].fill(1.0);
+        let mut cov = Mat::zeros();
+        for i in 0..layout.n {
+            cov[(i, i)] = 1e-6;
+        }
+        (model, layout, theta, cov)
+    }
 
     /// Windows of modes at the model's own frequencies times an offset (an imperfect model),
     /// scattered by their σ; then two modes move, by 3 % and 2 % (7.5σ and 5σ of one window),
@@ -260,15 +364,7 @@ mod tests {
     /// at most 4σ, so a departure needs some twenty windows to show.
     #[test]
     fn a_mode_that_moves_while_the_estimate_stands_still_disagrees() {
-        let screen = ScreenParams::slk3661w();
-        let model = ScreenModel::new(&screen);
-        let layout = ParamLayout::new(&model);
-        let mut theta = [0.0; PMAX];
-        theta[..layout.n].fill(1.0);
-        let mut cov = Mat::zeros();
-        for i in 0..layout.n {
-            cov[(i, i)] = 1e-6;
-        }
+        let (model, layout, theta, cov) = papers_screen_at_nominal();
         let mut check = ModalCheck::new(ModesCheckConfig::default(), &model, &layout, 120.0, 30.0);
         let predicted = check.modes_at(&layout, &theta);
         let offset = [1.004, 0.995, 1.0, 1.008, 0.99, 1.002];
@@ -318,5 +414,56 @@ mod tests {
         // A window that straddles the change is not used.
         check.on_window(&window(80, 0.0), &layout, &theta, &cov, false);
         assert_eq!(check.published().windows, 0.0);
+    }
+
+    /// The modes move as a 10 % loss of k2y moves them, the estimate standing still: once the
+    /// check disagrees, the departure points to k2y (or to a spring the modes cannot tell from
+    /// it), sized within its σ; a load error points to no spring.
+    #[test]
+    fn a_departure_points_to_the_spring_that_moved_the_modes() {
+        let (model, layout, theta, cov) = papers_screen_at_nominal();
+        let k2y = layout.groups.iter().position(|g| g.name == "k2y").expect("k2y");
+        let k2y_bit = 1u32 << "k2y".parse::<SpringId>().expect("k2y").index();
+        let scatter = |k: usize, m: usize| (((k * 7 + m * 3) % 11) as f64 - 5.0) / 5.0;
+        let run = |moved: &[f64; PMAX]| {
+            let mut check = ModalCheck::new(ModesCheckConfig::default(), &model, &layout, 120.0, 30.0);
+            let at = |th: &[f64; PMAX]| check.modes_at(&layout, th);
+            let (before, after) = (at(&theta), at(moved));
+            let window = |k: usize, f: &[f64; DOF]| -> [ModeEstimate; DOF] {
+                std::array::from_fn(|m| ModeEstimate {
+                    freq_hz: f[m] * (1.0 + 0.002 * scatter(k, m)),
+                    sigma_freq_hz: 0.002 * f[m],
+                    flags: mode_flags::IDENTIFIED,
+                    ..ModeEstimate::default()
+                })
+            };
+            for k in 0..20 {
+                check.on_window(&window(k, &before), &layout, &theta, &cov, true);
+            }
+            for k in 20..80 {
+                check.on_window(&window(k, &after), &layout, &theta, &cov, true);
+                if check.published().state == modes_check::DISAGREES {
+                    return Some(check.published());
+                }
+            }
+            None
+        };
+        let mut broken = theta;
+        broken[k2y] = 0.9;
+        let c = run(&broken).expect("the moved modes never disagreed");
+        println!("k2y −10 %: {c:?}");
+        assert!(
+            (c.suspect_springs | c.alternative_springs) & k2y_bit != 0,
+            "k2y neither the suspect nor an alternative: {c:?}"
+        );
+        assert!(
+            (c.suspect_change + 0.10).abs() <= 3.0 * c.suspect_sigma.max(0.005),
+            "sized {c:?}"
+        );
+        let mut heavier = theta;
+        heavier[layout.mass_index] = 1.03;
+        let c = run(&heavier).expect("a 3 % mass error never disagreed");
+        println!("mass +3 %: {c:?}");
+        assert_eq!(c.suspect_springs, 0, "a mass error named a spring: {c:?}");
     }
 }

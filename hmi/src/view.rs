@@ -49,6 +49,9 @@ pub struct EstimateView {
     pub load_mass_sigma_kg: f64,
     pub groups: Vec<GroupView>,
     pub modes: Vec<ModeView>,
+    /// While the modes disagree with the spring estimates: the spring their departure points to
+    /// (springwatch_alarm::modes::suspect_text).
+    pub modes_suspect: Option<String>,
     /// The support orbits at the exciter harmonic, support 1 to 4 (empty outside steady
     /// operation, where the estimator publishes no phasors).
     pub orbits: Vec<OrbitView>,
@@ -355,6 +358,7 @@ fn estimate_view(e: &StiffnessEstimate) -> EstimateView {
                 identified: m.identified(),
             })
             .collect(),
+        modes_suspect: springwatch_alarm::modes::suspect_text(&e.modes_check),
         orbits: orbits(e),
     }
 }

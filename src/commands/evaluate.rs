@@ -237,6 +237,22 @@ fn print_modes(r: &Report) {
             None => String::new(),
         }
     );
+    for (when, suspect) in [("first", &c.first_suspect), ("last", &c.last_suspect)] {
+        if let Some(s) = suspect {
+            println!(
+                "    the departure points to {} ({when} at {:.1} s): {:+.1} ± {:.1} % explains it{}",
+                s.springs,
+                s.at_s,
+                100.0 * s.change,
+                100.0 * s.sigma,
+                if s.alternatives.is_empty() {
+                    String::new()
+                } else {
+                    format!("; the modes cannot tell it from {}", s.alternatives.join(", "))
+                }
+            );
+        }
+    }
     println!("  suspension modes (last window; 3σ coverage over all windows):");
     for m in &r.modes {
         if !m.tracked {

@@ -9,7 +9,8 @@ use crate::frame::CHANNELS;
 /// (springs the data determine only as a sum) with their members. 3: `modes`, the tracked
 /// suspension modes. 4: each mode's predicted frequency, `modes_check` and
 /// `detections_set_aside`. 5: `speed_rad_s`. 6: `support_phase_rad`, for the support orbits.
-pub const STIFFNESS_ESTIMATE_VERSION: u32 = 6;
+/// 7: `modes_check` names the spring a departure points to (`suspect_*`, `alternative_springs`).
+pub const STIFFNESS_ESTIMATE_VERSION: u32 = 7;
 /// Suspension modes an estimate carries: the six rigid-body modes.
 pub const MODES: usize = 6;
 /// Springs, order k1x k1y k1z k2x … k4z.
@@ -233,6 +234,17 @@ pub struct ModesCheck {
     /// A [`modes_check`] state.
     pub state: u32,
     pub modes: u32,
+    /// While the check disagrees: the one spring group whose change alone explains the
+    /// departure best (bitmask of its springs, bit = spring index; 0: none does, or the check
+    /// agrees), …
+    pub suspect_springs: u32,
+    /// … and the springs of every other group that explains it about as well (the modes cannot
+    /// tell them from the suspect: on a screen symmetric left to right, its mirror).
+    pub alternative_springs: u32,
+    /// The suspect group's change that explains the departure, relative (−0.1: 10 % softer),
+    /// and its σ: the modes' word, not the estimate's.
+    pub suspect_change: f64,
+    pub suspect_sigma: f64,
 }
 
 impl ModeEstimate {

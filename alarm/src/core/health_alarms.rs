@@ -120,7 +120,11 @@ impl AlarmCore {
             a.first_crossed_s = crossed_s.unwrap_or(now.stream_s);
             a.first_crossed_unix_ms = now.unix_ms;
             let notice = a.kind == AlarmKind::Notice;
-            let msg = format!("{} raised", a.source);
+            let msg = if a.detail.is_empty() {
+                format!("{} raised", a.source)
+            } else {
+                format!("{} raised: {}", a.source, a.detail)
+            };
             self.emit(i, (before, bp), OperatorAction::Condition, "", msg, now);
             if !notice {
                 self.note_raise(now);

@@ -108,6 +108,8 @@ pub(super) struct Alarm {
     pub(super) bound: f64,
     /// A combination's loss is judged as one spring's: this times the sum's (core::one_spring_scale).
     pub(super) one_spring_scale: f64,
+    /// What a health condition says beside its name when it is raised (empty: nothing more).
+    pub(super) detail: String,
 }
 
 impl Alarm {
@@ -131,6 +133,7 @@ impl Alarm {
             sigma: 0.0,
             bound: 0.0,
             one_spring_scale: 1.0,
+            detail: String::new(),
         }
     }
 

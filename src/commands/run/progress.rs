@@ -212,7 +212,8 @@ fn modes_text(e: &StiffnessEstimate) -> String {
     if e.modes.iter().all(|m| m.window_s == 0.0) {
         return "pending".to_string();
     }
-    e.modes
+    let frequencies = e
+        .modes
         .iter()
         .map(|m| {
             if !m.tracked() {
@@ -224,5 +225,12 @@ fn modes_text(e: &StiffnessEstimate) -> String {
             }
         })
         .collect::<Vec<_>>()
-        .join(" ")
+        .join(" ");
+    match springwatch_alarm::modes::suspect_text(&e.modes_check) {
+        Some(suspect) => format!("{frequencies}, disagree: point to {suspect}"),
+        None if e.modes_check.state == springwatch_wire::estimate::modes_check::DISAGREES => {
+            format!("{frequencies}, disagree with the spring estimates")
+        }
+        None => frequencies,
+    }
 }

@@ -1,0 +1,62 @@
+//! The modes check's suspect in words (estimator/README.md "Suspension modes"): for the `modes`
+//! health alarm's message, the web view and `springwatch run`'s progress line.
+
+use springwatch_model::{spring_set_name, springs_in_mask};
+use springwatch_wire::estimate::{ModesCheck, modes_check};
+
+/// While the modes disagree with the spring estimates, the spring whose change alone explains
+/// their departure: "k2y −10.2 ± 1.4 % (the modes cannot tell it from k4y)". None while they
+/// agree, when no one spring explains it, or when the estimate's figures are not finite.
+pub fn suspect_text(c: &ModesCheck) -> Option<String> {
+    let finite = c.suspect_change.is_finite() && c.suspect_sigma.is_finite();
+    let suspect = springs_in_mask(c.suspect_springs);
+    if c.state != modes_check::DISAGREES || suspect.is_empty() || !finite {
+        return None;
+    }
+    let alike: Vec<String> = springs_in_mask(c.alternative_springs & !c.suspect_springs)
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+    Some(format!(
+        "{} {:+.1} ± {:.1} %{}",
+        spring_set_name(&suspect),
+        100.0 * c.suspect_change,
+        100.0 * c.suspect_sigma,
+        if alike.is_empty() {
+            String::new()
+        } else {
+            format!(" (the modes cannot tell it from {})", alike.join(", "))
+        }
+    ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_suspect_and_what_the_modes_cannot_tell_from_it() {
+        let mut c = ModesCheck {
+            state: modes_check::DISAGREES,
+            suspect_springs: 1 << 4,
+            alternative_springs: 1 << 10,
+            suspect_change: -0.1018,
+            suspect_sigma: 0.0144,
+            ..ModesCheck::default()
+        };
+        assert_eq!(
+            suspect_text(&c).as_deref(),
+            Some("k2y -10.2 ± 1.4 % (the modes cannot tell it from k4y)")
+        );
+        c.alternative_springs = 0;
+        assert_eq!(suspect_text(&c).as_deref(), Some("k2y -10.2 ± 1.4 %"));
+        c.suspect_change = f64::NAN;
+        assert_eq!(suspect_text(&c), None, "a forged NaN");
+        c.suspect_change = -0.1;
+        c.suspect_springs = 1 << 20;
+        assert_eq!(suspect_text(&c), None, "no such spring");
+        c.suspect_springs = 1 << 4;
+        c.state = modes_check::AGREES;
+        assert_eq!(suspect_text(&c), None);
+    }
+}
