@@ -41,8 +41,8 @@ pub struct FinalSpring {
     /// The current data could not show a change of it (`estimator.detectable_change_rel`):
     /// not identifiable, whatever its σ.
     pub change_unseen: bool,
-    /// The tracked suspension modes contradict the estimates (the modes check disagrees): not
-    /// identifiable, whatever its σ.
+    /// The tracked suspension modes contradict this estimate (the modes check disagrees, and
+    /// points to it or to no one spring): not identifiable, whatever its σ.
     pub modes_disagree: bool,
     /// A detected change freed it and the data since do not size it: size pending the next
     /// run-up or coast-down.

@@ -246,7 +246,8 @@ fn a_change_the_steady_data_cannot_see_is_published_as_cannot_tell() {
 
 /// The same unseen change, followed for 15 minutes: the suspension modes move (the bounce mode
 /// by −1.7 %) and the spring estimates do not, so the modes check disagrees and raises the
-/// health alarm `modes`, while no spring is alarmed.
+/// health alarm `modes`, while no spring is alarmed. The departure points to k2y (or a spring
+/// the modes cannot tell from it), and only those springs lose their vouching.
 #[test]
 fn a_change_the_harmonic_cannot_see_moves_the_modes_and_raises_the_modes_alarm() {
     let d = screen(1);
@@ -284,6 +285,16 @@ fn a_change_the_harmonic_cannot_see_moves_the_modes_and_raises_the_modes_alarm()
         "the departure points to {s:?}; the estimate missed {:+.2} %",
         100.0 * missed
     );
+    // Only what the departure points to loses its vouching; the other springs keep theirs.
+    for spring in ["k1y", "k2y", "k3y", "k4y"] {
+        let pointed = s.springs == spring || s.alternatives.iter().any(|a| a == spring);
+        let f = &r.final_[spring];
+        println!(
+            "{spring}: identifiable {}, modes disagree {}",
+            f.identifiable, f.modes_disagree
+        );
+        assert_eq!(f.modes_disagree, pointed, "{spring}");
+    }
     assert!(
         (s.change - missed).abs() <= 3.0 * s.sigma,
         "the modes say {:+.2} ± {:.2} %, the estimate missed {:+.2} %",

@@ -332,6 +332,24 @@ impl ModalCheck {
         self.out
     }
 
+    /// Whether the modes contradict a value resting on the groups of `params`: while the check
+    /// disagrees, every value if no one spring explains the departure; else only those of the
+    /// suspect and of the groups the modes cannot tell from it (the others, and the mass, fit
+    /// the modes once the suspect is changed).
+    pub fn contradicts(&self, params: &[(usize, f64)]) -> bool {
+        let c = &self.out;
+        if c.state != modes_check::DISAGREES {
+            return false;
+        }
+        if c.suspect_springs == 0 {
+            return true;
+        }
+        let pointed = c.suspect_springs | c.alternative_springs;
+        params
+            .iter()
+            .any(|&(i, _)| self.group_springs.get(i).is_some_and(|m| m & pointed != 0))
+    }
+
     /// The frequencies the estimate predicts at the latest window, in the model's mode order.
     pub fn predicted_hz(&self) -> [f64; DOF] {
         self.predicted_hz
@@ -443,15 +461,26 @@ mod tests {
             for k in 20..80 {
                 check.on_window(&window(k, &after), &layout, &theta, &cov, true);
                 if check.published().state == modes_check::DISAGREES {
-                    return Some(check.published());
+                    return Some(check);
                 }
             }
             None
         };
         let mut broken = theta;
         broken[k2y] = 0.9;
-        let c = run(&broken).expect("the moved modes never disagreed");
+        let check = run(&broken).expect("the moved modes never disagreed");
+        let c = check.published();
         println!("k2y −10 %: {c:?}");
+        // Only what the departure points to is contradicted; the other springs and the mass
+        // fit the modes once k2y is changed.
+        let group = |name: &str| layout.groups.iter().position(|g| g.name == name).expect("group");
+        assert!(check.contradicts(&[(k2y, 1.0)]));
+        let k1y = group("k1y");
+        assert_eq!(
+            check.contradicts(&[(k1y, 1.0)]),
+            c.alternative_springs & (1 << "k1y".parse::<SpringId>().expect("k1y").index()) != 0
+        );
+        assert!(!check.contradicts(&[(layout.mass_index, 1.0)]));
         assert!(
             (c.suspect_springs | c.alternative_springs) & k2y_bit != 0,
             "k2y neither the suspect nor an alternative: {c:?}"
@@ -462,8 +491,11 @@ mod tests {
         );
         let mut heavier = theta;
         heavier[layout.mass_index] = 1.03;
-        let c = run(&heavier).expect("a 3 % mass error never disagreed");
+        let check = run(&heavier).expect("a 3 % mass error never disagreed");
+        let c = check.published();
         println!("mass +3 %: {c:?}");
         assert_eq!(c.suspect_springs, 0, "a mass error named a spring: {c:?}");
+        // No one spring explains it: every value is contradicted.
+        assert!(check.contradicts(&[(group("k1y"), 1.0)]) && check.contradicts(&[(layout.mass_index, 1.0)]));
     }
 }

@@ -410,4 +410,28 @@ mod tests {
             "a NaN phasor is not drawn"
         );
     }
+
+    #[test]
+    fn the_view_says_which_spring_the_modes_point_to_while_they_disagree() {
+        use springwatch_wire::estimate::modes_check;
+        let mut hmi = HmiState::new(&ScreenParams::slk3661w(), 7.0);
+        let mut e = StiffnessEstimate::zeroed();
+        e.t_s = 1.0;
+        e.modes_check.suspect_springs = 1 << 4;
+        e.modes_check.suspect_change = -0.1;
+        e.modes_check.suspect_sigma = 0.014;
+        e.modes_check.state = modes_check::AGREES;
+        hmi.on_estimate(&e, 1_000);
+        assert_eq!(hmi.view(1_000, false).estimate.expect("estimate").modes_suspect, None);
+        e.modes_check.state = modes_check::DISAGREES;
+        hmi.on_estimate(&e, 2_000);
+        assert_eq!(
+            hmi.view(2_000, false)
+                .estimate
+                .expect("estimate")
+                .modes_suspect
+                .as_deref(),
+            Some("k2y -10.0 ± 1.4 %")
+        );
+    }
 }

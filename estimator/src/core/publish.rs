@@ -247,11 +247,7 @@ impl EstimatorCore {
         {
             flags = (flags & !param_flags::IDENTIFIABLE) | param_flags::CHANGE_UNSEEN;
         }
-        if self
-            .modal_check
-            .as_ref()
-            .is_some_and(|c| c.published().state == modes_check::DISAGREES)
-        {
+        if self.modal_check.as_ref().is_some_and(|c| c.contradicts(params)) {
             flags = (flags & !param_flags::IDENTIFIABLE) | param_flags::MODES_DISAGREE;
         }
         if params.iter().any(|&(i, _)| changed[i]) {
