@@ -7,7 +7,7 @@ use std::collections::HashMap;
 use springwatch_alarm::Transition;
 use springwatch_model::{spring_set_name, springs_in_mask};
 use springwatch_wire::OperatingPhase;
-use springwatch_wire::estimate::{MAX_GROUPS, ParamEstimate, StiffnessEstimate, health};
+use springwatch_wire::estimate::{MAX_GROUPS, ParamEstimate, StiffnessEstimate, health, modes_check};
 
 /// Sparkplug datatypes springwatch uses (Sparkplug 3.0, 6.4.16).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -183,6 +183,13 @@ pub mod names {
     pub const STREAM_STALE: &str = "Health/StreamStale";
     pub const FRAMES_RECEIVED: &str = "Health/FramesReceived";
     pub const FRAMES_LOST: &str = "Health/FramesLost";
+    /// The tracked suspension modes against the spring estimates (estimator/README.md
+    /// "Suspension modes"): whether they disagree, and the spring their departure points to.
+    pub const MODES_DISAGREE: &str = "Modes/Disagree";
+    pub const MODES_SUSPECT: &str = "Modes/Suspect";
+    pub const MODES_SUSPECT_CHANGE: &str = "Modes/SuspectChange";
+    pub const MODES_SUSPECT_CHANGE_SIGMA: &str = "Modes/SuspectChangeSigma";
+    pub const MODES_ALTERNATIVES: &str = "Modes/Alternatives";
     /// Restarts of a pipeline process seen by the bridge: `Health/Restarts/<process>`.
     pub fn restarts(process: &str) -> String {
         format!("Health/Restarts/{process}")
@@ -257,6 +264,19 @@ pub fn device_catalogue(groups: &[String], alarm_sources: &[String], d: &Deadban
     c.push(names::STREAM_STALE, DataType::Boolean, Deadband::AnyChange);
     c.push(names::FRAMES_RECEIVED, DataType::UInt64, Deadband::Periodic);
     c.push(names::FRAMES_LOST, DataType::UInt64, Deadband::AnyChange);
+    c.push(names::MODES_DISAGREE, DataType::Boolean, Deadband::AnyChange);
+    c.push(names::MODES_SUSPECT, DataType::String, Deadband::AnyChange);
+    c.push(
+        names::MODES_SUSPECT_CHANGE,
+        DataType::Double,
+        Deadband::Absolute(d.change_abs),
+    );
+    c.push(
+        names::MODES_SUSPECT_CHANGE_SIGMA,
+        DataType::Double,
+        Deadband::Absolute(d.change_abs),
+    );
+    c.push(names::MODES_ALTERNATIVES, DataType::String, Deadband::AnyChange);
     for p in PROCESSES {
         c.push(names::restarts(p), DataType::UInt64, Deadband::AnyChange);
     }
@@ -332,7 +352,35 @@ pub fn estimate_values(e: &StiffnessEstimate) -> Vec<(String, Value)> {
     ));
     out.push((names::FRAMES_RECEIVED.into(), Value::UInt64(e.frames_received)));
     out.push((names::FRAMES_LOST.into(), Value::UInt64(e.frames_lost)));
+    modes_values(e, &mut out);
     out
+}
+
+/// The modes check's metrics: the suspect while the modes disagree and one spring explains it
+/// (springwatch_alarm::modes::suspect_text's rule: finite figures, known springs), else an empty
+/// name and null figures.
+fn modes_values(e: &StiffnessEstimate, out: &mut Vec<(String, Value)>) {
+    let c = &e.modes_check;
+    out.push((
+        names::MODES_DISAGREE.into(),
+        Value::Bool(c.state == modes_check::DISAGREES),
+    ));
+    let named = springwatch_alarm::modes::suspect_text(c).is_some();
+    let springs = |mask: u32| springs_in_mask(mask).iter().map(|s| s.to_string()).collect::<Vec<_>>();
+    let (suspect, alike, change, sigma) = if named {
+        (
+            spring_set_name(&springs_in_mask(c.suspect_springs)),
+            springs(c.alternative_springs & !c.suspect_springs).join(","),
+            Value::finite(c.suspect_change),
+            Value::finite(c.suspect_sigma),
+        )
+    } else {
+        (String::new(), String::new(), Value::Null, Value::Null)
+    };
+    out.push((names::MODES_SUSPECT.into(), Value::Text(suspect)));
+    out.push((names::MODES_SUSPECT_CHANGE.into(), change));
+    out.push((names::MODES_SUSPECT_CHANGE_SIGMA.into(), sigma));
+    out.push((names::MODES_ALTERNATIVES.into(), Value::Text(alike)));
 }
 
 /// The values an alarm transition gives, by metric name.
@@ -399,5 +447,38 @@ mod tests {
         assert_eq!(c.by_alias(0), None);
         assert_eq!(c.by_alias(n as u64 + 1), None);
         assert!(c.defs()[c.index("Alarms/k1y/Acknowledge").expect("declared")].writable);
+    }
+
+    /// While the modes disagree and point to a spring, SCADA gets its name, size, σ and the
+    /// springs the modes cannot tell from it; otherwise an empty name and nulls. Every value is
+    /// a declared metric.
+    #[test]
+    fn the_modes_suspect_is_a_metric_and_null_when_there_is_none() {
+        let mut e = StiffnessEstimate::zeroed();
+        let c = device_catalogue(&[], &[], &Deadbands::default());
+        let value = |e: &StiffnessEstimate, name: &str| {
+            let v = estimate_values(e);
+            assert!(v.iter().all(|(n, _)| c.index(n).is_some()), "undeclared: {v:?}");
+            v.into_iter().find(|(n, _)| n == name).map(|(_, v)| v).expect(name)
+        };
+        assert_eq!(value(&e, names::MODES_DISAGREE), Value::Bool(false));
+        assert_eq!(value(&e, names::MODES_SUSPECT), Value::Text(String::new()));
+        assert_eq!(value(&e, names::MODES_SUSPECT_CHANGE), Value::Null);
+        e.modes_check.state = modes_check::DISAGREES;
+        e.modes_check.suspect_springs = 1 << 4;
+        e.modes_check.alternative_springs = 1 << 10;
+        e.modes_check.suspect_change = -0.1;
+        e.modes_check.suspect_sigma = 0.014;
+        assert_eq!(value(&e, names::MODES_DISAGREE), Value::Bool(true));
+        assert_eq!(value(&e, names::MODES_SUSPECT), Value::Text("k2y".into()));
+        assert_eq!(value(&e, names::MODES_SUSPECT_CHANGE), Value::Double(-0.1));
+        assert_eq!(value(&e, names::MODES_SUSPECT_CHANGE_SIGMA), Value::Double(0.014));
+        assert_eq!(value(&e, names::MODES_ALTERNATIVES), Value::Text("k4y".into()));
+        e.modes_check.suspect_sigma = f64::NAN;
+        assert_eq!(
+            value(&e, names::MODES_SUSPECT),
+            Value::Text(String::new()),
+            "a forged NaN"
+        );
     }
 }
