@@ -275,13 +275,13 @@ impl ModalCheck {
 
     /// While the check disagrees, which one parameter's change explains the departure
     /// (issue 15 item 4, in part: the modes' own word on which spring moved). Per parameter p
-    /// (each spring group, and the mass), the weighted least-squares size of a change of p
-    /// alone, δ_p = Σ s_mp·r_m/v_m / Σ s_mp²/v_m with σ_p = (Σ s_mp²/v_m)^−½ (s: the relative
-    /// frequencies' sensitivity, r: the modes' departures over the last window's length, v:
-    /// their variances), and the χ²
-    /// it leaves. The best is the suspect if what it leaves is within the noise of the modes
-    /// besides; a spring is named only if the best is a spring group and not the mass. Groups
-    /// within [`ALIKE_CHI2`] of it are its alternatives: the modes cannot tell them apart.
+    /// (each spring group, and the mass): the weighted least-squares size of a change of p
+    /// alone, δ_p = Σ s_mp·r_m/v_m / Σ s_mp²/v_m, its σ_p = (Σ s_mp²/v_m)^−½, and the χ² it
+    /// leaves (s: the relative frequencies' sensitivity, r: the modes' departures over the last
+    /// window's length, v: their variances). A change that would take the parameter to zero or
+    /// below explains nothing. The best is the suspect if what it leaves is within the noise of
+    /// the other modes and it is a spring group, not the mass. Groups within [`ALIKE_CHI2`] of
+    /// it are its alternatives: the modes cannot tell them apart.
     fn explain(&mut self, layout: &ParamLayout, theta: &[f64; PMAX], sens: &[[f64; PMAX]; DOF], r: &Departures) {
         let out = &mut self.out;
         (out.suspect_springs, out.alternative_springs) = (0, 0);
@@ -290,11 +290,9 @@ impl ModalCheck {
         if out.state != modes_check::DISAGREES || dof < 2 {
             return;
         }
-        // χ² of the recent departure: the long mean's test found that the modes moved; what
-        // moved them is read from the data since.
-
         let chi2: f64 = r.iter().flatten().map(|(mean, var)| mean * mean / var).sum();
-        // χ² left after each parameter's best change, and that change with its σ.
+        // χ² left after each parameter's best change, and that change with its σ (relative to
+        // the parameter's current value).
         let mut left = [f64::INFINITY; PMAX];
         let mut size = [(0.0, 0.0); PMAX];
         for p in 0..layout.n {
@@ -305,9 +303,11 @@ impl ModalCheck {
                     score += sens[m][p] * mean / var;
                 }
             }
-            if info > 0.0 && info.is_finite() && score.is_finite() {
+            let now = theta[p].abs().max(1e-9);
+            let change = score / info / now;
+            if info > 0.0 && info.is_finite() && change.is_finite() && change > -1.0 {
                 left[p] = chi2 - score * score / info;
-                size[p] = (score / info, info.sqrt().recip());
+                size[p] = (change, info.sqrt().recip() / now);
             }
         }
         let Some(best) = (0..layout.n).min_by(|&a, &b| left[a].total_cmp(&left[b])) else {
@@ -318,9 +318,7 @@ impl ModalCheck {
             return;
         }
         out.suspect_springs = self.group_springs[best];
-        // Relative to the group's current stiffness.
-        let now = theta[best].abs().max(1e-9);
-        (out.suspect_change, out.suspect_sigma) = (size[best].0 / now, size[best].1 / now);
+        (out.suspect_change, out.suspect_sigma) = size[best];
         for g in 0..layout.groups.len() {
             if g != best && left[g] - left[best] <= ALIKE_CHI2 {
                 out.alternative_springs |= self.group_springs[g];
