@@ -198,13 +198,12 @@ pub struct ModesSuspect {
 impl ModesSuspect {
     fn of(e: &StiffnessEstimate) -> Option<ModesSuspect> {
         let c = &e.modes_check;
-        (c.suspect_springs != 0).then(|| ModesSuspect {
+        // The rule the alarm and the view show it by.
+        springwatch_alarm::modes::suspect_text(c)?;
+        Some(ModesSuspect {
             at_s: e.t_s,
             springs: springwatch_model::spring_set_name(&springwatch_model::springs_in_mask(c.suspect_springs)),
-            alternatives: springwatch_model::springs_in_mask(c.alternative_springs)
-                .iter()
-                .map(|s| s.to_string())
-                .collect(),
+            alternatives: springwatch_alarm::modes::alternatives(c),
             change: c.suspect_change,
             sigma: c.suspect_sigma,
         })

@@ -5,18 +5,19 @@ use springwatch_model::{spring_set_name, springs_in_mask};
 use springwatch_wire::estimate::{ModesCheck, modes_check};
 
 /// While the modes disagree with the spring estimates, the spring whose change alone explains
-/// their departure: "k2y −10.2 ± 1.4 % (the modes cannot tell it from k4y)". None while they
-/// agree, when no one spring explains it, or when the estimate's figures are not finite.
+/// their departure: "k2y -10.2 ± 1.4 % (the modes cannot tell it from k4y)". None while they
+/// agree, when no one spring explains it, or when the estimate's figures are not finite or its
+/// σ is negative (a forged estimate).
 pub fn suspect_text(c: &ModesCheck) -> Option<String> {
-    let finite = c.suspect_change.is_finite() && c.suspect_sigma.is_finite();
-    let suspect = springs_in_mask(c.suspect_springs);
-    if c.state != modes_check::DISAGREES || suspect.is_empty() || !finite {
+    let valid = c.suspect_change.is_finite() && c.suspect_sigma.is_finite() && c.suspect_sigma >= 0.0;
+    if c.state != modes_check::DISAGREES || !valid {
         return None;
     }
-    let alike: Vec<String> = springs_in_mask(c.alternative_springs & !c.suspect_springs)
-        .iter()
-        .map(|s| s.to_string())
-        .collect();
+    let suspect = springs_in_mask(c.suspect_springs);
+    if suspect.is_empty() {
+        return None;
+    }
+    let alike = alternatives(c);
     Some(format!(
         "{} {:+.1} ± {:.1} %{}",
         spring_set_name(&suspect),
@@ -28,6 +29,14 @@ pub fn suspect_text(c: &ModesCheck) -> Option<String> {
             format!(" (the modes cannot tell it from {})", alike.join(", "))
         }
     ))
+}
+
+/// The springs the modes cannot tell from the suspect, by name (the suspect's own left out).
+pub fn alternatives(c: &ModesCheck) -> Vec<String> {
+    springs_in_mask(c.alternative_springs & !c.suspect_springs)
+        .iter()
+        .map(|s| s.to_string())
+        .collect()
 }
 
 #[cfg(test)]
@@ -52,6 +61,10 @@ mod tests {
         assert_eq!(suspect_text(&c).as_deref(), Some("k2y -10.2 ± 1.4 %"));
         c.suspect_change = f64::NAN;
         assert_eq!(suspect_text(&c), None, "a forged NaN");
+        c.suspect_change = -0.1;
+        c.suspect_sigma = -0.01;
+        assert_eq!(suspect_text(&c), None, "a forged negative σ");
+        c.suspect_sigma = 0.014;
         c.suspect_change = -0.1;
         c.suspect_springs = 1 << 20;
         assert_eq!(suspect_text(&c), None, "no such spring");

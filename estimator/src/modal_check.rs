@@ -164,8 +164,13 @@ impl ModalCheck {
         if self.out.state == modes_check::DISAGREES {
             self.out.state = modes_check::AGREES;
         }
-        (self.out.suspect_springs, self.out.alternative_springs) = (0, 0);
-        (self.out.suspect_change, self.out.suspect_sigma) = (0.0, 0.0);
+        self.clear_suspect();
+    }
+
+    fn clear_suspect(&mut self) {
+        let out = &mut self.out;
+        (out.suspect_springs, out.alternative_springs) = (0, 0);
+        (out.suspect_change, out.suspect_sigma) = (0.0, 0.0);
     }
 
     /// One applied window of tracked modes, with the estimate (θ and its covariance) it is to be
@@ -258,6 +263,7 @@ impl ModalCheck {
         if dof == 0 {
             if learning || self.offset.iter().all(|o| o.is_none()) {
                 self.out.state = modes_check::LEARNING;
+                self.clear_suspect();
             }
             return;
         }
@@ -279,13 +285,15 @@ impl ModalCheck {
     /// alone, δ_p = Σ s_mp·r_m/v_m / Σ s_mp²/v_m, its σ_p = (Σ s_mp²/v_m)^−½, and the χ² it
     /// leaves (s: the relative frequencies' sensitivity, r: the modes' departures over the last
     /// window's length, v: their variances). A change that would take the parameter to zero or
-    /// below explains nothing. The best is the suspect if what it leaves is within the noise of
-    /// the other modes and it is a spring group, not the mass. Groups within [`ALIKE_CHI2`] of
-    /// it are its alternatives: the modes cannot tell them apart.
+    /// below explains nothing. The best is the suspect if what it explains is significant, what
+    /// it leaves is within the noise of the other modes, and it is a spring group, the mass not
+    /// explaining about as well. Groups within [`ALIKE_CHI2`] of it are its alternatives: the
+    /// modes cannot tell them apart. The modes' errors are taken as independent, the
+    /// prediction's too (its share is correlated across modes: σ may be understated where the
+    /// estimate's own covariance leads).
     fn explain(&mut self, layout: &ParamLayout, theta: &[f64; PMAX], sens: &[[f64; PMAX]; DOF], r: &Departures) {
+        self.clear_suspect();
         let out = &mut self.out;
-        (out.suspect_springs, out.alternative_springs) = (0, 0);
-        (out.suspect_change, out.suspect_sigma) = (0.0, 0.0);
         let dof = r.iter().flatten().count();
         if out.state != modes_check::DISAGREES || dof < 2 {
             return;
@@ -313,7 +321,16 @@ impl ModalCheck {
         let Some(best) = (0..layout.n).min_by(|&a, &b| left[a].total_cmp(&left[b])) else {
             return;
         };
-        if best == layout.mass_index || !left[best].is_finite() || left[best] > chi2_quantile(dof - 1, self.cfg.p_value)
+        // The change must explain a significant part of the recent departure (the long mean
+        // that raised the check can stand while the recent one is noise), leave only noise,
+        // and be a spring's: where the mass explains it about as well, no spring is named.
+        let explained = chi2 - left[best];
+        let mass_alike = left[layout.mass_index] - left[best] <= ALIKE_CHI2;
+        if best == layout.mass_index
+            || mass_alike
+            || !left[best].is_finite()
+            || explained < chi2_quantile(1, self.cfg.p_value)
+            || left[best] > chi2_quantile(dof - 1, self.cfg.p_value)
         {
             return;
         }
@@ -459,14 +476,26 @@ mod tests {
             for k in 20..80 {
                 check.on_window(&window(k, &after), &layout, &theta, &cov, true);
                 if check.published().state == modes_check::DISAGREES {
-                    return Some(check);
+                    // Twenty windows more of the moved modes fill the long mean; then the
+                    // modes return: what the check publishes over the next windows.
+                    let at_disagreement = check.clone();
+                    for j in k + 1..k + 21 {
+                        check.on_window(&window(j, &after), &layout, &theta, &cov, true);
+                    }
+                    let back: Vec<ModesCheck> = (k + 21..k + 60)
+                        .map(|j| {
+                            check.on_window(&window(j, &before), &layout, &theta, &cov, true);
+                            check.published()
+                        })
+                        .collect();
+                    return Some((at_disagreement, back));
                 }
             }
             None
         };
         let mut broken = theta;
         broken[k2y] = 0.9;
-        let check = run(&broken).expect("the moved modes never disagreed");
+        let (check, _) = run(&broken).expect("the moved modes never disagreed");
         let c = check.published();
         println!("k2y −10 %: {c:?}");
         // Only what the departure points to is contradicted; the other springs and the mass
@@ -489,7 +518,20 @@ mod tests {
         );
         let mut heavier = theta;
         heavier[layout.mass_index] = 1.03;
-        let check = run(&heavier).expect("a 3 % mass error never disagreed");
+        // The modes return after the loss: the long mean keeps the check disagreeing for some
+        // windows while the recent departure fades, and a spring is named only while what it
+        // explains of the recent departure is significant ((δ/σ)² is that part of χ²).
+        let (_, back) = run(&broken).expect("the moved modes never disagreed");
+        let named: Vec<&ModesCheck> = back.iter().filter(|c| c.suspect_springs != 0).collect();
+        assert!(named.len() < back.iter().filter(|c| c.state == modes_check::DISAGREES).count());
+        let significant = chi2_quantile(1, ModesCheckConfig::default().p_value);
+        for c in named {
+            assert!(
+                (c.suspect_change / c.suspect_sigma).powi(2) >= significant,
+                "named on noise: {c:?}"
+            );
+        }
+        let (check, _) = run(&heavier).expect("a 3 % mass error never disagreed");
         let c = check.published();
         println!("mass +3 %: {c:?}");
         assert_eq!(c.suspect_springs, 0, "a mass error named a spring: {c:?}");

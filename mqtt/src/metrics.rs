@@ -7,7 +7,7 @@ use std::collections::HashMap;
 use springwatch_alarm::Transition;
 use springwatch_model::{spring_set_name, springs_in_mask};
 use springwatch_wire::OperatingPhase;
-use springwatch_wire::estimate::{MAX_GROUPS, ParamEstimate, StiffnessEstimate, health, modes_check};
+use springwatch_wire::estimate::{MAX_GROUPS, ParamEstimate, StiffnessEstimate, health};
 
 /// Sparkplug datatypes springwatch uses (Sparkplug 3.0, 6.4.16).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -357,20 +357,20 @@ pub fn estimate_values(e: &StiffnessEstimate) -> Vec<(String, Value)> {
 }
 
 /// The modes check's metrics: the suspect while the modes disagree and one spring explains it
-/// (springwatch_alarm::modes::suspect_text's rule: finite figures, known springs), else an empty
-/// name and null figures.
+/// (springwatch_alarm::modes::suspect_text's rule: finite figures, a σ not negative, known
+/// springs), else an empty name and null figures.
 fn modes_values(e: &StiffnessEstimate, out: &mut Vec<(String, Value)>) {
     let c = &e.modes_check;
+    // As the alarm reads it: the health bit.
     out.push((
         names::MODES_DISAGREE.into(),
-        Value::Bool(c.state == modes_check::DISAGREES),
+        Value::Bool(e.health & health::MODES_DISAGREE != 0),
     ));
     let named = springwatch_alarm::modes::suspect_text(c).is_some();
-    let springs = |mask: u32| springs_in_mask(mask).iter().map(|s| s.to_string()).collect::<Vec<_>>();
     let (suspect, alike, change, sigma) = if named {
         (
             spring_set_name(&springs_in_mask(c.suspect_springs)),
-            springs(c.alternative_springs & !c.suspect_springs).join(","),
+            springwatch_alarm::modes::alternatives(c).join(","),
             Value::finite(c.suspect_change),
             Value::finite(c.suspect_sigma),
         )
@@ -454,6 +454,7 @@ mod tests {
     /// a declared metric.
     #[test]
     fn the_modes_suspect_is_a_metric_and_null_when_there_is_none() {
+        use springwatch_wire::estimate::modes_check;
         let mut e = StiffnessEstimate::zeroed();
         let c = device_catalogue(&[], &[], &Deadbands::default());
         let value = |e: &StiffnessEstimate, name: &str| {
@@ -465,6 +466,7 @@ mod tests {
         assert_eq!(value(&e, names::MODES_SUSPECT), Value::Text(String::new()));
         assert_eq!(value(&e, names::MODES_SUSPECT_CHANGE), Value::Null);
         e.modes_check.state = modes_check::DISAGREES;
+        e.health = health::MODES_DISAGREE;
         e.modes_check.suspect_springs = 1 << 4;
         e.modes_check.alternative_springs = 1 << 10;
         e.modes_check.suspect_change = -0.1;

@@ -207,7 +207,8 @@ fn progress_line(
 }
 
 /// The tracked modal frequencies, Hz ("–" for a mode the last window did not identify, "n/t"
-/// for one damped too heavily to track), or "pending" before the first window.
+/// for one damped too heavily to track), or "pending" before the first window; while they
+/// disagree with the spring estimates, that, and the spring their departure points to.
 fn modes_text(e: &StiffnessEstimate) -> String {
     if e.modes.iter().all(|m| m.window_s == 0.0) {
         return "pending".to_string();
