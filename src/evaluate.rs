@@ -197,15 +197,14 @@ pub struct ModesSuspect {
 
 impl ModesSuspect {
     fn of(e: &StiffnessEstimate) -> Option<ModesSuspect> {
-        let c = &e.modes_check;
-        // The rule the alarm and the view show it by.
-        springwatch_alarm::modes::suspect_text(c)?;
+        // Decoded as the alarm and the view show it.
+        let s = springwatch_alarm::modes::Suspect::of(&e.modes_check)?;
         Some(ModesSuspect {
             at_s: e.t_s,
-            springs: springwatch_model::spring_set_name(&springwatch_model::springs_in_mask(c.suspect_springs)),
-            alternatives: springwatch_alarm::modes::alternatives(c),
-            change: c.suspect_change,
-            sigma: c.suspect_sigma,
+            springs: s.springs,
+            alternatives: s.alternatives,
+            change: s.change,
+            sigma: s.sigma,
         })
     }
 }

@@ -4,39 +4,58 @@
 use springwatch_model::{spring_set_name, springs_in_mask};
 use springwatch_wire::estimate::{ModesCheck, modes_check};
 
-/// While the modes disagree with the spring estimates, the spring whose change alone explains
-/// their departure: "k2y -10.2 ± 1.4 % (the modes cannot tell it from k4y)". None while they
-/// agree, when no one spring explains it, or when the estimate's figures are not finite or its
-/// σ is negative (a forged estimate).
-pub fn suspect_text(c: &ModesCheck) -> Option<String> {
-    let valid = c.suspect_change.is_finite() && c.suspect_sigma.is_finite() && c.suspect_sigma >= 0.0;
-    if c.state != modes_check::DISAGREES || !valid {
-        return None;
-    }
-    let suspect = springs_in_mask(c.suspect_springs);
-    if suspect.is_empty() {
-        return None;
-    }
-    let alike = alternatives(c);
-    Some(format!(
-        "{} {:+.1} ± {:.1} %{}",
-        spring_set_name(&suspect),
-        100.0 * c.suspect_change,
-        100.0 * c.suspect_sigma,
-        if alike.is_empty() {
-            String::new()
-        } else {
-            format!(" (the modes cannot tell it from {})", alike.join(", "))
-        }
-    ))
+/// The modes check's suspect as the wire gives it, decoded once for every consumer.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Suspect {
+    /// "k2y", or "k1x+k2x" for a group the estimator sums.
+    pub springs: String,
+    /// The springs the modes cannot tell from it, by name (the suspect's own left out).
+    pub alternatives: Vec<String>,
+    /// The relative change that explains the departure, and its σ.
+    pub change: f64,
+    pub sigma: f64,
 }
 
-/// The springs the modes cannot tell from the suspect, by name (the suspect's own left out).
-pub fn alternatives(c: &ModesCheck) -> Vec<String> {
-    springs_in_mask(c.alternative_springs & !c.suspect_springs)
-        .iter()
-        .map(|s| s.to_string())
-        .collect()
+impl Suspect {
+    /// While the modes disagree with the spring estimates, the spring whose change alone
+    /// explains their departure. None while they agree, when no one spring explains it, or when
+    /// the estimate's figures are not finite, its σ is negative or its springs unknown (a
+    /// forged estimate).
+    pub fn of(c: &ModesCheck) -> Option<Suspect> {
+        let valid = c.suspect_change.is_finite() && c.suspect_sigma.is_finite() && c.suspect_sigma >= 0.0;
+        if c.state != modes_check::DISAGREES || !valid {
+            return None;
+        }
+        let suspect = springs_in_mask(c.suspect_springs);
+        if suspect.is_empty() {
+            return None;
+        }
+        Some(Suspect {
+            springs: spring_set_name(&suspect),
+            alternatives: springs_in_mask(c.alternative_springs & !c.suspect_springs)
+                .iter()
+                .map(|s| s.to_string())
+                .collect(),
+            change: c.suspect_change,
+            sigma: c.suspect_sigma,
+        })
+    }
+}
+
+/// [`Suspect::of`] in words: "k2y -10.2 ± 1.4 % (the modes cannot tell it from k4y)".
+pub fn suspect_text(c: &ModesCheck) -> Option<String> {
+    let s = Suspect::of(c)?;
+    Some(format!(
+        "{} {:+.1} ± {:.1} %{}",
+        s.springs,
+        100.0 * s.change,
+        100.0 * s.sigma,
+        if s.alternatives.is_empty() {
+            String::new()
+        } else {
+            format!(" (the modes cannot tell it from {})", s.alternatives.join(", "))
+        }
+    ))
 }
 
 #[cfg(test)]

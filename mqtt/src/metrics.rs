@@ -357,8 +357,7 @@ pub fn estimate_values(e: &StiffnessEstimate) -> Vec<(String, Value)> {
 }
 
 /// The modes check's metrics: the suspect while the modes disagree and one spring explains it
-/// (springwatch_alarm::modes::suspect_text's rule: finite figures, a σ not negative, known
-/// springs), else an empty name and null figures.
+/// (springwatch_alarm::modes::Suspect::of), else an empty name and null figures.
 fn modes_values(e: &StiffnessEstimate, out: &mut Vec<(String, Value)>) {
     let c = &e.modes_check;
     // As the alarm reads it: the health bit.
@@ -366,16 +365,14 @@ fn modes_values(e: &StiffnessEstimate, out: &mut Vec<(String, Value)>) {
         names::MODES_DISAGREE.into(),
         Value::Bool(e.health & health::MODES_DISAGREE != 0),
     ));
-    let named = springwatch_alarm::modes::suspect_text(c).is_some();
-    let (suspect, alike, change, sigma) = if named {
-        (
-            spring_set_name(&springs_in_mask(c.suspect_springs)),
-            springwatch_alarm::modes::alternatives(c).join(","),
-            Value::finite(c.suspect_change),
-            Value::finite(c.suspect_sigma),
-        )
-    } else {
-        (String::new(), String::new(), Value::Null, Value::Null)
+    let (suspect, alike, change, sigma) = match springwatch_alarm::modes::Suspect::of(c) {
+        Some(s) => (
+            s.springs,
+            s.alternatives.join(","),
+            Value::finite(s.change),
+            Value::finite(s.sigma),
+        ),
+        None => (String::new(), String::new(), Value::Null, Value::Null),
     };
     out.push((names::MODES_SUSPECT.into(), Value::Text(suspect)));
     out.push((names::MODES_SUSPECT_CHANGE.into(), change));
