@@ -492,6 +492,7 @@ fn modes_check_report(published: &[StiffnessEstimate]) -> ModesCheckReport {
             modes_check::LEARNING => "learning",
             modes_check::AGREES => "agrees",
             modes_check::DISAGREES => "disagrees",
+            modes_check::TOO_WEAK => "too weak to track",
             _ => "off",
         }
         .into(),

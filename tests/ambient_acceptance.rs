@@ -304,6 +304,30 @@ fn a_change_the_harmonic_cannot_see_moves_the_modes_and_raises_the_modes_alarm()
     );
 }
 
+/// No feed on the deck: nothing excites the suspension modes, so the modes cannot check the
+/// estimates, and random screen 1's k2y −10 % (which the steady harmonic does not see) is
+/// seen by nothing. The monitor says both: k2y not vouched for (its change unseen), and
+/// `notice:modes-untracked`, the modes check "too weak to track"; no spring alarm and no false
+/// `modes` alarm.
+#[test]
+fn without_feed_the_modes_are_too_weak_to_track_and_the_monitor_says_so() {
+    let d = screen(1);
+    let r = case(&d, "k2y", 0.10, 900.0, 0.0, 0.02);
+    let line = line(&r, "k2y");
+    println!("screen 1 k2y −10 %, no feed: {line}");
+    let notice = r.notices.iter().find(|n| n.source == "notice:modes-untracked");
+    println!("notice: {notice:?}");
+    assert_eq!(r.modes_check.state, "too weak to track", "{line}");
+    assert!(
+        notice.is_some_and(|n| n.raised_at_s < BREAK_S && n.cleared_at_s.is_none()),
+        "{notice:?}"
+    );
+    assert!(spring_alarms(&r).is_empty(), "{line}");
+    assert!(!r.alarms.iter().any(|a| a.source == "modes"), "{:?}", r.alarms);
+    let f = &r.final_["k2y"];
+    assert!(!f.identifiable && f.change_unseen, "{line}");
+}
+
 /// Healthy screens in steady operation after commissioning, the load stepping by 5 % of the box
 /// mass every 4 minutes (0, +5, 0, −5 %, …): no spring alarm, and σ covers. The suite runs a
 /// quarter of an hour of screen 0; README's figure (200 screen-hours: 10 on each of screens 0–19):
@@ -344,8 +368,15 @@ fn healthy_screen_hours_with_load_steps_raise_no_spring_alarm() {
         let r = commissioned_run(&d, "healthy", end_s, &events, 400.0, 0.02);
         screen_hours += hours;
         let alarms = spring_alarms(&r);
+        // Under the default feed the modes are tracked: a notice that they are not is false.
+        let untracked: Vec<f64> = r
+            .notices
+            .iter()
+            .filter(|n| n.source == "notice:modes-untracked")
+            .map(|n| n.raised_at_s)
+            .collect();
         let text = format!(
-            "screen {n} (b = {:.4}), {hours} h, {} load steps, {:.0}× real time: spring alarms {alarms:?}, changes detected {}, modes check {} ({} estimates disagreeing, first at {:?} s), coverage {:.4}, by class {:?}",
+            "screen {n} (b = {:.4}), {hours} h, {} load steps, {:.0}× real time: spring alarms {alarms:?}, modes-untracked notices at {untracked:?} s, changes detected {}, modes check {} ({} estimates disagreeing, first at {:?} s), coverage {:.4}, by class {:?}",
             d.screen.damping.beta,
             steps.saturating_sub(1),
             r.real_time_factor,
@@ -364,7 +395,7 @@ fn healthy_screen_hours_with_load_steps_raise_no_spring_alarm() {
             .coverage_3sigma_by_class
             .values()
             .all(|c| c.estimates == 0 || c.fraction >= 0.99);
-        if !alarms.is_empty() || !covered || r.modes_check.disagreeing_estimates > 0 {
+        if !alarms.is_empty() || !covered || r.modes_check.disagreeing_estimates > 0 || !untracked.is_empty() {
             failures.push(text);
         }
     }
@@ -385,16 +416,17 @@ fn detection_against_damping_and_ambient_level() {
     println!("| b | feed, t/h | result |");
     println!("|---|---|---|");
     for beta in [0.001, 0.002, 0.005] {
-        for feed in [400.0, 40.0, 4.0] {
+        for feed in [400.0, 40.0, 4.0, 0.0] {
             let mut d = screen(0);
             d.screen.damping.beta = beta;
             // 15 minutes after the break: the modes check needs minutes to speak.
             let r = case(&d, "k2y", 0.10, 900.0, feed, 0.02);
+            let untracked = r.notices.iter().find(|n| n.source == "notice:modes-untracked");
             println!(
-                "| {beta} | {feed} | {}, modes check {} (first disagreed at {:?} s) |",
+                "| {beta} | {feed} | {} (first disagreed at {:?} s), notice:modes-untracked from {:?} s |",
                 line(&r, "k2y"),
-                r.modes_check.state,
-                r.modes_check.first_disagreed_s
+                r.modes_check.first_disagreed_s,
+                untracked.map(|n| n.raised_at_s)
             );
         }
     }

@@ -119,6 +119,15 @@ impl AlarmCore {
             Watch::SizePending,
             AlarmKind::Notice,
         ));
+        // In steady operation the ambient response is too weak to track the suspension modes
+        // (no feed on the deck, or too little): the modes do not check the spring estimates, so
+        // a change the exciter harmonic does not see would go unseen (the estimator's
+        // MODES_UNTRACKED).
+        alarms.push(Alarm::new(
+            "notice:modes-untracked".into(),
+            Watch::ModesUntracked,
+            AlarmKind::Notice,
+        ));
         alarms.push(Alarm::new("notice:alarm-flood".into(), Watch::Flood, AlarmKind::Notice));
         // One alarm per published spring combination of this screen (a spring, or springs the
         // data determine only as a sum), named by its springs; the first estimate maps them to
@@ -344,6 +353,10 @@ impl AlarmCore {
                 }
                 Watch::SizePending => {
                     let on = e.health & health::SIZE_PENDING != 0;
+                    self.health_condition(i, on, Priority::None, now, None, now.stream_s);
+                }
+                Watch::ModesUntracked => {
+                    let on = e.health & health::MODES_UNTRACKED != 0;
                     self.health_condition(i, on, Priority::None, now, None, now.stream_s);
                 }
                 _ => {}

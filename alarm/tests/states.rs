@@ -643,3 +643,32 @@ fn the_modes_alarm_names_the_spring_the_departure_points_to() {
     );
     assert_eq!(raise(0), "modes raised");
 }
+
+/// Too weak an ambient response to track the modes is a notice, not an alarm: it needs no
+/// action, and it clears when the modes are tracked again.
+#[test]
+fn too_weak_an_ambient_response_is_a_notice_that_clears() {
+    let mut c = core();
+    let mut e = estimate(10.0, [0.0; 4], 0.001);
+    e.health = health::MODES_UNTRACKED;
+    c.on_estimate(&e, now(10.0));
+    let raised: Vec<Transition> = c
+        .take_transitions()
+        .filter(|t| t.source == "notice:modes-untracked")
+        .collect();
+    assert_eq!(raised.len(), 1, "{raised:?}");
+    assert!(raised[0].active, "{raised:?}");
+    assert_eq!(raised[0].priority.as_str(), "none", "{raised:?}");
+    let mut t = 10.0;
+    e.health = 0;
+    for _ in 0..40 {
+        t += 0.5;
+        e.t_s = t;
+        c.on_estimate(&e, now(t));
+    }
+    let cleared: Vec<Transition> = c
+        .take_transitions()
+        .filter(|t| t.source == "notice:modes-untracked")
+        .collect();
+    assert!(cleared.last().is_some_and(|t| !t.active), "{cleared:?}");
+}

@@ -18,6 +18,10 @@
 //! harmonic has not sized (a spring the steady data cannot see), or an estimate that the data
 //! do not determine. A detected change of the estimate starts the average again: the windows
 //! before it describe the old state.
+//!
+//! Where the ambient response is too weak to track the modes (no feed on the deck, or too
+//! little), most windows identify none, and the few that do may hold a pole of the noise. The
+//! check then says so (`TOO_WEAK`) and neither learns nor checks until the modes come back.
 
 use serde::Deserialize;
 use springwatch_model::{DOF, Mode, SPRINGS, ScreenModel, config::Checker, matching_modes, suspension_modes};
@@ -64,6 +68,11 @@ const CLIP: f64 = 4.0;
 const ALIKE_CHI2: f64 = 3.84;
 /// Relative step of a parameter for the frequencies' sensitivity.
 const STEP_REL: f64 = 1e-3;
+/// Too weak to track: fewer than this share of the recent windows identified any mode…
+const WEAK_SHARE: f64 = 0.5;
+/// … over a memory of this many windows' lengths of data (so a few minutes without feed, at
+/// the default 120 s windows every 30 s, do not yet count: ~2.6 min to fall from all to half).
+const WEAK_MEMORY_LENGTHS: f64 = 2.0;
 
 /// Per-mode running sums (all of relative frequency).
 #[derive(Debug, Clone, Copy, Default)]
@@ -98,6 +107,11 @@ pub struct ModalCheck {
     predicted_hz: [f64; DOF],
     /// The springs of each layout group (bit = spring index), for the suspect.
     group_springs: [u32; PMAX],
+    /// Exponentially weighted count of the windows that identified any mode, and of all
+    /// windows, and the windows seen: the ambient level as the tracker meets it.
+    identified_windows: f64,
+    all_windows: f64,
+    windows_seen: u32,
     out: ModesCheck,
 }
 
@@ -129,6 +143,9 @@ impl ModalCheck {
             sums: [Sums::default(); DOF],
             offset: [None; DOF],
             predicted_hz: [0.0; DOF],
+            identified_windows: 0.0,
+            all_windows: 0.0,
+            windows_seen: 0,
             out: ModesCheck {
                 state: modes_check::LEARNING,
                 ..ModesCheck::default()
@@ -186,7 +203,8 @@ impl ModalCheck {
         let n = layout.n;
         let predicted = self.modes_at(layout, theta);
         self.predicted_hz = predicted;
-        if !usable {
+        self.count_window(modes);
+        if !usable || self.too_weak() {
             return;
         }
         // The prediction's variance per mode: Σ over parameters of the sensitivity through cov.
@@ -343,8 +361,32 @@ impl ModalCheck {
         }
     }
 
+    /// Counts a window towards the ambient level the tracker meets (any tracked mode identified).
+    fn count_window(&mut self, modes: &[ModeEstimate; DOF]) {
+        if !modes.iter().any(|e| e.tracked()) {
+            return; // nothing to track (every mode too damped): not a question of the level
+        }
+        let decay = 1.0 - 1.0 / (WEAK_MEMORY_LENGTHS * self.overlap_factor);
+        let any = modes.iter().any(|e| e.tracked() && e.identified());
+        self.identified_windows = decay * self.identified_windows + if any { 1.0 } else { 0.0 };
+        self.all_windows = decay * self.all_windows + 1.0;
+        self.windows_seen = self.windows_seen.saturating_add(1);
+    }
+
+    /// The ambient response is too weak to track the modes: over the recent windows (at least a
+    /// window's length of data), fewer than half identified any.
+    pub fn too_weak(&self) -> bool {
+        self.windows_seen as f64 >= self.overlap_factor && self.identified_windows < WEAK_SHARE * self.all_windows
+    }
+
+    /// The check as published: too weak to track, unless a disagreement stands (nothing has
+    /// answered it since).
     pub fn published(&self) -> ModesCheck {
-        self.out
+        let mut out = self.out;
+        if self.too_weak() && out.state != modes_check::DISAGREES {
+            out.state = modes_check::TOO_WEAK;
+        }
+        out
     }
 
     /// Whether the modes contradict a value resting on the groups of `params`: while the check
@@ -537,5 +579,69 @@ mod tests {
         assert_eq!(c.suspect_springs, 0, "a mass error named a spring: {c:?}");
         // No one spring explains it: every value is contradicted.
         assert!(check.contradicts(&[(group("k1y"), 1.0)]) && check.contradicts(&[(layout.mass_index, 1.0)]));
+    }
+
+    /// The feed stops: the windows identify no mode. After a few minutes the check says the
+    /// ambient response is too weak to track, learns and checks nothing (a stray pole among the
+    /// empty windows moves nothing), and returns once the modes do. Modes that are not tracked
+    /// at all (every mode too damped) are not a weak response.
+    #[test]
+    fn windows_without_modes_are_too_weak_to_track() {
+        let (model, layout, theta, cov) = papers_screen_at_nominal();
+        let mut check = ModalCheck::new(ModesCheckConfig::default(), &model, &layout, 120.0, 30.0);
+        let predicted = check.modes_at(&layout, &theta);
+        let identified: [ModeEstimate; DOF] = std::array::from_fn(|m| ModeEstimate {
+            freq_hz: predicted[m],
+            sigma_freq_hz: 0.002 * predicted[m],
+            flags: mode_flags::IDENTIFIED,
+            ..ModeEstimate::default()
+        });
+        let empty = [ModeEstimate::default(); DOF];
+        // A pole of the noise: every mode 10 % off.
+        let stray = identified.map(|e| ModeEstimate {
+            freq_hz: 1.1 * e.freq_hz,
+            ..e
+        });
+        for _ in 0..20 {
+            check.on_window(&identified, &layout, &theta, &cov, true);
+        }
+        let agreeing = check.published();
+        assert_eq!(agreeing.state, modes_check::AGREES);
+        let mut weak_after = None;
+        for k in 1..=20 {
+            let window = if k == 10 || k == 17 { &stray } else { &empty };
+            check.on_window(window, &layout, &theta, &cov, true);
+            if weak_after.is_none() && check.published().state == modes_check::TOO_WEAK {
+                weak_after = Some(k);
+            }
+        }
+        let after = weak_after.expect("never too weak");
+        // Half a memory of 8 windows: more than a window's length (4), at most 2 lengths.
+        assert!((5..=8).contains(&after), "too weak after {after} windows");
+        let weak = check.published();
+        assert!(check.too_weak(), "{weak:?}");
+        assert_eq!(
+            (weak.statistic, weak.windows),
+            (agreeing.statistic, agreeing.windows),
+            "the stray pole counted"
+        );
+        let mut back_after = None;
+        for k in 1..=20 {
+            check.on_window(&identified, &layout, &theta, &cov, true);
+            if back_after.is_none() && check.published().state == modes_check::AGREES {
+                back_after = Some(k);
+            }
+        }
+        assert!(back_after.is_some_and(|k| k <= 8), "back after {back_after:?} windows");
+        let mut untracked = ModalCheck::new(ModesCheckConfig::default(), &model, &layout, 120.0, 30.0);
+        let not_tracked = empty.map(|e| ModeEstimate {
+            flags: mode_flags::NOT_TRACKED,
+            ..e
+        });
+        for _ in 0..20 {
+            untracked.on_window(&not_tracked, &layout, &theta, &cov, true);
+        }
+        assert!(!untracked.too_weak());
+        assert_eq!(untracked.published().state, modes_check::LEARNING);
     }
 }

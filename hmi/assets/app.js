@@ -176,6 +176,7 @@ function renderHealth() {
   modes.textContent = "";
   for (const m of (e ? e.modes : [])) modes.appendChild(el("li", null, m.identified ? `${m.freq_hz.toFixed(3)} ± ${m.sigma_freq_hz.toFixed(3)} Hz (screen file ${m.nominal_freq_hz.toFixed(2)} Hz)` : `not identified (screen file ${m.nominal_freq_hz.toFixed(2)} Hz)`));
   // The modes' own word on which spring moved, while they disagree with the spring estimates.
+  if (e && e.health.includes("modes-untracked")) modes.appendChild(el("li", null, "the ambient response is too weak to track them: they do not check the spring estimates"));
   if (e && e.modes_suspect) modes.appendChild(el("li", "prio-warning", `they disagree with the spring estimates and point to ${e.modes_suspect}`));
   $("phase").textContent = e ? `${e.phase}, ${(e.speed_rad_s / (2 * Math.PI)).toFixed(2)} Hz` : "";
   $("screen").textContent = "springwatch · " + state.screen;

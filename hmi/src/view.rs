@@ -303,7 +303,7 @@ fn normal(source: &str, kind: springwatch_wire::AlarmKind) -> Transition {
 }
 
 /// Health bits by name.
-const HEALTH_NAMES: [(u32, &str); 9] = [
+const HEALTH_NAMES: [(u32, &str); 10] = [
     (health::FRAME_GAP, "frame-gap"),
     (health::CHANNEL_FLAGGED, "channel-flagged"),
     (health::INSUFFICIENT_CHANNELS, "insufficient-channels"),
@@ -313,6 +313,7 @@ const HEALTH_NAMES: [(u32, &str); 9] = [
     (health::BAD_FRAME, "bad-frame"),
     (health::MODES_DISAGREE, "modes-disagree"),
     (health::SIZE_PENDING, "size-pending"),
+    (health::MODES_UNTRACKED, "modes-untracked"),
 ];
 
 fn estimate_view(e: &StiffnessEstimate) -> EstimateView {

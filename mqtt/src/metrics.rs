@@ -186,6 +186,8 @@ pub mod names {
     /// The tracked suspension modes against the spring estimates (estimator/README.md
     /// "Suspension modes"): whether they disagree, and the spring their departure points to.
     pub const MODES_DISAGREE: &str = "Modes/Disagree";
+    /// The ambient response is too weak to track the modes: they check nothing.
+    pub const MODES_UNTRACKED: &str = "Modes/Untracked";
     pub const MODES_SUSPECT: &str = "Modes/Suspect";
     pub const MODES_SUSPECT_CHANGE: &str = "Modes/SuspectChange";
     pub const MODES_SUSPECT_CHANGE_SIGMA: &str = "Modes/SuspectChangeSigma";
@@ -265,6 +267,7 @@ pub fn device_catalogue(groups: &[String], alarm_sources: &[String], d: &Deadban
     c.push(names::FRAMES_RECEIVED, DataType::UInt64, Deadband::Periodic);
     c.push(names::FRAMES_LOST, DataType::UInt64, Deadband::AnyChange);
     c.push(names::MODES_DISAGREE, DataType::Boolean, Deadband::AnyChange);
+    c.push(names::MODES_UNTRACKED, DataType::Boolean, Deadband::AnyChange);
     c.push(names::MODES_SUSPECT, DataType::String, Deadband::AnyChange);
     c.push(
         names::MODES_SUSPECT_CHANGE,
@@ -365,6 +368,10 @@ fn modes_values(e: &StiffnessEstimate, out: &mut Vec<(String, Value)>) {
         names::MODES_DISAGREE.into(),
         Value::Bool(e.health & health::MODES_DISAGREE != 0),
     ));
+    out.push((
+        names::MODES_UNTRACKED.into(),
+        Value::Bool(e.health & health::MODES_UNTRACKED != 0),
+    ));
     let (suspect, alike, change, sigma) = match springwatch_alarm::modes::Suspect::of(c) {
         Some(s) => (
             s.springs,
@@ -460,6 +467,7 @@ mod tests {
             v.into_iter().find(|(n, _)| n == name).map(|(_, v)| v).expect(name)
         };
         assert_eq!(value(&e, names::MODES_DISAGREE), Value::Bool(false));
+        assert_eq!(value(&e, names::MODES_UNTRACKED), Value::Bool(false));
         assert_eq!(value(&e, names::MODES_SUSPECT), Value::Text(String::new()));
         assert_eq!(value(&e, names::MODES_SUSPECT_CHANGE), Value::Null);
         e.modes_check.state = modes_check::DISAGREES;
@@ -469,6 +477,8 @@ mod tests {
         e.modes_check.suspect_change = -0.1;
         e.modes_check.suspect_sigma = 0.014;
         assert_eq!(value(&e, names::MODES_DISAGREE), Value::Bool(true));
+        e.health |= health::MODES_UNTRACKED;
+        assert_eq!(value(&e, names::MODES_UNTRACKED), Value::Bool(true));
         assert_eq!(value(&e, names::MODES_SUSPECT), Value::Text("k2y".into()));
         assert_eq!(value(&e, names::MODES_SUSPECT_CHANGE), Value::Double(-0.1));
         assert_eq!(value(&e, names::MODES_SUSPECT_CHANGE_SIGMA), Value::Double(0.014));

@@ -10,7 +10,8 @@ use crate::frame::CHANNELS;
 /// suspension modes. 4: each mode's predicted frequency, `modes_check` and
 /// `detections_set_aside`. 5: `speed_rad_s`. 6: `support_phase_rad`, for the support orbits.
 /// 7: `modes_check` names the spring a departure points to (`suspect_*`, `alternative_springs`).
-pub const STIFFNESS_ESTIMATE_VERSION: u32 = 7;
+/// 8: the modes check's state `TOO_WEAK` and the health bit `MODES_UNTRACKED`.
+pub const STIFFNESS_ESTIMATE_VERSION: u32 = 8;
 /// Suspension modes an estimate carries: the six rigid-body modes.
 pub const MODES: usize = 6;
 /// Springs, order k1x k1y k1z k2x … k4z.
@@ -101,6 +102,10 @@ pub mod health {
     /// At least one published value is SIZE_PENDING (param_flags): a change was detected that
     /// steady operation does not size; the next run-up or coast-down will.
     pub const SIZE_PENDING: u32 = 1 << 10;
+    /// In steady operation the ambient response is too weak to track the suspension modes
+    /// (most recent windows identified none, [`modes_check::TOO_WEAK`]): the modes do not
+    /// check the spring estimates, so a change the harmonic does not see goes unseen.
+    pub const MODES_UNTRACKED: u32 = 1 << 11;
 }
 
 /// Fault kinds of a channel.
@@ -219,6 +224,10 @@ pub mod modes_check {
     pub const AGREES: u32 = 2;
     /// They do not: the statistic is above its threshold.
     pub const DISAGREES: u32 = 3;
+    /// The ambient response is too weak to track the modes: fewer than half of the recent
+    /// windows identified any (no feed on the deck, or too little). The check neither learns
+    /// nor checks. A standing disagreement is not overridden: nothing has answered it.
+    pub const TOO_WEAK: u32 = 4;
 }
 
 /// The tracked modes against the modes the spring estimate predicts (estimator/README.md

@@ -73,6 +73,8 @@ pub(super) enum Watch {
     ModesDisagree,
     /// A detected change waits for a transient to be sized (health::SIZE_PENDING).
     SizePending,
+    /// Too weak an ambient response to track the modes (health::MODES_UNTRACKED).
+    ModesUntracked,
     Flood,
 }
 

@@ -6,7 +6,7 @@ use springwatch_model::CHANNELS;
 use springwatch_wire::SensorFrame;
 use springwatch_wire::estimate::{
     MAX_GROUPS, ModeEstimate, ModesCheck, OperatingPhase, ParamEstimate, STIFFNESS_ESTIMATE_VERSION, StiffnessEstimate,
-    health, mode_flags, modes_check, param_flags,
+    health, mode_flags, modes_check, param_flags, phase,
 };
 
 use super::{EstimatorCore, ReferenceValue};
@@ -70,8 +70,19 @@ impl EstimatorCore {
                 e.predicted_freq_hz = f;
             }
             out.modes_check = c.published();
+            // Too weak to track: the few windows that identify a mode may hold a pole of the
+            // noise, so none is published as identified (estimator/README.md "Too weak to track").
+            if c.too_weak() {
+                for e in out.modes.iter_mut() {
+                    e.flags &= !mode_flags::IDENTIFIED;
+                }
+            }
             if out.modes_check.state == modes_check::DISAGREES {
                 out.health |= health::MODES_DISAGREE;
+            }
+            // A notice about steady operation, where the modes would check the estimates.
+            if c.too_weak() && out.phase == phase::STEADY {
+                out.health |= health::MODES_UNTRACKED;
             }
         }
     }

@@ -208,7 +208,8 @@ fn progress_line(
 
 /// The tracked modal frequencies, Hz ("–" for a mode the last window did not identify, "n/t"
 /// for one damped too heavily to track), or "pending" before the first window; while they
-/// disagree with the spring estimates, that, and the spring their departure points to.
+/// disagree with the spring estimates, that, and the spring their departure points to; while
+/// the ambient response is too weak to track them, that.
 fn modes_text(e: &StiffnessEstimate) -> String {
     if e.modes.iter().all(|m| m.window_s == 0.0) {
         return "pending".to_string();
@@ -231,6 +232,9 @@ fn modes_text(e: &StiffnessEstimate) -> String {
         Some(suspect) => format!("{frequencies}, disagree: point to {suspect}"),
         None if e.modes_check.state == springwatch_wire::estimate::modes_check::DISAGREES => {
             format!("{frequencies}, disagree with the spring estimates")
+        }
+        None if e.health & springwatch_wire::estimate::health::MODES_UNTRACKED != 0 => {
+            format!("{frequencies}, too weak to track")
         }
         None => frequencies,
     }
