@@ -125,6 +125,8 @@ pub fn run(cfg: ProducerConfig, shutdown: &AtomicBool) -> Result<ProducerSummary
     let mut last_cleanup = Instant::now();
     let mut summary = ProducerSummary::default();
     let mut first_t0: Option<f64> = None;
+    // Paced: when to begin the next frame's work (see `next_work_at`).
+    let mut work_at: Option<Instant> = None;
     tracing::info!(screen = %cfg.screen.name, prefix = %cfg.ipc.prefix, pacing = ?cfg.pacing, "producer started");
     loop {
         if shutdown.load(Ordering::Relaxed) {
@@ -132,6 +134,9 @@ pub fn run(cfg: ProducerConfig, shutdown: &AtomicBool) -> Result<ProducerSummary
             break;
         }
         watchdog.ping();
+        if let Some(at) = work_at {
+            sleep_until(at, Precision::Rough, shutdown, &mut watchdog);
+        }
         let mut sample = publisher.loan_uninit().iox("loan frame")?;
         let ptr: *mut SensorFrame = sample.payload_mut().as_mut_ptr();
         // SAFETY: the loaned payload is valid for writes and aligned for SensorFrame; only the
@@ -144,6 +149,7 @@ pub fn run(cfg: ProducerConfig, shutdown: &AtomicBool) -> Result<ProducerSummary
         // held are a valid (if meaningless) value, and fill_frame/read overwrite what is used.
         let mut sample = unsafe { sample.assume_init() };
         let frame = sample.payload_mut();
+        let work_began = Instant::now();
         let truth = match (&mut sim, &mut replay) {
             (Some(sim), _) => sim.fill_frame(frame)?.map(Some),
             (_, Some(rep)) => {
@@ -155,6 +161,7 @@ pub fn run(cfg: ProducerConfig, shutdown: &AtomicBool) -> Result<ProducerSummary
         let Some(truth) = truth else {
             break;
         };
+        let work = work_began.elapsed();
         // Pacing: frame k is due at start + (t0_k − t0_first) / speed.
         let t0 = frame.t0_s;
         let t_first = *first_t0.get_or_insert(t0);
@@ -168,10 +175,13 @@ pub fn run(cfg: ProducerConfig, shutdown: &AtomicBool) -> Result<ProducerSummary
                     seq: frame.seq,
                     t0_s: t0,
                 })?;
-            sleep_until(due, shutdown, &mut watchdog);
+            sleep_until(due, Precision::Spin, shutdown, &mut watchdog);
         }
         let seq = frame.seq;
         let t_end = frame.t_end_s();
+        if let Pacing::Paced { speed } = cfg.pacing {
+            work_at = next_work_at(Instant::now(), (t_end - t0) / speed, work);
+        }
         frame.publish_ns = monotonic_ns();
         let subscribers = frames_svc.dynamic_config().number_of_subscribers();
         let delivered = sample.send().iox("send frame")?;
@@ -229,9 +239,28 @@ pub fn run(cfg: ProducerConfig, shutdown: &AtomicBool) -> Result<ProducerSummary
     Ok(summary)
 }
 
-/// Sleeps until `due` (absolute), waking for shutdown and the watchdog; the last 200 µs are
-/// spun for accuracy.
-fn sleep_until(due: Instant, shutdown: &AtomicBool, watchdog: &mut Watchdog) {
+/// Paced: the next frame's work (simulating it, or reading it from a recording) begins half a
+/// period after this one is published, not at once. A plant's acquisition fills its frames by
+/// DMA and takes no CPU when a frame lands; a simulator that began the next frame at once took
+/// ~150 µs of CPU exactly when the estimator and the alarm work on this one (on 2 cores it held
+/// the estimator off for that long: docs/latency.md "Wake modes"). None when the work would not
+/// fit in the other half with a fourfold margin: it then begins at once, as before.
+fn next_work_at(published: Instant, period_s: f64, work: Duration) -> Option<Instant> {
+    let half = Duration::try_from_secs_f64(period_s / 2.0).ok()?;
+    (work.saturating_mul(4) < half).then(|| published + half)
+}
+
+/// How closely [`sleep_until`] meets its time.
+#[derive(Clone, Copy, PartialEq)]
+enum Precision {
+    /// The last 200 µs spun: a frame's publication.
+    Spin,
+    /// The kernel's wake-up, no spin: the next frame's work (no CPU spent waiting).
+    Rough,
+}
+
+/// Sleeps until `due` (absolute), waking for shutdown and the watchdog.
+fn sleep_until(due: Instant, precision: Precision, shutdown: &AtomicBool, watchdog: &mut Watchdog) {
     loop {
         watchdog.ping();
         let now = Instant::now();
@@ -239,7 +268,9 @@ fn sleep_until(due: Instant, shutdown: &AtomicBool, watchdog: &mut Watchdog) {
             return;
         }
         let left = due - now;
-        if left > Duration::from_micros(300) {
+        if precision == Precision::Rough {
+            std::thread::sleep(left.min(Duration::from_millis(50)));
+        } else if left > Duration::from_micros(300) {
             std::thread::sleep((left - Duration::from_micros(200)).min(Duration::from_millis(50)));
         } else {
             std::hint::spin_loop();
