@@ -326,6 +326,8 @@ fn without_feed_the_modes_are_too_weak_to_track_and_the_monitor_says_so() {
     assert!(!r.alarms.iter().any(|a| a.source == "modes"), "{:?}", r.alarms);
     let f = &r.final_["k2y"];
     assert!(!f.identifiable && f.change_unseen, "{line}");
+    // While too weak, no mode is published as identified: a stray pole is no frequency.
+    assert!(r.modes.iter().all(|m| !m.identified), "{:?}", r.modes);
 }
 
 /// Healthy screens in steady operation after commissioning, the load stepping by 5 % of the box

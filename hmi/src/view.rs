@@ -435,4 +435,30 @@ mod tests {
             Some("k2y -10.0 ± 1.4 %")
         );
     }
+
+    /// Too weak an ambient response to track the modes is in the view's health by name (the
+    /// page then says the modes check nothing).
+    #[test]
+    fn the_view_says_when_the_modes_are_too_weak_to_track() {
+        let mut hmi = HmiState::new(&ScreenParams::slk3661w(), 7.0);
+        let mut e = StiffnessEstimate::zeroed();
+        e.t_s = 1.0;
+        hmi.on_estimate(&e, 1_000);
+        assert!(
+            !hmi.view(1_000, false)
+                .estimate
+                .expect("estimate")
+                .health
+                .contains(&"modes-untracked")
+        );
+        e.health = health::MODES_UNTRACKED;
+        hmi.on_estimate(&e, 2_000);
+        assert!(
+            hmi.view(2_000, false)
+                .estimate
+                .expect("estimate")
+                .health
+                .contains(&"modes-untracked")
+        );
+    }
 }
