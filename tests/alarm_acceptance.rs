@@ -20,13 +20,14 @@ fn scenario(seed: u64, steady_s: f64, extra: &str) -> String {
     )
 }
 
-/// The band a true loss falls in with the default limits (10 / 20 / 30 %).
+/// The band a true loss falls in with the default limits (warning 8 %, alarm 20 %, critical 30 %).
 fn implied(loss: f64) -> &'static str {
-    if loss >= 0.30 {
+    let limits = springwatch_alarm::AlarmConfig::default();
+    if loss >= limits.critical_loss {
         "critical"
-    } else if loss >= 0.20 {
+    } else if loss >= limits.alarm_loss {
         "alarm"
-    } else if loss >= 0.10 {
+    } else if loss >= limits.warning_loss {
         "warning"
     } else {
         "none"

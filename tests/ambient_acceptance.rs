@@ -143,8 +143,9 @@ enum Outcome {
     /// The acceptance: alarmed alone (10 %) and sized in time.
     Located,
     /// Sized within the tolerance and in time, its σ covering the truth, but not alarmed: the
-    /// bound (loss − 2σ) stays just below the 10 % warning limit.
-    SizedBelowLimit,
+    /// bound (loss − 2σ) stays below the warning limit, or the value is published as not
+    /// vouched for (its next change would go unseen), which the alarm does not judge.
+    SizedNotAlarmed,
     /// Not located, but the spring is published as not vouched for (its change unseen) or not
     /// determined: the monitor says the data cannot tell.
     CannotTell,
@@ -189,7 +190,7 @@ fn outcome(n: u64, spring: &str, loss: f64) -> (Outcome, String) {
     let o = if sized && alarmed {
         Outcome::Located
     } else if sized && !claims_wrongly && !wrong_alarm && alarms.is_empty() {
-        Outcome::SizedBelowLimit
+        Outcome::SizedNotAlarmed
     } else if !f.identifiable && !claims_wrongly && !wrong_alarm {
         Outcome::CannotTell
     } else {
@@ -215,7 +216,7 @@ fn light_damping_breaks_in_steady_operation_are_located_and_sized() {
         let (o, text) = outcome(n, spring, loss);
         counts[match o {
             Outcome::Located => 0,
-            Outcome::SizedBelowLimit => 1,
+            Outcome::SizedNotAlarmed => 1,
             Outcome::CannotTell => 2,
             Outcome::Wrong => 3,
         }] += 1;
@@ -224,7 +225,7 @@ fn light_damping_breaks_in_steady_operation_are_located_and_sized() {
         }
     }
     println!(
-        "located {}, sized but below the alarm limit {}, cannot tell {}, wrong {}",
+        "located {}, sized but not alarmed {}, cannot tell {}, wrong {}",
         counts[0], counts[1], counts[2], counts[3]
     );
     assert!(

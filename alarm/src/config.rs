@@ -7,7 +7,9 @@ use springwatch_wire::alarm::Priority;
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct AlarmConfig {
-    /// Loss limits (relative, on loss − 2σ) of the three priorities.
+    /// Loss limits (relative, on loss − 2σ) of the three priorities. The warning's default sits
+    /// 2 points below the 10 % loss a plant wants to hear of, so that a 10 % loss estimated
+    /// with σ up to about 1.2 % is warned (configs/README.md).
     pub warning_loss: f64,
     pub alarm_loss: f64,
     pub critical_loss: f64,
@@ -34,7 +36,7 @@ pub struct AlarmConfig {
 impl Default for AlarmConfig {
     fn default() -> Self {
         AlarmConfig {
-            warning_loss: 0.10,
+            warning_loss: 0.08,
             alarm_loss: 0.20,
             critical_loss: 0.30,
             limit_tolerance: 0.005,

@@ -76,7 +76,7 @@ fn cmd(c: &mut AlarmCore, a: OperatorAction, source: &str, t: f64) -> Result<Ala
 fn normal_to_unacknowledged_after_the_on_delay_then_acknowledged_then_normal() {
     let mut c = core();
     feed(&mut c, 0.0, 10.0, 0.0, 0.001);
-    // 15 % loss, σ 0.5 %: bound 14 % crosses the 10 % warning limit at 10.5 s.
+    // 15 % loss, σ 0.5 %: bound 14 % crosses the warning limit at 10.5 s.
     let tr = feed(&mut c, 10.5, 11.5, 0.15, 0.005);
     assert!(tr.is_empty(), "raised before the 2 s on-delay: {tr:?}");
     let tr = feed(&mut c, 12.0, 13.0, 0.15, 0.005);
@@ -147,22 +147,26 @@ fn priorities_follow_the_bound_and_an_escalation_needs_a_new_acknowledgement() {
 #[test]
 fn the_confidence_bound_not_the_point_estimate_decides() {
     let mut c = core();
-    // 12 % with σ 2 %: bound 8 %, below the 10 % limit: no alarm.
-    assert!(feed(&mut c, 0.0, 30.0, 0.12, 0.02).is_empty());
-    // 12 % with σ 0.5 %: bound 11 %: warning.
-    let tr = feed(&mut c, 30.5, 33.0, 0.12, 0.005);
+    let warning = AlarmConfig::default().warning_loss;
+    // 2 points above the warning limit with σ 2 %: bound 2 points below it: no alarm.
+    assert!(feed(&mut c, 0.0, 30.0, warning + 0.02, 0.02).is_empty());
+    // The same loss with σ 0.5 %: bound 1 point above it: warning.
+    let tr = feed(&mut c, 30.5, 33.0, warning + 0.02, 0.005);
     assert_eq!(tr.last().expect("raise").priority, "warning");
 }
 
 #[test]
 fn a_deadband_holds_a_level_against_small_dips() {
     let mut c = core();
-    feed(&mut c, 0.0, 3.0, 0.11, 0.0);
+    let AlarmConfig {
+        warning_loss, deadband, ..
+    } = AlarmConfig::default();
+    feed(&mut c, 0.0, 3.0, warning_loss + 0.01, 0.0);
     assert!(view(&c, "k1y").active);
-    // Bound dips to 8.5 %, inside the 2 % deadband below 10 %: stays up however long.
-    assert!(feed(&mut c, 3.5, 60.0, 0.085, 0.0).is_empty());
-    // Below 8 % for the off-delay: clears.
-    assert!(!feed(&mut c, 60.5, 75.0, 0.07, 0.0).is_empty());
+    // The bound dips 1.5 points below the limit, inside the 2-point deadband: stays up however long.
+    assert!(feed(&mut c, 3.5, 60.0, warning_loss - 0.015, 0.0).is_empty());
+    // Below the deadband for the off-delay: clears.
+    assert!(!feed(&mut c, 60.5, 75.0, warning_loss - deadband - 0.01, 0.0).is_empty());
     assert!(!view(&c, "k1y").active);
 }
 

@@ -385,29 +385,30 @@ fn orbits(e: &StiffnessEstimate) -> Vec<OrbitView> {
 mod tests {
     use super::*;
 
+    /// `e` received at `t_ms`, and the estimate the view then shows.
+    fn shown(hmi: &mut HmiState, e: &StiffnessEstimate, t_ms: u64) -> EstimateView {
+        hmi.on_estimate(e, t_ms);
+        hmi.view(t_ms, false).estimate.expect("estimate")
+    }
+
     #[test]
     fn orbits_come_from_the_phasors_and_only_in_steady_operation() {
-        let screen = ScreenParams::slk3661w();
-        let mut hmi = HmiState::new(&screen, 7.0);
+        let mut hmi = HmiState::new(&ScreenParams::slk3661w(), 7.0);
         let mut e = StiffnessEstimate::zeroed();
         e.t_s = 1.0;
-        hmi.on_estimate(&e, 1_000);
-        let v = hmi.view(1_000, false);
-        assert!(v.estimate.expect("estimate").orbits.is_empty(), "no phasors, no orbit");
+        assert!(shown(&mut hmi, &e, 1_000).orbits.is_empty(), "no phasors, no orbit");
         for c in 0..12 {
             e.support_amplitude_m[c] = 1e-3 * (1.0 + c as f64);
             e.support_phase_rad[c] = 0.1 * c as f64;
         }
-        hmi.on_estimate(&e, 2_000);
-        let orbits = hmi.view(2_000, false).estimate.expect("estimate").orbits;
+        let orbits = shown(&mut hmi, &e, 2_000).orbits;
         assert_eq!(orbits.len(), 4);
         assert_eq!(orbits[2].support, 3);
         assert_eq!(orbits[2].amplitude_m, [7.0, 8.0, 9.0].map(|k| 1e-3 * k));
         assert_eq!(orbits[2].phase_rad, [0.1 * 6.0, 0.1 * 7.0, 0.1 * 8.0]);
         e.support_phase_rad[4] = f64::NAN;
-        hmi.on_estimate(&e, 3_000);
         assert!(
-            hmi.view(3_000, false).estimate.expect("estimate").orbits.is_empty(),
+            shown(&mut hmi, &e, 3_000).orbits.is_empty(),
             "a NaN phasor is not drawn"
         );
     }
@@ -422,16 +423,10 @@ mod tests {
         e.modes_check.suspect_change = -0.1;
         e.modes_check.suspect_sigma = 0.014;
         e.modes_check.state = modes_check::AGREES;
-        hmi.on_estimate(&e, 1_000);
-        assert_eq!(hmi.view(1_000, false).estimate.expect("estimate").modes_suspect, None);
+        assert_eq!(shown(&mut hmi, &e, 1_000).modes_suspect, None);
         e.modes_check.state = modes_check::DISAGREES;
-        hmi.on_estimate(&e, 2_000);
         assert_eq!(
-            hmi.view(2_000, false)
-                .estimate
-                .expect("estimate")
-                .modes_suspect
-                .as_deref(),
+            shown(&mut hmi, &e, 2_000).modes_suspect.as_deref(),
             Some("k2y -10.0 ± 1.4 %")
         );
     }
@@ -443,22 +438,8 @@ mod tests {
         let mut hmi = HmiState::new(&ScreenParams::slk3661w(), 7.0);
         let mut e = StiffnessEstimate::zeroed();
         e.t_s = 1.0;
-        hmi.on_estimate(&e, 1_000);
-        assert!(
-            !hmi.view(1_000, false)
-                .estimate
-                .expect("estimate")
-                .health
-                .contains(&"modes-untracked")
-        );
+        assert!(!shown(&mut hmi, &e, 1_000).health.contains(&"modes-untracked"));
         e.health = health::MODES_UNTRACKED;
-        hmi.on_estimate(&e, 2_000);
-        assert!(
-            hmi.view(2_000, false)
-                .estimate
-                .expect("estimate")
-                .health
-                .contains(&"modes-untracked")
-        );
+        assert!(shown(&mut hmi, &e, 2_000).health.contains(&"modes-untracked"));
     }
 }
