@@ -362,6 +362,10 @@ impl Shell {
         self.summary.estimates_dropped += subscribers.saturating_sub(delivered) as u64;
         self.summary.estimates += 1;
         let _ = ports.estimate_notifier.notify();
+        // The alarm may be busy-polling for this estimate on our core (predictive wake; on 2
+        // cores the scheduler often puts the two spinners together): let it decide now rather
+        // than after the rest of this look (docs/latency.md "The decision before the rest").
+        std::thread::yield_now();
         Ok(())
     }
 
