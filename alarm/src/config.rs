@@ -9,7 +9,7 @@ use springwatch_wire::alarm::Priority;
 pub struct AlarmConfig {
     /// Loss limits (relative, on loss − 2σ) of the three priorities. The warning's default sits
     /// 2 points below the 10 % loss a plant wants to hear of, so that a 10 % loss estimated
-    /// with σ up to about 1.2 % is warned (configs/README.md).
+    /// with σ up to 1.25 % is warned (configs/README.md).
     pub warning_loss: f64,
     pub alarm_loss: f64,
     pub critical_loss: f64,
