@@ -41,6 +41,9 @@ pub struct FinalSpring {
     /// The current data could not show a change of it (`estimator.detectable_change_rel`):
     /// not identifiable, whatever its σ.
     pub change_unseen: bool,
+    /// … but sized: the loss bounds the loss now from below, and the alarm raises on it
+    /// (param_flags::LOSS_AT_LEAST).
+    pub loss_at_least: bool,
     /// The tracked suspension modes contradict this estimate (the modes check disagrees, and
     /// points to it or to no one spring): not identifiable, whatever its σ.
     pub modes_disagree: bool,
@@ -135,16 +138,21 @@ pub struct Report {
     pub load_mass_kg: LoadMass,
     pub detections: Vec<Detection>,
     /// Largest estimated loss of a vertical spring that did not change, relative, over the
-    /// identifiable estimates published in steady operation.
+    /// estimates published in steady operation that a verdict may rest on (identifiable, or a
+    /// loss at least).
     pub max_false_loss: f64,
     /// Fraction of published k_iy estimates within 3σ of the truth averaged over the data window
     /// that estimate used.
     pub coverage_3sigma: f64,
     /// Per class of published parameter (`y`, `x`, `z` spring groups by their axis, `mixed`
     /// for a group across axes, `load_mass`): the fraction of the *identifiable* estimates
-    /// within 3σ of the truth averaged over their window, and how many there were. Commissioned,
-    /// a group with a baseline is scored on its change.
+    /// within 3σ of the truth averaged over their window, and how many there were; a loss at
+    /// least (LOSS_AT_LEAST) counts too, as covered when the spring at the window's end is no
+    /// stiffer than the value + 3σ. Commissioned, a group with a baseline is scored on its
+    /// change.
     pub coverage_3sigma_by_class: std::collections::BTreeMap<String, ClassCoverage>,
+    /// Published group values that were a loss at least (LOSS_AT_LEAST), over all estimates.
+    pub loss_at_least_estimates: usize,
     pub estimates: usize,
     pub flagged_channels: Vec<String>,
     pub frames: u64,
@@ -463,6 +471,15 @@ fn score(
         },
         coverage_3sigma: if total > 0 { inside as f64 / total as f64 } else { 1.0 },
         coverage_3sigma_by_class: coverage_by_class(truth, published, &nominal, commissioned),
+        loss_at_least_estimates: published
+            .iter()
+            .map(|e| {
+                e.groups[..(e.n_groups as usize).min(e.groups.len())]
+                    .iter()
+                    .filter(|p| p.loss_at_least())
+                    .count()
+            })
+            .sum(),
         estimates: published.len(),
         flagged_channels: flagged
             .iter()
@@ -599,22 +616,24 @@ fn final_springs(
     let mut final_ = std::collections::BTreeMap::new();
     for s in SpringId::all() {
         let j = s.index();
-        let (estimate, sigma, identifiable, grouped, change_unseen, modes_disagree, size_pending) = match last {
-            Some(e) => {
-                let p = &e.springs[j];
-                let flag = |f: u32| p.flags & f != 0;
-                (
-                    p.value,
-                    p.sigma,
-                    p.identifiable(),
-                    flag(param_flags::GROUPED),
-                    flag(param_flags::CHANGE_UNSEEN),
-                    flag(param_flags::MODES_DISAGREE),
-                    flag(param_flags::SIZE_PENDING),
-                )
-            }
-            None => (f64::NAN, f64::NAN, false, false, false, false, false),
-        };
+        let (estimate, sigma, identifiable, grouped, change_unseen, loss_at_least, modes_disagree, size_pending) =
+            match last {
+                Some(e) => {
+                    let p = &e.springs[j];
+                    let flag = |f: u32| p.flags & f != 0;
+                    (
+                        p.value,
+                        p.sigma,
+                        p.identifiable(),
+                        flag(param_flags::GROUPED),
+                        flag(param_flags::CHANGE_UNSEEN),
+                        flag(param_flags::LOSS_AT_LEAST),
+                        flag(param_flags::MODES_DISAGREE),
+                        flag(param_flags::SIZE_PENDING),
+                    )
+                }
+                None => (f64::NAN, f64::NAN, false, false, false, false, false, false),
+            };
         let truth_end = end_truth.map(|p| p.stiffness[j]).unwrap_or(nominal[j]);
         let commissioned_last = last.filter(|e| commissioned.is_some() && e.springs[j].has_baseline());
         final_.insert(
@@ -626,6 +645,7 @@ fn final_springs(
                 identifiable,
                 grouped,
                 change_unseen,
+                loss_at_least,
                 modes_disagree,
                 size_pending,
                 change: commissioned_last.map(|e| e.springs[j].change_vs_baseline),
@@ -699,7 +719,7 @@ fn max_false_loss(published: &[StiffnessEstimate], changed: &[usize]) -> f64 {
     {
         for j in vertical() {
             let p = &e.springs[j];
-            if !changed.contains(&j) && p.identifiable() {
+            if !changed.contains(&j) && p.judged() {
                 max_false_loss = max_false_loss.max(p.loss());
             }
         }
@@ -763,7 +783,8 @@ fn truth_mean_load(truth: &[TruthPoint], a: f64, b: f64) -> f64 {
     }
 }
 
-/// Coverage of every identifiable published group and of the load mass, by class.
+/// Coverage of every published group a verdict may rest on (IDENTIFIABLE or LOSS_AT_LEAST) and
+/// of the load mass, by class.
 fn coverage_by_class(
     truth: &[TruthPoint],
     published: &[StiffnessEstimate],
@@ -779,20 +800,35 @@ fn coverage_by_class(
     for e in published {
         for g in 0..(e.n_groups as usize).min(e.groups.len()) {
             let p = &e.groups[g];
-            if !p.identifiable() {
+            if !p.judged() {
                 continue;
             }
             let members = e.group_members[g];
             let in_group = |j: usize| members & (1 << j) != 0;
-            let t: f64 = (0..SPRINGS)
-                .filter(|&j| in_group(j))
-                .map(|j| truth_mean(truth, p.window_start_s, e.window_end_s, j))
-                .sum();
+            // Vouched for: the value against the truth's mean over its window, both ways. A
+            // lower bound of the loss (LOSS_AT_LEAST) promises one thing: the spring now is no
+            // stiffer than the value + 3σ.
+            let t: f64 = if p.identifiable() {
+                (0..SPRINGS)
+                    .filter(|&j| in_group(j))
+                    .map(|j| truth_mean(truth, p.window_start_s, e.window_end_s, j))
+                    .sum()
+            } else {
+                let now = truth_at(truth, e.window_end_s);
+                (0..SPRINGS).filter(|&j| in_group(j)).map(|j| now.stiffness[j]).sum()
+            };
+            let within = |estimate: f64, truth: f64, sigma: f64| {
+                if p.identifiable() {
+                    (estimate - truth).abs() <= 3.0 * sigma
+                } else {
+                    truth - estimate <= 3.0 * sigma
+                }
+            };
             let inside = if commissioned.is_some() && p.has_baseline() {
                 let t0: f64 = (0..SPRINGS).filter(|&j| in_group(j)).map(|j| nominal[j]).sum();
-                (p.change_vs_baseline - (t / t0 - 1.0)).abs() <= 3.0 * p.change_sigma
+                within(p.change_vs_baseline, t / t0 - 1.0, p.change_sigma)
             } else {
-                (p.value - t).abs() <= 3.0 * p.sigma
+                within(p.value, t, p.sigma)
             };
             count(group_class(members), inside);
         }

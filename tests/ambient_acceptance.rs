@@ -120,6 +120,7 @@ fn line(r: &Report, spring: &str) -> String {
         100.0 * f.true_change.unwrap_or(f64::NAN),
         match (f.identifiable, f.change_unseen) {
             (true, _) => "",
+            (false, true) if f.loss_at_least => " a loss at least (a later change would go unseen)",
             (false, true) => " not vouched for (change unseen)",
             (false, false) => " not identifiable",
         },
@@ -144,7 +145,7 @@ enum Outcome {
     Located,
     /// Sized within the tolerance and in time, its σ covering the truth, but not alarmed: the
     /// bound (loss − 2σ) stays below the warning limit, or the value is published as not
-    /// vouched for (its next change would go unseen), which the alarm does not judge.
+    /// vouched for (its next change would go unseen) with a σ too wide to be a bound either.
     SizedNotAlarmed,
     /// Not located, but the spring is published as not vouched for (its change unseen) or not
     /// determined: the monitor says the data cannot tell.
@@ -181,11 +182,12 @@ fn outcome(n: u64, spring: &str, loss: f64) -> (Outcome, String) {
         alarms.iter().all(|(s, _)| s == spring)
     };
     let f = &r.final_[spring];
-    let claims_wrongly = f.identifiable
-        && match (f.change, f.change_sigma, f.true_change) {
-            (Some(c), Some(s), Some(t)) => (c - t).abs() > 3.0 * s,
-            _ => false,
-        };
+    // A lower bound of the loss (LOSS_AT_LEAST) is wrong only if the spring is stiffer.
+    let claims_wrongly = match (f.change, f.change_sigma, f.true_change) {
+        (Some(c), Some(s), Some(t)) if f.identifiable => (c - t).abs() > 3.0 * s,
+        (Some(c), Some(s), Some(t)) if f.loss_at_least => t - c > 3.0 * s,
+        _ => false,
+    };
     let wrong_alarm = alarms.iter().any(|(s, _)| s != spring);
     let o = if sized && alarmed {
         Outcome::Located
@@ -208,7 +210,9 @@ fn light_damping_breaks_in_steady_operation_are_located_and_sized() {
             .flat_map(|(n, s)| [(n, s, 0.10), (n, s, 0.03)])
             .collect()
     } else {
-        vec![(0, "k1y", 0.10), (1, "k4y", 0.03)]
+        // Screen 3's k2y: the steady data would not see a later change of it, but it is
+        // sized, so its loss is alarmed as a lower bound (param_flags::LOSS_AT_LEAST).
+        vec![(0, "k1y", 0.10), (1, "k4y", 0.03), (3, "k2y", 0.10)]
     };
     let mut failures = Vec::new();
     let mut counts = [0usize; 4];
@@ -379,11 +383,12 @@ fn healthy_screen_hours_with_load_steps_raise_no_spring_alarm() {
             .map(|n| n.raised_at_s)
             .collect();
         let text = format!(
-            "screen {n} (b = {:.4}), {hours} h, {} load steps, {:.0}× real time: spring alarms {alarms:?}, modes-untracked notices at {untracked:?} s, changes detected {}, modes check {} ({} estimates disagreeing, first at {:?} s), coverage {:.4}, by class {:?}",
+            "screen {n} (b = {:.4}), {hours} h, {} load steps, {:.0}× real time: spring alarms {alarms:?}, modes-untracked notices at {untracked:?} s, changes detected {}, losses at least {}, modes check {} ({} estimates disagreeing, first at {:?} s), coverage {:.4}, by class {:?}",
             d.screen.damping.beta,
             steps.saturating_sub(1),
             r.real_time_factor,
             r.changes_detected,
+            r.loss_at_least_estimates,
             r.modes_check.state,
             r.modes_check.disagreeing_estimates,
             r.modes_check.first_disagreed_s,

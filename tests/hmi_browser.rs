@@ -614,3 +614,97 @@ fn a_plant_pc_runs_three_screens_each_alarmed_and_acknowledged_on_its_own() {
     }
     run.finish();
 }
+
+/// Issue 15: with no feed on the deck nothing excites the suspension modes, and the page says
+/// so in a real browser: the modes are "too weak to track" and do not check the spring
+/// estimates, no frequency is shown as identified, and `notice:modes-untracked` is active.
+#[test]
+fn without_feed_the_page_says_the_modes_are_too_weak_to_track() {
+    let mut run = Run::new("hmi-no-feed");
+    let users = users_file(&run, "ines", "no-feed-2026");
+    let (hmi_port, driver_port) = (free_port(), free_port());
+    let journal = run.path("alarms.jsonl");
+    // The paper's screen at light damping, steady for 12 minutes with no impacts and no white
+    // forcing: the notice comes once a window's length of windows has found no mode.
+    let scenario = run.path("no-feed.toml");
+    std::fs::write(
+        &scenario,
+        format!(
+            "name = \"no-feed\"\ndescription = \"Light damping, no feed on the deck.\"\nscreen = {:?}\nseed = 17\n\
+             [[phase]]\nkind = \"run-up\"\nduration_s = 8.0\n[[phase]]\nkind = \"steady\"\nduration_s = 720.0\n\
+             [ambient]\nforce_rms_n = 0.0\nmoment_rms_n_m = 0.0\n",
+            common::config("slk3661w-light.toml")
+        ),
+    )
+    .expect("scenario");
+    let bind = format!("127.0.0.1:{hmi_port}");
+    let pipeline = run_with_hmi(
+        &mut run,
+        &bind,
+        &users,
+        &journal,
+        &["--scenario", scenario.to_str().expect("path"), "--max-speed", "--stay"],
+    );
+    let start = Instant::now();
+    while !run.stdout("run").contains("The stream has ended") {
+        assert!(
+            start.elapsed() < Duration::from_secs(120),
+            "no end of stream announced: {}{}",
+            run.stdout("run"),
+            run.stderr("run")
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let (code, state) = get_json(hmi_port, "/api/state");
+    assert_eq!(code, 200, "{state}");
+    let notice = state["alarms"]
+        .as_array()
+        .expect("alarms")
+        .iter()
+        .find(|a| a["source"] == "notice:modes-untracked")
+        .cloned()
+        .unwrap_or_default();
+    assert_eq!(notice["active"], true, "{notice}");
+    let _driver = chromedriver(driver_port);
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .expect("runtime");
+    runtime.block_on(async {
+        let c = chromium(driver_port).await;
+        c.goto(&format!("http://{bind}/")).await.expect("open the page");
+        until(
+            &c,
+            "the modes too weak to track",
+            Duration::from_secs(20),
+            "return document.getElementById('modes').textContent.includes('too weak to track them')",
+        )
+        .await;
+        let modes = c
+            .execute(
+                "return [...document.querySelectorAll('#modes li')].map(li => li.textContent)",
+                vec![],
+            )
+            .await
+            .expect("modes");
+        let modes: Vec<String> = serde_json::from_value(modes).expect("mode lines");
+        // Six modes, none with a frequency, and the line that says why.
+        assert_eq!(modes.len(), 7, "{modes:?}");
+        assert!(modes[..6].iter().all(|m| m.starts_with("not identified")), "{modes:?}");
+        let health = c
+            .find(Locator::Id("health"))
+            .await
+            .expect("health")
+            .text()
+            .await
+            .expect("text");
+        assert!(health.contains("modes-untracked"), "{health}");
+        let errors = c.execute("return window.__errors", vec![]).await.expect("errors");
+        assert_eq!(errors, serde_json::json!([]), "page errors");
+        c.close().await.expect("close");
+    });
+    run.signal(pipeline, libc::SIGINT);
+    let status = run.wait(pipeline, Duration::from_secs(30));
+    assert!(status.success(), "{}{}", run.stdout("run"), run.stderr("run"));
+    run.finish();
+}

@@ -15,6 +15,8 @@ mod operator;
 mod record;
 mod spring;
 
+use spring::Judgement;
+
 use springwatch_model::{CHANNELS, ChannelId, SPRINGS, ScreenParams};
 use springwatch_wire::alarm::{AlarmKind, AlarmState, OperatorAction, Priority};
 use springwatch_wire::estimate::{OperatingPhase, STIFFNESS_ESTIMATE_VERSION, StiffnessEstimate, health};
@@ -315,16 +317,23 @@ impl AlarmCore {
                     // A verdict needs a value the data determine (commissioned: a change against
                     // a reference commissioning determined, which the estimator folds into the
                     // flag); otherwise the condition keeps its state (no evidence either way).
-                    // A loss that is not a number is no evidence: the condition keeps its
-                    // state, and nothing non-finite reaches an event or the journal.
+                    // A loss that is only a lower bound (LOSS_AT_LEAST: a later change would go
+                    // unseen) may raise, never clear. A loss that is not a number is no
+                    // evidence: the condition keeps its state, and nothing non-finite reaches
+                    // an event or the journal.
                     let finite = p.loss().is_finite() && p.loss_sigma().is_finite() && p.loss_sigma() >= 0.0;
-                    if !finite && p.identifiable() {
+                    if !finite && p.judged() {
                         tracing::warn!(source = %self.alarms[i].source, loss = p.loss(), sigma = p.loss_sigma(), "non-finite loss ignored");
                     }
-                    if !suppress && p.identifiable() && finite {
+                    if !suppress && p.judged() && finite {
                         let scale = one_spring_scale(e, g);
                         self.alarms[i].one_spring_scale = scale;
-                        self.spring_condition(i, p.loss() * scale, p.loss_sigma() * scale, now);
+                        let judgement = if p.identifiable() {
+                            Judgement::BothWays
+                        } else {
+                            Judgement::RaiseOnly
+                        };
+                        self.spring_condition(i, p.loss() * scale, p.loss_sigma() * scale, judgement, now);
                     }
                 }
                 Watch::Sensor(c) if c < CHANNELS => {

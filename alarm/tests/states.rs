@@ -423,6 +423,53 @@ fn a_group_the_data_do_not_determine_is_not_judged() {
     assert!(out.iter().any(|t| t.source == "k2y" && t.active), "{out:?}");
 }
 
+#[test]
+fn a_loss_that_is_a_lower_bound_raises_but_never_clears() {
+    // k2y sized at a 15 % loss, σ 0.5 %, but a later change of it would go unseen
+    // (LOSS_AT_LEAST, not IDENTIFIABLE): raised all the same, and named as a lower bound.
+    let at_least = |t: f64, loss: f64| {
+        let mut e = estimate(t, [0.0, loss, 0.0, 0.0], 0.005);
+        e.groups[1].flags =
+            (e.groups[1].flags & !param_flags::IDENTIFIABLE) | param_flags::CHANGE_UNSEEN | param_flags::LOSS_AT_LEAST;
+        e
+    };
+    let mut c = core();
+    let mut out = Vec::new();
+    let mut t = 0.0;
+    while t <= 20.0 {
+        c.on_estimate(&at_least(t, 0.15), now(t));
+        out.extend(c.take_transitions());
+        t += 0.5;
+    }
+    let raised: Vec<_> = out.iter().filter(|x| x.source == "k2y" && x.active).collect();
+    assert_eq!(raised.len(), 1, "{out:?}");
+    assert!(raised[0].message.contains("at least"), "{}", raised[0].message);
+    // The same bound escalates: 35 % lost reaches the alarm limit.
+    while t <= 40.0 {
+        c.on_estimate(&at_least(t, 0.35), now(t));
+        out.extend(c.take_transitions());
+        t += 0.5;
+    }
+    assert_eq!(view(&c, "k2y").priority, springwatch_wire::alarm::Priority::Critical);
+    // A lower bound that falls back to nothing is no evidence of a spring restored: the
+    // alarm stays active however long it lasts.
+    out.clear();
+    while t <= 200.0 {
+        c.on_estimate(&at_least(t, 0.0), now(t));
+        out.extend(c.take_transitions());
+        t += 0.5;
+    }
+    assert!(view(&c, "k2y").active, "{out:?}");
+    assert!(out.iter().all(|x| x.source != "k2y"), "{out:?}");
+    // A vouched-for value at no loss clears it (after the off-delay).
+    while t <= 260.0 {
+        c.on_estimate(&estimate(t, [0.0; 4], 0.005), now(t));
+        out.extend(c.take_transitions());
+        t += 0.5;
+    }
+    assert!(!view(&c, "k2y").active, "{out:?}");
+}
+
 /// Support amplitudes at the rated point with the given k_iy factors (the model-free input).
 fn amplitudes(factors: [f64; 4]) -> [f64; 12] {
     use springwatch_model::{OperatingPoint, ScreenModel, steady_state};

@@ -78,11 +78,12 @@ function renderSupports() {
         const lo = scale(g.value - 2 * g.sigma), hi = scale(g.value + 2 * g.sigma);
         const band = el("div", "band"); band.style.left = lo + "%"; band.style.width = Math.max(0.5, hi - lo) + "%"; bar.appendChild(band);
         const nom = el("div", "nominal"); nom.style.left = scale(g.nominal) + "%"; bar.appendChild(nom);
-        if (!g.identifiable) row.classList.add("undetermined");
-        row.title = g.identifiable ? `${name}: ${pct(g.change)} ± ${(100 * g.change_sigma).toFixed(1)} %` : `${name}: the data cannot tell yet`;
+        const sized = `${name}: ${pct(g.change)} ± ${(100 * g.change_sigma).toFixed(1)} %`;
+        if (!g.identifiable && !g.loss_at_least) row.classList.add("undetermined");
+        row.title = g.identifiable ? sized : g.loss_at_least ? `${sized}, at least: a later change would go unseen` : `${name}: the data cannot tell yet`;
       }
       row.appendChild(bar);
-      row.appendChild(el("span", "value", g ? (g.identifiable ? pct(g.change) : "?") : ""));
+      row.appendChild(el("span", "value", g ? (g.identifiable ? pct(g.change) : g.loss_at_least ? "≤ " + pct(g.change) : "?") : ""));
       tile.appendChild(row);
     }
     box.appendChild(tile);

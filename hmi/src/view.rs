@@ -24,6 +24,9 @@ pub struct GroupView {
     pub change: f64,
     pub change_sigma: f64,
     pub identifiable: bool,
+    /// Sized, but a later change of it would go unseen: the loss is a lower bound
+    /// (param_flags::LOSS_AT_LEAST).
+    pub loss_at_least: bool,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -328,6 +331,7 @@ fn estimate_view(e: &StiffnessEstimate) -> EstimateView {
                 change: -p.loss(),
                 change_sigma: p.loss_sigma(),
                 identifiable: p.identifiable(),
+                loss_at_least: p.loss_at_least(),
             }
         })
         .collect();
@@ -441,5 +445,24 @@ mod tests {
         assert!(!shown(&mut hmi, &e, 1_000).health.contains(&"modes-untracked"));
         e.health = health::MODES_UNTRACKED;
         assert!(shown(&mut hmi, &e, 2_000).health.contains(&"modes-untracked"));
+    }
+
+    /// A loss that is only a lower bound is shown as one: not identifiable, not undetermined
+    /// (the page writes "≤ −9.8 %").
+    #[test]
+    fn a_loss_at_least_reaches_the_page_as_a_bound() {
+        use springwatch_wire::estimate::param_flags;
+        let mut hmi = HmiState::new(&ScreenParams::slk3661w(), 7.0);
+        let mut e = StiffnessEstimate::zeroed();
+        e.t_s = 1.0;
+        e.n_groups = 1;
+        e.group_members[0] = 1 << 4;
+        e.groups[0].nominal = 1.0e6;
+        e.groups[0].value = 0.902e6;
+        e.groups[0].flags = param_flags::CHANGE_UNSEEN | param_flags::LOSS_AT_LEAST;
+        let g = &shown(&mut hmi, &e, 1_000).groups[0];
+        assert_eq!((g.name.as_str(), g.identifiable, g.loss_at_least), ("k2y", false, true));
+        e.groups[0].flags = param_flags::CHANGE_UNSEEN;
+        assert!(!shown(&mut hmi, &e, 2_000).groups[0].loss_at_least);
     }
 }

@@ -256,6 +256,7 @@ pub fn device_catalogue(groups: &[String], alarm_sources: &[String], d: &Deadban
             Deadband::Absolute(d.change_abs),
         );
         c.push(names::spring(g, "Identifiable"), DataType::Boolean, Deadband::AnyChange);
+        c.push(names::spring(g, "LossAtLeast"), DataType::Boolean, Deadband::AnyChange);
     }
     c.push(names::LOAD_MASS, DataType::Double, Deadband::Absolute(d.mass_kg));
     c.push(names::LOAD_MASS_SIGMA, DataType::Double, Deadband::Absolute(d.mass_kg));
@@ -337,6 +338,8 @@ pub fn estimate_values(e: &StiffnessEstimate) -> Vec<(String, Value)> {
         out.push((names::spring(&name, "Change"), Value::finite(-p.loss())));
         out.push((names::spring(&name, "ChangeSigma"), Value::finite(p.loss_sigma())));
         out.push((names::spring(&name, "Identifiable"), Value::Bool(p.identifiable())));
+        // Sized, but a later change would go unseen: Change bounds the loss from below.
+        out.push((names::spring(&name, "LossAtLeast"), Value::Bool(p.loss_at_least())));
     }
     out.push((names::LOAD_MASS.into(), Value::finite(e.load_mass_kg.value)));
     out.push((names::LOAD_MASS_SIGMA.into(), Value::finite(e.load_mass_kg.sigma)));

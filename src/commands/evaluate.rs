@@ -117,6 +117,9 @@ fn print_report(r: &Report) {
             _ if f.modes_disagree => " (not vouched for: the tracked modes contradict the estimates)",
             (false, true, _) => " (not identifiable individually: only its group's sum is)",
             _ if f.size_pending => " (change detected, size pending the next run-up or coast-down)",
+            (false, false, true) if f.loss_at_least => {
+                " (a loss at least: the current data could not show a later change of it; alarmed on, never cleared on)"
+            }
             (false, false, true) => " (not vouched for: the current data could not show a change of it)",
             (false, false, false) => " (not determined by the data so far)",
         };

@@ -72,6 +72,11 @@ pub mod param_flags {
     /// the uncommissioned model term exceeds `estimator.identifiable_sigma_rel`): change
     /// detected, size pending the next run-up or coast-down. Not IDENTIFIABLE.
     pub const SIZE_PENDING: u32 = 1 << 6;
+    /// CHANGE_UNSEEN, but the value is sized: σ would make it IDENTIFIABLE, and neither the
+    /// modes nor a missing reference stand against it. Its loss then bounds the spring's loss
+    /// now from below: a change since would have gone unseen, but a steel spring loses
+    /// stiffness and does not regain it. The alarm may raise on its bound, never clear on it.
+    pub const LOSS_AT_LEAST: u32 = 1 << 7;
 }
 
 /// Stream-health bits.
@@ -151,6 +156,16 @@ pub struct ParamEstimate {
 impl ParamEstimate {
     pub fn identifiable(&self) -> bool {
         self.flags & param_flags::IDENTIFIABLE != 0
+    }
+
+    /// Whether the loss is only a lower bound of the loss now (param_flags::LOSS_AT_LEAST).
+    pub fn loss_at_least(&self) -> bool {
+        self.flags & param_flags::LOSS_AT_LEAST != 0
+    }
+
+    /// Whether a verdict may rest on the value: IDENTIFIABLE both ways, LOSS_AT_LEAST upward.
+    pub fn judged(&self) -> bool {
+        self.identifiable() || self.loss_at_least()
     }
 
     /// Whether `change_vs_baseline` is valid (the estimator runs commissioned).

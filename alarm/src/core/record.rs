@@ -110,6 +110,8 @@ pub(super) struct Alarm {
     pub(super) bound: f64,
     /// A combination's loss is judged as one spring's: this times the sum's (core::one_spring_scale).
     pub(super) one_spring_scale: f64,
+    /// The last loss judged was a lower bound only (param_flags::LOSS_AT_LEAST).
+    pub(super) at_least: bool,
     /// What a health condition says beside its name when it is raised (empty: nothing more).
     pub(super) detail: String,
 }
@@ -135,6 +137,7 @@ impl Alarm {
             sigma: 0.0,
             bound: 0.0,
             one_spring_scale: 1.0,
+            at_least: false,
             detail: String::new(),
         }
     }

@@ -12,6 +12,16 @@ use super::{AlarmCore, Now};
 /// Priorities a loss bound can reach, highest first.
 const LEVELS: [Priority; 3] = [Priority::Critical, Priority::Alarm, Priority::Warning];
 
+/// Which way a loss may move a spring's condition.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum Judgement {
+    /// The value is vouched for (IDENTIFIABLE): raise and clear.
+    BothWays,
+    /// The loss bounds the loss now from below (LOSS_AT_LEAST: a later change would go
+    /// unseen, and a spring does not regain stiffness): raise, never clear.
+    RaiseOnly,
+}
+
 impl AlarmCore {
     /// Springs (bitmask) whose alarm is active: the model-based verdict.
     pub(super) fn verdict_springs(&self) -> u32 {
@@ -74,7 +84,7 @@ impl AlarmCore {
     }
 
     /// A spring's condition on its loss bound, with deadband and on/off delays.
-    pub(super) fn spring_condition(&mut self, i: usize, loss: f64, sigma: f64, now: Now) {
+    pub(super) fn spring_condition(&mut self, i: usize, loss: f64, sigma: f64, judgement: Judgement, now: Now) {
         let bound = if loss.is_finite() && sigma.is_finite() {
             loss - 2.0 * sigma
         } else {
@@ -87,6 +97,7 @@ impl AlarmCore {
         a.loss = loss;
         a.sigma = sigma;
         a.bound = bound;
+        a.at_least = judgement == Judgement::RaiseOnly;
         let cur = if a.active { a.priority } else { Priority::None };
         let t = now.stream_s;
         let mut change: Option<Priority> = None;
@@ -99,7 +110,7 @@ impl AlarmCore {
             if t - crossing.since_s >= on_delay {
                 change = Some(raw);
             }
-        } else if hold < cur {
+        } else if hold < cur && judgement == Judgement::BothWays {
             a.pending_up = None;
             let since = *a.pending_down.get_or_insert(t);
             if t - since >= off_delay {
@@ -150,8 +161,13 @@ impl AlarmCore {
                 } else {
                     String::new()
                 };
+                let at_least = if a.at_least {
+                    "; at least: a later change of it would go unseen"
+                } else {
+                    ""
+                };
                 format!(
-                    "{}: loss {:.1} % ± {:.1} % (bound {:.1} %){of}",
+                    "{}: loss {:.1} % ± {:.1} % (bound {:.1} %){of}{at_least}",
                     a.source,
                     100.0 * a.loss,
                     100.0 * a.sigma,

@@ -93,7 +93,7 @@ impl EstimatorCore {
     fn mark_size_pending(&mut self, out: &mut StiffnessEstimate) {
         for g in 0..published_groups(out) {
             let p = &mut out.groups[g];
-            if p.flags & param_flags::IDENTIFIABLE != 0 {
+            if p.flags & (param_flags::IDENTIFIABLE | param_flags::LOSS_AT_LEAST) != 0 {
                 self.sized_before[g] = true;
             } else if !self.sized_before[g] {
                 p.flags &= !param_flags::SIZE_PENDING;
@@ -180,17 +180,20 @@ impl EstimatorCore {
                         value: gp.value * share,
                         sigma: gp.sigma * share,
                         nominal: gp.nominal * share,
-                        flags: (gp.flags & !param_flags::IDENTIFIABLE) | param_flags::GROUPED,
+                        flags: (gp.flags & !(param_flags::IDENTIFIABLE | param_flags::LOSS_AT_LEAST))
+                            | param_flags::GROUPED,
                         ..gp
                     }
                 };
             }
         }
         let m = self.layout.mass_index;
-        let mass = ParamEstimate {
+        let mut mass = ParamEstimate {
             group: published as u32,
             ..self.combined_estimate(&[(m, 1.0)], self.layout.nominal(m), post, &changed)
         };
+        // A load comes and goes: no bound from below on it.
+        mass.flags &= !param_flags::LOSS_AT_LEAST;
         out.mass_kg = mass;
         out.load_mass_kg = ParamEstimate {
             value: mass.value - mass.nominal,
@@ -256,10 +259,16 @@ impl EstimatorCore {
             .detectable_change(params)
             .is_some_and(|d| d.is_nan() || d > self.cfg.detectable_change_rel)
         {
+            // Sized all the same: its loss still bounds the loss now from below (a spring
+            // does not regain stiffness unseen), which is what a raise needs.
+            if flags & param_flags::IDENTIFIABLE != 0 {
+                flags |= param_flags::LOSS_AT_LEAST;
+            }
             flags = (flags & !param_flags::IDENTIFIABLE) | param_flags::CHANGE_UNSEEN;
         }
+        let judged = param_flags::IDENTIFIABLE | param_flags::LOSS_AT_LEAST;
         if self.modal_check.as_ref().is_some_and(|c| c.contradicts(params)) {
-            flags = (flags & !param_flags::IDENTIFIABLE) | param_flags::MODES_DISAGREE;
+            flags = (flags & !judged) | param_flags::MODES_DISAGREE;
         }
         if params.iter().any(|&(i, _)| changed[i]) {
             flags |= param_flags::CHANGED;
@@ -283,7 +292,7 @@ impl EstimatorCore {
             }
             Some(None) => {
                 // Commissioned, but no reference to judge a change against: no verdict.
-                flags &= !param_flags::IDENTIFIABLE;
+                flags &= !judged;
                 (0.0, 0.0)
             }
             None => (0.0, 0.0),
