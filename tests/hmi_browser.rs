@@ -373,16 +373,7 @@ fn with_stay_the_view_and_the_alarm_process_outlive_the_stream() {
             "--stay",
         ],
     );
-    let start = Instant::now();
-    while !run.stdout("run").contains("The stream has ended") {
-        assert!(
-            start.elapsed() < Duration::from_secs(90),
-            "no end of stream announced: {}{}",
-            run.stdout("run"),
-            run.stderr("run")
-        );
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    until_end_of_stream(&run, Duration::from_secs(90));
     assert!(
         run.stdout("run").contains(&format!("http://{bind}/")),
         "{}",
@@ -439,6 +430,40 @@ async fn chromium(driver_port: u16) -> fantoccini::Client {
         .expect("a Chromium session")
 }
 
+/// Waits until `springwatch run` announces that the stream has ended.
+fn until_end_of_stream(run: &Run, limit: Duration) {
+    let start = Instant::now();
+    while !run.stdout("run").contains("The stream has ended") {
+        assert!(
+            start.elapsed() < limit,
+            "no end of stream announced: {}{}",
+            run.stdout("run"),
+            run.stderr("run")
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+/// Runs `session` in headless Chromium (chromedriver on `driver_port`), then checks that the
+/// page raised no script error, and closes it.
+fn in_chromium<F, Fut>(driver_port: u16, session: F)
+where
+    F: FnOnce(fantoccini::Client) -> Fut,
+    Fut: std::future::Future<Output = fantoccini::Client>,
+{
+    let _driver = chromedriver(driver_port);
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .expect("runtime");
+    runtime.block_on(async {
+        let c = session(chromium(driver_port).await).await;
+        let errors = c.execute("return window.__errors", vec![]).await.expect("errors");
+        assert_eq!(errors, serde_json::json!([]), "page errors");
+        c.close().await.expect("close");
+    });
+}
+
 /// Issue 18: one edge PC, three screens of one screen file under their own names (`run
 /// --plant`). Each screen's break is alarmed on that screen alone, in its own journal; the
 /// HMI's picker lists the three with their worst alarm and opens each; an acknowledge lands in
@@ -474,16 +499,7 @@ fn a_plant_pc_runs_three_screens_each_alarmed_and_acknowledged_on_its_own() {
             "--stay",
         ],
     );
-    let start = Instant::now();
-    while !run.stdout("run").contains("The stream has ended") {
-        assert!(
-            start.elapsed() < Duration::from_secs(120),
-            "no end of stream announced: {}{}",
-            run.stdout("run"),
-            run.stderr("run")
-        );
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    until_end_of_stream(&run, Duration::from_secs(120));
     std::thread::sleep(Duration::from_secs(1));
 
     // The picker's list: every screen, each with its worst alarm.
@@ -544,14 +560,10 @@ fn a_plant_pc_runs_three_screens_each_alarmed_and_acknowledged_on_its_own() {
 
     // The picker in a real browser: the page opened on deck-b names it and offers all three;
     // choosing deck-a opens deck-a's page.
-    let _driver = chromedriver(driver_port);
-    let runtime = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .expect("runtime");
-    runtime.block_on(async {
-        let c = chromium(driver_port).await;
-        c.goto(&format!("http://{bind}/?screen=deck-b")).await.expect("open the page");
+    in_chromium(driver_port, |c| async move {
+        c.goto(&format!("http://{bind}/?screen=deck-b"))
+            .await
+            .expect("open the page");
         until(
             &c,
             "the picker with three screens",
@@ -559,10 +571,19 @@ fn a_plant_pc_runs_three_screens_each_alarmed_and_acknowledged_on_its_own() {
             "const p = document.getElementById('screen-picker'); return !p.hidden && p.options.length === 3 && p.value === 'deck-b'",
         )
         .await;
-        let header = c.find(Locator::Id("screen")).await.expect("header").text().await.expect("text");
+        let header = c
+            .find(Locator::Id("screen"))
+            .await
+            .expect("header")
+            .text()
+            .await
+            .expect("text");
         assert!(header.contains("deck-b"), "{header}");
         let labels = c
-            .execute("return [...document.getElementById('screen-picker').options].map(o => o.textContent)", vec![])
+            .execute(
+                "return [...document.getElementById('screen-picker').options].map(o => o.textContent)",
+                vec![],
+            )
             .await
             .expect("labels");
         // The streams have ended: every screen is marked stale beside its worst alarm.
@@ -583,9 +604,7 @@ fn a_plant_pc_runs_three_screens_each_alarmed_and_acknowledged_on_its_own() {
             "return location.search === '?screen=deck-a' && document.getElementById('screen').textContent.includes('deck-a') && !!document.getElementById('spring-k1y') && document.getElementById('spring-k1y').closest('.support').dataset.priority !== 'none'",
         )
         .await;
-        let errors = c.execute("return window.__errors", vec![]).await.expect("errors");
-        assert_eq!(errors, serde_json::json!([]), "page errors");
-        c.close().await.expect("close");
+        c
     });
 
     run.signal(pipeline, libc::SIGINT);
@@ -645,16 +664,7 @@ fn without_feed_the_page_says_the_modes_are_too_weak_to_track() {
         &journal,
         &["--scenario", scenario.to_str().expect("path"), "--max-speed", "--stay"],
     );
-    let start = Instant::now();
-    while !run.stdout("run").contains("The stream has ended") {
-        assert!(
-            start.elapsed() < Duration::from_secs(120),
-            "no end of stream announced: {}{}",
-            run.stdout("run"),
-            run.stderr("run")
-        );
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    until_end_of_stream(&run, Duration::from_secs(120));
     let (code, state) = get_json(hmi_port, "/api/state");
     assert_eq!(code, 200, "{state}");
     let notice = state["alarms"]
@@ -665,13 +675,7 @@ fn without_feed_the_page_says_the_modes_are_too_weak_to_track() {
         .cloned()
         .unwrap_or_default();
     assert_eq!(notice["active"], true, "{notice}");
-    let _driver = chromedriver(driver_port);
-    let runtime = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .expect("runtime");
-    runtime.block_on(async {
-        let c = chromium(driver_port).await;
+    in_chromium(driver_port, |c| async move {
         c.goto(&format!("http://{bind}/")).await.expect("open the page");
         until(
             &c,
@@ -699,9 +703,7 @@ fn without_feed_the_page_says_the_modes_are_too_weak_to_track() {
             .await
             .expect("text");
         assert!(health.contains("modes-untracked"), "{health}");
-        let errors = c.execute("return window.__errors", vec![]).await.expect("errors");
-        assert_eq!(errors, serde_json::json!([]), "page errors");
-        c.close().await.expect("close");
+        c
     });
     run.signal(pipeline, libc::SIGINT);
     let status = run.wait(pipeline, Duration::from_secs(30));
