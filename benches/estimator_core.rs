@@ -9,7 +9,9 @@
 //! costs when it runs cold (docs/latency.md "Processing at real time").
 //!
 //! Also timed: the commissioned core's calibration drift (estimator::drift) at a publication,
-//! with and without working D out again for a new load.
+//! with and without working D out again for a new load, and the tracker's estimate with its
+//! steady data weighed by their bias (commissioned) and unweighed (each detector test, one per
+//! frame at most, solves one such estimate).
 
 use std::time::Instant;
 
@@ -119,6 +121,17 @@ fn main() -> anyhow::Result<()> {
         restate_ns / 1e3,
         follow_ns / 1e3
     );
+    let (weighed_ns, unweighed_ns) = weighing_cost(core_n(&screen));
+    let (weighed_max_ns, unweighed_max_ns) = weighing_cost(springwatch_estimator::layout::PMAX);
+    println!(
+        "tracker estimate: {:.1} µs with steady data weighed by their bias (commissioned), {:.1} µs unweighed ({} parameters); at the most parameters ({}): {:.1} and {:.1} µs",
+        weighed_ns / 1e3,
+        unweighed_ns / 1e3,
+        core_n(&screen),
+        springwatch_estimator::layout::PMAX,
+        weighed_max_ns / 1e3,
+        unweighed_max_ns / 1e3
+    );
     if let Some(path) = arg("--json") {
         let j = serde_json::json!({
             "frames": measured_frames,
@@ -134,6 +147,8 @@ fn main() -> anyhow::Result<()> {
             "total_real_time_factor": total_rtf,
             "drift_restate_ns": restate_ns,
             "drift_follow_ns": follow_ns,
+            "tracker_weighed_ns": weighed_ns,
+            "tracker_unweighed_ns": unweighed_ns,
         });
         std::fs::write(path, serde_json::to_string_pretty(&j)?)?;
     }
@@ -169,4 +184,53 @@ fn drift_cost(screen: &ScreenParams) -> anyhow::Result<(f64, f64)> {
     }
     let follow = t.elapsed().as_nanos() as f64 / rounds as f64;
     Ok((restate, follow))
+}
+
+fn core_n(screen: &ScreenParams) -> usize {
+    springwatch_estimator::layout::ParamLayout::new(&springwatch_model::ScreenModel::new(screen)).n
+}
+
+/// Mean time of `Tracker::posterior` on a segment of steady blocks, ns: with a bias covariance
+/// S set (`Tracker::set_steady_systematic`) and with none.
+fn weighing_cost(n: usize) -> (f64, f64) {
+    use springwatch_estimator::linalg::Mat;
+    use springwatch_estimator::tracker::{BlockStats, Tracker};
+    let time = |s: Mat| {
+        let mut tr = Tracker::new(n, 0.5, 2, 3600, 1e-7);
+        tr.set_steady_systematic(s);
+        for k in 0..40 {
+            let mut b = BlockStats::empty(k as f64 * 0.5);
+            b.t1_s = b.t0_s + 0.5;
+            b.valid = true;
+            b.steady = true;
+            for i in 0..n {
+                for j in 0..n {
+                    // Diagonally dominant, with coupling and a little asymmetry, as IV's A is.
+                    let x = 1e3 / (1.0 + (i as f64 - j as f64).abs()) + if i > j { 10.0 } else { 0.0 };
+                    b.a[(i, j)] = if i == j { 1e4 } else { x };
+                    b.m[(i, j)] = if i == j {
+                        1e4
+                    } else {
+                        1e3 / (1.0 + (i as f64 - j as f64).abs())
+                    };
+                }
+                b.c[i] = 1e4;
+            }
+            tr.push_block(b);
+            while tr.work().is_some() {}
+        }
+        let rounds = 20_000;
+        let t = Instant::now();
+        for _ in 0..rounds {
+            std::hint::black_box(tr.posterior());
+        }
+        t.elapsed().as_nanos() as f64 / rounds as f64
+    };
+    let mut s = Mat::zeros();
+    for i in 0..n {
+        for j in 0..n {
+            s[(i, j)] = 1e-6 * if i == j { 2.0 } else { 0.5 };
+        }
+    }
+    (time(s), time(Mat::zeros()))
 }

@@ -114,11 +114,14 @@ impl Term {
 
 /// What the calibration's uncertainty adds (relative θ): to the estimate's covariance (T·Tᵀ),
 /// and to that of the difference between a free fit of new data at this state and the estimate
-/// ((D − T)·(D − T)ᵀ: the change test's, crate::tracker::Tracker::set_systematic).
+/// ((D − T)·(D − T)ᵀ: the change test's, crate::tracker::Tracker::set_systematic), and to that
+/// of a free fit of steady data here against the segment's prior ((D − T_prior)·(D − T_prior)ᵀ:
+/// crate::tracker::Tracker::set_steady_systematic).
 #[derive(Debug, Clone, Copy)]
 pub struct DriftCovariance {
     pub estimate: Mat,
     pub against_new_data: Mat,
+    pub steady_against_prior: Mat,
 }
 
 /// The drift of a commissioned estimate: T (per independent calibration error, the
@@ -177,6 +180,7 @@ impl CalibrationDrift {
         let mut out = DriftCovariance {
             estimate: Mat::zeros(),
             against_new_data: Mat::zeros(),
+            steady_against_prior: Mat::zeros(),
         };
         for k in 0..TERMS {
             // T = G_steady·D + (I − G)·T_prior.
@@ -188,10 +192,12 @@ impl CalibrationDrift {
             }
             self.t[k] = t;
             let fresh = self.d[k] - t;
+            let steady = self.d[k] - self.t_prior[k];
             for i in 0..n {
                 for j in 0..n {
                     out.estimate[(i, j)] += t[i] * t[j];
                     out.against_new_data[(i, j)] += fresh[i] * fresh[j];
+                    out.steady_against_prior[(i, j)] += steady[i] * steady[j];
                 }
             }
         }

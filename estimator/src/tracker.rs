@@ -43,6 +43,64 @@ impl BlockStats {
     }
 }
 
+/// Normal equations summed over blocks: all of them, and the steady blocks' part (the one a
+/// calibration error away from the reference state biases: `Tracker::set_steady_systematic`).
+#[derive(Debug, Clone, Copy)]
+struct Sums {
+    a: Mat,
+    c: Vecp,
+    m: Mat,
+    a_steady: Mat,
+    c_steady: Vecp,
+    m_steady: Mat,
+}
+
+impl Sums {
+    fn zero() -> Sums {
+        Sums {
+            a: Mat::zeros(),
+            c: Vecp::zeros(),
+            m: Mat::zeros(),
+            a_steady: Mat::zeros(),
+            c_steady: Vecp::zeros(),
+            m_steady: Mat::zeros(),
+        }
+    }
+
+    fn add(&mut self, b: &BlockStats) {
+        self.a += b.a;
+        self.c += b.c;
+        self.m += b.m;
+        if b.steady {
+            self.a_steady += b.a;
+            self.c_steady += b.c;
+            self.m_steady += b.m;
+        }
+    }
+
+    fn plus(&self, o: &Sums) -> Sums {
+        Sums {
+            a: self.a + o.a,
+            c: self.c + o.c,
+            m: self.m + o.m,
+            a_steady: self.a_steady + o.a_steady,
+            c_steady: self.c_steady + o.c_steady,
+            m_steady: self.m_steady + o.m_steady,
+        }
+    }
+
+    fn minus(&self, o: &Sums) -> Sums {
+        Sums {
+            a: self.a - o.a,
+            c: self.c - o.c,
+            m: self.m - o.m,
+            a_steady: self.a_steady - o.a_steady,
+            c_steady: self.c_steady - o.c_steady,
+            m_steady: self.m_steady - o.m_steady,
+        }
+    }
+}
+
 /// Blocks kept for the detector: the longest test window plus the confirmation wait.
 const RING: usize = 160;
 /// Longest test window, blocks.
@@ -54,11 +112,7 @@ struct Segment {
     start_block: u64,
     /// Blocks [start_block, merged_end) are in the sums.
     merged_end: u64,
-    a: Mat,
-    /// The part of `a` from steady operation.
-    a_steady: Mat,
-    c: Vecp,
-    m: Mat,
+    sums: Sums,
     prior_theta: Vecp,
     prior_prec: Mat,
     /// Per parameter: the start of the data its value rests on, s.
@@ -144,6 +198,9 @@ pub struct Tracker {
     /// Covariance of what model error alone makes new data differ from the segment's estimate
     /// (`Tracker::set_systematic`); zero by default.
     systematic: Mat,
+    /// Covariance of the bias a calibration error gives a free fit of steady data here, less
+    /// the segment prior's (`Tracker::set_steady_systematic`); zero by default.
+    steady_systematic: Mat,
     /// Segments begun after the first (a change, or a fold of the window into the prior).
     segments: u64,
 }
@@ -188,10 +245,7 @@ impl Tracker {
             seg: Segment {
                 start_block: 0,
                 merged_end: 0,
-                a: Mat::zeros(),
-                a_steady: Mat::zeros(),
-                c: Vecp::zeros(),
-                m: Mat::zeros(),
+                sums: Sums::zero(),
                 prior_theta,
                 prior_prec,
                 param_start_s: [0.0; PMAX],
@@ -212,6 +266,7 @@ impl Tracker {
             longest_test_vinv: None,
             transients: 0,
             systematic: Mat::zeros(),
+            steady_systematic: Mat::zeros(),
             segments: 0,
         }
     }
@@ -329,12 +384,7 @@ impl Tracker {
         let i = self.seg.merged_end;
         let b = *self.block(i);
         if b.valid {
-            self.seg.a += b.a;
-            if b.steady {
-                self.seg.a_steady += b.a;
-            }
-            self.seg.c += b.c;
-            self.seg.m += b.m;
+            self.seg.sums.add(&b);
             self.seg.blocks += 1;
         }
         self.seg.end_s = b.t1_s.max(self.seg.end_s);
@@ -351,10 +401,7 @@ impl Tracker {
             self.seg.prior_prec = prec;
             self.seg.prior_theta = p.theta;
         }
-        self.seg.a = Mat::zeros();
-        self.seg.a_steady = Mat::zeros();
-        self.seg.c = Vecp::zeros();
-        self.seg.m = Mat::zeros();
+        self.seg.sums = Sums::zero();
         self.seg.start_block = self.seg.merged_end;
         self.seg.blocks = 0;
         self.segments += 1;
@@ -367,17 +414,15 @@ impl Tracker {
     }
 
     /// Sums of blocks [from, to) that are in the ring and valid.
-    fn sum_blocks(&self, from: u64, to: u64) -> (Mat, Vecp, Mat) {
-        let (mut a, mut c, mut m) = (Mat::zeros(), Vecp::zeros(), Mat::zeros());
+    fn sum_blocks(&self, from: u64, to: u64) -> Sums {
+        let mut sums = Sums::zero();
         for i in from..to {
             let b = self.block(i);
             if b.valid {
-                a += b.a;
-                c += b.c;
-                m += b.m;
+                sums.add(b);
             }
         }
-        (a, c, m)
+        sums
     }
 
     fn solve(&self, a: &Mat, c: &Vecp, m: &Mat, prior_prec: &Mat, prior_theta: &Vecp) -> Option<(Vecp, Mat)> {
@@ -404,8 +449,8 @@ impl Tracker {
         // While a change waits for its attribution, the estimate is what the data before it
         // say: the newest value that can be stood behind.
         if let Some(pc) = self.pending_change
-            && let Some((a, c, m)) = self.old_sums(pc.old_split)
-            && let Some((theta, cov)) = self.solve(&a, &c, &m, &s.prior_prec, &s.prior_theta)
+            && let Some(old) = self.old_sums(pc.old_split)
+            && let Some((theta, cov)) = self.solve_segment(&old)
         {
             return Posterior {
                 theta,
@@ -415,14 +460,12 @@ impl Tracker {
                 blocks: s.blocks,
             };
         }
-        let (theta, cov) = self
-            .solve(&s.a, &s.c, &s.m, &s.prior_prec, &s.prior_theta)
-            .unwrap_or_else(|| {
-                (
-                    s.prior_theta,
-                    spd_inverse(&s.prior_prec, self.n).unwrap_or(Mat::identity()),
-                )
-            });
+        let (theta, cov) = self.solve_segment(&s.sums).unwrap_or_else(|| {
+            (
+                s.prior_theta,
+                spd_inverse(&s.prior_prec, self.n).unwrap_or(Mat::identity()),
+            )
+        });
         Posterior {
             theta,
             cov,
@@ -435,15 +478,74 @@ impl Tracker {
     /// How much of the current estimate the segment's own data carry: (G_steady, G) with
     /// G = (ΣA + P)⁻¹ΣA, and G_steady the same of the steady blocks' A alone. A systematic error
     /// that would shift a free fit of steady data by δ (and a transient's little: MODEL.md
-    /// "Transients are robust") shifts the estimate by G_steady·δ; the prior, from before the
-    /// segment, holds (I − G) of its own.
+    /// "Transients are robust") shifts an estimate from these sums by G_steady·δ; the prior, from
+    /// before the segment, holds (I − G) of its own. The sums are taken unweighed: the estimate
+    /// weighs its steady data down by their bias (`Tracker::weighed`) and so carries less, and
+    /// the drift's σ is kept at what unweighed data would carry on purpose (with the weighed
+    /// gain, coverage fell short: estimator/README.md "Away from the reference state").
     pub fn data_gain(&self) -> Option<(Mat, Mat)> {
         let s = &self.seg;
-        let inv = inverse(&(s.a + s.prior_prec), self.n)?;
+        let inv = inverse(&(s.sums.a + s.prior_prec), self.n)?;
         Some((
-            crate::linalg::mul(&inv, &s.a_steady, self.n),
-            crate::linalg::mul(&inv, &s.a, self.n),
+            crate::linalg::mul(&inv, &s.sums.a_steady, self.n),
+            crate::linalg::mul(&inv, &s.sums.a, self.n),
         ))
+    }
+
+    /// Commissioned: the covariance of the bias a calibration error gives a free fit of steady
+    /// data at the current state, less the bias the segment's prior carries already
+    /// (crate::drift; the shift D less the prior's T, per calibration error at its σ). The
+    /// estimate weighs its steady data with it (`Tracker::weighed`), so that steady data away
+    /// from the reference cannot move what only their bias would move: on the light-damping
+    /// screen the k_iy's twist, which the run-up determined (estimator/README.md "Away from the
+    /// reference state").
+    pub fn set_steady_systematic(&mut self, s: Mat) {
+        self.steady_systematic = s;
+    }
+
+    /// The sums as the estimate weighs them: the steady part's bias (S, above) counted in its
+    /// weight, a consider-parameter (Schmidt) update. The steady blocks' equations A·θ = c carry
+    /// the bias as A·b, b ~ (0, S), beside the score's noise M: their covariance is
+    /// V = M + A·S·Aᵀ, and the generalised least-squares equations Aᵀ·V⁻¹·A·θ = Aᵀ·V⁻¹·c weigh
+    /// them by it (symmetric and positive semi-definite, as the instrumental variables' A is not).
+    /// The score's covariance kept is the noise's, W·M·Wᵀ with W = Aᵀ·V⁻¹: the bias is added to σ
+    /// by crate::drift (`Tracker::data_gain`). S = 0 (uncommissioned) leaves the sums as they
+    /// are. None if V is singular.
+    fn weighed(&self, sums: &Sums) -> Option<Sums> {
+        let n = self.n;
+        let s = &self.steady_systematic;
+        if s.iter().all(|&x| x == 0.0) {
+            return Some(*sums);
+        }
+        let mut v = sums.m_steady + sandwich(&sums.a_steady, s, n);
+        let scale = (0..n).map(|i| v[(i, i)]).fold(0.0, f64::max);
+        if scale <= 0.0 {
+            // No steady data in the sums.
+            return Some(*sums);
+        }
+        // Parameters the steady data do not see have zero rows in A and M: keep V invertible.
+        for i in 0..n {
+            v[(i, i)] += 1e-12 * scale;
+        }
+        let w = crate::linalg::mul(&sums.a_steady.transpose(), &spd_inverse(&v, n)?, n);
+        let a_steady = crate::linalg::mul(&w, &sums.a_steady, n);
+        let c_steady = mul_vec(&w, &sums.c_steady, n);
+        let m_steady = sandwich(&w, &sums.m_steady, n);
+        Some(Sums {
+            a: sums.a - sums.a_steady + a_steady,
+            c: sums.c - sums.c_steady + c_steady,
+            m: sums.m - sums.m_steady + m_steady,
+            a_steady,
+            c_steady,
+            m_steady,
+        })
+    }
+
+    /// The segment's estimate from `sums` of its data and its prior, the data weighed.
+    fn solve_segment(&self, sums: &Sums) -> Option<(Vecp, Mat)> {
+        let w = self.weighed(sums)?;
+        let s = &self.seg;
+        self.solve(&w.a, &w.c, &w.m, &s.prior_prec, &s.prior_theta)
     }
 
     /// Drops the blocks that have not joined the segment yet (their data are suspect: a sensor
@@ -475,13 +577,11 @@ impl Tracker {
             return None;
         }
         // Recent: the len blocks before `end`, against a weak prior only.
-        let (ar, cr, mr) = self.sum_blocks(split, end);
+        let recent = self.sum_blocks(split, end);
         let (wp, wt) = self.weak_prior();
-        let (theta_r, cov_r) = self.solve(&ar, &cr, &mr, &wp, &wt)?;
+        let (theta_r, cov_r) = self.solve(&recent.a, &recent.c, &recent.m, &wp, &wt)?;
         // Old: the segment's merged sums plus pending blocks before the split.
-        let (ao, co, mo) = self.old_sums(split)?;
-        let s = &self.seg;
-        let (theta_o, cov_o) = self.solve(&ao, &co, &mo, &s.prior_prec, &s.prior_theta)?;
+        let (theta_o, cov_o) = self.solve_segment(&self.old_sums(split)?)?;
         let delta = theta_r - theta_o;
         let vinv = spd_inverse(&self.difference_cov(&cov_r, &cov_o), self.n)?;
         if len == MAX_TEST_BLOCKS {
@@ -512,12 +612,10 @@ impl Tracker {
     /// The state before a change and the clean blocks after its guard, each solved: (θ_o, cov_o,
     /// θ_r, cov_r). A young segment interrupted is compared from the state it began from.
     fn before_and_after(&self, pc: &PendingChange) -> Option<(Vecp, Mat, Vecp, Mat)> {
-        let (ao, co, mo) = self.old_sums(pc.old_split)?;
-        let (ar, cr, mr) = self.sum_blocks(pc.split + GUARD_BLOCKS, self.head);
+        let (theta_o, cov_o) = self.solve_segment(&self.old_sums(pc.old_split)?)?;
+        let after = self.sum_blocks(pc.split + GUARD_BLOCKS, self.head);
         let (wp, wt) = self.weak_prior();
-        let s = &self.seg;
-        let (theta_o, cov_o) = self.solve(&ao, &co, &mo, &s.prior_prec, &s.prior_theta)?;
-        let (theta_r, cov_r) = self.solve(&ar, &cr, &mr, &wp, &wt)?;
+        let (theta_r, cov_r) = self.solve(&after.a, &after.c, &after.m, &wp, &wt)?;
         Some(match self.seg.origin.filter(|_| self.seg.blocks < MATURE_BLOCKS) {
             Some(o) => (o.theta, o.cov, theta_r, cov_r),
             None => (theta_o, cov_o, theta_r, cov_r),
@@ -630,18 +728,16 @@ impl Tracker {
     }
 
     /// Sums of the data before block `split` that belong to the segment.
-    fn old_sums(&self, split: u64) -> Option<(Mat, Vecp, Mat)> {
+    fn old_sums(&self, split: u64) -> Option<Sums> {
         let s = &self.seg;
         if split >= s.merged_end {
-            let (a, c, m) = self.sum_blocks(s.merged_end, split);
-            Some((s.a + a, s.c + c, s.m + m))
+            Some(s.sums.plus(&self.sum_blocks(s.merged_end, split)))
         } else {
             // Part of the merged sums is recent: subtract it (it is still in the ring).
             if self.head - split > RING as u64 {
                 return None;
             }
-            let (a, c, m) = self.sum_blocks(split, s.merged_end);
-            Some((s.a - a, s.c - c, s.m - m))
+            Some(s.sums.minus(&self.sum_blocks(split, s.merged_end)))
         }
     }
 
@@ -721,10 +817,7 @@ impl Tracker {
         self.seg = Segment {
             start_block: new_start,
             merged_end: new_start,
-            a: Mat::zeros(),
-            a_steady: Mat::zeros(),
-            c: Vecp::zeros(),
-            m: Mat::zeros(),
+            sums: Sums::zero(),
             prior_theta: theta,
             prior_prec: prec,
             param_start_s,
@@ -865,5 +958,37 @@ mod tests {
             while tr.work().is_some() {}
         }
         assert_eq!(tr.changes(), 1);
+    }
+
+    /// Transient data set θ₀ to 1; then steady data biased by a calibration error read θ₀ 1 %
+    /// high. Told that error's covariance (S = (1 %)²), the estimate keeps what the transient
+    /// determined; not told, it follows the bias halfway.
+    #[test]
+    fn steady_data_do_not_move_what_only_their_bias_would() {
+        let run = |steady_systematic: Mat| {
+            let mut systematic = Mat::zeros();
+            systematic[(0, 0)] = 0.01 * 0.01;
+            let mut tr = Tracker::new(3, 0.5, 2, 3600, 1e-7);
+            tr.set_systematic(systematic);
+            tr.set_steady_systematic(steady_systematic);
+            let mut rng = 0x9e37_79b9_7f4a_7c15;
+            for k in 0..400 {
+                let steady = k >= 200;
+                let theta = if steady { [1.01, 1.0, 1.0] } else { [1.0; 3] };
+                let mut b = block(k as f64 * 0.5, theta, &mut rng, 0.0);
+                b.steady = steady;
+                tr.push_block(b);
+                while tr.work().is_some() {}
+            }
+            assert_eq!(tr.changes(), 0);
+            tr.posterior().theta
+        };
+        let mut s = Mat::zeros();
+        s[(0, 0)] = 0.01 * 0.01;
+        let told = run(s);
+        let untold = run(Mat::zeros());
+        assert!((told[0] - 1.0).abs() < 0.001, "{told:?}");
+        assert!(untold[0] - 1.0 > 0.003, "{untold:?}");
+        assert!((told[1] - untold[1]).abs() < 1e-9, "{told:?} {untold:?}");
     }
 }

@@ -120,6 +120,7 @@ impl EstimatorCore {
             let d = drift.update(&self.model, &self.layout, &post.theta, (&steady_gain, &gain));
             self.drift_cov = d.estimate;
             self.tracker.set_systematic(d.against_new_data);
+            self.tracker.set_steady_systematic(d.steady_against_prior);
         }
     }
 
