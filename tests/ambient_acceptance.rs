@@ -8,6 +8,9 @@
 //! - and where the steady data cannot see a spring change, the spring is published as not
 //!   vouched for (`CHANGE_UNSEEN`), never as a confident wrong number.
 //!
+//! Also: healthy screen-hours with load steps raise no spring alarm, and a calibration error
+//! does not walk the k_iy with them.
+//!
 //! Screens: the paper's screen at b = 0.002 (`slk3661w-light.toml`) with a random draw's plant
 //! errors, and random screens (`springwatch_producer::random_screen`) with b drawn from 0.001 to
 //! 0.005. The suite runs two cases; every screen, spring and size:
@@ -20,10 +23,12 @@
 
 mod common;
 
-use springwatch::evaluate::{Commissioned, EvalOptions, Report, evaluate};
+use springwatch::evaluate::{Commissioned, EvalOptions, Evaluation, Report, evaluate};
 use springwatch::sources::SimSource;
+use springwatch_estimator::baseline::Baseline;
 use springwatch_estimator::commission::{CommissionConfig, commission};
-use springwatch_model::ScreenParams;
+use springwatch_estimator::layout::ParamLayout;
+use springwatch_model::{ScreenModel, ScreenParams};
 use springwatch_producer::Scenario;
 use springwatch_producer::random_screen::{ScreenDraw, draw};
 
@@ -67,6 +72,12 @@ fn case(d: &ScreenDraw, spring: &str, loss: f64, after_s: f64, feed_t_per_h: f64
 /// A run-up, then steady operation until `end_s` with `events` (scenario TOML), commissioned on
 /// the first 608 s.
 fn commissioned_run(d: &ScreenDraw, name: &str, end_s: f64, events: &str, feed_t_per_h: f64, tolerance: f64) -> Report {
+    let sc = steady_run(d, name, end_s, events, feed_t_per_h);
+    evaluate_against(d, &sc, commissioned_baseline(d, &sc), tolerance).report
+}
+
+/// A run-up, then steady operation until `end_s` with `events` (scenario TOML).
+fn steady_run(d: &ScreenDraw, name: &str, end_s: f64, events: &str, feed_t_per_h: f64) -> Scenario {
     let text = format!(
         "name = \"ambient-{}-{name}\"\nseed = {}\n[[phase]]\nkind = \"run-up\"\nduration_s = 8.0\n[[phase]]\nkind = \"steady\"\nduration_s = {:?}\n\
          {events}\n{}\n{}",
@@ -76,14 +87,23 @@ fn commissioned_run(d: &ScreenDraw, name: &str, end_s: f64, events: &str, feed_t
         ambient(feed_t_per_h),
         d.plant_toml()
     );
-    let sc = Scenario::from_toml_str(&text, "ambient acceptance").expect("scenario");
+    Scenario::from_toml_str(&text, "ambient acceptance").expect("scenario")
+}
+
+/// What commissioning on the first 608 s of `sc` finds.
+fn commissioned_baseline(d: &ScreenDraw, sc: &Scenario) -> Baseline {
     let mut source = SimSource {
         screen: &d.screen,
-        scenario: &sc,
+        scenario: sc,
         until_s: COMMISSION_S,
     };
-    let (baseline, _) = commission(&d.screen, Default::default(), CommissionConfig::default(), &mut source)
-        .unwrap_or_else(|e| panic!("screen {}: commissioning: {e}", d.seed));
+    commission(&d.screen, Default::default(), CommissionConfig::default(), &mut source)
+        .unwrap_or_else(|e| panic!("screen {}: commissioning: {e}", d.seed))
+        .0
+}
+
+/// The whole of `sc` against `baseline`.
+fn evaluate_against(d: &ScreenDraw, sc: &Scenario, baseline: Baseline, tolerance: f64) -> Evaluation {
     let opt = EvalOptions {
         baseline: Some((
             baseline,
@@ -95,7 +115,22 @@ fn commissioned_run(d: &ScreenDraw, name: &str, end_s: f64, events: &str, feed_t
         detect_tolerance: tolerance,
         ..EvalOptions::default()
     };
-    evaluate(&d.screen, &sc, &opt).expect("evaluate").report
+    evaluate(&d.screen, sc, &opt).expect("evaluate")
+}
+
+/// The load stepping by `load_kg` every 4 minutes after commissioning until `end_s`: 0, +, 0, −, …
+fn load_steps(load_kg: f64, end_s: f64) -> String {
+    const STEP_S: f64 = 240.0;
+    let steps = ((end_s - COMMISSION_S) / STEP_S) as usize;
+    (1..steps)
+        .map(|k| {
+            let delta = if k % 4 == 1 || k % 4 == 0 { load_kg } else { -load_kg };
+            format!(
+                "[[load_change]]\nat_s = {:?}\ndelta_kg = {delta:?}\n",
+                COMMISSION_S + k as f64 * STEP_S
+            )
+        })
+        .collect()
 }
 
 /// Spring alarms (source, raised at).
@@ -355,23 +390,12 @@ fn healthy_screen_hours_with_load_steps_raise_no_spring_alarm() {
             None => 0..n.parse::<u64>().expect(bad),
         }
     });
-    const STEP_S: f64 = 240.0;
     let mut failures = Vec::new();
     let mut screen_hours = 0.0;
     for n in screens {
         let d = screen(n);
-        let load = 0.05 * d.screen.body.mass_kg;
         let end_s = COMMISSION_S + hours * 3600.0;
-        let steps = ((end_s - COMMISSION_S) / STEP_S) as usize;
-        let events: String = (1..steps)
-            .map(|k| {
-                let delta = if k % 4 == 1 || k % 4 == 0 { load } else { -load };
-                format!(
-                    "[[load_change]]\nat_s = {:?}\ndelta_kg = {delta:?}\n",
-                    COMMISSION_S + k as f64 * STEP_S
-                )
-            })
-            .collect();
+        let events = load_steps(0.05 * d.screen.body.mass_kg, end_s);
         let r = commissioned_run(&d, "healthy", end_s, &events, 400.0, 0.02);
         screen_hours += hours;
         let alarms = spring_alarms(&r);
@@ -385,7 +409,7 @@ fn healthy_screen_hours_with_load_steps_raise_no_spring_alarm() {
         let text = format!(
             "screen {n} (b = {:.4}), {hours} h, {} load steps, {:.0}× real time: spring alarms {alarms:?}, modes-untracked notices at {untracked:?} s, changes detected {}, losses at least {}, modes check {} ({} estimates disagreeing, first at {:?} s), coverage {:.4}, by class {:?}",
             d.screen.damping.beta,
-            steps.saturating_sub(1),
+            events.matches("[[load_change]]").count(),
             r.real_time_factor,
             r.changes_detected,
             r.loss_at_least_estimates,
@@ -438,4 +462,77 @@ fn detection_against_damping_and_ambient_level() {
             );
         }
     }
+}
+
+/// A calibration error away from the reference state must not walk the estimate. Screen 0
+/// commissioned, then the load steps of the healthy run; the same frames evaluated twice: with
+/// the baseline commissioning gave, and with that baseline's support-4 y correction (its largest
+/// term) set 1σ high, an error the estimator is told of only by its σ. The difference of the two
+/// k_iy estimates is what that error does to them. Before the tracker weighed steady data by
+/// their bias it walked k2y 0.31 points in an hour (estimator/README.md "Away from the reference
+/// state"). The suite runs half an hour; longer:
+///
+///     SPRINGWATCH_WALK_HOURS=2 cargo test --release --test ambient_acceptance calibration_error -- --nocapture
+#[test]
+fn a_calibration_error_does_not_walk_the_k_iy_with_load_steps() {
+    // The walk allowed per hour of load steps, points (before the weighing: 0.31 in the first).
+    const WALK_POINTS_PER_HOUR: f64 = 0.2;
+    let hours: f64 = std::env::var("SPRINGWATCH_WALK_HOURS")
+        .map_or(0.5, |h| h.parse().expect("SPRINGWATCH_WALK_HOURS: hours of load steps"));
+    let d = screen(0);
+    let end_s = COMMISSION_S + hours * 3600.0;
+    let sc = steady_run(
+        &d,
+        "calibration-walk",
+        end_s,
+        &load_steps(0.05 * d.screen.body.mass_kg, end_s),
+        400.0,
+    );
+    let baseline = commissioned_baseline(&d, &sc);
+    let mut miscalibrated = baseline.clone();
+    let mut found = false;
+    for s in miscalibrated.sensor.iter_mut().filter(|s| s.support == 4) {
+        s.correction[1][1] *= 1.0 + s.gain_sigma[1];
+        found = true;
+    }
+    assert!(found, "no support-4 sensor in the baseline");
+    let told = evaluate_against(&d, &sc, baseline, 0.02);
+    let wrong = evaluate_against(&d, &sc, miscalibrated, 0.02);
+    // The published groups are the layout's, in its order.
+    let layout = ParamLayout::new(&ScreenModel::new(&d.screen));
+    let k_iy: Vec<usize> = ["k1y", "k2y", "k3y", "k4y"]
+        .iter()
+        .filter_map(|name| layout.groups.iter().position(|g| g.name == *name))
+        .collect();
+    assert_eq!(k_iy.len(), 4, "the paper's screen publishes each k_iy alone");
+    // Points of nominal, against the same difference at the end of commissioning.
+    let difference = |t: usize| -> Vec<f64> {
+        k_iy.iter()
+            .map(|&i| {
+                let (a, b) = (&told.published[t].groups[i], &wrong.published[t].groups[i]);
+                100.0 * (b.value - a.value) / a.nominal
+            })
+            .collect()
+    };
+    assert_eq!(told.published.len(), wrong.published.len());
+    let first = told
+        .published
+        .iter()
+        .position(|e| e.t_s >= COMMISSION_S)
+        .expect("estimates");
+    let at_reference = difference(first);
+    let mut worst = 0.0_f64;
+    for t in first..told.published.len() {
+        let walk: Vec<f64> = difference(t).iter().zip(&at_reference).map(|(a, b)| a - b).collect();
+        worst = walk.iter().fold(worst, |w, x| w.max(x.abs()));
+        if t % 240 == 0 {
+            println!("t {:7.0} s: k1y..k4y walk {walk:+.3?} points", told.published[t].t_s);
+        }
+    }
+    let limit = WALK_POINTS_PER_HOUR * hours;
+    println!("worst walk over {hours} h: {worst:.3} points (limit {limit:.2})");
+    assert!(
+        worst <= limit,
+        "a 1σ sensor-gain error walked a k_iy {worst:.3} points in {hours} h (limit {limit:.2})"
+    );
 }
