@@ -149,6 +149,8 @@ fn main() -> anyhow::Result<()> {
             "drift_follow_ns": follow_ns,
             "tracker_weighed_ns": weighed_ns,
             "tracker_unweighed_ns": unweighed_ns,
+            "tracker_weighed_max_params_ns": weighed_max_ns,
+            "tracker_unweighed_max_params_ns": unweighed_max_ns,
         });
         std::fs::write(path, serde_json::to_string_pretty(&j)?)?;
     }
