@@ -171,6 +171,18 @@ pub struct Report {
     pub modes: Vec<ModeReport>,
     /// The tracked modes against the modes the spring estimates predict.
     pub modes_check: ModesCheckReport,
+    /// The directions of the springs that K leaves open on this screen, so that no data tell
+    /// them (`ScreenModel::spring_information`): each within one published combination.
+    pub open_directions: Vec<OpenDirection>,
+}
+
+/// A direction of the springs the screen's K leaves open.
+#[derive(Debug, Clone, Serialize)]
+pub struct OpenDirection {
+    /// "k1x − 0.89·k2x − k3x + 0.89·k4x", in θ = k / k_nominal.
+    pub direction: String,
+    /// Information K carries on it, relative to a spring group alone (< 0.1).
+    pub relative_information: f64,
 }
 
 /// The modes check over the run (estimator::modal_check).
@@ -315,6 +327,15 @@ pub fn evaluate(screen: &ScreenParams, scenario: &Scenario, opt: &EvalOptions) -
         opt.baseline.as_ref().map(|(_, c)| c),
     );
     report.modes = score_modes(screen, sim.truth_model(), &truth, &published);
+    report.open_directions = springwatch_model::ScreenModel::new(screen)
+        .spring_information()
+        .open_named()
+        .into_iter()
+        .map(|(relative_information, direction)| OpenDirection {
+            direction,
+            relative_information,
+        })
+        .collect();
     let (a, n) = episodes(&transitions);
     report.alarms = a;
     report.notices = n;
@@ -494,6 +515,7 @@ fn score(
         commissioned: commissioned.cloned(),
         modes: Vec::new(),
         modes_check: modes_check_report(published),
+        open_directions: Vec::new(),
     }
 }
 

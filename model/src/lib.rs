@@ -11,6 +11,7 @@
 
 pub mod config;
 pub mod harmonic;
+pub mod identifiability;
 pub mod matrices;
 pub mod modes;
 pub mod newmark;
@@ -21,6 +22,7 @@ pub mod steady;
 
 pub use config::{ConfigError, Problem};
 pub use harmonic::HarmonicFit;
+pub use identifiability::{MIN_RELATIVE_INFORMATION, SpringInformation};
 pub use matrices::{ScreenModel, StiffnessModel, spring_line, support_map};
 pub use modes::{Mode, matching_modes, suspension_modes};
 pub use newmark::{Newmark, NewmarkError, System};

@@ -118,90 +118,6 @@ impl ScreenModel {
         g
     }
 
-    /// Springs no data can tell apart: those whose lines of action coincide (g_j ∥ g_l) enter K
-    /// with the same g·gᵀ, so only their sum is identifiable (MODEL.md "What can be
-    /// identified"). Groups in order of their first spring; springs with zero nominal
-    /// stiffness are left out. The estimator's parameters.
-    pub fn spring_groups(&self) -> Vec<Vec<crate::springs::SpringId>> {
-        let mut groups: Vec<Vec<crate::springs::SpringId>> = Vec::new();
-        for s in crate::springs::SpringId::all() {
-            if self.nominal_stiffness_n_per_m[s.index()] <= 0.0 {
-                continue;
-            }
-            let g = &self.spring_lines[s.index()];
-            match groups
-                .iter_mut()
-                .find(|grp| collinear(&self.spring_lines[grp[0].index()], g))
-            {
-                Some(grp) => grp.push(s),
-                None => groups.push(vec![s]),
-            }
-        }
-        groups
-    }
-
-    /// What the estimator publishes and the alarm judges: the spring groups, with groups whose
-    /// lines of action nearly coincide joined into one combination (their sum). The data
-    /// determine the difference of two such springs 1/[`ScreenModel::line_separation`] times
-    /// worse than their sum, and below [`MIN_LINE_SEPARATION`] the split rests on a few
-    /// centimetres of support geometry and on the method's systematic error rather than on the
-    /// data (issue 13: two x-springs 6 cm apart in z' and 7 cm in y' were split 1.5 % wrongly with
-    /// σ 0.33 %, their sum right to 0.2 %). Combinations are the connected sets of that relation,
-    /// in order of their first spring; on the paper's screen they are its eight groups.
-    pub fn spring_combinations(&self) -> Vec<Vec<crate::springs::SpringId>> {
-        let live: Vec<crate::springs::SpringId> = crate::springs::SpringId::all()
-            .filter(|s| self.nominal_stiffness_n_per_m[s.index()] > 0.0)
-            .collect();
-        // Union-find over the live springs.
-        let mut root: Vec<usize> = (0..live.len()).collect();
-        fn find(root: &mut [usize], mut i: usize) -> usize {
-            while root[i] != i {
-                root[i] = root[root[i]];
-                i = root[i];
-            }
-            i
-        }
-        for a in 0..live.len() {
-            for b in a + 1..live.len() {
-                if self.line_separation(live[a], live[b]) < MIN_LINE_SEPARATION {
-                    let (ra, rb) = (find(&mut root, a), find(&mut root, b));
-                    root[ra.max(rb)] = ra.min(rb);
-                }
-            }
-        }
-        let mut groups: Vec<(usize, Vec<crate::springs::SpringId>)> = Vec::new();
-        for (i, s) in live.iter().enumerate() {
-            let r = find(&mut root, i);
-            match groups.iter_mut().find(|(gr, _)| *gr == r) {
-                Some((_, grp)) => grp.push(*s),
-                None => groups.push((r, vec![*s])),
-            }
-        }
-        groups.into_iter().map(|(_, g)| g).collect()
-    }
-
-    /// How far apart two springs' lines of action are, as the sine of the angle between them
-    /// with moments weighed against forces by the rms support distance (so the measure does not
-    /// depend on the screen's size): 0 for coincident lines, 1 for orthogonal ones. The data
-    /// determine the difference of the two stiffnesses about 1/separation times worse than
-    /// their sum.
-    pub fn line_separation(&self, a: crate::springs::SpringId, b: crate::springs::SpringId) -> f64 {
-        let arm = (self.support_positions_m.iter().map(|p| p.norm_squared()).sum::<f64>() / SUPPORTS as f64)
-            .sqrt()
-            .max(1e-9);
-        let weigh = |g: &Vector6<f64>| Vector6::new(g[0], g[1], g[2], g[3] / arm, g[4] / arm, g[5] / arm);
-        let (ga, gb) = (
-            weigh(&self.spring_lines[a.index()]),
-            weigh(&self.spring_lines[b.index()]),
-        );
-        let (na, nb) = (ga.norm(), gb.norm());
-        if na == 0.0 || nb == 0.0 {
-            return 1.0;
-        }
-        let cos = (ga.dot(&gb) / (na * nb)).abs().min(1.0);
-        (1.0 - cos * cos).sqrt()
-    }
-
     /// The printed eq 21 of the paper, entry by entry (with s_i = |x'_i|, c_i = |z'_i|).
     fn paper_eq21_printed(&self, k: &[f64; SPRINGS]) -> Matrix6<f64> {
         let s: [f64; 4] = std::array::from_fn(|i| self.support_positions_m[i].x.abs());
@@ -230,19 +146,6 @@ impl ScreenModel {
     }
 }
 
-/// Below this [`ScreenModel::line_separation`] two springs are published as one combination: their difference is
-/// determined more than 5× worse than their sum. On the paper's screen only the exactly
-/// coincident pairs fall below it (the closest other pair is at 0.77); on screens
-/// whose supports are a few cm off one plane, the x and z pairs that would coincide on a plane
-/// do (separations 0.005–0.18 over the random screens of tests/random_screens.rs).
-pub const MIN_LINE_SEPARATION: f64 = 0.2;
-
-/// Exactly coincident lines of action (the same g·gᵀ up to scale).
-fn collinear(a: &Vector6<f64>, b: &Vector6<f64>) -> bool {
-    let (na, nb) = (a.norm(), b.norm());
-    na > 0.0 && nb > 0.0 && (a.dot(b) / (na * nb)).abs() > 1.0 - 1e-9
-}
-
 /// `g = [d, p × d]` for a spring along body axis `axis` (0, 1, 2) at point `p`.
 pub fn spring_line(p: &Vector3<f64>, axis: usize) -> Vector6<f64> {
     let mut d = Vector3::zeros();
@@ -260,36 +163,4 @@ pub fn support_map(p: &Vector3<f64>) -> Matrix3x6<f64> {
         0.0, 0.0, 1.0, p.y, -p.x, 0.0,
     );
     g
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::springs::SpringId;
-
-    /// The paper's screen: the four coincident pairs are the only groups, and every other pair
-    /// of springs is well apart (the margin MIN_LINE_SEPARATION's comment states).
-    #[test]
-    fn paper_screen_groups_only_its_coincident_pairs() {
-        let m = ScreenModel::new(&ScreenParams::slk3661w());
-        assert_eq!(m.spring_groups(), m.spring_combinations());
-        let names: Vec<String> = m
-            .spring_combinations()
-            .iter()
-            .filter(|g| g.len() > 1)
-            .map(|g| crate::springs::spring_set_name(g))
-            .collect();
-        assert_eq!(names, ["k1x+k2x", "k1z+k3z", "k2z+k4z", "k3x+k4x"]);
-        let mut closest = f64::INFINITY;
-        for a in SpringId::all() {
-            for b in SpringId::all().filter(|b| b.index() > a.index()) {
-                let sep = m.line_separation(a, b);
-                if sep > 1e-6 {
-                    closest = closest.min(sep);
-                }
-            }
-        }
-        eprintln!("closest distinct pair: {closest:.3}");
-        assert!(closest > 0.5, "closest distinct pair at {closest}");
-    }
 }

@@ -181,6 +181,19 @@ fn print_report(r: &Report) {
         "  3σ coverage of identifiable estimates by class: {}",
         classes.join(", ")
     );
+    let open: Vec<String> = r
+        .open_directions
+        .iter()
+        .map(|o| format!("{} (λ {:.2e})", o.direction, o.relative_information))
+        .collect();
+    println!(
+        "  left open by the screen's geometry (no data tell them; their springs are published as one sum): {}",
+        if open.is_empty() {
+            "none".to_string()
+        } else {
+            open.join(", ")
+        }
+    );
     match &r.commissioned {
         Some(c) => println!(
             "  commissioned: baseline from {} (plant at {:.0} s)",
