@@ -667,10 +667,16 @@ impl EstimatorCore {
                 * (self.cal.force_sin * s.dec.a[FORCE_LANE] + self.cal.force_cos * s.dec.a[FORCE_COS_LANE]);
             let Some(inst) = self.instrument.as_mut() else { return };
             let (zd, zv, za) = inst.step(&force);
+            // e^(−iψ), the exciter's phase: the harmonic and the model check use it, both in
+            // steady operation only.
+            let rot = if steady {
+                Complex::from_polar(1.0, -s.psi)
+            } else {
+                Complex::new(1.0, 0.0)
+            };
             if steady {
-                let e = Complex::from_polar(1.0, -s.psi);
                 for c in 0..CHANNELS {
-                    self.harmonic[c] += e * s.dec.raw[c];
+                    self.harmonic[c] += rot * s.dec.raw[c];
                 }
                 self.harmonic_n += 1;
                 self.harmonic_speed += s.speed;
@@ -697,7 +703,6 @@ impl EstimatorCore {
                 let raw = ChannelVector::from_column_slice(&s.dec.raw[..CHANNELS]);
                 let resid = self.fit.residual(&raw, &self.fit.dof(&raw));
                 let before = self.check.state();
-                let rot = Complex::from_polar(1.0, -s.psi);
                 // Channels with a residual to test: in use, and not the last of their kind
                 // (with 2y out, 1y 3y 4y determine y, θ, γ exactly and leave no residual).
                 let fit = &self.fit;
