@@ -445,3 +445,110 @@ fn two_breaks_at_once_wait_as_size_pending_until_the_data_size_them() {
         .collect();
     assert!(others.is_empty(), "other springs alarmed: {others:?}");
 }
+
+/// The limit-error sweep of README.md "Commissioned": every sign combination of the limit errors
+/// (`plant`, 64 of them, each with its own seed and its own gains and misalignments drawn),
+/// commissioned on the run-up and 600 s, then each of the paper's six failure types at 20 % at
+/// 660 s, 60 s to the end. Per run: exactly the failed springs alarmed, every k_iy within 2
+/// points of the truth at the end, `y` coverage ≥ 0.99. The suite runs the two extreme
+/// combinations (all low, all high); all 64 (384 runs, 818 s on 2 cores):
+///
+///     SPRINGWATCH_LIMIT_SWEEP=1 cargo test --release --test commission_acceptance limit_sweep -- --nocapture
+///
+/// prints a line per run and fails listing the runs that miss (README gives them).
+#[test]
+fn limit_sweep_the_six_failure_types_alarm_exactly_those_springs_and_stay_sized() {
+    const TYPES: [&[&str]; 6] = [
+        &["k1y"],
+        &["k2y"],
+        &["k1y", "k2y"],
+        &["k1y", "k3y"],
+        &["k1y", "k4y"],
+        &["k2y", "k4y"],
+    ];
+    let variants: Vec<u64> = if std::env::var_os("SPRINGWATCH_LIMIT_SWEEP").is_some() {
+        (0..64).collect()
+    } else {
+        vec![0, 63]
+    };
+    let screen = ScreenParams::slk3661w();
+    let nominal = springwatch_model::ScreenModel::new(&screen).nominal_stiffness_n_per_m;
+    let text = |variant: u64, events: &str| {
+        let text = format!(
+            "name = \"limit-{variant}\"\nseed = {}\n[[phase]]\nkind = \"run-up\"\nduration_s = 8.0\n[[phase]]\nkind = \"steady\"\nduration_s = 712.0\n{events}\n{}",
+            2000 + variant,
+            plant(variant)
+        );
+        Scenario::from_toml_str(&text, "limit sweep").expect("scenario")
+    };
+    // One variant: its commissioning, then the six runs; the lines that miss.
+    let run_variant = |variant: u64| -> Vec<String> {
+        let baseline = match commission_first(&screen, &text(variant, ""), 608.0) {
+            Ok(b) => b,
+            Err(e) => return vec![format!("variant {variant}: commissioning refused: {e}")],
+        };
+        let opt = EvalOptions {
+            baseline: Some((
+                baseline,
+                Commissioned {
+                    source: "test".into(),
+                    reference_s: 608.0,
+                },
+            )),
+            ..EvalOptions::default()
+        };
+        let mut misses = Vec::new();
+        for (t, failed) in TYPES.iter().enumerate() {
+            let events: String = failed
+                .iter()
+                .map(|s| format!("[[spring_change]]\nspring = \"{s}\"\nat_s = 660.0\nfactor = 0.8\n"))
+                .collect();
+            let ev = evaluate(&screen, &text(variant, &events), &opt).expect("evaluate");
+            let mut alarmed: Vec<&str> = spring_alarms(&ev).iter().map(|a| a.source.as_str()).collect();
+            alarmed.sort();
+            alarmed.dedup();
+            // Points of nominal off the truth at the end, per k_iy.
+            let off: Vec<f64> = VERTICAL
+                .iter()
+                .map(|&(j, name)| {
+                    let f = &ev.report.final_[name];
+                    100.0 * (f.estimate - f.truth) / nominal[j]
+                })
+                .collect();
+            let worst = off.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+            let y = ev.report.coverage_3sigma_by_class.get("y").map_or(0.0, |c| c.fraction);
+            let line = format!(
+                "variant {variant:2} type {} {failed:?}: alarmed {alarmed:?}, k_iy off by {off:.2?} points, y coverage {y:.3}",
+                t + 1
+            );
+            println!("{line}");
+            if alarmed != failed.to_vec() || worst > 2.0 || y < 0.99 {
+                misses.push(line);
+            }
+        }
+        misses
+    };
+    let misses: Vec<String> = std::thread::scope(|s| {
+        let workers: Vec<_> = (0..2)
+            .map(|k| {
+                let variants = &variants;
+                let run_variant = &run_variant;
+                s.spawn(move || {
+                    variants
+                        .iter()
+                        .skip(k)
+                        .step_by(2)
+                        .flat_map(|&v| run_variant(v))
+                        .collect::<Vec<String>>()
+                })
+            })
+            .collect();
+        workers.into_iter().flat_map(|w| w.join().expect("worker")).collect()
+    });
+    assert!(
+        misses.is_empty(),
+        "{} run(s) missed:\n{}",
+        misses.len(),
+        misses.join("\n")
+    );
+}
