@@ -73,6 +73,16 @@ fn spring_alarms(ev: &Evaluation) -> Vec<&AlarmEpisode> {
 
 const VERTICAL: [(usize, &str); 4] = [(1, "k1y"), (4, "k2y"), (7, "k3y"), (10, "k4y")];
 
+/// The paper's six failure types: the springs that lose 20 %.
+const FAILURE_TYPES: [&[&str]; 6] = [
+    &["k1y"],
+    &["k2y"],
+    &["k1y", "k2y"],
+    &["k1y", "k3y"],
+    &["k1y", "k4y"],
+    &["k2y", "k4y"],
+];
+
 #[test]
 fn commissioned_healthy_with_load_steps_no_alarm_and_no_change_beyond_3_points() {
     for seed in [9101u64, 9142, 9163] {
@@ -152,15 +162,7 @@ fn commissioned_a_10_percent_break_is_sized_within_30_s_and_the_others_stay_with
 
 #[test]
 fn commissioned_each_of_the_papers_six_failure_types_at_20_percent_alarms_exactly_those_springs() {
-    let cases: [&[&str]; 6] = [
-        &["k1y"],
-        &["k2y"],
-        &["k1y", "k2y"],
-        &["k1y", "k3y"],
-        &["k1y", "k4y"],
-        &["k2y", "k4y"],
-    ];
-    for (n, springs) in cases.iter().enumerate() {
+    for (n, springs) in FAILURE_TYPES.iter().enumerate() {
         let seed = 9300 + n as u64;
         let extra: String = springs
             .iter()
@@ -458,14 +460,6 @@ fn two_breaks_at_once_wait_as_size_pending_until_the_data_size_them() {
 /// prints a line per run and fails listing the runs that miss (README gives them).
 #[test]
 fn limit_sweep_the_six_failure_types_alarm_exactly_those_springs_and_stay_sized() {
-    const TYPES: [&[&str]; 6] = [
-        &["k1y"],
-        &["k2y"],
-        &["k1y", "k2y"],
-        &["k1y", "k3y"],
-        &["k1y", "k4y"],
-        &["k2y", "k4y"],
-    ];
     let variants: Vec<u64> = if std::env::var_os("SPRINGWATCH_LIMIT_SWEEP").is_some() {
         (0..64).collect()
     } else {
@@ -498,7 +492,7 @@ fn limit_sweep_the_six_failure_types_alarm_exactly_those_springs_and_stay_sized(
             ..EvalOptions::default()
         };
         let mut misses = Vec::new();
-        for (t, failed) in TYPES.iter().enumerate() {
+        for (t, failed) in FAILURE_TYPES.iter().enumerate() {
             let events: String = failed
                 .iter()
                 .map(|s| format!("[[spring_change]]\nspring = \"{s}\"\nat_s = 660.0\nfactor = 0.8\n"))
