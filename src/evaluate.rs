@@ -171,8 +171,9 @@ pub struct Report {
     pub modes: Vec<ModeReport>,
     /// The tracked modes against the modes the spring estimates predict.
     pub modes_check: ModesCheckReport,
-    /// The directions of the springs that K leaves open on this screen, so that no data tell
-    /// them (`ScreenModel::spring_information`): each within one published combination.
+    /// The directions of the springs that K leaves open on this screen: it carries little or
+    /// nothing on them (`ScreenModel::spring_information`). Each lies within one published
+    /// combination.
     pub open_directions: Vec<OpenDirection>,
 }
 

@@ -1,8 +1,8 @@
 //! What the estimator publishes: combinations of its spring groups (estimator/README.md
-//! "Identifiability"). The tracker estimates every group the data could in principle tell apart;
-//! groups that a direction K carries little information on joins (`ScreenModel::spring_combinations`,
-//! from `ScreenModel::spring_information`) are determined far better as a sum than apart, so only
-//! the sum is published and judged. Its value and σ come from the joint posterior (the weights
+//! "Identifiability"). The tracker estimates every group the data could in principle tell apart.
+//! Groups joined by a direction that K carries little information on
+//! (`ScreenModel::spring_combinations`, from `ScreenModel::spring_information`) are determined far
+//! better as a sum than apart, so only the sum is published and judged. Its value and σ come from the joint posterior (the weights
 //! below and the covariance), so a wrong split between the members does not reach it.
 
 use springwatch_model::{ScreenModel, SpringId};

@@ -187,7 +187,7 @@ fn print_report(r: &Report) {
         .map(|o| format!("{} (λ {:.2e})", o.direction, o.relative_information))
         .collect();
     println!(
-        "  left open by the screen's geometry (no data tell them; their springs are published as one sum): {}",
+        "  left open by the screen's geometry (K carries little or nothing on them; their springs are published as one sum): {}",
         if open.is_empty() {
             "none".to_string()
         } else {
