@@ -134,6 +134,11 @@ struct Checkpoint {
     param_start_s: [f64; PMAX],
 }
 
+/// Model error a loss the attribution missed must stand out of, in σ of the drift's systematic
+/// (`Tracker::missed_loss`): the drift counts the calibration's errors at 1σ, and the bias it
+/// predicts fell 7× short of the one measured away from the reference (`Tracker::seen_before`).
+const MISSED_LOSS_MODEL_SIGMAS: f64 = 3.0;
+
 /// A segment with fewer blocks than this, interrupted by another change, is not trusted: its
 /// data are dropped and both changes are worked out together from the state before it (two
 /// events a second apart, such as a break and a load step, would otherwise mix).
@@ -594,7 +599,7 @@ impl Tracker {
         let u = mul_vec(&vinv, &delta, self.n);
         let stat = (0..self.n).map(|i| delta[i] * u[i]).sum::<f64>();
         // NaN never counts as a change.
-        if stat.is_nan() || stat <= self.threshold {
+        if stat.is_nan() || stat <= self.threshold || self.seen_before(split, &theta_r, &cov_r, &delta, &cov_o) {
             return None;
         }
         // Work out what changed once clean data after the change are in (see push_block).
@@ -607,6 +612,69 @@ impl Tracker {
         });
         self.queue = [None; 16];
         None
+    }
+
+    /// Whether the segment's own data before `split` differ from the recent window's fit
+    /// (θ_r, cov_r) as little as the noise allows, and the difference from the estimate
+    /// (`delta`, against cov_o) is no change the attribution missed: then what the test saw is
+    /// no change in time, but a difference the segment's data showed all along.
+    ///
+    /// At light damping a free fit of steady data is biased along the directions the harmonic
+    /// barely sees (the k_iy's twist), at a state away from the reference by more than
+    /// crate::drift accounts for. The case: the paper's screen at the limit errors, damping
+    /// 30 % low, k1y −20 %: there the twist sum of a free fit is 0.17 off, where the drift's σ
+    /// is 0.024 and the calibration's actual errors predict 0.004. Tested against the estimate,
+    /// which the run-up had sized, that bias freed all four k_iy to steady data 5–30 s after a
+    /// right sizing, and they ended 5 points off at 7σ. A transient tells such a bias from a
+    /// change; steady data need the change in time (issue 13 item 4: a better estimate is not
+    /// replaced by a worse one). A young segment (fewer than `MATURE_BLOCKS`) is tested against
+    /// its estimate alone, as before.
+    fn seen_before(&self, split: u64, theta_r: &Vecp, cov_r: &Mat, delta: &Vecp, cov_o: &Mat) -> bool {
+        if self.seg.blocks < MATURE_BLOCKS {
+            return false;
+        }
+        let Some(old) = self.old_sums(split) else {
+            return false;
+        };
+        let (wp, wt) = self.weak_prior();
+        let Some((theta_b, cov_b)) = self.solve(&old.a, &old.c, &old.m, &wp, &wt) else {
+            return false;
+        };
+        let in_time = theta_r - theta_b;
+        let Some(vinv) = spd_inverse(&(cov_r + cov_b), self.n) else {
+            return false;
+        };
+        quadratic(&in_time, &vinv, self.n) <= self.threshold && !self.missed_loss(delta, &(cov_r + cov_o))
+    }
+
+    /// Whether a difference from the estimate (`delta`; `cov` the data's part of its
+    /// covariance) is a loss the attribution of the segment's change missed. Two k_iy breaking
+    /// at once, the first attribution frees one; the other shows only against the estimate
+    /// (`tests/commission_acceptance.rs::two_breaks_at_once_wait_as_size_pending_until_the_data_size_them`).
+    /// It must stand out of model error at `MISSED_LOSS_MODEL_SIGMAS`, and its attribution
+    /// (`Tracker::attribute`) must lower by more than 3σ a spring the segment holds (one its
+    /// change did not free: a freed one rests on the segment's own data, which the test in
+    /// time covers) and raise none by as much: springs lose stiffness, and the twist bias
+    /// raises two k_iy and lowers two.
+    fn missed_loss(&self, delta: &Vecp, cov: &Mat) -> bool {
+        let n = self.n;
+        let k = MISSED_LOSS_MODEL_SIGMAS * MISSED_LOSS_MODEL_SIGMAS;
+        let Some(vinv) = spd_inverse(&(cov + self.systematic * k), n) else {
+            return true;
+        };
+        if quadratic(delta, &vinv, n) <= self.threshold {
+            return false;
+        }
+        let set = self.attribute(delta, &vinv);
+        let Some((change, change_cov)) = set_change(&mul_vec(&vinv, delta, n), &vinv, &set, n) else {
+            return true;
+        };
+        let freed = self.seg.origin.map_or([false; PMAX], |o| o.changed);
+        let moved =
+            |i: usize| set[i] && self.stiffness_param[i] && change[i].abs() > 3.0 * change_cov[(i, i)].max(0.0).sqrt();
+        let raised = (0..n).any(|i| moved(i) && change[i] > 0.0);
+        let held_lowered = (0..n).any(|i| moved(i) && !freed[i] && change[i] < 0.0);
+        held_lowered && !raised
     }
 
     /// The state before a change and the clean blocks after its guard, each solved: (θ_o, cov_o,
@@ -835,6 +903,43 @@ impl Tracker {
     }
 }
 
+/// xᵀ·M·x.
+fn quadratic(x: &Vecp, m: &Mat, n: usize) -> f64 {
+    let u = mul_vec(m, x, n);
+    (0..n).map(|i| x[i] * u[i]).sum()
+}
+
+/// The change of the set S that best explains Δ (u = V⁻¹Δ): x_S = (V⁻¹_SS)⁻¹ u_S, and its
+/// covariance (V⁻¹_SS)⁻¹, in full-size vectors and matrices (zero off the set).
+fn set_change(u: &Vecp, vinv: &Mat, set: &[bool; PMAX], n: usize) -> Option<(Vecp, Mat)> {
+    let mut idx = [0usize; PMAX];
+    let mut k = 0;
+    for i in (0..n).filter(|&i| set[i]) {
+        idx[k] = i;
+        k += 1;
+    }
+    let idx = &idx[..k];
+    let mut sub = Mat::zeros();
+    let mut us = Vecp::zeros();
+    for (a, &i) in idx.iter().enumerate() {
+        us[a] = u[i];
+        for (b, &j) in idx.iter().enumerate() {
+            sub[(a, b)] = vinv[(i, j)];
+        }
+    }
+    let inv = spd_inverse(&sub, k)?;
+    let x = mul_vec(&inv, &us, k);
+    let mut change = Vecp::zeros();
+    let mut cov = Mat::zeros();
+    for (a, &i) in idx.iter().enumerate() {
+        change[i] = x[a];
+        for (b, &j) in idx.iter().enumerate() {
+            cov[(i, j)] = inv[(a, b)];
+        }
+    }
+    Some((change, cov))
+}
+
 /// u_Sᵀ (V⁻¹_SS)⁻¹ u_S: the part of Δᵀ V⁻¹ Δ a free change of the set S explains.
 /// Also returns the fitted change of parameter `of` within the set.
 fn explained(u: &Vecp, vinv: &Mat, set: &[bool; PMAX], n: usize, of: usize) -> (f64, f64) {
@@ -958,6 +1063,49 @@ mod tests {
             while tr.work().is_some() {}
         }
         assert_eq!(tr.changes(), 1);
+    }
+
+    /// θ₀ breaks at block 1000, and from then on the data read θ₁ off by `bias` (relative), too
+    /// little for the break's attribution and a young segment's tests; θ₂ steps at block 1200.
+    /// Returns the changed parameters of each change found.
+    fn break_with_a_bias_then_a_step(bias: f64) -> Vec<Vec<usize>> {
+        let mut tr = Tracker::new(3, 0.5, 2, 3600, 1e-7);
+        let mut springs = [false; PMAX];
+        springs[..3].fill(true);
+        tr.set_stiffness_params(springs);
+        let mut rng = 0x9e37_79b9_7f4a_7c15;
+        let mut found = Vec::new();
+        for k in 0..1400 {
+            let theta = match k {
+                k if k < 1000 => [1.0, 1.0, 1.0],
+                k if k < 1200 => [0.9, 1.0 + bias, 1.0],
+                _ => [0.9, 1.0 + bias, 0.9],
+            };
+            tr.push_block(block(k as f64 * 0.5, theta, &mut rng, 0.0));
+            // One item of work per frame, 20 frames per block: every queued window is tested.
+            for e in (0..20).filter_map(|_| tr.work()) {
+                found.push((0..3).filter(|&i| e.changed[i]).collect());
+            }
+        }
+        found
+    }
+
+    /// A bias that raises a spring the segment holds (at light damping, a steady fit's twist
+    /// away from the reference) is no change in time: tested against the estimate alone, the
+    /// longer windows found it and freed θ₁. The step of θ₂ is found, and attributed to θ₂.
+    #[test]
+    fn a_difference_the_segment_showed_all_along_is_no_change() {
+        assert_eq!(break_with_a_bias_then_a_step(0.015), vec![vec![0], vec![2]]);
+    }
+
+    /// The same difference as a loss of the held θ₁ (a second spring that broke with the first,
+    /// which the first attribution missed) is found, before the step of θ₂.
+    #[test]
+    fn a_loss_the_attribution_missed_is_found() {
+        let found = break_with_a_bias_then_a_step(-0.015);
+        assert_eq!(found.first(), Some(&vec![0]));
+        assert!(found[1].contains(&1), "{found:?}");
+        assert_eq!(found.last(), Some(&vec![2]));
     }
 
     /// Transient data set θ₀ to 1; then steady data biased by a calibration error read θ₀ 1 %
