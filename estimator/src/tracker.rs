@@ -943,32 +943,8 @@ fn set_change(u: &Vecp, vinv: &Mat, set: &[bool; PMAX], n: usize) -> Option<(Vec
 /// u_Sᵀ (V⁻¹_SS)⁻¹ u_S: the part of Δᵀ V⁻¹ Δ a free change of the set S explains.
 /// Also returns the fitted change of parameter `of` within the set.
 fn explained(u: &Vecp, vinv: &Mat, set: &[bool; PMAX], n: usize, of: usize) -> (f64, f64) {
-    let mut sub = Mat::zeros();
-    let mut us = Vecp::zeros();
-    let idx: [usize; PMAX] = {
-        let mut idx = [0usize; PMAX];
-        let mut k = 0;
-        for i in 0..n {
-            if set[i] {
-                idx[k] = i;
-                k += 1;
-            }
-        }
-        idx
-    };
-    let k = set[..n].iter().filter(|&&b| b).count();
-    for a in 0..k {
-        us[a] = u[idx[a]];
-        for b in 0..k {
-            sub[(a, b)] = vinv[(idx[a], idx[b])];
-        }
-    }
-    match spd_inverse(&sub, k) {
-        Some(inv) => {
-            let x = mul_vec(&inv, &us, k);
-            let d = (0..k).find(|&a| idx[a] == of).map(|a| x[a]).unwrap_or(0.0);
-            ((0..k).map(|a| us[a] * x[a]).sum(), d)
-        }
+    match set_change(u, vinv, set, n) {
+        Some((x, _)) => ((0..n).filter(|&i| set[i]).map(|i| u[i] * x[i]).sum(), x[of]),
         None => (0.0, 0.0),
     }
 }
