@@ -409,6 +409,9 @@ impl Tracker {
         self.seg.sums = Sums::zero();
         self.seg.start_block = self.seg.merged_end;
         self.seg.blocks = 0;
+        // The new segment begins from what the old one knew, not at a change: a change soon
+        // after is worked out from this prior, not from the state before the last change.
+        self.seg.origin = None;
         self.segments += 1;
     }
 
@@ -1082,6 +1085,37 @@ mod tests {
         assert_eq!(found.first(), Some(&vec![0]));
         assert!(found[1].contains(&1), "{found:?}");
         assert_eq!(found.last(), Some(&vec![2]));
+    }
+
+    /// θ₀ breaks at block 50; the window folds into the prior 320 blocks later; θ₁ breaks 4
+    /// blocks after the fold. The second change is θ₁'s alone: the fold's segment is young, but
+    /// it did not begin at a change, so θ₀'s sizing since its break is kept.
+    #[test]
+    fn a_change_just_after_a_fold_keeps_what_was_known_before_it() {
+        let mut tr = Tracker::new(3, 0.5, 2, 320, 1e-7);
+        let mut rng = 0x9e37_79b9_7f4a_7c15;
+        let mut found = Vec::new();
+        let mut fold_at = None;
+        for k in 0..500 {
+            let theta = match (k, fold_at) {
+                (k, _) if k < 50 => [1.0, 1.0, 1.0],
+                (k, Some(f)) if k >= f + 4 => [0.9, 0.9, 1.0],
+                _ => [0.9, 1.0, 1.0],
+            };
+            let (segments, changes) = (tr.segments(), tr.changes());
+            tr.push_block(block(k as f64 * 0.5, theta, &mut rng, 0.0));
+            for e in (0..20).filter_map(|_| tr.work()) {
+                found.push((0..3).filter(|&i| e.changed[i]).collect::<Vec<_>>());
+            }
+            // A new segment without a change: the fold.
+            if fold_at.is_none() && tr.segments() > segments && tr.changes() == changes {
+                fold_at = Some(k);
+            }
+        }
+        assert!(fold_at.is_some());
+        assert_eq!(found, vec![vec![0], vec![1]]);
+        let p = tr.posterior();
+        assert!((p.theta[0] - 0.9).abs() < 3.0 * p.cov[(0, 0)].sqrt(), "{:?}", p.theta);
     }
 
     /// Transient data set θ₀ to 1; then steady data biased by a calibration error read θ₀ 1 %
