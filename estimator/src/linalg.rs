@@ -65,6 +65,23 @@ pub fn inverse(m: &Mat, n: usize) -> Option<Mat> {
     inv.iter().all(|x| x.is_finite()).then_some(inv)
 }
 
+/// Inverse of a covariance that rounding may have left just short of positive definite: as
+/// is, else with its diagonal raised by 1 ppb, then by 1 ppm of itself (a scaled ridge keeps
+/// every variance within that of its value, however far apart their sizes). The case: an
+/// instrumental-variables covariance of two blocks whose x and z springs the data barely see
+/// (variances 1e5 beside the mass's 3e-4, in one matrix). None if it is further off.
+pub fn spd_inverse_near(m: &Mat, n: usize) -> Option<Mat> {
+    spd_inverse(m, n).or_else(|| {
+        [1e-9, 1e-6].iter().find_map(|rel| {
+            let mut r = *m;
+            for i in 0..n {
+                r[(i, i)] *= 1.0 + rel;
+            }
+            spd_inverse(&r, n)
+        })
+    })
+}
+
 /// Inverse of a symmetric positive-definite leading n×n block (Cholesky); None if not SPD.
 pub fn spd_inverse(m: &Mat, n: usize) -> Option<Mat> {
     // L Lᵀ = A.
@@ -249,6 +266,27 @@ mod tests {
             assert!((id[(i, i)] - 1.0).abs() < 1e-9);
         }
         assert!(inverse(&Mat::zeros(), n).is_none());
+    }
+
+    /// A covariance with a correlation of 1 + 1e-12 between two entries is not SPD; raised by a
+    /// part per billion of its diagonal it is, and its inverse is that of the raised matrix.
+    #[test]
+    fn a_covariance_rounding_left_short_of_definite_is_inverted_near_it() {
+        let n = 3;
+        let mut m = Mat::zeros();
+        let (a, b) = (1e5, 3e-4);
+        m[(0, 0)] = a;
+        m[(1, 1)] = a;
+        m[(0, 1)] = a * (1.0 + 1e-12);
+        m[(1, 0)] = m[(0, 1)];
+        m[(2, 2)] = b;
+        assert!(spd_inverse(&m, n).is_none());
+        let inv = spd_inverse_near(&m, n).expect("near SPD");
+        assert!((inv[(2, 2)] * b - 1.0).abs() < 1e-6, "{}", inv[(2, 2)]);
+        // Far from definite stays refused.
+        m[(0, 1)] = 2.0 * a;
+        m[(1, 0)] = 2.0 * a;
+        assert!(spd_inverse_near(&m, n).is_none());
     }
 
     #[test]

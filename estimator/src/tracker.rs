@@ -13,7 +13,9 @@
 //! change therefore does not erase the spring estimates, and a break of k1y does not erase m.
 
 use crate::layout::PMAX;
-use crate::linalg::{Mat, Vecp, chi2_quantile, inverse, mul_vec, pad_identity, sandwich, spd_inverse};
+use crate::linalg::{
+    Mat, Vecp, chi2_quantile, inverse, mul_vec, pad_identity, sandwich, spd_inverse, spd_inverse_near,
+};
 
 /// Normal equations of one block.
 #[derive(Debug, Clone, Copy)]
@@ -747,8 +749,14 @@ impl Tracker {
         // A young segment interrupted: start again from the state it began from.
         let young = self.seg.origin.filter(|_| self.seg.blocks < MATURE_BLOCKS);
         let delta = theta_r - theta_o;
-        let mut changed = match spd_inverse(&self.difference_cov(&cov_r, &cov_o), n) {
-            Some(vinv) => self.attribute(&delta, &vinv),
+        // Rounding may leave the difference's covariance just short of definite: freeing every
+        // parameter for that reset what a healthy screen's springs were known to (random screen
+        // 137, uncommissioned, b = 0.001: all twelve size-pending at 97 s, 10–300 % off).
+        let mut changed = match spd_inverse_near(&self.difference_cov(&cov_r, &cov_o), n) {
+            Some(vinv) => {
+                let set = self.attribute(&delta, &vinv);
+                self.significant_only(&delta, &vinv, set)
+            }
             None => [true; PMAX],
         };
         if let Some(o) = young {
@@ -767,6 +775,28 @@ impl Tracker {
             threshold: self.threshold,
             window_blocks: pc.window_blocks,
         });
+    }
+
+    /// The attribution's springs whose change stands out of its σ (3σ, model error counted):
+    /// the others are held (issue 13 item 4: a better estimate is not replaced by one the data
+    /// determine less well unless the evidence for it is significant given σ). The least
+    /// significant is dropped first, and the rest re-solved without it.
+    fn significant_only(&self, delta: &Vecp, vinv: &Mat, mut set: [bool; PMAX]) -> [bool; PMAX] {
+        let n = self.n;
+        let u = mul_vec(vinv, delta, n);
+        loop {
+            let Some((change, cov)) = set_change(&u, vinv, &set, n) else {
+                return set;
+            };
+            let z = |i: usize| change[i].abs() / cov[(i, i)].max(f64::MIN_POSITIVE).sqrt();
+            let weakest = (0..n)
+                .filter(|&i| set[i] && self.stiffness_param[i])
+                .min_by(|&a, &b| z(a).total_cmp(&z(b)));
+            match weakest {
+                Some(i) if z(i) <= 3.0 && (0..n).filter(|&j| set[j]).count() > 1 => set[i] = false,
+                _ => return set,
+            }
+        }
     }
 
     /// The change found at the last block end, once.
@@ -1116,6 +1146,61 @@ mod tests {
         assert_eq!(found, vec![vec![0], vec![1]]);
         let p = tr.posterior();
         assert!((p.theta[0] - 0.9).abs() < 3.0 * p.cov[(0, 0)].sqrt(), "{:?}", p.theta);
+    }
+
+    /// Twelve springs and a mass (the last parameter), noise-free blocks of σ 1 % each; at
+    /// block 200 the mass steps by 10 % and the first spring by `loss`, and from then on model
+    /// error reads the springs 2 % off, alternately high and low: 2.8σ of the attribution's data
+    /// each, χ² 96 over the twelve, and within the drift's σ (3 %) at the new state, which the
+    /// later tests count. Returns the changed parameters of each change found.
+    fn load_step_with_spring_bias(loss: f64) -> Vec<Vec<usize>> {
+        const N: usize = 13;
+        let mut tr = Tracker::new(N, 0.5, 2, 3600, 1e-7);
+        let mut springs = [false; PMAX];
+        springs[..N - 1].fill(true);
+        tr.set_stiffness_params(springs);
+        let mut found = Vec::new();
+        for k in 0..300 {
+            let theta: [f64; N] = std::array::from_fn(|i| match (k >= 200, i) {
+                (false, _) => 1.0,
+                (true, i) if i == N - 1 => 0.9,
+                (true, i) => 1.0 + if i % 2 == 0 { 0.02 } else { -0.02 } - if i == 0 { loss } else { 0.0 },
+            });
+            let mut b = BlockStats::empty(k as f64 * 0.5);
+            b.t1_s = b.t0_s + 0.5;
+            b.valid = true;
+            let info = 1e4;
+            for (i, t) in theta.iter().enumerate() {
+                b.a[(i, i)] = info;
+                b.m[(i, i)] = info;
+                b.c[i] = info * t;
+            }
+            tr.push_block(b);
+            let before = found.len();
+            found.extend(
+                (0..20)
+                    .filter_map(|_| tr.work())
+                    .map(|e| (0..N).filter(|&i| e.changed[i]).collect()),
+            );
+            if found.len() > before {
+                let mut systematic = Mat::zeros();
+                for i in 0..N - 1 {
+                    systematic[(i, i)] = 0.03 * 0.03;
+                }
+                tr.set_systematic(systematic);
+            }
+        }
+        found
+    }
+
+    /// A load step whose model error spreads over the springs, none of them beyond 3σ, frees the
+    /// mass alone: the springs keep what was known. Before, the greedy attribution freed every
+    /// spring (together they explain the χ²), and steady data then held them at the bias.
+    #[test]
+    fn a_load_step_frees_no_spring_its_data_do_not_show_changed() {
+        assert_eq!(load_step_with_spring_bias(0.0), vec![vec![12]]);
+        // A spring that breaks with the step (10 %) is freed with the mass.
+        assert_eq!(load_step_with_spring_bias(0.1), vec![vec![0, 12]]);
     }
 
     /// Transient data set θ₀ to 1; then steady data biased by a calibration error read θ₀ 1 %
