@@ -108,6 +108,15 @@ pub struct ModeReport {
     pub windows: usize,
     pub coverage_3sigma: Option<f64>,
     pub damping_coverage_3sigma: Option<f64>,
+    /// Against Au's floor for each window in one plant state (the plant's own f·√(ζ / (2π f T)),
+    /// T the window; the floor is for stationary data): the rms frequency error, and the rms
+    /// published σ (issue 15's "σ within a factor of 2").
+    pub rms_error_over_au_floor: Option<f64>,
+    pub rms_sigma_over_au_floor: Option<f64>,
+    /// The windows that straddle a change of the plant (a load step or a spring's change inside
+    /// them: their truth is a mean of two states), and the 3σ coverage of those alone.
+    pub windows_straddling_change: usize,
+    pub coverage_3sigma_straddling: Option<f64>,
 }
 
 /// 3σ coverage of one class of published parameters.
@@ -560,6 +569,12 @@ fn truth_modes(
     matching_modes(nominal, &modes, &truth_model.mass_matrix(mass))
 }
 
+/// Au's floor on a modal frequency identified from `window_s` of ambient data (MSSP 48, 2014;
+/// issue 15): σ_f ≈ f·√(ζ / (2π f T)), no method beats it.
+fn au_floor_hz(freq_hz: f64, damping_ratio: f64, window_s: f64) -> f64 {
+    freq_hz * (damping_ratio / (std::f64::consts::TAU * freq_hz * window_s)).sqrt()
+}
+
 /// Every tracked mode: the last value, and the 3σ coverage over the distinct windows published.
 fn score_modes(
     screen: &ScreenParams,
@@ -571,6 +586,9 @@ fn score_modes(
     let nominal = suspension_modes(&model, model.mass_kg, &model.nominal_stiffness_n_per_m);
     let names = springwatch_estimator::modal_track::mode_names(&model);
     let mut inside = [(0usize, 0usize, 0usize); DOF];
+    // Σ (error / floor)² and Σ (σ / floor)².
+    let mut over_floor = [(0.0f64, 0.0f64); DOF];
+    let mut straddling = [(0usize, 0usize); DOF];
     let mut last_window = [f64::NEG_INFINITY; DOF];
     for e in published {
         for (m, p) in e.modes.iter().enumerate() {
@@ -588,6 +606,16 @@ fn score_modes(
             inside[m].0 += 1;
             inside[m].1 += usize::from((p.freq_hz - t.freq_hz).abs() <= 3.0 * p.sigma_freq_hz);
             inside[m].2 += usize::from((p.damping_ratio - t.damping_ratio).abs() <= 3.0 * p.sigma_damping);
+            let from = truth_at(truth, p.window_end_s - p.window_s);
+            let to = truth_at(truth, p.window_end_s);
+            if from.stiffness != to.stiffness || from.load_kg != to.load_kg {
+                straddling[m].0 += 1;
+                straddling[m].1 += usize::from((p.freq_hz - t.freq_hz).abs() <= 3.0 * p.sigma_freq_hz);
+            } else {
+                let floor_hz = au_floor_hz(t.freq_hz, t.damping_ratio, p.window_s);
+                over_floor[m].0 += ((p.freq_hz - t.freq_hz) / floor_hz).powi(2);
+                over_floor[m].1 += (p.sigma_freq_hz / floor_hz).powi(2);
+            }
         }
     }
     let last = published.last();
@@ -608,6 +636,8 @@ fn score_modes(
             };
             let (n, f_in, z_in) = inside[m];
             let fraction = |k: usize| (n > 0).then(|| k as f64 / n as f64);
+            let one_state = n - straddling[m].0;
+            let rms = |sum: f64| (one_state > 0).then(|| (sum / one_state as f64).sqrt());
             ModeReport {
                 name: names[m].clone(),
                 tracked: p.tracked(),
@@ -623,6 +653,11 @@ fn score_modes(
                 windows: n,
                 coverage_3sigma: fraction(f_in),
                 damping_coverage_3sigma: fraction(z_in),
+                rms_error_over_au_floor: rms(over_floor[m].0),
+                rms_sigma_over_au_floor: rms(over_floor[m].1),
+                windows_straddling_change: straddling[m].0,
+                coverage_3sigma_straddling: (straddling[m].0 > 0)
+                    .then(|| straddling[m].1 as f64 / straddling[m].0 as f64),
             }
         })
         .collect()

@@ -191,7 +191,7 @@ enum Outcome {
 
 /// One break of `loss` (10 %: alarmed alone and sized within 2 points, both within 120 s;
 /// 3 %: sized within 1.5 points within 15 minutes, no other spring alarmed).
-fn outcome(n: u64, spring: &str, loss: f64) -> (Outcome, String) {
+fn outcome(n: u64, spring: &str, loss: f64, modes: &mut ModeTally) -> (Outcome, String) {
     let d = screen(n);
     let (after_s, tolerance, within_s) = if loss >= 0.1 {
         (150.0, 0.02, 120.0)
@@ -233,7 +233,7 @@ fn outcome(n: u64, spring: &str, loss: f64) -> (Outcome, String) {
     } else {
         Outcome::Wrong
     };
-    println!("{text}: {o:?}");
+    println!("{text}: {o:?}; modes {}", modes.add(&r.modes));
     (o, text)
 }
 
@@ -251,8 +251,9 @@ fn light_damping_breaks_in_steady_operation_are_located_and_sized() {
     };
     let mut failures = Vec::new();
     let mut counts = [0usize; 4];
+    let mut modes = ModeTally::default();
     for (n, spring, loss) in cases {
-        let (o, text) = outcome(n, spring, loss);
+        let (o, text) = outcome(n, spring, loss, &mut modes);
         counts[match o {
             Outcome::Located => 0,
             Outcome::SizedNotAlarmed => 1,
@@ -267,6 +268,7 @@ fn light_damping_breaks_in_steady_operation_are_located_and_sized() {
         "located {}, sized but not alarmed {}, cannot tell {}, wrong {}",
         counts[0], counts[1], counts[2], counts[3]
     );
+    println!("modes over all runs: {}", modes.summary());
     assert!(
         failures.is_empty(),
         "{} failure(s):\n{}",
@@ -280,7 +282,7 @@ fn light_damping_breaks_in_steady_operation_are_located_and_sized() {
 /// known: before, it printed k2y −0.04 ± 0.16 % changed for a true −10 %, and stayed silent.
 #[test]
 fn a_change_the_steady_data_cannot_see_is_published_as_cannot_tell() {
-    let (o, text) = outcome(1, "k2y", 0.10);
+    let (o, text) = outcome(1, "k2y", 0.10, &mut ModeTally::default());
     assert!(o != Outcome::Wrong, "{text}");
 }
 
@@ -392,6 +394,7 @@ fn healthy_screen_hours_with_load_steps_raise_no_spring_alarm() {
     });
     let mut failures = Vec::new();
     let mut screen_hours = 0.0;
+    let mut modes = ModeTally::default();
     for n in screens {
         let d = screen(n);
         let end_s = COMMISSION_S + hours * 3600.0;
@@ -423,6 +426,7 @@ fn healthy_screen_hours_with_load_steps_raise_no_spring_alarm() {
                 .collect::<Vec<_>>()
         );
         println!("{text}");
+        println!("screen {n} modes: {}", modes.add(&r.modes));
         let covered = r
             .coverage_3sigma_by_class
             .values()
@@ -435,7 +439,104 @@ fn healthy_screen_hours_with_load_steps_raise_no_spring_alarm() {
         "{screen_hours} screen-hours, {} with a spring alarm or coverage below 0.99",
         failures.len()
     );
+    println!("modes over all screens: {}", modes.summary());
+    // Issue 15: the modal frequencies within 3σ of the plant's in at least 99 % of the
+    // published values (those of windows across a load step included).
+    let coverage = modes.coverage();
+    assert!(
+        coverage >= 0.99,
+        "modal frequencies within 3σ in {coverage:.4} of the published values"
+    );
     assert!(failures.is_empty(), "{}", failures.join("\n"));
+}
+
+/// The tracked modes' frequencies over many runs, per mode in the model's order (issue 15's
+/// first acceptance figure: coverage, and σ against Au's floor).
+#[derive(Default)]
+struct ModeTally([ModeSums; 6]);
+
+#[derive(Default, Clone, Copy)]
+struct ModeSums {
+    windows: f64,
+    inside: f64,
+    /// Windows that straddle a change of the plant, and those of them within 3σ.
+    straddling: f64,
+    straddling_inside: f64,
+    /// Over the windows in one state: Σ (error / floor)², Σ (σ / floor)².
+    error2: f64,
+    sigma2: f64,
+}
+
+impl ModeSums {
+    fn of(m: &springwatch::evaluate::ModeReport) -> ModeSums {
+        let n = m.windows as f64;
+        let k = m.windows_straddling_change as f64;
+        let sq = |r: Option<f64>| r.unwrap_or(0.0).powi(2) * (n - k);
+        ModeSums {
+            windows: n,
+            inside: (m.coverage_3sigma.unwrap_or(0.0) * n).round(),
+            straddling: k,
+            straddling_inside: (m.coverage_3sigma_straddling.unwrap_or(0.0) * k).round(),
+            error2: sq(m.rms_error_over_au_floor),
+            sigma2: sq(m.rms_sigma_over_au_floor),
+        }
+    }
+
+    fn plus(self, o: ModeSums) -> ModeSums {
+        ModeSums {
+            windows: self.windows + o.windows,
+            inside: self.inside + o.inside,
+            straddling: self.straddling + o.straddling,
+            straddling_inside: self.straddling_inside + o.straddling_inside,
+            error2: self.error2 + o.error2,
+            sigma2: self.sigma2 + o.sigma2,
+        }
+    }
+
+    fn line(&self) -> String {
+        let one_state = (self.windows - self.straddling).max(1.0);
+        format!(
+            "{}/{} {:.3} (straddling a change {}/{}), error {:.2}, σ {:.2} × floor",
+            self.inside,
+            self.windows,
+            self.inside / self.windows.max(1.0),
+            self.straddling_inside,
+            self.straddling,
+            (self.error2 / one_state).sqrt(),
+            (self.sigma2 / one_state).sqrt()
+        )
+    }
+}
+
+impl ModeTally {
+    /// Adds one run's modes; returns them as a line.
+    fn add(&mut self, modes: &[springwatch::evaluate::ModeReport]) -> String {
+        let run: Vec<ModeSums> = modes.iter().map(ModeSums::of).collect();
+        for (t, r) in self.0.iter_mut().zip(&run) {
+            *t = t.plus(*r);
+        }
+        Self::lines(&run)
+    }
+
+    /// The share of all published frequencies within 3σ.
+    fn coverage(&self) -> f64 {
+        let all = self.0.iter().fold(ModeSums::default(), |a, m| a.plus(*m));
+        all.inside / all.windows.max(1.0)
+    }
+
+    fn summary(&self) -> String {
+        let all = self.0.iter().fold(ModeSums::default(), |a, m| a.plus(*m));
+        format!("all modes {}; per mode {}", all.line(), Self::lines(&self.0))
+    }
+
+    fn lines(modes: &[ModeSums]) -> String {
+        modes
+            .iter()
+            .enumerate()
+            .map(|(m, s)| format!("{}: {}", m + 1, s.line()))
+            .collect::<Vec<_>>()
+            .join("; ")
+    }
 }
 
 /// README's table: a 10 % break of k2y on the paper's screen against damping and ambient level

@@ -73,6 +73,11 @@ const WEAK_SHARE: f64 = 0.5;
 /// … over a memory of this many windows' lengths of data (so a few minutes without feed, at
 /// the default 120 s windows every 30 s, do not yet count: ~2.6 min to fall from all to half).
 const WEAK_MEMORY_LENGTHS: f64 = 2.0;
+/// Detected changes remembered for the windows that straddle them (a 120 s window holds few).
+const RECENT_CHANGES: usize = 4;
+/// A detected change's time is that of the first data after its guard (crate::tracker): the
+/// plant changed up to this long before it.
+const CHANGE_TIME_MARGIN_S: f64 = 2.0;
 
 /// Per-mode running sums (all of relative frequency).
 #[derive(Debug, Clone, Copy, Default)]
@@ -112,6 +117,9 @@ pub struct ModalCheck {
     identified_windows: f64,
     all_windows: f64,
     windows_seen: u32,
+    /// The latest detected changes, oldest first: when each took effect, s, and the frequencies
+    /// predicted at the estimate before it; NaN for none yet.
+    recent_changes: [(f64, [f64; DOF]); RECENT_CHANGES],
     out: ModesCheck,
 }
 
@@ -146,6 +154,7 @@ impl ModalCheck {
             identified_windows: 0.0,
             all_windows: 0.0,
             windows_seen: 0,
+            recent_changes: [(f64::NAN, [0.0; DOF]); RECENT_CHANGES],
             out: ModesCheck {
                 state: modes_check::LEARNING,
                 ..ModesCheck::default()
@@ -166,8 +175,12 @@ impl ModalCheck {
         matching_modes(&self.reference, &modes, &self.model.mass_matrix(mass)).map(|m| m.freq_hz)
     }
 
-    /// The estimate changed (a detected change): the windows so far describe the old state.
-    pub fn state_changed(&mut self) {
+    /// The estimate changed (a detected change, its new data from `at_s`; `theta_before` the
+    /// estimate before it): the windows so far describe the old state.
+    pub fn state_changed(&mut self, at_s: f64, layout: &ParamLayout, theta_before: &[f64; PMAX]) {
+        let before = self.modes_at(layout, theta_before);
+        self.recent_changes.rotate_left(1);
+        self.recent_changes[RECENT_CHANGES - 1] = (at_s, before);
         for s in self.sums.iter_mut() {
             *s = Sums {
                 learn_wr: s.learn_wr,
@@ -407,6 +420,38 @@ impl ModalCheck {
             .any(|&(i, _)| self.group_springs.get(i).is_some_and(|m| m & pointed != 0))
     }
 
+    /// How far apart the states a window of data from `start_s` to `end_s` mixes put mode `m`,
+    /// Hz: 0 for a window in one state; None where a state's prediction is not a frequency.
+    /// The states: before each detected change inside the window, and at its end (before the
+    /// next change after it, else the latest window's prediction).
+    ///
+    /// A window that straddles a load step or a break holds two sets of modes (a 5 % load
+    /// step moves them by 2.5 %, eight times Au's floor), so its one frequency is a mixture
+    /// whose σ the stationary floor does not give (before: 4 of the bounce pair's 8 windows
+    /// across a step outside 3σ, on the paper's screen under load steps).
+    pub fn mixed_state_spread_hz(&self, m: usize, start_s: f64, end_s: f64) -> Option<f64> {
+        let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+        let mut straddles = false;
+        let mut at_end = self.predicted_hz[m];
+        for (at_s, before) in self.recent_changes.iter().filter(|c| !c.0.is_nan()) {
+            let took_effect_s = at_s - CHANGE_TIME_MARGIN_S;
+            if *at_s > start_s && took_effect_s < end_s {
+                straddles = true;
+                lo = lo.min(before[m]);
+                hi = hi.max(before[m]);
+            } else if took_effect_s >= end_s {
+                at_end = before[m];
+                break;
+            }
+        }
+        if !straddles {
+            return Some(0.0);
+        }
+        lo = lo.min(at_end);
+        hi = hi.max(at_end);
+        (lo > 0.0 && hi.is_finite()).then_some(hi - lo)
+    }
+
     /// The frequencies the estimate predicts at the latest window, in the model's mode order.
     pub fn predicted_hz(&self) -> [f64; DOF] {
         self.predicted_hz
@@ -484,7 +529,7 @@ mod tests {
         let after = disagreed_after.expect("the moved modes never disagreed");
         assert!((2..=40).contains(&after), "disagreed after {after} windows");
         // The estimate follows (a detected change): the old windows are forgotten.
-        check.state_changed();
+        check.state_changed(0.0, &layout, &theta);
         assert_eq!(check.published().state, modes_check::AGREES);
         // A window that straddles the change is not used.
         check.on_window(&window(80, 0.0), &layout, &theta, &cov, false);
@@ -579,6 +624,39 @@ mod tests {
         assert_eq!(c.suspect_springs, 0, "a mass error named a spring: {c:?}");
         // No one spring explains it: every value is contradicted.
         assert!(check.contradicts(&[(group("k1y"), 1.0)]) && check.contradicts(&[(layout.mass_index, 1.0)]));
+    }
+
+    /// A window across a load step mixes the modes before it and after it: its spread is how
+    /// far apart the estimate put them, whatever came after the window; a window wholly on
+    /// one side mixes nothing.
+    #[test]
+    fn a_window_across_a_change_spreads_over_the_states_it_mixes() {
+        let (model, layout, nominal, _) = papers_screen_at_nominal();
+        let mut check = ModalCheck::new(ModesCheckConfig::default(), &model, &layout, 120.0, 30.0);
+        let loaded = |factor: f64| {
+            let mut th = nominal;
+            th[layout.mass_index] = factor;
+            th
+        };
+        let bounce = |th: &[f64; PMAX]| check.modes_at(&layout, th)[2];
+        let (f0, f1, f2) = (bounce(&nominal), bounce(&loaded(1.05)), bounce(&loaded(1.10)));
+        // A 5 % load lowers the bounce mode by about 2.4 %.
+        assert!((f1 / f0 - 1.0 + 0.024).abs() < 0.002, "{f0} {f1}");
+        check.state_changed(500.0, &layout, &nominal);
+        check.predicted_hz = check.modes_at(&layout, &loaded(1.05));
+        let spread = |c: &ModalCheck, start: f64| c.mixed_state_spread_hz(2, start, start + 120.0).expect("spread");
+        assert_eq!(spread(&check, 200.0), 0.0);
+        assert!((spread(&check, 400.0) - (f0 - f1)).abs() < 1e-12);
+        assert_eq!(spread(&check, 510.0), 0.0);
+        // A change just after the window's data (its time is that of the data after its guard).
+        assert!((spread(&check, 379.0) - (f0 - f1)).abs() < 1e-12);
+        // A later change: the window's end state is the one before it, not the current one.
+        check.state_changed(700.0, &layout, &loaded(1.05));
+        check.predicted_hz = check.modes_at(&layout, &loaded(1.10));
+        assert!((spread(&check, 400.0) - (f0 - f1)).abs() < 1e-12);
+        assert!((spread(&check, 650.0) - (f1 - f2)).abs() < 1e-12);
+        let both = check.mixed_state_spread_hz(2, 450.0, 750.0).expect("spread");
+        assert!((both - (f0 - f2)).abs() < 1e-12);
     }
 
     /// The feed stops: the windows identify no mode. After a few minutes the check says the

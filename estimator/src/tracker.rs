@@ -168,6 +168,9 @@ pub struct ChangeEvent {
     pub statistic: f64,
     pub threshold: f64,
     pub window_blocks: usize,
+    /// The estimate before the change (relative θ; the segment's, or the young segment's
+    /// origin): the state the data before it describe.
+    pub theta_before: [f64; PMAX],
 }
 
 /// Work queued at a block end, done one item per frame to keep every frame's cost bounded.
@@ -593,13 +596,13 @@ impl Tracker {
         // Old: the segment's merged sums plus pending blocks before the split.
         let (theta_o, cov_o) = self.solve_segment(&self.old_sums(split)?)?;
         let delta = theta_r - theta_o;
-        let vinv = spd_inverse(&self.difference_cov(&cov_r, &cov_o), self.n)?;
+        let vinv = spd_inverse_near(&self.difference_cov(&cov_r, &cov_o), self.n)?;
         if len == MAX_TEST_BLOCKS {
             // What the data can see change, without the systematic term: that term is the
             // harmonic's alone and overstates model error where the ambient response carries
             // the information (with it, every k_iy of the light-damping screen under a feed was
             // CHANGE_UNSEEN after each load step: 7,412 identifiable k_iy estimates in 2.5 h).
-            self.longest_test_vinv = spd_inverse(&(cov_r + cov_o), self.n);
+            self.longest_test_vinv = spd_inverse_near(&(cov_r + cov_o), self.n);
         }
         let u = mul_vec(&vinv, &delta, self.n);
         let stat = (0..self.n).map(|i| delta[i] * u[i]).sum::<f64>();
@@ -646,7 +649,7 @@ impl Tracker {
             return false;
         };
         let in_time = theta_r - theta_b;
-        let Some(vinv) = spd_inverse(&(cov_r + cov_b), self.n) else {
+        let Some(vinv) = spd_inverse_near(&(cov_r + cov_b), self.n) else {
             return false;
         };
         quadratic(&in_time, &vinv, self.n) <= self.threshold && !self.missed_loss(delta, &(cov_r + cov_o))
@@ -664,7 +667,7 @@ impl Tracker {
     fn missed_loss(&self, delta: &Vecp, cov: &Mat) -> bool {
         let n = self.n;
         let k = MISSED_LOSS_MODEL_SIGMAS * MISSED_LOSS_MODEL_SIGMAS;
-        let Some(vinv) = spd_inverse(&(cov + self.systematic * k), n) else {
+        let Some(vinv) = spd_inverse_near(&(cov + self.systematic * k), n) else {
             return true;
         };
         if quadratic(delta, &vinv, n) <= self.threshold {
@@ -709,7 +712,7 @@ impl Tracker {
         let Some((theta_o, cov_o, theta_r, cov_r)) = self.before_and_after(pc) else {
             return false;
         };
-        let Some(vinv) = spd_inverse(&self.difference_cov(&cov_r, &cov_o), n) else {
+        let Some(vinv) = spd_inverse_near(&self.difference_cov(&cov_r, &cov_o), n) else {
             return false;
         };
         let after = theta_r - theta_o;
@@ -774,6 +777,7 @@ impl Tracker {
             statistic: pc.statistic,
             threshold: self.threshold,
             window_blocks: pc.window_blocks,
+            theta_before: std::array::from_fn(|i| if i < n { theta_o[i] } else { 0.0 }),
         });
     }
 
@@ -1196,6 +1200,28 @@ mod tests {
     /// A load step whose model error spreads over the springs, none of them beyond 3σ, frees the
     /// mass alone: the springs keep what was known. Before, the greedy attribution freed every
     /// spring (together they explain the χ²), and steady data then held them at the bias.
+    /// Rounding that leaves a difference's covariance just short of definite (two springs the
+    /// data barely see, correlated to 1 + 1e-12) is not a loss: before, a failed inversion
+    /// counted every such difference, a zero one too, as a loss the attribution had missed.
+    #[test]
+    fn a_covariance_short_of_definite_by_rounding_hides_no_missed_loss() {
+        let mut tr = Tracker::new(3, 0.5, 2, 320, 1e-7);
+        tr.set_stiffness_params([true; PMAX]);
+        let mut cov = Mat::zeros();
+        let (barely_seen, mass) = (1e5, 3e-4);
+        cov[(0, 0)] = barely_seen;
+        cov[(1, 1)] = barely_seen;
+        cov[(0, 1)] = barely_seen * (1.0 + 1e-12);
+        cov[(1, 0)] = cov[(0, 1)];
+        cov[(2, 2)] = mass;
+        assert!(spd_inverse(&cov, 3).is_none());
+        assert!(!tr.missed_loss(&Vecp::zeros(), &cov));
+        // A loss that does stand out of it is still found.
+        let mut lowered = Vecp::zeros();
+        lowered[2] = -0.2;
+        assert!(tr.missed_loss(&lowered, &cov));
+    }
+
     #[test]
     fn a_load_step_frees_no_spring_its_data_do_not_show_changed() {
         assert_eq!(load_step_with_spring_bias(0.0), vec![vec![12]]);

@@ -278,7 +278,7 @@ fn print_modes(r: &Report) {
             );
         } else if m.identified {
             println!(
-                "    {:<6} {:.4} ± {:.4} Hz (plant {:.4}, the estimates predict {:.4}), ζ {:.4} ± {:.4} (plant {:.4}); {} windows, coverage {}",
+                "    {:<6} {:.4} ± {:.4} Hz (plant {:.4}, the estimates predict {:.4}), ζ {:.4} ± {:.4} (plant {:.4}); {}",
                 m.name,
                 m.freq_hz,
                 m.sigma_hz,
@@ -287,19 +287,31 @@ fn print_modes(r: &Report) {
                 m.damping,
                 m.sigma_damping,
                 m.truth_damping,
-                m.windows,
-                coverage_text(m.coverage_3sigma)
+                windows_text(m)
             );
         } else {
             println!(
-                "    {:<6} not identified in the last window (plant {:.4} Hz); {} windows, coverage {}",
+                "    {:<6} not identified in the last window (plant {:.4} Hz); {}",
                 m.name,
                 m.truth_freq_hz,
-                m.windows,
-                coverage_text(m.coverage_3sigma)
+                windows_text(m)
             );
         }
     }
+}
+
+/// A mode's windows: how many (and across a change of the plant), their coverage, and the
+/// scatter of those in one state against Au's floor.
+fn windows_text(m: &crate::evaluate::ModeReport) -> String {
+    format!(
+        "{} windows ({} across a change), coverage {}, rms error {}× Au's floor",
+        m.windows,
+        m.windows_straddling_change,
+        coverage_text(m.coverage_3sigma),
+        m.rms_error_over_au_floor
+            .map(|r| format!("{r:.2}"))
+            .unwrap_or_else(|| "–".to_string())
+    )
 }
 
 /// A coverage fraction, or "–" where nothing was published to cover.

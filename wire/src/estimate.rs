@@ -205,6 +205,9 @@ pub mod mode_flags {
     /// to carry a frequency (`estimator.modal.max_damping`), puts it above 0.35× the modal
     /// rate (`estimator.modal.rate_hz`), or tracking is off.
     pub const NOT_TRACKED: u32 = 1 << 1;
+    /// The window straddles a detected change (a load step, a break): its values mix two
+    /// states, and the frequency's σ counts how far apart the estimate puts them.
+    pub const MIXED_STATES: u32 = 1 << 2;
 }
 
 /// One suspension mode tracked from the ambient response in steady operation, with 1σ.
