@@ -569,6 +569,17 @@ fn truth_modes(
     matching_modes(nominal, &modes, &truth_model.mass_matrix(mass))
 }
 
+/// Whether the plant stayed in one state over [a, b]: the same stiffness and load at both ends
+/// and, on the mean, between them (a load that steps and comes back inside moves the mean).
+fn one_state(truth: &[TruthPoint], a: f64, b: f64) -> bool {
+    let (from, to) = (truth_at(truth, a), truth_at(truth, b));
+    let same = |x: f64, y: f64| (x - y).abs() <= 1e-9 * x.abs().max(y.abs()).max(1.0);
+    same(from.load_kg, to.load_kg)
+        && same(from.load_kg, truth_mean_load(truth, a, b))
+        && (0..SPRINGS)
+            .all(|j| same(from.stiffness[j], to.stiffness[j]) && same(from.stiffness[j], truth_mean(truth, a, b, j)))
+}
+
 /// Au's floor on a modal frequency identified from `window_s` of ambient data (MSSP 48, 2014;
 /// issue 15): σ_f ≈ f·√(ζ / (2π f T)), no method beats it.
 fn au_floor_hz(freq_hz: f64, damping_ratio: f64, window_s: f64) -> f64 {
@@ -606,9 +617,7 @@ fn score_modes(
             inside[m].0 += 1;
             inside[m].1 += usize::from((p.freq_hz - t.freq_hz).abs() <= 3.0 * p.sigma_freq_hz);
             inside[m].2 += usize::from((p.damping_ratio - t.damping_ratio).abs() <= 3.0 * p.sigma_damping);
-            let from = truth_at(truth, p.window_end_s - p.window_s);
-            let to = truth_at(truth, p.window_end_s);
-            if from.stiffness != to.stiffness || from.load_kg != to.load_kg {
+            if !one_state(truth, p.window_end_s - p.window_s, p.window_end_s) {
                 straddling[m].0 += 1;
                 straddling[m].1 += usize::from((p.freq_hz - t.freq_hz).abs() <= 3.0 * p.sigma_freq_hz);
             } else {

@@ -443,10 +443,11 @@ fn healthy_screen_hours_with_load_steps_raise_no_spring_alarm() {
     // Issue 15: the modal frequencies within 3σ of the plant's in at least 99 % of the
     // published values (those of windows across a load step included).
     let coverage = modes.coverage();
-    assert!(
-        coverage >= 0.99,
-        "modal frequencies within 3σ in {coverage:.4} of the published values"
-    );
+    if coverage < 0.99 {
+        failures.push(format!(
+            "modal frequencies within 3σ in {coverage:.4} of the published values"
+        ));
+    }
     assert!(failures.is_empty(), "{}", failures.join("\n"));
 }
 

@@ -25,7 +25,7 @@
 
 use serde::Deserialize;
 use springwatch_model::{DOF, Mode, SPRINGS, ScreenModel, config::Checker, matching_modes, suspension_modes};
-use springwatch_wire::estimate::{ModeEstimate, ModesCheck, modes_check};
+use springwatch_wire::estimate::{ModeEstimate, ModesCheck, mode_flags, modes_check};
 
 use crate::layout::{PMAX, ParamLayout};
 use crate::linalg::{Mat, chi2_quantile};
@@ -73,11 +73,47 @@ const WEAK_SHARE: f64 = 0.5;
 /// … over a memory of this many windows' lengths of data (so a few minutes without feed, at
 /// the default 120 s windows every 30 s, do not yet count: ~2.6 min to fall from all to half).
 const WEAK_MEMORY_LENGTHS: f64 = 2.0;
-/// Detected changes remembered for the windows that straddle them (a 120 s window holds few).
-const RECENT_CHANGES: usize = 4;
-/// A detected change's time is that of the first data after its guard (crate::tracker): the
-/// plant changed up to this long before it.
-const CHANGE_TIME_MARGIN_S: f64 = 2.0;
+/// Detected changes remembered for the windows that straddle them (a 120 s window holds few;
+/// one that held more than these is published as unknown).
+const RECENT_CHANGES: usize = 8;
+
+/// A detected change as the modes see it.
+#[derive(Debug, Clone, Copy)]
+struct RecentChange {
+    /// It took effect between these, s (crate::tracker::ChangeEvent `from_s`, `at_s`).
+    from_s: f64,
+    to_s: f64,
+    /// The frequencies predicted at the estimate before it.
+    before_hz: [f64; DOF],
+}
+
+/// What a window of tracked modes mixes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum WindowStates {
+    /// No detected change inside it.
+    One,
+    /// Across a detected change: how far apart the estimate puts the mode in the states the
+    /// window mixes, Hz.
+    Mixed { spread_hz: f64 },
+    /// Across a detected change, and a state's frequency is not known: the change came after
+    /// the latest prediction, or more changes than are remembered fell inside the window.
+    Unknown,
+}
+
+impl WindowStates {
+    /// A published mode of such a window: flagged, its frequency's σ widened by half the
+    /// spread (3σ then spans 1.5 times it); not identified where the spread is unknown.
+    pub fn apply(self, e: &mut ModeEstimate) {
+        match self {
+            WindowStates::One => {}
+            WindowStates::Mixed { spread_hz } => {
+                e.flags |= mode_flags::MIXED_STATES;
+                e.sigma_freq_hz = e.sigma_freq_hz.hypot(0.5 * spread_hz);
+            }
+            WindowStates::Unknown => e.flags = (e.flags | mode_flags::MIXED_STATES) & !mode_flags::IDENTIFIED,
+        }
+    }
+}
 
 /// Per-mode running sums (all of relative frequency).
 #[derive(Debug, Clone, Copy, Default)]
@@ -117,9 +153,13 @@ pub struct ModalCheck {
     identified_windows: f64,
     all_windows: f64,
     windows_seen: u32,
-    /// The latest detected changes, oldest first: when each took effect, s, and the frequencies
-    /// predicted at the estimate before it; NaN for none yet.
-    recent_changes: [(f64, [f64; DOF]); RECENT_CHANGES],
+    /// The latest detected changes, oldest first.
+    recent_changes: [Option<RecentChange>; RECENT_CHANGES],
+    /// The latest time a change no longer remembered may have taken effect, s.
+    forgotten_to_s: f64,
+    /// A change was detected after the latest window's prediction: that prediction is of the
+    /// state before it.
+    prediction_before_change: bool,
     out: ModesCheck,
 }
 
@@ -154,7 +194,9 @@ impl ModalCheck {
             identified_windows: 0.0,
             all_windows: 0.0,
             windows_seen: 0,
-            recent_changes: [(f64::NAN, [0.0; DOF]); RECENT_CHANGES],
+            recent_changes: [None; RECENT_CHANGES],
+            forgotten_to_s: f64::NEG_INFINITY,
+            prediction_before_change: false,
             out: ModesCheck {
                 state: modes_check::LEARNING,
                 ..ModesCheck::default()
@@ -175,12 +217,19 @@ impl ModalCheck {
         matching_modes(&self.reference, &modes, &self.model.mass_matrix(mass)).map(|m| m.freq_hz)
     }
 
-    /// The estimate changed (a detected change, its new data from `at_s`; `theta_before` the
-    /// estimate before it): the windows so far describe the old state.
-    pub fn state_changed(&mut self, at_s: f64, layout: &ParamLayout, theta_before: &[f64; PMAX]) {
-        let before = self.modes_at(layout, theta_before);
+    /// The estimate changed (a detected change that took effect between `from_s` and `to_s`;
+    /// `theta_before` the estimate before it): the windows so far describe the old state.
+    pub fn state_changed(&mut self, from_s: f64, to_s: f64, layout: &ParamLayout, theta_before: &[f64; PMAX]) {
+        if let Some(oldest) = self.recent_changes[0] {
+            self.forgotten_to_s = oldest.to_s;
+        }
         self.recent_changes.rotate_left(1);
-        self.recent_changes[RECENT_CHANGES - 1] = (at_s, before);
+        self.recent_changes[RECENT_CHANGES - 1] = Some(RecentChange {
+            from_s,
+            to_s,
+            before_hz: self.modes_at(layout, theta_before),
+        });
+        self.prediction_before_change = true;
         for s in self.sums.iter_mut() {
             *s = Sums {
                 learn_wr: s.learn_wr,
@@ -216,6 +265,7 @@ impl ModalCheck {
         let n = layout.n;
         let predicted = self.modes_at(layout, theta);
         self.predicted_hz = predicted;
+        self.prediction_before_change = false;
         self.count_window(modes);
         if !usable || self.too_weak() {
             return;
@@ -420,36 +470,50 @@ impl ModalCheck {
             .any(|&(i, _)| self.group_springs.get(i).is_some_and(|m| m & pointed != 0))
     }
 
-    /// How far apart the states a window of data from `start_s` to `end_s` mixes put mode `m`,
-    /// Hz: 0 for a window in one state; None where a state's prediction is not a frequency.
-    /// The states: before each detected change inside the window, and at its end (before the
-    /// next change after it, else the latest window's prediction).
+    /// What a window of data from `start_s` to `end_s` mixes, for mode `m`: the states before
+    /// each detected change inside it, and the state at its end (the one before the first
+    /// change after it, else the latest window's prediction).
     ///
     /// A window that straddles a load step or a break holds two sets of modes (a 5 % load
     /// step moves them by 2.5 %, eight times Au's floor), so its one frequency is a mixture
     /// whose σ the stationary floor does not give (before: 4 of the bounce pair's 8 windows
     /// across a step outside 3σ, on the paper's screen under load steps).
-    pub fn mixed_state_spread_hz(&self, m: usize, start_s: f64, end_s: f64) -> Option<f64> {
-        let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    pub fn window_states(&self, m: usize, start_s: f64, end_s: f64) -> WindowStates {
+        if self.forgotten_to_s > start_s {
+            return WindowStates::Unknown;
+        }
+        let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
+        let mut valid = true;
+        let mut include = |f: f64| {
+            valid &= f.is_finite() && f > 0.0;
+            lo = lo.min(f);
+            hi = hi.max(f);
+        };
         let mut straddles = false;
-        let mut at_end = self.predicted_hz[m];
-        for (at_s, before) in self.recent_changes.iter().filter(|c| !c.0.is_nan()) {
-            let took_effect_s = at_s - CHANGE_TIME_MARGIN_S;
-            if *at_s > start_s && took_effect_s < end_s {
-                straddles = true;
-                lo = lo.min(before[m]);
-                hi = hi.max(before[m]);
-            } else if took_effect_s >= end_s {
-                at_end = before[m];
+        let mut at_end = None;
+        for c in self.recent_changes.iter().flatten() {
+            if c.from_s >= end_s {
+                at_end = Some(c.before_hz[m]);
                 break;
+            }
+            if c.to_s > start_s {
+                straddles = true;
+                include(c.before_hz[m]);
             }
         }
         if !straddles {
-            return Some(0.0);
+            return WindowStates::One;
         }
-        lo = lo.min(at_end);
-        hi = hi.max(at_end);
-        (lo > 0.0 && hi.is_finite()).then_some(hi - lo)
+        match at_end {
+            Some(f) => include(f),
+            None if self.prediction_before_change => return WindowStates::Unknown,
+            None => include(self.predicted_hz[m]),
+        }
+        if valid {
+            WindowStates::Mixed { spread_hz: hi - lo }
+        } else {
+            WindowStates::Unknown
+        }
     }
 
     /// The frequencies the estimate predicts at the latest window, in the model's mode order.
@@ -462,7 +526,6 @@ impl ModalCheck {
 mod tests {
     use super::*;
     use springwatch_model::{ScreenParams, SpringId};
-    use springwatch_wire::estimate::mode_flags;
 
     /// The paper's screen, its estimate at nominal with a tight covariance.
     fn papers_screen_at_nominal() -> (ScreenModel, ParamLayout, [f64; PMAX], Mat) {
@@ -529,7 +592,7 @@ mod tests {
         let after = disagreed_after.expect("the moved modes never disagreed");
         assert!((2..=40).contains(&after), "disagreed after {after} windows");
         // The estimate follows (a detected change): the old windows are forgotten.
-        check.state_changed(0.0, &layout, &theta);
+        check.state_changed(0.0, 0.0, &layout, &theta);
         assert_eq!(check.published().state, modes_check::AGREES);
         // A window that straddles the change is not used.
         check.on_window(&window(80, 0.0), &layout, &theta, &cov, false);
@@ -628,7 +691,8 @@ mod tests {
 
     /// A window across a load step mixes the modes before it and after it: its spread is how
     /// far apart the estimate put them, whatever came after the window; a window wholly on
-    /// one side mixes nothing.
+    /// one side mixes nothing; a state not yet predicted, or a change no longer remembered,
+    /// leaves it unknown.
     #[test]
     fn a_window_across_a_change_spreads_over_the_states_it_mixes() {
         let (model, layout, nominal, _) = papers_screen_at_nominal();
@@ -642,21 +706,38 @@ mod tests {
         let (f0, f1, f2) = (bounce(&nominal), bounce(&loaded(1.05)), bounce(&loaded(1.10)));
         // A 5 % load lowers the bounce mode by about 2.4 %.
         assert!((f1 / f0 - 1.0 + 0.024).abs() < 0.002, "{f0} {f1}");
-        check.state_changed(500.0, &layout, &nominal);
-        check.predicted_hz = check.modes_at(&layout, &loaded(1.05));
-        let spread = |c: &ModalCheck, start: f64| c.mixed_state_spread_hz(2, start, start + 120.0).expect("spread");
-        assert_eq!(spread(&check, 200.0), 0.0);
-        assert!((spread(&check, 400.0) - (f0 - f1)).abs() < 1e-12);
-        assert_eq!(spread(&check, 510.0), 0.0);
-        // A change just after the window's data (its time is that of the data after its guard).
-        assert!((spread(&check, 379.0) - (f0 - f1)).abs() < 1e-12);
+        let spread = |c: &ModalCheck, start: f64, end: f64| match c.window_states(2, start, end) {
+            WindowStates::Mixed { spread_hz } => spread_hz,
+            other => panic!("{other:?}"),
+        };
+        // As a window's check does.
+        let predict = |c: &mut ModalCheck, th: &[f64; PMAX]| {
+            c.predicted_hz = c.modes_at(&layout, th);
+            c.prediction_before_change = false;
+        };
+        // Took effect between 499 and 501 s.
+        check.state_changed(499.0, 501.0, &layout, &nominal);
+        assert_eq!(check.window_states(2, 400.0, 520.0), WindowStates::Unknown);
+        predict(&mut check, &loaded(1.05));
+        assert_eq!(check.window_states(2, 200.0, 320.0), WindowStates::One);
+        assert!((spread(&check, 400.0, 520.0) - (f0 - f1)).abs() < 1e-12);
+        assert_eq!(check.window_states(2, 510.0, 630.0), WindowStates::One);
+        // Data that end before the change is known to have taken effect, and begin after.
+        assert!((spread(&check, 379.5, 499.5) - (f0 - f1)).abs() < 1e-12);
+        assert!((spread(&check, 500.5, 620.5) - (f0 - f1)).abs() < 1e-12);
         // A later change: the window's end state is the one before it, not the current one.
-        check.state_changed(700.0, &layout, &loaded(1.05));
-        check.predicted_hz = check.modes_at(&layout, &loaded(1.10));
-        assert!((spread(&check, 400.0) - (f0 - f1)).abs() < 1e-12);
-        assert!((spread(&check, 650.0) - (f1 - f2)).abs() < 1e-12);
-        let both = check.mixed_state_spread_hz(2, 450.0, 750.0).expect("spread");
-        assert!((both - (f0 - f2)).abs() < 1e-12);
+        check.state_changed(700.0, 701.0, &layout, &loaded(1.05));
+        predict(&mut check, &loaded(1.10));
+        assert!((spread(&check, 400.0, 520.0) - (f0 - f1)).abs() < 1e-12);
+        assert!((spread(&check, 650.0, 770.0) - (f1 - f2)).abs() < 1e-12);
+        assert!((spread(&check, 450.0, 750.0) - (f0 - f2)).abs() < 1e-12);
+        // More changes inside a window than are remembered.
+        for k in 0..RECENT_CHANGES {
+            check.state_changed(800.0 + k as f64, 801.0 + k as f64, &layout, &loaded(1.10));
+        }
+        predict(&mut check, &loaded(1.10));
+        assert_eq!(check.window_states(2, 690.0, 810.0), WindowStates::Unknown);
+        assert_eq!(spread(&check, 795.0, 915.0), 0.0);
     }
 
     /// The feed stops: the windows identify no mode. After a few minutes the check says the

@@ -162,6 +162,9 @@ pub struct Posterior {
 pub struct ChangeEvent {
     /// Start of the new segment's data, s.
     pub at_s: f64,
+    /// The earliest the change can have taken effect: the start of the first block the old
+    /// segment does not keep, s (the change lies between this and `at_s`, the guard's end).
+    pub from_s: f64,
     /// Which parameters changed.
     pub changed: [bool; PMAX],
     /// The test statistic and its threshold.
@@ -773,6 +776,7 @@ impl Tracker {
         self.changes += 1;
         self.last_event = Some(ChangeEvent {
             at_s,
+            from_s: self.block(pc.old_split).t0_s.min(at_s),
             changed,
             statistic: pc.statistic,
             threshold: self.threshold,
@@ -1197,9 +1201,6 @@ mod tests {
         found
     }
 
-    /// A load step whose model error spreads over the springs, none of them beyond 3σ, frees the
-    /// mass alone: the springs keep what was known. Before, the greedy attribution freed every
-    /// spring (together they explain the χ²), and steady data then held them at the bias.
     /// Rounding that leaves a difference's covariance just short of definite (two springs the
     /// data barely see, correlated to 1 + 1e-12) is not a loss: before, a failed inversion
     /// counted every such difference, a zero one too, as a loss the attribution had missed.
@@ -1222,6 +1223,9 @@ mod tests {
         assert!(tr.missed_loss(&lowered, &cov));
     }
 
+    /// A load step whose model error spreads over the springs, none of them beyond 3σ, frees the
+    /// mass alone: the springs keep what was known. Before, the greedy attribution freed every
+    /// spring (together they explain the χ²), and steady data then held them at the bias.
     #[test]
     fn a_load_step_frees_no_spring_its_data_do_not_show_changed() {
         assert_eq!(load_step_with_spring_bias(0.0), vec![vec![12]]);

@@ -545,7 +545,7 @@ impl EstimatorCore {
 
     fn on_change(&mut self, ch: ChangeEvent) {
         if let Some(c) = self.modal_check.as_mut() {
-            c.state_changed(ch.at_s, &self.layout, &ch.theta_before);
+            c.state_changed(ch.from_s, ch.at_s, &self.layout, &ch.theta_before);
         }
         for i in 0..self.layout.n {
             if ch.changed[i] {

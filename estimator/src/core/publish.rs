@@ -69,10 +69,7 @@ impl EstimatorCore {
             for (m, (e, f)) in out.modes.iter_mut().zip(c.predicted_hz()).enumerate() {
                 e.predicted_freq_hz = f;
                 if e.identified() {
-                    mixed_states(
-                        e,
-                        c.mixed_state_spread_hz(m, e.window_end_s - e.window_s, e.window_end_s),
-                    );
+                    c.window_states(m, e.window_end_s - e.window_s, e.window_end_s).apply(e);
                 }
             }
             out.modes_check = c.published();
@@ -382,20 +379,6 @@ fn model_error_sigma(linear_rel: f64, theta_rel: f64) -> f64 {
         departure
     } else {
         linear_rel
-    }
-}
-
-/// A mode whose window straddles a detected change: flagged, its frequency's σ widened by half
-/// the spread of the states it mixes (crate::modal_check::ModalCheck::mixed_state_spread_hz),
-/// so 3σ spans 1.5 times it; not identified where a state's frequency is unknown.
-fn mixed_states(e: &mut ModeEstimate, spread_hz: Option<f64>) {
-    match spread_hz {
-        Some(0.0) => {}
-        Some(s) => {
-            e.flags |= mode_flags::MIXED_STATES;
-            e.sigma_freq_hz = e.sigma_freq_hz.hypot(0.5 * s);
-        }
-        None => e.flags = (e.flags | mode_flags::MIXED_STATES) & !mode_flags::IDENTIFIED,
     }
 }
 
