@@ -75,7 +75,7 @@ const WEAK_SHARE: f64 = 0.5;
 const WEAK_MEMORY_LENGTHS: f64 = 2.0;
 /// Detected changes remembered for the windows that straddle them (a 120 s window holds few;
 /// one that held more than these is published as unknown).
-const RECENT_CHANGES: usize = 8;
+const RECENT_CHANGES: usize = 128;
 
 /// A detected change as the modes see it.
 #[derive(Debug, Clone, Copy)]
