@@ -10,7 +10,7 @@ use springwatch_model::{
 };
 use springwatch_producer::{PlantSim, Scenario};
 use springwatch_wire::SensorFrame;
-use springwatch_wire::estimate::{StiffnessEstimate, param_flags};
+use springwatch_wire::estimate::{ParamEstimate, StiffnessEstimate, param_flags};
 
 /// Truth at one frame end.
 #[derive(Debug, Clone, Copy)]
@@ -44,6 +44,9 @@ pub struct FinalSpring {
     /// … but sized: the loss bounds the loss now from below, and the alarm raises on it
     /// (param_flags::LOSS_AT_LEAST).
     pub loss_at_least: bool,
+    /// … or sized by the tracked suspension modes instead, which point to it alone
+    /// (param_flags::SIZED_BY_MODES): the alarm raises on it.
+    pub sized_by_modes: bool,
     /// The tracked suspension modes contradict this estimate (the modes check disagrees, and
     /// points to it or to no one spring): not identifiable, whatever its σ.
     pub modes_disagree: bool,
@@ -162,6 +165,8 @@ pub struct Report {
     pub coverage_3sigma_by_class: std::collections::BTreeMap<String, ClassCoverage>,
     /// Published group values that were a loss at least (LOSS_AT_LEAST), over all estimates.
     pub loss_at_least_estimates: usize,
+    /// … and that the modes sized (SIZED_BY_MODES).
+    pub sized_by_modes_estimates: usize,
     pub estimates: usize,
     pub flagged_channels: Vec<String>,
     pub frames: u64,
@@ -502,15 +507,8 @@ fn score(
         },
         coverage_3sigma: if total > 0 { inside as f64 / total as f64 } else { 1.0 },
         coverage_3sigma_by_class: coverage_by_class(truth, published, &nominal, commissioned),
-        loss_at_least_estimates: published
-            .iter()
-            .map(|e| {
-                e.groups[..(e.n_groups as usize).min(e.groups.len())]
-                    .iter()
-                    .filter(|p| p.loss_at_least())
-                    .count()
-            })
-            .sum(),
+        loss_at_least_estimates: count_groups(published, ParamEstimate::loss_at_least),
+        sized_by_modes_estimates: count_groups(published, ParamEstimate::sized_by_modes),
         estimates: published.len(),
         flagged_channels: flagged
             .iter()
@@ -683,24 +681,34 @@ fn final_springs(
     let mut final_ = std::collections::BTreeMap::new();
     for s in SpringId::all() {
         let j = s.index();
-        let (estimate, sigma, identifiable, grouped, change_unseen, loss_at_least, modes_disagree, size_pending) =
-            match last {
-                Some(e) => {
-                    let p = &e.springs[j];
-                    let flag = |f: u32| p.flags & f != 0;
-                    (
-                        p.value,
-                        p.sigma,
-                        p.identifiable(),
-                        flag(param_flags::GROUPED),
-                        flag(param_flags::CHANGE_UNSEEN),
-                        flag(param_flags::LOSS_AT_LEAST),
-                        flag(param_flags::MODES_DISAGREE),
-                        flag(param_flags::SIZE_PENDING),
-                    )
-                }
-                None => (f64::NAN, f64::NAN, false, false, false, false, false, false),
-            };
+        let (
+            estimate,
+            sigma,
+            identifiable,
+            grouped,
+            change_unseen,
+            loss_at_least,
+            sized_by_modes,
+            modes_disagree,
+            size_pending,
+        ) = match last {
+            Some(e) => {
+                let p = &e.springs[j];
+                let flag = |f: u32| p.flags & f != 0;
+                (
+                    p.value,
+                    p.sigma,
+                    p.identifiable(),
+                    flag(param_flags::GROUPED),
+                    flag(param_flags::CHANGE_UNSEEN),
+                    flag(param_flags::LOSS_AT_LEAST),
+                    flag(param_flags::SIZED_BY_MODES),
+                    flag(param_flags::MODES_DISAGREE),
+                    flag(param_flags::SIZE_PENDING),
+                )
+            }
+            None => (f64::NAN, f64::NAN, false, false, false, false, false, false, false),
+        };
         let truth_end = end_truth.map(|p| p.stiffness[j]).unwrap_or(nominal[j]);
         let commissioned_last = last.filter(|e| commissioned.is_some() && e.springs[j].has_baseline());
         final_.insert(
@@ -713,6 +721,7 @@ fn final_springs(
                 grouped,
                 change_unseen,
                 loss_at_least,
+                sized_by_modes,
                 modes_disagree,
                 size_pending,
                 change: commissioned_last.map(|e| e.springs[j].change_vs_baseline),
@@ -850,8 +859,21 @@ fn truth_mean_load(truth: &[TruthPoint], a: f64, b: f64) -> f64 {
     }
 }
 
-/// Coverage of every published group a verdict may rest on (IDENTIFIABLE or LOSS_AT_LEAST) and
-/// of the load mass, by class.
+/// Published group values, over all estimates, of which `which` holds.
+fn count_groups(published: &[StiffnessEstimate], which: fn(&ParamEstimate) -> bool) -> usize {
+    published
+        .iter()
+        .map(|e| {
+            e.groups[..(e.n_groups as usize).min(e.groups.len())]
+                .iter()
+                .filter(|p| which(p))
+                .count()
+        })
+        .sum()
+}
+
+/// Coverage of every published group a verdict may rest on (IDENTIFIABLE, LOSS_AT_LEAST or
+/// SIZED_BY_MODES) and of the load mass, by class.
 fn coverage_by_class(
     truth: &[TruthPoint],
     published: &[StiffnessEstimate],
@@ -874,7 +896,8 @@ fn coverage_by_class(
             let in_group = |j: usize| members & (1 << j) != 0;
             // Vouched for: the value against the truth's mean over its window, both ways. A
             // lower bound of the loss (LOSS_AT_LEAST) promises one thing: the spring now is no
-            // stiffer than the value + 3σ.
+            // stiffer than the value + 3σ. The modes' size (SIZED_BY_MODES) is of the spring
+            // now (their last window's length), both ways.
             let t: f64 = if p.identifiable() {
                 (0..SPRINGS)
                     .filter(|&j| in_group(j))
@@ -885,7 +908,7 @@ fn coverage_by_class(
                 (0..SPRINGS).filter(|&j| in_group(j)).map(|j| now.stiffness[j]).sum()
             };
             let within = |estimate: f64, truth: f64, sigma: f64| {
-                if p.identifiable() {
+                if p.identifiable() || p.sized_by_modes() {
                     (estimate - truth).abs() <= 3.0 * sigma
                 } else {
                     truth - estimate <= 3.0 * sigma

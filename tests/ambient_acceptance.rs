@@ -155,6 +155,7 @@ fn line(r: &Report, spring: &str) -> String {
         100.0 * f.true_change.unwrap_or(f64::NAN),
         match (f.identifiable, f.change_unseen) {
             (true, _) => "",
+            (false, _) if f.sized_by_modes => " sized by the modes",
             (false, true) if f.loss_at_least => " a loss at least (a later change would go unseen)",
             (false, true) => " not vouched for (change unseen)",
             (false, false) => " not identifiable",
@@ -219,7 +220,7 @@ fn outcome(n: u64, spring: &str, loss: f64, modes: &mut ModeTally) -> (Outcome, 
     let f = &r.final_[spring];
     // A lower bound of the loss (LOSS_AT_LEAST) is wrong only if the spring is stiffer.
     let claims_wrongly = match (f.change, f.change_sigma, f.true_change) {
-        (Some(c), Some(s), Some(t)) if f.identifiable => (c - t).abs() > 3.0 * s,
+        (Some(c), Some(s), Some(t)) if f.identifiable || f.sized_by_modes => (c - t).abs() > 3.0 * s,
         (Some(c), Some(s), Some(t)) if f.loss_at_least => t - c > 3.0 * s,
         _ => false,
     };
@@ -288,8 +289,10 @@ fn a_change_the_steady_data_cannot_see_is_published_as_cannot_tell() {
 
 /// The same unseen change, followed for 15 minutes: the suspension modes move (the bounce mode
 /// by −1.7 %) and the spring estimates do not, so the modes check disagrees and raises the
-/// health alarm `modes`, while no spring is alarmed. The departure points to k2y (or a spring
-/// the modes cannot tell from it), and only those springs lose their vouching.
+/// health alarm `modes`. The departure points to k2y alone: the frequencies alone explain it by
+/// k4y about as well, but the estimate sees k4y's changes and would have followed one. So the
+/// modes lead for k2y: its value is theirs (SIZED_BY_MODES), and its alarm is raised on it;
+/// no other spring is alarmed or loses its vouching.
 #[test]
 fn a_change_the_harmonic_cannot_see_moves_the_modes_and_raises_the_modes_alarm() {
     let d = screen(1);
@@ -309,40 +312,45 @@ fn a_change_the_harmonic_cannot_see_moves_the_modes_and_raises_the_modes_alarm()
         "first disagreed at {first} s"
     );
     assert!(raised.is_some_and(|t| t >= first), "alarm `modes` raised at {raised:?}");
-    assert!(spring_alarms(&r).is_empty(), "{:?}", spring_alarms(&r));
-    // The modes' own word: the departure points to k2y, or to a spring they cannot tell from
-    // it, and sizes what the estimate missed (the true change less the estimate's) within 3σ.
+    let alarms = spring_alarms(&r);
+    assert!(
+        alarms.len() == 1 && alarms[0].0 == "k2y" && alarms[0].1 >= first,
+        "{alarms:?}"
+    );
+    // The modes' own word: the departure points to k2y alone, and k2y as published (the
+    // estimate moved by the change the modes size) is within 3σ of the plant's.
     let s = r
         .modes_check
         .last_suspect
         .as_ref()
         .expect("the departure named no spring");
-    assert!(
-        s.springs == "k2y" || s.alternatives.iter().any(|a| a == "k2y"),
-        "pointed to {s:?}"
-    );
-    let f = &r.final_["k2y"];
-    let missed = f.true_change.expect("true change") - f.change.expect("change");
-    println!(
-        "the departure points to {s:?}; the estimate missed {:+.2} %",
-        100.0 * missed
-    );
-    // Only what the departure points to loses its vouching; the other springs keep theirs.
+    assert!(s.springs == "k2y" && s.alternatives.is_empty(), "pointed to {s:?}");
+    println!("the departure points to {s:?}");
+    // The modes size k2y; the other springs keep their vouching.
     for spring in ["k1y", "k2y", "k3y", "k4y"] {
-        let pointed = s.springs == spring || s.alternatives.iter().any(|a| a == spring);
         let f = &r.final_[spring];
         println!(
-            "{spring}: identifiable {}, modes disagree {}",
-            f.identifiable, f.modes_disagree
+            "{spring}: identifiable {}, sized by the modes {}, modes disagree {}",
+            f.identifiable, f.sized_by_modes, f.modes_disagree
         );
-        assert_eq!(f.modes_disagree, pointed, "{spring}");
+        assert_eq!(f.sized_by_modes, spring == "k2y", "{spring}");
+        assert!(!f.modes_disagree, "{spring}");
     }
+    let f = &r.final_["k2y"];
+    let (change, sigma, truth) = (
+        f.change.expect("change"),
+        f.change_sigma.expect("σ"),
+        f.true_change.expect("truth"),
+    );
+    println!(
+        "k2y as published: {:+.2} ± {:.2} % (true {:+.2} %)",
+        100.0 * change,
+        100.0 * sigma,
+        100.0 * truth
+    );
     assert!(
-        (s.change - missed).abs() <= 3.0 * s.sigma,
-        "the modes say {:+.2} ± {:.2} %, the estimate missed {:+.2} %",
-        100.0 * s.change,
-        100.0 * s.sigma,
-        100.0 * missed
+        (change - truth).abs() <= 3.0 * sigma,
+        "k2y {change} ± {sigma}, true {truth}"
     );
 }
 

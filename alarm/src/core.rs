@@ -318,7 +318,8 @@ impl AlarmCore {
                     // a reference commissioning determined, which the estimator folds into the
                     // flag); otherwise the condition keeps its state (no evidence either way).
                     // A loss that is only a lower bound (LOSS_AT_LEAST: a later change would go
-                    // unseen) may raise, never clear. A loss that is not a number is no
+                    // unseen), or the tracked modes' size (SIZED_BY_MODES), may raise, never
+                    // clear. A loss that is not a number is no
                     // evidence: the condition keeps its state, and nothing non-finite reaches
                     // an event or the journal.
                     let finite = p.loss().is_finite() && p.loss_sigma().is_finite() && p.loss_sigma() >= 0.0;
@@ -330,6 +331,8 @@ impl AlarmCore {
                         self.alarms[i].one_spring_scale = scale;
                         let judgement = if p.identifiable() {
                             Judgement::BothWays
+                        } else if p.sized_by_modes() {
+                            Judgement::ByModes
                         } else {
                             Judgement::RaiseOnly
                         };

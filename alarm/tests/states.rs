@@ -470,6 +470,42 @@ fn a_loss_that_is_a_lower_bound_raises_but_never_clears() {
     assert!(!view(&c, "k2y").active, "{out:?}");
 }
 
+#[test]
+fn a_loss_the_modes_sized_raises_names_them_and_never_clears() {
+    // k2y's change unseen by the estimate's data, sized by the tracked modes at a 12 % loss,
+    // σ 1.5 % (SIZED_BY_MODES): raised on its bound (9 %, beyond the 8 % warning limit), said
+    // to be the modes', and not cleared when the modes' size fades.
+    let by_modes = |t: f64, loss: f64| {
+        let mut e = estimate(t, [0.0, loss, 0.0, 0.0], 0.015);
+        e.groups[1].flags =
+            (e.groups[1].flags & !param_flags::IDENTIFIABLE) | param_flags::CHANGE_UNSEEN | param_flags::SIZED_BY_MODES;
+        e
+    };
+    let mut c = core();
+    let mut out = Vec::new();
+    let mut t = 0.0;
+    while t <= 20.0 {
+        c.on_estimate(&by_modes(t, 0.12), now(t));
+        out.extend(c.take_transitions());
+        t += 0.5;
+    }
+    let raised: Vec<_> = out.iter().filter(|x| x.source == "k2y" && x.active).collect();
+    assert_eq!(raised.len(), 1, "{out:?}");
+    assert!(
+        raised[0].message.contains("sized by the tracked modes"),
+        "{}",
+        raised[0].message
+    );
+    out.clear();
+    while t <= 200.0 {
+        c.on_estimate(&by_modes(t, 0.0), now(t));
+        out.extend(c.take_transitions());
+        t += 0.5;
+    }
+    assert!(view(&c, "k2y").active, "{out:?}");
+    assert!(out.iter().all(|x| x.source != "k2y"), "{out:?}");
+}
+
 /// Support amplitudes at the rated point with the given k_iy factors (the model-free input).
 fn amplitudes(factors: [f64; 4]) -> [f64; 12] {
     use springwatch_model::{OperatingPoint, ScreenModel, steady_state};

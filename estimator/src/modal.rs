@@ -24,6 +24,11 @@ pub struct ModalPole {
     /// The mode's shape over the twelve channels (complex; unit norm), where the method gives
     /// one (SSI-cov does, FDD does not: zeros).
     pub shape: [Complex<f64>; CHANNELS],
+    /// How far the pole's frequency and damping ratio stray over the model orders it is stable
+    /// across, from the values above (their medians over the orders); zero where the method has
+    /// no orders (FDD).
+    pub order_spread_hz: f64,
+    pub order_spread_damping: f64,
 }
 
 impl ModalPole {
@@ -32,6 +37,8 @@ impl ModalPole {
             freq_hz,
             damping_ratio,
             shape: [Complex::new(0.0, 0.0); CHANNELS],
+            order_spread_hz: 0.0,
+            order_spread_damping: 0.0,
         }
     }
 
@@ -124,18 +131,45 @@ pub fn ssi_cov(y: &[[f64; CHANNELS]], dt_s: f64, cfg: &SsiSettings) -> Vec<Modal
     // Stable: a pole with a match in every lower order.
     let mut stable: Vec<ModalPole> = last
         .iter()
-        .copied()
-        .filter(|q| {
-            per_order[..per_order.len() - 1].iter().all(|lower| {
-                lower.iter().any(|m| {
-                    (m.freq_hz / q.freq_hz - 1.0).abs() < cfg.stable_freq_rel
-                        && (m.damping_ratio / q.damping_ratio - 1.0).abs() < cfg.stable_damping_rel
-                })
-            })
-        })
+        .filter_map(|q| over_orders(q, &per_order[..per_order.len() - 1], cfg))
         .collect();
     stable.sort_by(|a, b| a.freq_hz.total_cmp(&b.freq_hz));
     stable
+}
+
+/// The highest order's pole `q` as it is across all the orders: `None` unless each lower one
+/// has a match (within `stable_*_rel`), else the median frequency and damping of the chain of
+/// nearest matches, and how far the chain strays from them. A pole that moves with the model
+/// order is no better known than that move (estimator/README.md "Suspension modes"), and the
+/// median resists one order's pole pulled by a noise pole beside it.
+fn over_orders(q: &ModalPole, lower: &[Vec<ModalPole>], cfg: &SsiSettings) -> Option<ModalPole> {
+    let matches = |m: &&ModalPole| {
+        (m.freq_hz / q.freq_hz - 1.0).abs() < cfg.stable_freq_rel
+            && (m.damping_ratio / q.damping_ratio - 1.0).abs() < cfg.stable_damping_rel
+    };
+    let mut chain: Vec<(f64, f64)> = vec![(q.freq_hz, q.damping_ratio)];
+    for poles in lower {
+        let nearest = poles
+            .iter()
+            .filter(matches)
+            .min_by(|a, b| (a.freq_hz - q.freq_hz).abs().total_cmp(&(b.freq_hz - q.freq_hz).abs()))?;
+        chain.push((nearest.freq_hz, nearest.damping_ratio));
+    }
+    let median = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        0.5 * (v[(v.len() - 1) / 2] + v[v.len() / 2])
+    };
+    let freq_hz = median(chain.iter().map(|c| c.0).collect());
+    let damping_ratio = median(chain.iter().map(|c| c.1).collect());
+    let stray =
+        |f: fn(&(f64, f64)) -> f64, centre: f64| chain.iter().map(|c| (f(c) - centre).abs()).fold(0.0, f64::max);
+    Some(ModalPole {
+        freq_hz,
+        damping_ratio,
+        order_spread_hz: stray(|c| c.0, freq_hz),
+        order_spread_damping: stray(|c| c.1, damping_ratio),
+        ..*q
+    })
 }
 
 /// R_i for i = 0..=max_lag of the mean-removed data. Flat row-major accumulators: this is the
@@ -305,4 +339,35 @@ pub fn fdd_peaks(
     }
     out.sort_by(|a, b| a.freq_hz.total_cmp(&b.freq_hz));
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_pole_over_the_orders_is_their_median_and_as_uncertain_as_it_strays() {
+        let cfg = SsiSettings::default();
+        let q = ModalPole::without_shape(4.40, 0.020);
+        // Lower orders, each with a noise pole beside the mode and one far off.
+        let lower: Vec<Vec<ModalPole>> = [(4.36, 0.021), (4.41, 0.019), (4.39, 0.022)]
+            .iter()
+            .map(|&(f, z)| vec![ModalPole::without_shape(9.0, z), ModalPole::without_shape(f, z)])
+            .collect();
+        let p = over_orders(&q, &lower, &cfg).expect("stable over the orders");
+        // Chain 4.36, 4.39, 4.40, 4.41: median 4.395, the farthest 0.035 away.
+        assert!((p.freq_hz - 4.395).abs() < 1e-12, "{p:?}");
+        assert!((p.order_spread_hz - 0.035).abs() < 1e-12, "{p:?}");
+        // Chain 0.019, 0.020, 0.021, 0.022: median 0.0205, the farthest 0.0015 away.
+        assert!((p.damping_ratio - 0.0205).abs() < 1e-12, "{p:?}");
+        assert!((p.order_spread_damping - 0.0015).abs() < 1e-12, "{p:?}");
+
+        // An order without the pole (4 % off is beyond `stable_freq_rel`): not stable.
+        let mut missing = lower.clone();
+        missing[1] = vec![ModalPole::without_shape(4.58, 0.02)];
+        assert_eq!(over_orders(&q, &missing, &cfg), None);
+        // The highest order alone is its own median, with nothing to stray over.
+        let alone = over_orders(&q, &[], &cfg).expect("one order");
+        assert_eq!((alone.freq_hz, alone.order_spread_hz), (4.40, 0.0));
+    }
 }

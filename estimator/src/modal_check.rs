@@ -148,6 +148,8 @@ pub struct ModalCheck {
     predicted_hz: [f64; DOF],
     /// The springs of each layout group (bit = spring index), for the suspect.
     group_springs: [u32; PMAX],
+    /// The parameter the departure points to alone (no alternatives), while it does.
+    sole_suspect: Option<usize>,
     /// Exponentially weighted count of the windows that identified any mode, and of all
     /// windows, and the windows seen: the ambient level as the tracker meets it.
     identified_windows: f64,
@@ -185,6 +187,7 @@ impl ModalCheck {
         }
         ModalCheck {
             group_springs,
+            sole_suspect: None,
             cfg,
             reference,
             overlap_factor: (window_s / hop_s).max(1.0),
@@ -247,6 +250,7 @@ impl ModalCheck {
     }
 
     fn clear_suspect(&mut self) {
+        self.sole_suspect = None;
         let out = &mut self.out;
         (out.suspect_springs, out.alternative_springs) = (0, 0);
         (out.suspect_change, out.suspect_sigma) = (0.0, 0.0);
@@ -254,6 +258,7 @@ impl ModalCheck {
 
     /// One applied window of tracked modes, with the estimate (θ and its covariance) it is to be
     /// checked against. `usable`: the window lies wholly after the last detected change.
+    /// `unseen`: the parameters whose change the estimate's data would not see (CHANGE_UNSEEN).
     pub fn on_window(
         &mut self,
         modes: &[ModeEstimate; DOF],
@@ -261,6 +266,7 @@ impl ModalCheck {
         theta: &[f64; PMAX],
         cov: &Mat,
         usable: bool,
+        unseen: &[bool; PMAX],
     ) {
         let n = layout.n;
         let predicted = self.modes_at(layout, theta);
@@ -357,7 +363,7 @@ impl ModalCheck {
         } else {
             modes_check::AGREES
         };
-        self.explain(layout, theta, &sens, &departures);
+        self.explain(layout, theta, &sens, &departures, unseen);
     }
 
     /// While the check disagrees, which one parameter's change explains the departure
@@ -372,7 +378,20 @@ impl ModalCheck {
     /// modes cannot tell them apart. The modes' errors are taken as independent, the
     /// prediction's too (its share is correlated across modes: σ may be understated where the
     /// estimate's own covariance leads).
-    fn explain(&mut self, layout: &ParamLayout, theta: &[f64; PMAX], sens: &[[f64; PMAX]; DOF], r: &Departures) {
+    ///
+    /// The estimate's own information then tells apart what the modes cannot: the departure is
+    /// what the estimate did not follow, and it follows a change of a value its data see. So
+    /// where some of the explanations about as good as the best are of values whose change the
+    /// estimate would not see (`unseen`), only those stand (issue 15 item 4: the modes and
+    /// the instrumental-variable estimate combined by what each knows).
+    fn explain(
+        &mut self,
+        layout: &ParamLayout,
+        theta: &[f64; PMAX],
+        sens: &[[f64; PMAX]; DOF],
+        r: &Departures,
+        unseen: &[bool; PMAX],
+    ) {
         self.clear_suspect();
         let out = &mut self.out;
         let dof = r.iter().flatten().count();
@@ -399,14 +418,21 @@ impl ModalCheck {
                 size[p] = (change, info.sqrt().recip() / now);
             }
         }
-        let Some(best) = (0..layout.n).min_by(|&a, &b| left[a].total_cmp(&left[b])) else {
+        let by_left = |a: &usize, b: &usize| left[*a].total_cmp(&left[*b]);
+        let Some(best_of_all) = (0..layout.n).min_by(by_left) else {
+            return;
+        };
+        let alike = |p: usize| left[p] - left[best_of_all] <= ALIKE_CHI2;
+        let unseen_alike = (0..layout.n).any(|p| alike(p) && unseen[p]);
+        let stands = |p: usize| alike(p) && (unseen[p] || !unseen_alike);
+        let Some(best) = (0..layout.n).filter(|&p| stands(p)).min_by(by_left) else {
             return;
         };
         // The change must explain a significant part of the recent departure (the long mean
         // that raised the check can stand while the recent one is noise), leave only noise,
         // and be a spring's: where the mass explains it about as well, no spring is named.
         let explained = chi2 - left[best];
-        let mass_alike = left[layout.mass_index] - left[best] <= ALIKE_CHI2;
+        let mass_alike = stands(layout.mass_index);
         if best == layout.mass_index
             || mass_alike
             || !left[best].is_finite()
@@ -418,9 +444,12 @@ impl ModalCheck {
         out.suspect_springs = self.group_springs[best];
         (out.suspect_change, out.suspect_sigma) = size[best];
         for g in 0..layout.groups.len() {
-            if g != best && left[g] - left[best] <= ALIKE_CHI2 {
+            if g != best && stands(g) {
                 out.alternative_springs |= self.group_springs[g];
             }
+        }
+        if out.alternative_springs == 0 {
+            self.sole_suspect = Some(best);
         }
     }
 
@@ -468,6 +497,17 @@ impl ModalCheck {
         params
             .iter()
             .any(|&(i, _)| self.group_springs.get(i).is_some_and(|m| m & pointed != 0))
+    }
+
+    /// The modes' size of the value of `params`, relative to the estimate's (the change and its
+    /// σ): while the check disagrees and its departure points to that one parameter alone.
+    pub fn sized(&self, params: &[(usize, f64)]) -> Option<(f64, f64)> {
+        match (self.sole_suspect, params) {
+            (Some(p), &[(i, w)]) if p == i && w == 1.0 && self.out.state == modes_check::DISAGREES => {
+                Some((self.out.suspect_change, self.out.suspect_sigma))
+            }
+            _ => None,
+        }
     }
 
     /// What a window of data from `start_s` to `end_s` mixes, for mode `m`: the states before
@@ -572,7 +612,7 @@ mod tests {
             })
         };
         for k in 0..40 {
-            check.on_window(&window(k, 0.0), &layout, &theta, &cov, true);
+            check.on_window(&window(k, 0.0), &layout, &theta, &cov, true, &[false; PMAX]);
             // Twelve windows learn the offsets; the check begins with the next.
             let want = if k < 12 {
                 modes_check::LEARNING
@@ -583,7 +623,7 @@ mod tests {
         }
         let mut disagreed_after = None;
         for k in 40..100 {
-            check.on_window(&window(k, 0.03), &layout, &theta, &cov, true);
+            check.on_window(&window(k, 0.03), &layout, &theta, &cov, true, &[false; PMAX]);
             if check.published().state == modes_check::DISAGREES {
                 disagreed_after = Some(k - 40 + 1);
                 break;
@@ -595,7 +635,7 @@ mod tests {
         check.state_changed(0.0, 0.0, &layout, &theta);
         assert_eq!(check.published().state, modes_check::AGREES);
         // A window that straddles the change is not used.
-        check.on_window(&window(80, 0.0), &layout, &theta, &cov, false);
+        check.on_window(&window(80, 0.0), &layout, &theta, &cov, false, &[false; PMAX]);
         assert_eq!(check.published().windows, 0.0);
     }
 
@@ -608,7 +648,7 @@ mod tests {
         let k2y = layout.groups.iter().position(|g| g.name == "k2y").expect("k2y");
         let k2y_bit = 1u32 << "k2y".parse::<SpringId>().expect("k2y").index();
         let scatter = |k: usize, m: usize| (((k * 7 + m * 3) % 11) as f64 - 5.0) / 5.0;
-        let run = |moved: &[f64; PMAX]| {
+        let run_unseen = |moved: &[f64; PMAX], unseen: &[bool; PMAX]| {
             let mut check = ModalCheck::new(ModesCheckConfig::default(), &model, &layout, 120.0, 30.0);
             let at = |th: &[f64; PMAX]| check.modes_at(&layout, th);
             let (before, after) = (at(&theta), at(moved));
@@ -621,20 +661,20 @@ mod tests {
                 })
             };
             for k in 0..20 {
-                check.on_window(&window(k, &before), &layout, &theta, &cov, true);
+                check.on_window(&window(k, &before), &layout, &theta, &cov, true, unseen);
             }
             for k in 20..80 {
-                check.on_window(&window(k, &after), &layout, &theta, &cov, true);
+                check.on_window(&window(k, &after), &layout, &theta, &cov, true, unseen);
                 if check.published().state == modes_check::DISAGREES {
                     // Twenty windows more of the moved modes fill the long mean; then the
                     // modes return: what the check publishes over the next windows.
                     let at_disagreement = check.clone();
                     for j in k + 1..k + 21 {
-                        check.on_window(&window(j, &after), &layout, &theta, &cov, true);
+                        check.on_window(&window(j, &after), &layout, &theta, &cov, true, unseen);
                     }
                     let back: Vec<ModesCheck> = (k + 21..k + 60)
                         .map(|j| {
-                            check.on_window(&window(j, &before), &layout, &theta, &cov, true);
+                            check.on_window(&window(j, &before), &layout, &theta, &cov, true, unseen);
                             check.published()
                         })
                         .collect();
@@ -643,6 +683,7 @@ mod tests {
             }
             None
         };
+        let run = |moved: &[f64; PMAX]| run_unseen(moved, &[false; PMAX]);
         let mut broken = theta;
         broken[k2y] = 0.9;
         let (check, _) = run(&broken).expect("the moved modes never disagreed");
@@ -687,6 +728,50 @@ mod tests {
         assert_eq!(c.suspect_springs, 0, "a mass error named a spring: {c:?}");
         // No one spring explains it: every value is contradicted.
         assert!(check.contradicts(&[(group("k1y"), 1.0)]) && check.contradicts(&[(layout.mass_index, 1.0)]));
+
+        // What the modes cannot tell apart, the estimate can: of the springs that explain the
+        // departure about as well, one whose change the estimate would not see is the one
+        // that moved unfollowed (random screen 1's k2y beside k4y, in the ambient acceptance).
+        let (check, _) = run(&broken).expect("the moved modes never disagreed");
+        let alike = check.published().suspect_springs | check.published().alternative_springs;
+        let alike_groups: Vec<usize> = (0..layout.groups.len())
+            .filter(|&g| check.group_springs[g] & alike != 0)
+            .collect();
+        assert!(
+            alike_groups.len() >= 2,
+            "the modes tell k2y apart alone here: {alike_groups:?}"
+        );
+        for &g in &alike_groups {
+            let mut unseen = [false; PMAX];
+            unseen[g] = true;
+            // A spring beyond the alike ones, unseen too, explains worse: it does not stand.
+            let far = (0..layout.groups.len())
+                .find(|p| !alike_groups.contains(p))
+                .expect("a far group");
+            unseen[far] = true;
+            let (check, _) = run_unseen(&broken, &unseen).expect("the moved modes never disagreed");
+            let c = check.published();
+            assert_eq!(
+                c.suspect_springs, check.group_springs[g],
+                "unseen {}: {c:?}",
+                layout.groups[g].name
+            );
+            assert_eq!(c.alternative_springs, 0, "unseen {}: {c:?}", layout.groups[g].name);
+            // The others it was alike with fit the modes once it is changed: vouched for.
+            for &o in alike_groups.iter().filter(|&&o| o != g) {
+                assert!(!check.contradicts(&[(o, 1.0)]), "{}", layout.groups[o].name);
+            }
+        }
+        // The mass's error, and a spring seen, stay as they were: nothing alike is unseen.
+        let mut unseen_far = [false; PMAX];
+        unseen_far[(0..layout.groups.len())
+            .find(|p| !alike_groups.contains(p))
+            .expect("far")] = true;
+        let (check, _) = run_unseen(&broken, &unseen_far).expect("the moved modes never disagreed");
+        assert_eq!(
+            check.published().suspect_springs | check.published().alternative_springs,
+            alike
+        );
     }
 
     /// A window across a load step mixes the modes before it and after it: its spread is how
@@ -762,14 +847,14 @@ mod tests {
             ..e
         });
         for _ in 0..20 {
-            check.on_window(&identified, &layout, &theta, &cov, true);
+            check.on_window(&identified, &layout, &theta, &cov, true, &[false; PMAX]);
         }
         let agreeing = check.published();
         assert_eq!(agreeing.state, modes_check::AGREES);
         let mut weak_after = None;
         for k in 1..=20 {
             let window = if k == 10 || k == 17 { &stray } else { &empty };
-            check.on_window(window, &layout, &theta, &cov, true);
+            check.on_window(window, &layout, &theta, &cov, true, &[false; PMAX]);
             if weak_after.is_none() && check.published().state == modes_check::TOO_WEAK {
                 weak_after = Some(k);
             }
@@ -786,7 +871,7 @@ mod tests {
         );
         let mut back_after = None;
         for k in 1..=20 {
-            check.on_window(&identified, &layout, &theta, &cov, true);
+            check.on_window(&identified, &layout, &theta, &cov, true, &[false; PMAX]);
             if back_after.is_none() && check.published().state == modes_check::AGREES {
                 back_after = Some(k);
             }
@@ -798,7 +883,7 @@ mod tests {
             ..e
         });
         for _ in 0..20 {
-            untracked.on_window(&not_tracked, &layout, &theta, &cov, true);
+            untracked.on_window(&not_tracked, &layout, &theta, &cov, true, &[false; PMAX]);
         }
         assert!(!untracked.too_weak());
         assert_eq!(untracked.published().state, modes_check::LEARNING);

@@ -7,8 +7,10 @@
 //!
 //! σ of a frequency is Au's floor for the window, √(ζ / (2π·f·T)) relative (MODEL.md "Suspension
 //! modes and what ambient data can add"), times `sigma_factor`; σ of a damping ratio is Au's
-//! √(1 / (2π·ζ·f·T)) relative, times the same factor. Both are measured against the truth in
-//! tests/modal_tracking.rs.
+//! √(1 / (2π·ζ·f·T)) relative, times the same factor. Each is widened (in quadrature) by how far
+//! the pole strays over SSI's model orders ([`ModalPole::order_spread_hz`]): Au's floor is for a
+//! well-separated mode high above the noise, and a pole a noise pole pulls moves with the order.
+//! Both are measured against the truth in tests/modal_tracking.rs and the ambient acceptance.
 //!
 //! Determinism: a window's result is applied at a fixed stream time, one hop after the window
 //! ended (waiting for the worker then if it is late, which at real time it never is). The same
@@ -61,7 +63,8 @@ pub struct ModalConfig {
     /// 1.5× this: a heavily damped mode's correlation dies within the Hankel's lags and its σ
     /// is not Au's (at heavy damping the harmonic fit determines the springs anyway).
     pub max_damping: f64,
-    /// The published σ in units of Au's floor for the window.
+    /// The published σ in units of Au's floor for the window, before the widening by the
+    /// pole's stray over the model orders.
     pub sigma_factor: f64,
     /// The modes against the spring estimate (crate::modal_check).
     pub check: ModesCheckConfig,
@@ -470,13 +473,15 @@ impl ModalTracker {
                 Some(p) => {
                     let (f, z) = (p.freq_hz, p.damping_ratio);
                     let cycles = std::f64::consts::TAU * f * window_s;
+                    // Au's floor, and beyond it how far the pole strays over the model orders.
+                    let floor_rel = (z / cycles).sqrt();
                     ModeEstimate {
                         flags: mode_flags::IDENTIFIED,
                         freq_hz: f,
-                        sigma_freq_hz: self.cfg.sigma_factor * f * (z / cycles).sqrt(),
+                        sigma_freq_hz: (self.cfg.sigma_factor * f * floor_rel).hypot(p.order_spread_hz),
                         damping_ratio: z,
                         // ζ·√(1 / (ζ·cycles)), written so that a tiny ζ cannot overflow.
-                        sigma_damping: self.cfg.sigma_factor * (z / cycles).sqrt(),
+                        sigma_damping: (self.cfg.sigma_factor * floor_rel).hypot(p.order_spread_damping),
                         mac: p.mac(&self.reference[m].shape),
                         window_end_s,
                         window_s,

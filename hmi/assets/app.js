@@ -79,11 +79,15 @@ function renderSupports() {
         const band = el("div", "band"); band.style.left = lo + "%"; band.style.width = Math.max(0.5, hi - lo) + "%"; bar.appendChild(band);
         const nom = el("div", "nominal"); nom.style.left = scale(g.nominal) + "%"; bar.appendChild(nom);
         const sized = `${name}: ${pct(g.change)} ± ${(100 * g.change_sigma).toFixed(1)} %`;
-        if (!g.identifiable && !g.loss_at_least) row.classList.add("undetermined");
-        row.title = g.identifiable ? sized : g.loss_at_least ? `${sized}, at least: a later change would go unseen` : `${name}: the data cannot tell yet`;
+        if (!g.identifiable && !g.loss_at_least && !g.sized_by_modes) row.classList.add("undetermined");
+        row.title = g.identifiable ? sized
+          : g.loss_at_least ? `${sized}, at least: a later change would go unseen`
+          : g.sized_by_modes ? `${sized}, sized by the suspension modes: the harmonic fit does not see it change`
+          : `${name}: the data cannot tell yet`;
       }
       row.appendChild(bar);
-      row.appendChild(el("span", "value", g ? (g.identifiable ? pct(g.change) : g.loss_at_least ? "≤ " + pct(g.change) : "?") : ""));
+      const shown = g.identifiable ? pct(g.change) : g.loss_at_least ? "≤ " + pct(g.change) : g.sized_by_modes ? "≈ " + pct(g.change) : "?";
+      row.appendChild(el("span", "value", g ? shown : ""));
       tile.appendChild(row);
     }
     box.appendChild(tile);

@@ -27,6 +27,9 @@ pub struct GroupView {
     /// Sized, but a later change of it would go unseen: the loss is a lower bound
     /// (param_flags::LOSS_AT_LEAST).
     pub loss_at_least: bool,
+    /// Sized by the tracked suspension modes, where the estimate's data would not see it change
+    /// (param_flags::SIZED_BY_MODES).
+    pub sized_by_modes: bool,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -332,6 +335,7 @@ fn estimate_view(e: &StiffnessEstimate) -> EstimateView {
                 change_sigma: p.loss_sigma(),
                 identifiable: p.identifiable(),
                 loss_at_least: p.loss_at_least(),
+                sized_by_modes: p.sized_by_modes(),
             }
         })
         .collect();
@@ -464,5 +468,12 @@ mod tests {
         assert_eq!((g.name.as_str(), g.identifiable, g.loss_at_least), ("k2y", false, true));
         e.groups[0].flags = param_flags::CHANGE_UNSEEN;
         assert!(!shown(&mut hmi, &e, 2_000).groups[0].loss_at_least);
+        // Sized by the modes instead: said so (the page writes "≈ −9.8 %").
+        e.groups[0].flags = param_flags::CHANGE_UNSEEN | param_flags::SIZED_BY_MODES;
+        let g = &shown(&mut hmi, &e, 3_000).groups[0];
+        assert_eq!(
+            (g.identifiable, g.loss_at_least, g.sized_by_modes),
+            (false, false, true)
+        );
     }
 }

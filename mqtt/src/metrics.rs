@@ -257,6 +257,7 @@ pub fn device_catalogue(groups: &[String], alarm_sources: &[String], d: &Deadban
         );
         c.push(names::spring(g, "Identifiable"), DataType::Boolean, Deadband::AnyChange);
         c.push(names::spring(g, "LossAtLeast"), DataType::Boolean, Deadband::AnyChange);
+        c.push(names::spring(g, "SizedByModes"), DataType::Boolean, Deadband::AnyChange);
     }
     c.push(names::LOAD_MASS, DataType::Double, Deadband::Absolute(d.mass_kg));
     c.push(names::LOAD_MASS_SIGMA, DataType::Double, Deadband::Absolute(d.mass_kg));
@@ -340,6 +341,8 @@ pub fn estimate_values(e: &StiffnessEstimate) -> Vec<(String, Value)> {
         out.push((names::spring(&name, "Identifiable"), Value::Bool(p.identifiable())));
         // Sized, but a later change would go unseen: Change bounds the loss from below.
         out.push((names::spring(&name, "LossAtLeast"), Value::Bool(p.loss_at_least())));
+        // Sized by the tracked modes instead (the estimate's data would not see it change).
+        out.push((names::spring(&name, "SizedByModes"), Value::Bool(p.sized_by_modes())));
     }
     out.push((names::LOAD_MASS.into(), Value::finite(e.load_mass_kg.value)));
     out.push((names::LOAD_MASS_SIGMA.into(), Value::finite(e.load_mass_kg.sigma)));

@@ -114,6 +114,9 @@ fn print_report(r: &Report) {
         // limit, or no determined reference).
         let flag = match (f.identifiable, f.grouped, f.change_unseen) {
             (true, _, _) => "",
+            _ if f.sized_by_modes => {
+                " (sized by the tracked modes: the current data could not show its change, the modes point to it alone; alarmed on, never cleared on)"
+            }
             _ if f.modes_disagree => " (not vouched for: the tracked modes contradict the estimates)",
             (false, true, _) => " (not identifiable individually: only its group's sum is)",
             _ if f.size_pending => " (change detected, size pending the next run-up or coast-down)",

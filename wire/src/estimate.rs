@@ -77,6 +77,12 @@ pub mod param_flags {
     /// now from below: a change since would have gone unseen, but a steel spring loses
     /// stiffness and does not regain it. The alarm may raise on its bound, never clear on it.
     pub const LOSS_AT_LEAST: u32 = 1 << 7;
+    /// The value is the tracked suspension modes' (CHANGE_UNSEEN: the estimate's data would not
+    /// see this value change; the modes disagree with the estimate and their departure points
+    /// to this value alone): the estimate moved by the change that explains the departure, σ
+    /// the modes'. The alarm may raise on its bound, never clear on it (the modes' size fades
+    /// as their memory does, the spring's loss does not).
+    pub const SIZED_BY_MODES: u32 = 1 << 8;
 }
 
 /// Stream-health bits.
@@ -163,9 +169,15 @@ impl ParamEstimate {
         self.flags & param_flags::LOSS_AT_LEAST != 0
     }
 
-    /// Whether a verdict may rest on the value: IDENTIFIABLE both ways, LOSS_AT_LEAST upward.
+    /// Whether the value is the tracked modes' (param_flags::SIZED_BY_MODES).
+    pub fn sized_by_modes(&self) -> bool {
+        self.flags & param_flags::SIZED_BY_MODES != 0
+    }
+
+    /// Whether a verdict may rest on the value: IDENTIFIABLE both ways, LOSS_AT_LEAST and
+    /// SIZED_BY_MODES upward.
     pub fn judged(&self) -> bool {
-        self.identifiable() || self.loss_at_least()
+        self.identifiable() || self.loss_at_least() || self.sized_by_modes()
     }
 
     /// Whether `change_vs_baseline` is valid (the estimator runs commissioned).

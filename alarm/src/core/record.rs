@@ -112,6 +112,8 @@ pub(super) struct Alarm {
     pub(super) one_spring_scale: f64,
     /// The last loss judged was a lower bound only (param_flags::LOSS_AT_LEAST).
     pub(super) at_least: bool,
+    /// … or the tracked modes' size (param_flags::SIZED_BY_MODES).
+    pub(super) by_modes: bool,
     /// What a health condition says beside its name when it is raised (empty: nothing more).
     pub(super) detail: String,
 }
@@ -138,6 +140,7 @@ impl Alarm {
             bound: 0.0,
             one_spring_scale: 1.0,
             at_least: false,
+            by_modes: false,
             detail: String::new(),
         }
     }

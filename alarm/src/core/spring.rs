@@ -20,6 +20,9 @@ pub(super) enum Judgement {
     /// The loss bounds the loss now from below (LOSS_AT_LEAST: a later change would go
     /// unseen, and a spring does not regain stiffness): raise, never clear.
     RaiseOnly,
+    /// The tracked modes sized it (SIZED_BY_MODES, where the estimate's data would not see it
+    /// change): raise, never clear (their size fades with their memory, the loss does not).
+    ByModes,
 }
 
 impl AlarmCore {
@@ -98,6 +101,7 @@ impl AlarmCore {
         a.sigma = sigma;
         a.bound = bound;
         a.at_least = judgement == Judgement::RaiseOnly;
+        a.by_modes = judgement == Judgement::ByModes;
         let cur = if a.active { a.priority } else { Priority::None };
         let t = now.stream_s;
         let mut change: Option<Priority> = None;
@@ -163,6 +167,8 @@ impl AlarmCore {
                 };
                 let at_least = if a.at_least {
                     "; at least: a later change of it would go unseen"
+                } else if a.by_modes {
+                    "; sized by the tracked modes: the estimate's data would not see it change"
                 } else {
                     ""
                 };

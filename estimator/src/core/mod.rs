@@ -525,6 +525,7 @@ impl EstimatorCore {
     /// A new window of tracked modes: against the modes the current estimate predicts. A
     /// window that began before the last detected change mixes the old state and the new.
     fn check_modes(&mut self) {
+        let unseen: [bool; PMAX] = std::array::from_fn(|i| i < self.layout.n && self.change_unseen(&[(i, 1.0)]));
         let (Some(m), Some(check)) = (self.modal.as_ref(), self.modal_check.as_mut()) else {
             return;
         };
@@ -540,7 +541,7 @@ impl EstimatorCore {
             (Some(ch), Some(start)) => start >= ch.at_s,
             _ => true,
         };
-        check.on_window(&modes, &self.layout, &theta, &post.cov, usable);
+        check.on_window(&modes, &self.layout, &theta, &post.cov, usable, &unseen);
     }
 
     fn on_change(&mut self, ch: ChangeEvent) {

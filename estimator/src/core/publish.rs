@@ -184,7 +184,8 @@ impl EstimatorCore {
                         value: gp.value * share,
                         sigma: gp.sigma * share,
                         nominal: gp.nominal * share,
-                        flags: (gp.flags & !(param_flags::IDENTIFIABLE | param_flags::LOSS_AT_LEAST))
+                        flags: (gp.flags
+                            & !(param_flags::IDENTIFIABLE | param_flags::LOSS_AT_LEAST | param_flags::SIZED_BY_MODES))
                             | param_flags::GROUPED,
                         ..gp
                     }
@@ -206,6 +207,15 @@ impl EstimatorCore {
         };
     }
 
+    /// The smallest change of this sum of parameters that the change detector's longest
+    /// window would see is beyond `detectable_change_rel` (or not known): such a change would
+    /// go unseen (CHANGE_UNSEEN).
+    pub(super) fn change_unseen(&self, params: &[(usize, f64)]) -> bool {
+        self.tracker
+            .detectable_change(params)
+            .is_some_and(|d| d.is_nan() || d > self.cfg.detectable_change_rel)
+    }
+
     /// A sum of parameters as published (`params`: index and weight, relative θ = Σ w·θ_i;
     /// `nominal` in N/m or kg): value, σ from the joint covariance (with the floor;
     /// uncommissioned, the model's stated uncertainty; commissioned, the calibration's drift
@@ -220,7 +230,7 @@ impl EstimatorCore {
         let (cov, th) = (&post.cov, &post.theta);
         let floor = self.cfg.sigma_floor_rel;
         let ident = self.cfg.identifiable_sigma_rel;
-        let theta: f64 = params.iter().map(|&(i, w)| w * th[i]).sum();
+        let mut theta: f64 = params.iter().map(|&(i, w)| w * th[i]).sum();
         let mut var = 0.0;
         for &(i, wi) in params {
             for &(j, wj) in params {
@@ -243,7 +253,7 @@ impl EstimatorCore {
             }
         }
         let data_sigma = (var.max(0.0) + floor * floor).sqrt();
-        let rel_sigma = data_sigma.hypot(model);
+        let mut rel_sigma = data_sigma.hypot(model);
         // The newest data any of its parameters rests on (0: none was freed by a change).
         let window_start_s = params
             .iter()
@@ -258,11 +268,7 @@ impl EstimatorCore {
             // only where the value was sized before (`mark_size_pending`).
             flags |= param_flags::SIZE_PENDING;
         }
-        if self
-            .tracker
-            .detectable_change(params)
-            .is_some_and(|d| d.is_nan() || d > self.cfg.detectable_change_rel)
-        {
+        if self.change_unseen(params) {
             // Sized all the same: its loss still bounds the loss now from below (a spring
             // does not regain stiffness unseen), which is what a raise needs.
             if flags & param_flags::IDENTIFIABLE != 0 {
@@ -270,8 +276,16 @@ impl EstimatorCore {
             }
             flags = (flags & !param_flags::IDENTIFIABLE) | param_flags::CHANGE_UNSEEN;
         }
-        let judged = param_flags::IDENTIFIABLE | param_flags::LOSS_AT_LEAST;
-        if self.modal_check.as_ref().is_some_and(|c| c.contradicts(params)) {
+        let judged = param_flags::IDENTIFIABLE | param_flags::LOSS_AT_LEAST | param_flags::SIZED_BY_MODES;
+        let by_modes = self.modal_check.as_ref().and_then(|c| c.sized(params));
+        if let Some((change, sigma)) = by_modes.filter(|_| flags & param_flags::CHANGE_UNSEEN != 0) {
+            // The modes lead where the estimate's data cannot see the value change (issue 15
+            // item 4; estimator/README.md "Suspension modes"): the change that explains their
+            // departure, with their σ and the estimate's.
+            rel_sigma = (theta * sigma).hypot(rel_sigma);
+            theta *= 1.0 + change;
+            flags = (flags & !judged) | param_flags::SIZED_BY_MODES;
+        } else if self.modal_check.as_ref().is_some_and(|c| c.contradicts(params)) {
             flags = (flags & !judged) | param_flags::MODES_DISAGREE;
         }
         if params.iter().any(|&(i, _)| changed[i]) {
