@@ -150,8 +150,8 @@ pub struct Report {
     pub load_mass_kg: LoadMass,
     pub detections: Vec<Detection>,
     /// Largest estimated loss of a vertical spring that did not change, relative, over the
-    /// estimates published in steady operation that a verdict may rest on (identifiable, or a
-    /// loss at least).
+    /// estimates published in steady operation that a verdict may rest on (identifiable, a
+    /// loss at least, or sized by the modes).
     pub max_false_loss: f64,
     /// Fraction of published k_iy estimates within 3σ of the truth averaged over the data window
     /// that estimate used.

@@ -86,7 +86,8 @@ impl Default for SsiSettings {
 }
 
 /// The poles of `y` (samples × twelve channels, Δt apart) stable over all of `cfg.orders`,
-/// lowest frequency first, at the highest order's values. Empty if the data are too short.
+/// lowest frequency first: frequency and damping the medians over the orders ([`over_orders`]),
+/// shape the highest order's. Empty if the data are too short.
 pub fn ssi_cov(y: &[[f64; CHANNELS]], dt_s: f64, cfg: &SsiSettings) -> Vec<ModalPole> {
     let p = cfg.block_rows;
     let l = CHANNELS;

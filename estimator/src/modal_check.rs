@@ -148,8 +148,9 @@ pub struct ModalCheck {
     predicted_hz: [f64; DOF],
     /// The springs of each layout group (bit = spring index), for the suspect.
     group_springs: [u32; PMAX],
-    /// The parameter the departure points to alone (no alternatives), while it does.
-    sole_suspect: Option<usize>,
+    /// The parameter the departure points to alone (no alternatives), while it does, with the
+    /// change of θ that explains it and that change's σ.
+    sole_suspect: Option<(usize, (f64, f64))>,
     /// Exponentially weighted count of the windows that identified any mode, and of all
     /// windows, and the windows seen: the ambient level as the tracker meets it.
     identified_windows: f64,
@@ -399,9 +400,10 @@ impl ModalCheck {
             return;
         }
         let chi2: f64 = r.iter().flatten().map(|(mean, var)| mean * mean / var).sum();
-        // χ² left after each parameter's best change, and that change with its σ (relative to
-        // the parameter's current value).
+        // χ² left after each parameter's best change, and that change with its σ (in θ, and
+        // relative to the parameter's current value).
         let mut left = [f64::INFINITY; PMAX];
+        let mut size_abs = [(0.0, 0.0); PMAX];
         let mut size = [(0.0, 0.0); PMAX];
         for p in 0..layout.n {
             let (mut info, mut score) = (0.0, 0.0);
@@ -415,6 +417,7 @@ impl ModalCheck {
             let change = score / info / now;
             if info > 0.0 && info.is_finite() && change.is_finite() && change > -1.0 {
                 left[p] = chi2 - score * score / info;
+                size_abs[p] = (score / info, info.sqrt().recip());
                 size[p] = (change, info.sqrt().recip() / now);
             }
         }
@@ -430,9 +433,10 @@ impl ModalCheck {
         };
         // The change must explain a significant part of the recent departure (the long mean
         // that raised the check can stand while the recent one is noise), leave only noise,
-        // and be a spring's: where the mass explains it about as well, no spring is named.
+        // and be a spring's: where the mass explains it about as well, no spring is named
+        // (seen or not: a load the estimate has wrong is likelier than a spring it missed).
         let explained = chi2 - left[best];
-        let mass_alike = stands(layout.mass_index);
+        let mass_alike = alike(layout.mass_index);
         if best == layout.mass_index
             || mass_alike
             || !left[best].is_finite()
@@ -449,7 +453,7 @@ impl ModalCheck {
             }
         }
         if out.alternative_springs == 0 {
-            self.sole_suspect = Some(best);
+            self.sole_suspect = Some((best, size_abs[best]));
         }
     }
 
@@ -499,12 +503,13 @@ impl ModalCheck {
             .any(|&(i, _)| self.group_springs.get(i).is_some_and(|m| m & pointed != 0))
     }
 
-    /// The modes' size of the value of `params`, relative to the estimate's (the change and its
-    /// σ): while the check disagrees and its departure points to that one parameter alone.
+    /// The modes' size of the value of `params`: the change of θ (relative to nominal) that
+    /// explains their departure from the estimate, and its σ. Only while the check disagrees
+    /// and its departure points to that one parameter alone.
     pub fn sized(&self, params: &[(usize, f64)]) -> Option<(f64, f64)> {
         match (self.sole_suspect, params) {
-            (Some(p), &[(i, w)]) if p == i && w == 1.0 && self.out.state == modes_check::DISAGREES => {
-                Some((self.out.suspect_change, self.out.suspect_sigma))
+            (Some((p, size)), &[(i, w)]) if p == i && w == 1.0 && self.out.state == modes_check::DISAGREES => {
+                Some(size)
             }
             _ => None,
         }
@@ -762,7 +767,20 @@ mod tests {
                 assert!(!check.contradicts(&[(o, 1.0)]), "{}", layout.groups[o].name);
             }
         }
-        // The mass's error, and a spring seen, stay as they were: nothing alike is unseen.
+        // A load the estimate has wrong still names no spring, however unseen the springs.
+        let mut springs_unseen = [false; PMAX];
+        springs_unseen[..layout.groups.len()].fill(true);
+        let (check, _) = run_unseen(&heavier, &springs_unseen).expect("a 3 % mass error never disagreed");
+        assert_eq!(check.published().suspect_springs, 0, "{:?}", check.published());
+        assert_eq!(check.sized(&[(group("k1y"), 1.0)]), None);
+        // The modes size the sole suspect: θ's change, in θ (at nominal θ = 1, the relative one).
+        let mut unseen_k2y = [false; PMAX];
+        unseen_k2y[k2y] = true;
+        let (check, _) = run_unseen(&broken, &unseen_k2y).expect("the moved modes never disagreed");
+        let (change, sigma) = check.sized(&[(k2y, 1.0)]).expect("k2y sized");
+        assert!((change + 0.10).abs() <= 3.0 * sigma, "{change} ± {sigma}");
+        assert_eq!(check.sized(&[(k2y, 0.5)]), None, "a share of k2y is not k2y");
+        // A spring seen stays as it was: nothing alike is unseen.
         let mut unseen_far = [false; PMAX];
         unseen_far[(0..layout.groups.len())
             .find(|p| !alike_groups.contains(p))

@@ -86,8 +86,8 @@ function renderSupports() {
           : `${name}: the data cannot tell yet`;
       }
       row.appendChild(bar);
-      const shown = g.identifiable ? pct(g.change) : g.loss_at_least ? "≤ " + pct(g.change) : g.sized_by_modes ? "≈ " + pct(g.change) : "?";
-      row.appendChild(el("span", "value", g ? shown : ""));
+      const shown = !g ? "" : g.identifiable ? pct(g.change) : g.loss_at_least ? "≤ " + pct(g.change) : g.sized_by_modes ? "≈ " + pct(g.change) : "?";
+      row.appendChild(el("span", "value", shown));
       tile.appendChild(row);
     }
     box.appendChild(tile);

@@ -80,7 +80,7 @@ pub mod param_flags {
     /// The value is the tracked suspension modes' (CHANGE_UNSEEN: the estimate's data would not
     /// see this value change; the modes disagree with the estimate and their departure points
     /// to this value alone): the estimate moved by the change that explains the departure, σ
-    /// the modes'. The alarm may raise on its bound, never clear on it (the modes' size fades
+    /// that change's with the estimate's. The alarm may raise on its bound, never clear on it (the modes' size fades
     /// as their memory does, the spring's loss does not).
     pub const SIZED_BY_MODES: u32 = 1 << 8;
 }

@@ -13,6 +13,9 @@ use super::{EstimatorCore, ReferenceValue};
 use crate::layout::PMAX;
 use crate::tracker::Posterior;
 
+/// The flags a verdict may rest on.
+const JUDGED: u32 = param_flags::IDENTIFIABLE | param_flags::LOSS_AT_LEAST | param_flags::SIZED_BY_MODES;
+
 /// The published groups of an estimate (its `n_groups`, bounded).
 fn published_groups(e: &StiffnessEstimate) -> usize {
     (e.n_groups as usize).min(MAX_GROUPS)
@@ -96,7 +99,7 @@ impl EstimatorCore {
     fn mark_size_pending(&mut self, out: &mut StiffnessEstimate) {
         for g in 0..published_groups(out) {
             let p = &mut out.groups[g];
-            if p.flags & (param_flags::IDENTIFIABLE | param_flags::LOSS_AT_LEAST) != 0 {
+            if p.flags & JUDGED != 0 {
                 self.sized_before[g] = true;
             } else if !self.sized_before[g] {
                 p.flags &= !param_flags::SIZE_PENDING;
@@ -149,7 +152,8 @@ impl EstimatorCore {
         (0..self.layout.groups.len())
             .map(|i| ParamEstimate {
                 group: i as u32,
-                ..self.combined_estimate(&[(i, 1.0)], self.layout.nominal(i), &post, &changed)
+                // Commissioning's reference is the estimate's own, never the modes'.
+                ..self.combined_estimate(&[(i, 1.0)], self.layout.nominal(i), &post, &changed, false)
             })
             .collect()
     }
@@ -163,7 +167,7 @@ impl EstimatorCore {
             if let Some(c) = self.combinations.get(g) {
                 out.groups[g] = ParamEstimate {
                     group: g as u32,
-                    ..self.combined_estimate(&c.params, c.nominal_n_per_m, post, &changed)
+                    ..self.combined_estimate(&c.params, c.nominal_n_per_m, post, &changed, true)
                 };
                 out.group_members[g] = c.members.iter().map(|s| 1u32 << s.index()).sum();
             } else {
@@ -195,7 +199,7 @@ impl EstimatorCore {
         let m = self.layout.mass_index;
         let mut mass = ParamEstimate {
             group: published as u32,
-            ..self.combined_estimate(&[(m, 1.0)], self.layout.nominal(m), post, &changed)
+            ..self.combined_estimate(&[(m, 1.0)], self.layout.nominal(m), post, &changed, true)
         };
         // A load comes and goes: no bound from below on it.
         mass.flags &= !param_flags::LOSS_AT_LEAST;
@@ -226,11 +230,12 @@ impl EstimatorCore {
         nominal: f64,
         post: &Posterior,
         changed: &[bool; PMAX],
+        modes_lead: bool,
     ) -> ParamEstimate {
         let (cov, th) = (&post.cov, &post.theta);
         let floor = self.cfg.sigma_floor_rel;
         let ident = self.cfg.identifiable_sigma_rel;
-        let mut theta: f64 = params.iter().map(|&(i, w)| w * th[i]).sum();
+        let theta: f64 = params.iter().map(|&(i, w)| w * th[i]).sum();
         let mut var = 0.0;
         for &(i, wi) in params {
             for &(j, wj) in params {
@@ -253,7 +258,7 @@ impl EstimatorCore {
             }
         }
         let data_sigma = (var.max(0.0) + floor * floor).sqrt();
-        let mut rel_sigma = data_sigma.hypot(model);
+        let rel_sigma = data_sigma.hypot(model);
         // The newest data any of its parameters rests on (0: none was freed by a change).
         let window_start_s = params
             .iter()
@@ -276,21 +281,6 @@ impl EstimatorCore {
             }
             flags = (flags & !param_flags::IDENTIFIABLE) | param_flags::CHANGE_UNSEEN;
         }
-        let judged = param_flags::IDENTIFIABLE | param_flags::LOSS_AT_LEAST | param_flags::SIZED_BY_MODES;
-        let by_modes = self.modal_check.as_ref().and_then(|c| c.sized(params));
-        if let Some((change, sigma)) = by_modes.filter(|_| flags & param_flags::CHANGE_UNSEEN != 0) {
-            // The modes lead where the estimate's data cannot see the value change (issue 15
-            // item 4; estimator/README.md "Suspension modes"): the change that explains their
-            // departure, with their σ and the estimate's.
-            rel_sigma = (theta * sigma).hypot(rel_sigma);
-            theta *= 1.0 + change;
-            flags = (flags & !judged) | param_flags::SIZED_BY_MODES;
-        } else if self.modal_check.as_ref().is_some_and(|c| c.contradicts(params)) {
-            flags = (flags & !judged) | param_flags::MODES_DISAGREE;
-        }
-        if params.iter().any(|&(i, _)| changed[i]) {
-            flags |= param_flags::CHANGED;
-        }
         // Against the commissioned reference: (θ − θ_ref)/θ_ref, σ from both. Only where
         // commissioning determined the reference (the z groups at βz = 90° it does not: a
         // ratio to an undetermined, even negative, reference would be no change at all).
@@ -300,6 +290,12 @@ impl EstimatorCore {
             let sigma_rel: f64 = params.iter().map(|&(i, w)| w * r[i].sigma_rel).sum();
             (all_positive && sigma_rel <= ident * value_rel).then_some(ReferenceValue { value_rel, sigma_rel })
         });
+        let verdict_possible = !matches!(reference, Some(None));
+        let (theta, rel_sigma, mut flags) =
+            self.against_modes(params, (theta, rel_sigma, flags), modes_lead && verdict_possible);
+        if params.iter().any(|&(i, _)| changed[i]) {
+            flags |= param_flags::CHANGED;
+        }
         let (change, change_sigma) = match reference {
             Some(Some(ReferenceValue {
                 value_rel: tr,
@@ -310,7 +306,7 @@ impl EstimatorCore {
             }
             Some(None) => {
                 // Commissioned, but no reference to judge a change against: no verdict.
-                flags &= !judged;
+                flags &= !JUDGED;
                 (0.0, 0.0)
             }
             None => (0.0, 0.0),
@@ -324,6 +320,28 @@ impl EstimatorCore {
             change_sigma,
             flags,
             group: 0,
+        }
+    }
+
+    /// The tracked modes against a value (crate::modal_check; estimator/README.md "Suspension
+    /// modes"), given as (θ, σ, flags), relative to nominal. Where the estimate's data would
+    /// not see it change and the modes' departure points to it alone, the modes lead (issue 15
+    /// item 4): the change that explains their departure, its σ with the estimate's, flagged
+    /// SIZED_BY_MODES, if `may_lead`. Else, where the modes contradict it, not vouched for.
+    fn against_modes(&self, params: &[(usize, f64)], value: (f64, f64, u32), may_lead: bool) -> (f64, f64, u32) {
+        let (theta, sigma, flags) = value;
+        let Some(check) = self.modal_check.as_ref() else {
+            return value;
+        };
+        let unseen = flags & param_flags::CHANGE_UNSEEN != 0;
+        match check.sized(params) {
+            Some((change, change_sigma)) if may_lead && unseen => (
+                theta + change,
+                change_sigma.hypot(sigma),
+                (flags & !(JUDGED | param_flags::SIZE_PENDING)) | param_flags::SIZED_BY_MODES,
+            ),
+            _ if check.contradicts(params) => (theta, sigma, (flags & !JUDGED) | param_flags::MODES_DISAGREE),
+            _ => value,
         }
     }
 
