@@ -681,49 +681,23 @@ fn final_springs(
     let mut final_ = std::collections::BTreeMap::new();
     for s in SpringId::all() {
         let j = s.index();
-        let (
-            estimate,
-            sigma,
-            identifiable,
-            grouped,
-            change_unseen,
-            loss_at_least,
-            sized_by_modes,
-            modes_disagree,
-            size_pending,
-        ) = match last {
-            Some(e) => {
-                let p = &e.springs[j];
-                let flag = |f: u32| p.flags & f != 0;
-                (
-                    p.value,
-                    p.sigma,
-                    p.identifiable(),
-                    flag(param_flags::GROUPED),
-                    flag(param_flags::CHANGE_UNSEEN),
-                    flag(param_flags::LOSS_AT_LEAST),
-                    flag(param_flags::SIZED_BY_MODES),
-                    flag(param_flags::MODES_DISAGREE),
-                    flag(param_flags::SIZE_PENDING),
-                )
-            }
-            None => (f64::NAN, f64::NAN, false, false, false, false, false, false, false),
-        };
+        let p = last.map(|e| e.springs[j]);
+        let flag = |f: u32| p.is_some_and(|p| p.flags & f != 0);
         let truth_end = end_truth.map(|p| p.stiffness[j]).unwrap_or(nominal[j]);
         let commissioned_last = last.filter(|e| commissioned.is_some() && e.springs[j].has_baseline());
         final_.insert(
             s.to_string(),
             FinalSpring {
-                estimate,
-                sigma,
+                estimate: p.map_or(f64::NAN, |p| p.value),
+                sigma: p.map_or(f64::NAN, |p| p.sigma),
                 truth: truth_end,
-                identifiable,
-                grouped,
-                change_unseen,
-                loss_at_least,
-                sized_by_modes,
-                modes_disagree,
-                size_pending,
+                identifiable: flag(param_flags::IDENTIFIABLE),
+                grouped: flag(param_flags::GROUPED),
+                change_unseen: flag(param_flags::CHANGE_UNSEEN),
+                loss_at_least: flag(param_flags::LOSS_AT_LEAST),
+                sized_by_modes: flag(param_flags::SIZED_BY_MODES),
+                modes_disagree: flag(param_flags::MODES_DISAGREE),
+                size_pending: flag(param_flags::SIZE_PENDING),
                 change: commissioned_last.map(|e| e.springs[j].change_vs_baseline),
                 change_sigma: commissioned_last.map(|e| e.springs[j].change_sigma),
                 true_change: commissioned_last.map(|_| truth_end / nominal[j] - 1.0),
